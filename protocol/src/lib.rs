@@ -1,0 +1,8 @@
+//! The standoff wire: message structs, service names and QoS, run ids, and the scenario schema
+//! with its two-stage validation. Every process links this one crate, so every process agrees
+//! on names, types and limits.
+#![forbid(unsafe_code)]
+
+pub mod msg;
+pub mod scenario;
+pub mod service;

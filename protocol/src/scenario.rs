@@ -1,0 +1,1352 @@
+//! The scenario: what a run simulates, as TOML, read in two stages.
+//!
+//! Stage 1 ([`parse`]) walks the TOML document and collects *every* unknown key, wrong type and
+//! malformed value with its TOML path (serde's derive stops at the first error, and a user
+//! fixing a file wants all of them at once). Stage 2 ([`Scenario::validate`]) checks the
+//! physics and cross-references (sigmas positive, `v_min <= v0 <= v_max`, every robot faster than
+//! target plus wind, faults naming existing nodes) and again collects everything. Nothing is
+//! spawned before both stages pass.
+//!
+//! Units: metres, seconds, radians except keys ending in `_deg`. Defaults are the paper's
+//! (Section V) where it gives a value, and documented choices where it does not (DESIGN.md
+//! erratum 9); `docs/scenario.md` lists them all.
+
+use serde::{Deserialize, Serialize};
+
+use crate::msg::MAX_AGENTS;
+
+/// One problem found in a scenario, with the TOML path of the offending key.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Issue {
+    /// TOML path, e.g. `agents[1].v_min`.
+    pub path: String,
+    /// What is wrong and what is expected.
+    pub message: String,
+}
+
+impl std::fmt::Display for Issue {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {}", self.path, self.message)
+    }
+}
+
+/// Every problem of one scenario file.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{} problem(s) in the scenario", issues.len())]
+pub struct ScenarioError {
+    /// All issues, in document order.
+    pub issues: Vec<Issue>,
+}
+
+/// Errors of the bincode scenario blob.
+#[derive(Debug, thiserror::Error)]
+pub enum BlobError {
+    /// The blob's format version is not one this build reads.
+    #[error("scenario blob has format version {found}, this build reads only {expected}")]
+    Version {
+        /// Version in the blob.
+        found: u32,
+        /// Version this build writes.
+        expected: u32,
+    },
+    /// The blob is truncated or malformed.
+    #[error("scenario blob is malformed: {0}")]
+    Malformed(String),
+}
+
+/// How the world's clock advances.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TimeMode {
+    /// The world waits for every live agent each step: deterministic.
+    Lockstep,
+    /// The world ticks at wall-clock rate and holds the latest command (zero-order hold).
+    Realtime,
+}
+
+/// Which components the sensor measures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SensorKind {
+    /// Range and bearing (the paper's).
+    RangeBearing,
+    /// Bearing only (passive sensing).
+    Bearing,
+    /// Range only (trilateration).
+    Range,
+}
+
+/// What the simulated sensor does with a noisy range that comes out negative (erratum 10).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NegativeRangePolicy {
+    /// Report the signed value (unbiased; what the filter's Gaussian model assumes).
+    Keep,
+    /// Report zero.
+    Clamp,
+    /// Report bearing only for that step.
+    DropRange,
+}
+
+/// How a robot turns its measurement into information.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FusionForm {
+    /// The paper's two steps: invert (eq 23), weight by the CRLB (eq 24). Range-bearing only.
+    TwoStep,
+    /// The raw measurement linearised at the predicted target (EKF); any sensor model.
+    Ekf,
+}
+
+/// Where eq (24)'s Jacobian is evaluated (erratum 11).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CrlbAt {
+    /// At the filter's predicted target position (consistent; default).
+    Predicted,
+    /// At the robot's own inverted estimate (the paper's literal reading; over-confident).
+    OwnInverse,
+}
+
+/// Heading feed-forward of eq (4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeedForwardKind {
+    /// Exact derivative of the desired heading along the relative motion.
+    Analytic,
+    /// Eq (15) with erratum 8's correction.
+    Numeric,
+    /// None (shows why the paper needs one).
+    None,
+}
+
+/// Which loiter pattern is built from the covariance.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PatternKind {
+    /// Eq (22): semi-axes stretched by r_off (not a guarantee for elongated ellipses).
+    Paper,
+    /// Grown until every point is at least r_off from the confidence ellipse (erratum 12).
+    Guaranteed,
+}
+
+/// A planned fault's action.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultAction {
+    /// SIGKILL the node.
+    Kill,
+    /// Start a killed agent again.
+    Restart,
+    /// SIGSTOP (a hang).
+    Stop,
+    /// SIGCONT after a stop.
+    Continue,
+    /// Lose a share of the node's outgoing peer messages for a while.
+    Drop,
+}
+
+/// The node a fault acts on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NodeRef {
+    /// Agent by id (0-based).
+    Agent(u32),
+    /// The estimator.
+    Estimator,
+}
+
+impl std::fmt::Display for NodeRef {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            NodeRef::Agent(i) => write!(f, "agent:{i}"),
+            NodeRef::Estimator => f.write_str("estimator"),
+        }
+    }
+}
+
+impl std::str::FromStr for NodeRef {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s == "estimator" {
+            return Ok(NodeRef::Estimator);
+        }
+        match s.strip_prefix("agent:").map(str::parse::<u32>) {
+            Some(Ok(i)) => Ok(NodeRef::Agent(i)),
+            _ => Err(format!(
+                "{s:?} is not a node: use \"agent:I\" (0-based) or \"estimator\""
+            )),
+        }
+    }
+}
+
+/// The target's truth.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Target {
+    /// Start position, m.
+    pub position: [f64; 2],
+    /// Start velocity, m/s.
+    pub velocity: [f64; 2],
+    /// White-acceleration intensity of the *true* motion, (m/s^2)^2 (0: constant velocity, as in
+    /// the paper's simulation).
+    pub q: f64,
+    /// Constant turn rate of the true velocity, deg/s (0: straight).
+    pub turn_rate_deg: f64,
+}
+
+/// Background wind.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Wind {
+    /// Wind velocity, m/s (known to the robots: it enters the virtual target, Section II).
+    pub velocity: [f64; 2],
+}
+
+/// The robots' sensor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sensor {
+    /// Measured components.
+    pub model: SensorKind,
+    /// Range standard deviation, m.
+    pub sigma_range: f64,
+    /// Bearing standard deviation, deg.
+    pub sigma_bearing_deg: f64,
+    /// Treatment of negative noisy ranges.
+    pub negative_range: NegativeRangePolicy,
+}
+
+/// The target filter every agent and the estimator run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Estimator {
+    /// White-acceleration intensity of the filter's CV model, (m/s^2)^2.
+    pub q: f64,
+    /// Confidence scale of the bounding ellipse, eq (19).
+    pub n_sigma: f64,
+    /// Measurement-to-information form.
+    pub fusion: FusionForm,
+    /// Where the two-step form evaluates the CRLB.
+    pub crlb_at: CrlbAt,
+    /// Initial velocity standard deviation, m/s.
+    pub init_sigma_v: f64,
+    /// For sensors that cannot fix the target alone (bearing, range): prior position
+    /// standard deviation around `prior_position`, m.
+    pub prior_sigma: f64,
+    /// Prior target position for bearing-only / range-only initialisation, m (a cue).
+    pub prior_position: [f64; 2],
+    /// Peer tracks are merged by covariance intersection when the agent is degraded.
+    pub track_exchange: bool,
+}
+
+/// Guidance and phase control.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Guidance {
+    /// Standoff distance r_off, m.
+    pub standoff: f64,
+    /// Heading gain lambda of eq (4), 1/s.
+    pub lambda: f64,
+    /// Phase gain k of eq (18), m/s per rad (r_d = 1).
+    pub k: f64,
+    /// Heading feed-forward.
+    pub feedforward: FeedForwardKind,
+    /// Loiter pattern.
+    pub pattern: PatternKind,
+}
+
+/// One robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentSpec {
+    /// Start position, m.
+    pub position: [f64; 2],
+    /// Start heading, deg.
+    pub heading_deg: f64,
+    /// Nominal airspeed v0, m/s.
+    pub v0: f64,
+    /// Minimum airspeed, m/s.
+    pub v_min: f64,
+    /// Maximum airspeed, m/s.
+    pub v_max: f64,
+    /// Maximum turn rate, rad/s.
+    pub omega_max: f64,
+}
+
+/// One planned fault.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Fault {
+    /// Simulated time, s.
+    pub at: f64,
+    /// What happens.
+    pub action: FaultAction,
+    /// To whom.
+    pub node: NodeRef,
+    /// `drop`: share of messages lost, in [0, 1].
+    pub share: f64,
+    /// `drop`: how long, s.
+    pub duration: f64,
+}
+
+/// Timing of the processes (wall clock; never enters the math).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Timing {
+    /// Lockstep or realtime.
+    pub mode: TimeMode,
+    /// Realtime: simulated seconds per wall second.
+    pub realtime_factor: f64,
+    /// Wall-clock time the world waits for an answer before it checks whether the silent agent
+    /// died or hangs, ms.
+    pub deadline_ms: u64,
+    /// Wall-clock time the world waits for all agents to announce themselves, ms.
+    pub startup_ms: u64,
+}
+
+/// A validated scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Name.
+    pub name: String,
+    /// Seed of every random stream.
+    pub seed: u64,
+    /// Simulated duration, s.
+    pub duration: f64,
+    /// Control and measurement period Ts, s.
+    pub ts: f64,
+    /// RK4 sub-steps per period.
+    pub substeps: u32,
+    /// Target truth.
+    pub target: Target,
+    /// Wind.
+    pub wind: Wind,
+    /// Sensor.
+    pub sensor: Sensor,
+    /// Filter.
+    pub estimator: Estimator,
+    /// Guidance.
+    pub guidance: Guidance,
+    /// Robots.
+    pub agents: Vec<AgentSpec>,
+    /// Planned faults.
+    pub faults: Vec<Fault>,
+    /// Process timing.
+    pub timing: Timing,
+}
+
+/// Format version of the bincode scenario blob; readers refuse others.
+pub const BLOB_VERSION: u32 = 1;
+
+impl Scenario {
+    /// Number of simulated steps (`duration / ts`, rounded).
+    pub fn steps(&self) -> u64 {
+        (self.duration / self.ts).round() as u64
+    }
+
+    /// Replaces the robots by `n` copies of the first robot's vehicle, placed evenly on a circle
+    /// around the target's start through the first robot's start (the paper's vehicle limits).
+    pub fn with_agent_count(mut self, n: usize) -> Self {
+        let proto = self.agents.first().cloned().unwrap_or_else(default_agent);
+        let c = self.target.position;
+        let d = [proto.position[0] - c[0], proto.position[1] - c[1]];
+        let radius = (d[0] * d[0] + d[1] * d[1]).sqrt().max(500.0);
+        let a0 = d[1].atan2(d[0]);
+        self.agents = (0..n)
+            .map(|i| {
+                let a = a0 + std::f64::consts::TAU * i as f64 / n.max(1) as f64;
+                AgentSpec {
+                    position: [c[0] + radius * a.cos(), c[1] + radius * a.sin()],
+                    heading_deg: proto.heading_deg,
+                    ..proto.clone()
+                }
+            })
+            .collect();
+        self
+    }
+
+    /// Stage 2: physics and cross-references. Collects every issue.
+    ///
+    /// # Errors
+    /// [`ScenarioError`] with every issue found.
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        let mut v = Vec::new();
+        let mut bad = |path: &str, message: String| {
+            v.push(Issue {
+                path: path.into(),
+                message,
+            })
+        };
+        if self.name.is_empty() {
+            bad("name", "must not be empty".into());
+        }
+        if !(self.duration.is_finite() && self.duration > 0.0) {
+            bad("duration", format!("must be > 0 s, got {}", self.duration));
+        }
+        if !(self.ts.is_finite() && self.ts > 0.0) {
+            bad("ts", format!("must be > 0 s, got {}", self.ts));
+        } else if self.duration.is_finite() && self.duration / self.ts > 1.0e7 {
+            bad("duration", "more than 10^7 steps".into());
+        }
+        if self.substeps == 0 || self.substeps > 1000 {
+            bad(
+                "substeps",
+                format!("must be in 1..=1000, got {}", self.substeps),
+            );
+        }
+        let finite2 = |x: &[f64; 2]| x.iter().all(|v| v.is_finite());
+        if !finite2(&self.target.position) {
+            bad("target.position", "must be finite".into());
+        }
+        if !finite2(&self.target.velocity) {
+            bad("target.velocity", "must be finite".into());
+        }
+        if !(self.target.q.is_finite() && self.target.q >= 0.0) {
+            bad("target.q", format!("must be >= 0, got {}", self.target.q));
+        }
+        if !self.target.turn_rate_deg.is_finite() {
+            bad("target.turn_rate_deg", "must be finite".into());
+        }
+        if !finite2(&self.wind.velocity) {
+            bad("wind.velocity", "must be finite".into());
+        }
+        let uses_range = self.sensor.model != SensorKind::Bearing;
+        let uses_bearing = self.sensor.model != SensorKind::Range;
+        if uses_range && !(self.sensor.sigma_range.is_finite() && self.sensor.sigma_range > 0.0) {
+            bad(
+                "sensor.sigma_range",
+                format!("must be > 0 m, got {}", self.sensor.sigma_range),
+            );
+        }
+        if uses_bearing
+            && !(self.sensor.sigma_bearing_deg.is_finite() && self.sensor.sigma_bearing_deg > 0.0)
+        {
+            bad(
+                "sensor.sigma_bearing_deg",
+                format!("must be > 0 deg, got {}", self.sensor.sigma_bearing_deg),
+            );
+        }
+        if self.estimator.fusion == FusionForm::TwoStep
+            && self.sensor.model != SensorKind::RangeBearing
+        {
+            bad(
+                "estimator.fusion",
+                "\"two_step\" needs sensor.model = \"range_bearing\" (a single bearing or range cannot be inverted); use \"ekf\"".into(),
+            );
+        }
+        if !(self.estimator.q.is_finite() && self.estimator.q >= 0.0) {
+            bad(
+                "estimator.q",
+                format!("must be >= 0, got {}", self.estimator.q),
+            );
+        }
+        if !(self.estimator.n_sigma.is_finite() && self.estimator.n_sigma > 0.0) {
+            bad(
+                "estimator.n_sigma",
+                format!("must be > 0, got {}", self.estimator.n_sigma),
+            );
+        }
+        if !(self.estimator.init_sigma_v.is_finite() && self.estimator.init_sigma_v > 0.0) {
+            bad(
+                "estimator.init_sigma_v",
+                format!("must be > 0 m/s, got {}", self.estimator.init_sigma_v),
+            );
+        }
+        if !(self.estimator.prior_sigma.is_finite() && self.estimator.prior_sigma > 0.0) {
+            bad(
+                "estimator.prior_sigma",
+                format!("must be > 0 m, got {}", self.estimator.prior_sigma),
+            );
+        }
+        if !(self.guidance.standoff.is_finite() && self.guidance.standoff > 0.0) {
+            bad(
+                "guidance.standoff",
+                format!("must be > 0 m, got {}", self.guidance.standoff),
+            );
+        }
+        if !(self.guidance.lambda.is_finite() && self.guidance.lambda > 0.0) {
+            bad(
+                "guidance.lambda",
+                format!("must be > 0 1/s, got {}", self.guidance.lambda),
+            );
+        }
+        if !(self.guidance.k.is_finite() && self.guidance.k >= 0.0) {
+            bad(
+                "guidance.k",
+                format!("must be >= 0, got {}", self.guidance.k),
+            );
+        }
+        if self.agents.is_empty() {
+            bad(
+                "agents",
+                "at least one [[agents]] entry is needed (or --agents N)".into(),
+            );
+        }
+        if self.agents.len() > MAX_AGENTS {
+            bad(
+                "agents",
+                format!("at most {MAX_AGENTS} agents, got {}", self.agents.len()),
+            );
+        }
+        let tx = self.target.velocity[0] - self.wind.velocity[0];
+        let ty = self.target.velocity[1] - self.wind.velocity[1];
+        let virtual_speed = (tx * tx + ty * ty).sqrt();
+        for (i, a) in self.agents.iter().enumerate() {
+            let p = |k: &str| format!("agents[{i}].{k}");
+            if !finite2(&a.position) {
+                bad(&p("position"), "must be finite".into());
+            }
+            if !a.heading_deg.is_finite() {
+                bad(&p("heading_deg"), "must be finite".into());
+            }
+            if !(a.v_min.is_finite() && a.v_min > 0.0) {
+                bad(
+                    &p("v_min"),
+                    format!("must be > 0 m/s (eq 2), got {}", a.v_min),
+                );
+            }
+            if !(a.v_max.is_finite() && a.v_max >= a.v_min) {
+                bad(
+                    &p("v_max"),
+                    format!("must be >= v_min = {}, got {}", a.v_min, a.v_max),
+                );
+            }
+            if !(a.v0.is_finite() && a.v0 >= a.v_min && a.v0 <= a.v_max) {
+                bad(
+                    &p("v0"),
+                    format!(
+                        "must lie in [v_min, v_max] = [{}, {}], got {}",
+                        a.v_min, a.v_max, a.v0
+                    ),
+                );
+            }
+            if !(a.omega_max.is_finite() && a.omega_max > 0.0) {
+                bad(
+                    &p("omega_max"),
+                    format!("must be > 0 rad/s, got {}", a.omega_max),
+                );
+            }
+            if a.v_min.is_finite() && a.v_min <= virtual_speed {
+                bad(
+                    &p("v_min"),
+                    format!(
+                        "the robot must be faster than target plus wind ({virtual_speed:.2} m/s) at every speed it may fly (eq 17 has no positive root otherwise), got v_min = {}",
+                        a.v_min
+                    ),
+                );
+            }
+        }
+        let n = self.agents.len() as u32;
+        for (i, f) in self.faults.iter().enumerate() {
+            let p = |k: &str| format!("faults[{i}].{k}");
+            if !(f.at.is_finite() && f.at >= 0.0) {
+                bad(&p("at"), format!("must be >= 0 s, got {}", f.at));
+            } else if f.at > self.duration {
+                bad(
+                    &p("at"),
+                    format!("is after the end of the run ({} s)", self.duration),
+                );
+            }
+            if let NodeRef::Agent(a) = f.node
+                && a >= n
+            {
+                bad(
+                    &p("node"),
+                    format!(
+                        "agent:{a} does not exist (agents are 0..={})",
+                        n.saturating_sub(1)
+                    ),
+                );
+            }
+            if f.node == NodeRef::Estimator
+                && matches!(f.action, FaultAction::Restart | FaultAction::Drop)
+            {
+                bad(
+                    &p("action"),
+                    "the estimator can be killed, stopped and continued only".into(),
+                );
+            }
+            if f.action == FaultAction::Drop {
+                if !(f.share.is_finite() && (0.0..=1.0).contains(&f.share)) {
+                    bad(&p("share"), format!("must be in [0, 1], got {}", f.share));
+                }
+                if !(f.duration.is_finite() && f.duration > 0.0) {
+                    bad(&p("duration"), format!("must be > 0 s, got {}", f.duration));
+                }
+            }
+        }
+        if !(self.timing.realtime_factor.is_finite() && self.timing.realtime_factor > 0.0) {
+            bad(
+                "timing.realtime_factor",
+                format!("must be > 0, got {}", self.timing.realtime_factor),
+            );
+        }
+        if self.timing.deadline_ms == 0 {
+            bad("timing.deadline_ms", "must be > 0".into());
+        }
+        if v.is_empty() {
+            Ok(())
+        } else {
+            Err(ScenarioError { issues: v })
+        }
+    }
+
+    /// The bincode blob the world publishes so that roles started by hand need only the run id.
+    /// Begins with [`BLOB_VERSION`].
+    pub fn to_blob(&self) -> Vec<u8> {
+        let mut out = BLOB_VERSION.to_le_bytes().to_vec();
+        // Serialising a plain data struct into a Vec cannot fail.
+        if let Ok(body) = bincode::serde::encode_to_vec(self, bincode::config::standard()) {
+            out.extend_from_slice(&body);
+        }
+        out
+    }
+
+    /// Reads a blob written by [`Scenario::to_blob`].
+    ///
+    /// # Errors
+    /// [`BlobError`] for an unknown version or malformed content.
+    pub fn from_blob(bytes: &[u8]) -> Result<Self, BlobError> {
+        if bytes.len() < 4 {
+            return Err(BlobError::Malformed(
+                "shorter than its version header".into(),
+            ));
+        }
+        let found = u32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]);
+        if found != BLOB_VERSION {
+            return Err(BlobError::Version {
+                found,
+                expected: BLOB_VERSION,
+            });
+        }
+        let (s, _) = bincode::serde::decode_from_slice(&bytes[4..], bincode::config::standard())
+            .map_err(|e| BlobError::Malformed(e.to_string()))?;
+        Ok(s)
+    }
+}
+
+fn default_agent() -> AgentSpec {
+    AgentSpec {
+        position: [800.0, 800.0],
+        heading_deg: 0.0,
+        v0: 20.0,
+        v_min: 15.0,
+        v_max: 25.0,
+        omega_max: 0.2,
+    }
+}
+
+/// Embedded scenarios: (name, TOML text).
+pub const EMBEDDED: &[(&str, &str)] = &[
+    ("paper", include_str!("../scenarios/paper.toml")),
+    (
+        "single-robot",
+        include_str!("../scenarios/single-robot.toml"),
+    ),
+    (
+        "four-robots-wind",
+        include_str!("../scenarios/four-robots-wind.toml"),
+    ),
+    (
+        "turning-target",
+        include_str!("../scenarios/turning-target.toml"),
+    ),
+];
+
+/// The TOML text of an embedded scenario.
+pub fn embedded(name: &str) -> Option<&'static str> {
+    EMBEDDED.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
+}
+
+/// Parses and validates a scenario (both stages).
+///
+/// # Errors
+/// [`ScenarioError`] with every issue of both stages (stage 2 runs only when stage 1 passed).
+pub fn load(text: &str) -> Result<Scenario, ScenarioError> {
+    let s = parse(text)?;
+    s.validate()?;
+    Ok(s)
+}
+
+/// Stage 1: TOML syntax, unknown keys, types and enumerations, with defaults filled in.
+///
+/// # Errors
+/// [`ScenarioError`] with every issue found.
+pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
+    let doc: toml::Table = match text.parse() {
+        Ok(d) => d,
+        Err(e) => {
+            let msg = e
+                .to_string()
+                .lines()
+                .next()
+                .unwrap_or("invalid TOML")
+                .to_owned();
+            return Err(ScenarioError {
+                issues: vec![Issue {
+                    path: "<file>".into(),
+                    message: msg,
+                }],
+            });
+        }
+    };
+    let mut r = Reader::default();
+    let root = &doc;
+    let name = r.string(root, "", "name", "custom");
+    let seed = r.uint(root, "", "seed", 1);
+    let duration = r.float(root, "", "duration", 300.0);
+    let ts = r.float(root, "", "ts", 1.0);
+    let substeps = r.uint(root, "", "substeps", 10).min(u64::from(u32::MAX)) as u32;
+    let empty = toml::Table::new();
+    let t = r.table(root, "", "target", &empty);
+    let target = Target {
+        position: r.vec2(t, "target", "position", [0.0, 0.0]),
+        velocity: r.vec2(t, "target", "velocity", [10.0, 0.0]),
+        q: r.float(t, "target", "q", 0.0),
+        turn_rate_deg: r.float(t, "target", "turn_rate_deg", 0.0),
+    };
+    r.unknown(t, "target", &["position", "velocity", "q", "turn_rate_deg"]);
+    let w = r.table(root, "", "wind", &empty);
+    let wind = Wind {
+        velocity: r.vec2(w, "wind", "velocity", [0.0, 0.0]),
+    };
+    r.unknown(w, "wind", &["velocity"]);
+    let s = r.table(root, "", "sensor", &empty);
+    let sensor = Sensor {
+        model: r.choice(
+            s,
+            "sensor",
+            "model",
+            SensorKind::RangeBearing,
+            &[
+                ("range_bearing", SensorKind::RangeBearing),
+                ("bearing", SensorKind::Bearing),
+                ("range", SensorKind::Range),
+            ],
+        ),
+        sigma_range: r.float(s, "sensor", "sigma_range", 200.0),
+        sigma_bearing_deg: r.float(s, "sensor", "sigma_bearing_deg", 5.0),
+        negative_range: r.choice(
+            s,
+            "sensor",
+            "negative_range",
+            NegativeRangePolicy::Keep,
+            &[
+                ("keep", NegativeRangePolicy::Keep),
+                ("clamp", NegativeRangePolicy::Clamp),
+                ("drop_range", NegativeRangePolicy::DropRange),
+            ],
+        ),
+    };
+    r.unknown(
+        s,
+        "sensor",
+        &[
+            "model",
+            "sigma_range",
+            "sigma_bearing_deg",
+            "negative_range",
+        ],
+    );
+    let e = r.table(root, "", "estimator", &empty);
+    let default_fusion = if sensor.model == SensorKind::RangeBearing {
+        FusionForm::TwoStep
+    } else {
+        FusionForm::Ekf
+    };
+    let estimator = Estimator {
+        q: r.float(e, "estimator", "q", 1.0),
+        n_sigma: r.float(e, "estimator", "n_sigma", 3.0),
+        fusion: r.choice(
+            e,
+            "estimator",
+            "fusion",
+            default_fusion,
+            &[("two_step", FusionForm::TwoStep), ("ekf", FusionForm::Ekf)],
+        ),
+        crlb_at: r.choice(
+            e,
+            "estimator",
+            "crlb_at",
+            CrlbAt::Predicted,
+            &[
+                ("predicted", CrlbAt::Predicted),
+                ("own_inverse", CrlbAt::OwnInverse),
+            ],
+        ),
+        init_sigma_v: r.float(e, "estimator", "init_sigma_v", 20.0),
+        prior_sigma: r.float(e, "estimator", "prior_sigma", 500.0),
+        prior_position: r.vec2(e, "estimator", "prior_position", target.position),
+        track_exchange: r.boolean(e, "estimator", "track_exchange", true),
+    };
+    r.unknown(
+        e,
+        "estimator",
+        &[
+            "q",
+            "n_sigma",
+            "fusion",
+            "crlb_at",
+            "init_sigma_v",
+            "prior_sigma",
+            "prior_position",
+            "track_exchange",
+        ],
+    );
+    let g = r.table(root, "", "guidance", &empty);
+    let guidance = Guidance {
+        standoff: r.float(g, "guidance", "standoff", 300.0),
+        lambda: r.float(g, "guidance", "lambda", 0.5),
+        k: r.float(g, "guidance", "k", 5.0),
+        feedforward: r.choice(
+            g,
+            "guidance",
+            "feedforward",
+            FeedForwardKind::Analytic,
+            &[
+                ("analytic", FeedForwardKind::Analytic),
+                ("numeric", FeedForwardKind::Numeric),
+                ("none", FeedForwardKind::None),
+            ],
+        ),
+        pattern: r.choice(
+            g,
+            "guidance",
+            "pattern",
+            PatternKind::Paper,
+            &[
+                ("paper", PatternKind::Paper),
+                ("guaranteed", PatternKind::Guaranteed),
+            ],
+        ),
+    };
+    r.unknown(
+        g,
+        "guidance",
+        &["standoff", "lambda", "k", "feedforward", "pattern"],
+    );
+    let tm = r.table(root, "", "timing", &empty);
+    let timing = Timing {
+        mode: r.choice(
+            tm,
+            "timing",
+            "mode",
+            TimeMode::Lockstep,
+            &[
+                ("lockstep", TimeMode::Lockstep),
+                ("realtime", TimeMode::Realtime),
+            ],
+        ),
+        realtime_factor: r.float(tm, "timing", "realtime_factor", 1.0),
+        deadline_ms: r.uint(tm, "timing", "deadline_ms", 2000),
+        startup_ms: r.uint(tm, "timing", "startup_ms", 20000),
+    };
+    r.unknown(
+        tm,
+        "timing",
+        &["mode", "realtime_factor", "deadline_ms", "startup_ms"],
+    );
+    let mut agents = Vec::new();
+    for (i, a) in r.array_of_tables(root, "agents").into_iter().enumerate() {
+        let p = format!("agents[{i}]");
+        let d = default_agent();
+        agents.push(AgentSpec {
+            position: r.vec2(a, &p, "position", d.position),
+            heading_deg: r.float(a, &p, "heading_deg", d.heading_deg),
+            v0: r.float(a, &p, "v0", d.v0),
+            v_min: r.float(a, &p, "v_min", d.v_min),
+            v_max: r.float(a, &p, "v_max", d.v_max),
+            omega_max: r.float(a, &p, "omega_max", d.omega_max),
+        });
+        r.unknown(
+            a,
+            &p,
+            &[
+                "position",
+                "heading_deg",
+                "v0",
+                "v_min",
+                "v_max",
+                "omega_max",
+            ],
+        );
+    }
+    let mut faults = Vec::new();
+    for (i, f) in r.array_of_tables(root, "faults").into_iter().enumerate() {
+        let p = format!("faults[{i}]");
+        let at = r.required_float(f, &p, "at");
+        let action = r.choice(
+            f,
+            &p,
+            "action",
+            FaultAction::Kill,
+            &[
+                ("kill", FaultAction::Kill),
+                ("restart", FaultAction::Restart),
+                ("stop", FaultAction::Stop),
+                ("continue", FaultAction::Continue),
+                ("drop", FaultAction::Drop),
+            ],
+        );
+        let node = r.node(f, &p, "node");
+        faults.push(Fault {
+            at,
+            action,
+            node,
+            share: r.float(f, &p, "share", 0.2),
+            duration: r.float(f, &p, "duration", 100.0),
+        });
+        r.unknown(f, &p, &["at", "action", "node", "share", "duration"]);
+    }
+    r.unknown(
+        root,
+        "",
+        &[
+            "name",
+            "seed",
+            "duration",
+            "ts",
+            "substeps",
+            "target",
+            "wind",
+            "sensor",
+            "estimator",
+            "guidance",
+            "timing",
+            "agents",
+            "faults",
+        ],
+    );
+    if !r.issues.is_empty() {
+        return Err(ScenarioError { issues: r.issues });
+    }
+    Ok(Scenario {
+        name,
+        seed,
+        duration,
+        ts,
+        substeps,
+        target,
+        wind,
+        sensor,
+        estimator,
+        guidance,
+        agents,
+        faults,
+        timing,
+    })
+}
+
+/// Parses a `--fault` command-line spec: `AT:ACTION:NODE[:SHARE:DURATION]`, e.g.
+/// `120:kill:agent:2`, `50:kill:estimator`, `60:drop:agent:1:0.2:100`.
+///
+/// # Errors
+/// A message naming the malformed part.
+pub fn parse_fault_spec(spec: &str) -> Result<Fault, String> {
+    let parts: Vec<&str> = spec.split(':').collect();
+    if parts.len() < 3 {
+        return Err(format!(
+            "--fault {spec:?}: expected AT:ACTION:NODE[:SHARE:DURATION]"
+        ));
+    }
+    let at: f64 = parts[0]
+        .parse()
+        .map_err(|_| format!("--fault {spec:?}: AT {:?} is not a number", parts[0]))?;
+    let action = match parts[1] {
+        "kill" => FaultAction::Kill,
+        "restart" => FaultAction::Restart,
+        "stop" => FaultAction::Stop,
+        "continue" => FaultAction::Continue,
+        "drop" => FaultAction::Drop,
+        other => {
+            return Err(format!(
+                "--fault {spec:?}: unknown action {other:?} (kill|restart|stop|continue|drop)"
+            ));
+        }
+    };
+    let (node_text, rest) = if parts[2] == "agent" && parts.len() >= 4 {
+        (format!("agent:{}", parts[3]), &parts[4..])
+    } else {
+        (parts[2].to_owned(), &parts[3..])
+    };
+    let node: NodeRef = node_text
+        .parse()
+        .map_err(|e| format!("--fault {spec:?}: {e}"))?;
+    let num = |i: usize, d: f64| -> Result<f64, String> {
+        rest.get(i).map_or(Ok(d), |s| {
+            s.parse()
+                .map_err(|_| format!("--fault {spec:?}: {s:?} is not a number"))
+        })
+    };
+    Ok(Fault {
+        at,
+        action,
+        node,
+        share: num(0, 0.2)?,
+        duration: num(1, 100.0)?,
+    })
+}
+
+/// Collects issues while reading a TOML document.
+#[derive(Default)]
+struct Reader {
+    issues: Vec<Issue>,
+}
+
+fn join(prefix: &str, key: &str) -> String {
+    if prefix.is_empty() {
+        key.to_owned()
+    } else {
+        format!("{prefix}.{key}")
+    }
+}
+
+fn type_name(v: &toml::Value) -> &'static str {
+    match v {
+        toml::Value::String(_) => "a string",
+        toml::Value::Integer(_) => "an integer",
+        toml::Value::Float(_) => "a float",
+        toml::Value::Boolean(_) => "a boolean",
+        toml::Value::Datetime(_) => "a datetime",
+        toml::Value::Array(_) => "an array",
+        toml::Value::Table(_) => "a table",
+    }
+}
+
+impl Reader {
+    fn bad(&mut self, path: String, message: String) {
+        self.issues.push(Issue { path, message });
+    }
+
+    fn as_f64(v: &toml::Value) -> Option<f64> {
+        match v {
+            toml::Value::Float(f) => Some(*f),
+            toml::Value::Integer(i) => Some(*i as f64),
+            _ => None,
+        }
+    }
+
+    fn float(&mut self, t: &toml::Table, prefix: &str, key: &str, default: f64) -> f64 {
+        match t.get(key) {
+            None => default,
+            Some(v) => Self::as_f64(v).unwrap_or_else(|| {
+                self.bad(
+                    join(prefix, key),
+                    format!("expected a number, found {}", type_name(v)),
+                );
+                default
+            }),
+        }
+    }
+
+    fn required_float(&mut self, t: &toml::Table, prefix: &str, key: &str) -> f64 {
+        if t.contains_key(key) {
+            self.float(t, prefix, key, f64::NAN)
+        } else {
+            self.bad(join(prefix, key), "is required".into());
+            f64::NAN
+        }
+    }
+
+    fn uint(&mut self, t: &toml::Table, prefix: &str, key: &str, default: u64) -> u64 {
+        match t.get(key) {
+            None => default,
+            Some(toml::Value::Integer(i)) if *i >= 0 => *i as u64,
+            Some(v) => {
+                self.bad(
+                    join(prefix, key),
+                    format!("expected a non-negative integer, found {}", type_name(v)),
+                );
+                default
+            }
+        }
+    }
+
+    fn boolean(&mut self, t: &toml::Table, prefix: &str, key: &str, default: bool) -> bool {
+        match t.get(key) {
+            None => default,
+            Some(toml::Value::Boolean(b)) => *b,
+            Some(v) => {
+                self.bad(
+                    join(prefix, key),
+                    format!("expected true or false, found {}", type_name(v)),
+                );
+                default
+            }
+        }
+    }
+
+    fn string(&mut self, t: &toml::Table, prefix: &str, key: &str, default: &str) -> String {
+        match t.get(key) {
+            None => default.to_owned(),
+            Some(toml::Value::String(s)) => s.clone(),
+            Some(v) => {
+                self.bad(
+                    join(prefix, key),
+                    format!("expected a string, found {}", type_name(v)),
+                );
+                default.to_owned()
+            }
+        }
+    }
+
+    fn vec2(&mut self, t: &toml::Table, prefix: &str, key: &str, default: [f64; 2]) -> [f64; 2] {
+        match t.get(key) {
+            None => default,
+            Some(toml::Value::Array(a)) if a.len() == 2 => {
+                match (Self::as_f64(&a[0]), Self::as_f64(&a[1])) {
+                    (Some(x), Some(y)) => [x, y],
+                    _ => {
+                        self.bad(join(prefix, key), "expected two numbers [x, y]".into());
+                        default
+                    }
+                }
+            }
+            Some(v) => {
+                self.bad(
+                    join(prefix, key),
+                    format!("expected two numbers [x, y], found {}", type_name(v)),
+                );
+                default
+            }
+        }
+    }
+
+    fn choice<T: Copy>(
+        &mut self,
+        t: &toml::Table,
+        prefix: &str,
+        key: &str,
+        default: T,
+        options: &[(&str, T)],
+    ) -> T {
+        let names: Vec<String> = options.iter().map(|(n, _)| format!("\"{n}\"")).collect();
+        match t.get(key) {
+            None => default,
+            Some(toml::Value::String(s)) => match options.iter().find(|(n, _)| n == s) {
+                Some((_, v)) => *v,
+                None => {
+                    self.bad(
+                        join(prefix, key),
+                        format!(
+                            "unknown value \"{s}\", expected one of {}",
+                            names.join(", ")
+                        ),
+                    );
+                    default
+                }
+            },
+            Some(v) => {
+                self.bad(
+                    join(prefix, key),
+                    format!(
+                        "expected one of {}, found {}",
+                        names.join(", "),
+                        type_name(v)
+                    ),
+                );
+                default
+            }
+        }
+    }
+
+    fn node(&mut self, t: &toml::Table, prefix: &str, key: &str) -> NodeRef {
+        match t.get(key) {
+            None => {
+                self.bad(
+                    join(prefix, key),
+                    "is required (\"agent:I\" or \"estimator\")".into(),
+                );
+                NodeRef::Estimator
+            }
+            Some(toml::Value::String(s)) => s.parse().unwrap_or_else(|e: String| {
+                self.bad(join(prefix, key), e);
+                NodeRef::Estimator
+            }),
+            Some(v) => {
+                self.bad(
+                    join(prefix, key),
+                    format!("expected a string like \"agent:1\", found {}", type_name(v)),
+                );
+                NodeRef::Estimator
+            }
+        }
+    }
+
+    fn table<'a>(
+        &mut self,
+        t: &'a toml::Table,
+        prefix: &str,
+        key: &str,
+        empty: &'a toml::Table,
+    ) -> &'a toml::Table {
+        match t.get(key) {
+            None => empty,
+            Some(toml::Value::Table(tt)) => tt,
+            Some(v) => {
+                self.bad(
+                    join(prefix, key),
+                    format!("expected a table [{key}], found {}", type_name(v)),
+                );
+                empty
+            }
+        }
+    }
+
+    fn array_of_tables<'a>(&mut self, t: &'a toml::Table, key: &str) -> Vec<&'a toml::Table> {
+        match t.get(key) {
+            None => Vec::new(),
+            Some(toml::Value::Array(a)) => a
+                .iter()
+                .enumerate()
+                .filter_map(|(i, v)| match v {
+                    toml::Value::Table(tt) => Some(tt),
+                    other => {
+                        self.bad(
+                            format!("{key}[{i}]"),
+                            format!("expected a table, found {}", type_name(other)),
+                        );
+                        None
+                    }
+                })
+                .collect(),
+            Some(v) => {
+                self.bad(
+                    key.to_owned(),
+                    format!("expected [[{key}]] tables, found {}", type_name(v)),
+                );
+                Vec::new()
+            }
+        }
+    }
+
+    fn unknown(&mut self, t: &toml::Table, prefix: &str, known: &[&str]) {
+        // toml::Table is a BTreeMap here (no preserve_order feature), so the order is stable.
+        for k in t.keys() {
+            if !known.contains(&k.as_str()) {
+                self.bad(
+                    join(prefix, k),
+                    format!("unknown key (known keys: {})", known.join(", ")),
+                );
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_embedded_scenario_loads() {
+        for (name, text) in EMBEDDED {
+            let s = load(text).unwrap_or_else(|e| panic!("{name}: {:?}", e.issues));
+            assert!(!s.agents.is_empty(), "{name}");
+        }
+    }
+
+    #[test]
+    fn paper_scenario_has_the_papers_values() {
+        let s = load(embedded("paper").unwrap()).unwrap();
+        assert_eq!(s.agents.len(), 2);
+        assert_eq!(s.agents[1].position, [900.0, 890.0]);
+        assert_eq!(s.sensor.sigma_range, 200.0);
+        assert_eq!(s.estimator.q, 1.0);
+        assert_eq!(s.guidance.standoff, 300.0);
+        assert_eq!(s.steps(), 300);
+    }
+
+    #[test]
+    fn collects_every_issue_with_its_path() {
+        let text = r#"
+            duration = "long"
+            bogus = 1
+            [sensor]
+            sigma_range = -3.0
+            colour = "red"
+            [[agents]]
+            v_min = 30.0
+            v_max = 20.0
+            [[faults]]
+            at = 10.0
+            action = "kill"
+            node = "agent:7"
+        "#;
+        let e = parse(text).unwrap_err();
+        let paths: Vec<&str> = e.issues.iter().map(|i| i.path.as_str()).collect();
+        assert!(paths.contains(&"duration"), "{paths:?}");
+        assert!(paths.contains(&"bogus"), "{paths:?}");
+        assert!(paths.contains(&"sensor.colour"), "{paths:?}");
+        // Stage 2 on a file without stage-1 problems.
+        let text2 = text
+            .replace("duration = \"long\"\n", "")
+            .replace("bogus = 1\n", "")
+            .replace("colour = \"red\"\n", "");
+        let e2 = load(&text2).unwrap_err();
+        let paths2: Vec<&str> = e2.issues.iter().map(|i| i.path.as_str()).collect();
+        for p in [
+            "sensor.sigma_range",
+            "agents[0].v_max",
+            "agents[0].v0",
+            "faults[0].node",
+        ] {
+            assert!(paths2.contains(&p), "{p} missing in {paths2:?}");
+        }
+    }
+
+    #[test]
+    fn too_slow_robot_is_rejected() {
+        let text = "[target]\nvelocity = [30.0, 0.0]\n[[agents]]\n";
+        let e = load(text).unwrap_err();
+        assert!(
+            e.issues
+                .iter()
+                .any(|i| i.path == "agents[0].v_min" && i.message.contains("faster"))
+        );
+    }
+
+    #[test]
+    fn blob_round_trips_and_refuses_other_versions() {
+        let s = load(embedded("paper").unwrap()).unwrap();
+        let b = s.to_blob();
+        assert_eq!(Scenario::from_blob(&b).unwrap(), s);
+        let mut bad = b.clone();
+        bad[0] = 99;
+        assert!(matches!(
+            Scenario::from_blob(&bad),
+            Err(BlobError::Version { found: 99, .. })
+        ));
+        assert!(Scenario::from_blob(&b[..10]).is_err());
+    }
+
+    #[test]
+    fn fault_specs_parse() {
+        let f = parse_fault_spec("120:kill:agent:2").unwrap();
+        assert_eq!(
+            (f.at, f.action, f.node),
+            (120.0, FaultAction::Kill, NodeRef::Agent(2))
+        );
+        let f = parse_fault_spec("60:drop:agent:1:0.3:50").unwrap();
+        assert_eq!((f.share, f.duration), (0.3, 50.0));
+        assert_eq!(
+            parse_fault_spec("50:kill:estimator").unwrap().node,
+            NodeRef::Estimator
+        );
+        assert!(parse_fault_spec("x:kill:agent:1").is_err());
+        assert!(parse_fault_spec("1:explode:agent:1").is_err());
+    }
+
+    #[test]
+    fn agent_count_override_places_robots_on_a_ring() {
+        let s = load(embedded("paper").unwrap())
+            .unwrap()
+            .with_agent_count(5);
+        assert_eq!(s.agents.len(), 5);
+        s.validate().unwrap();
+        let r0 = (s.agents[0].position[0].powi(2) + s.agents[0].position[1].powi(2)).sqrt();
+        let r3 = (s.agents[3].position[0].powi(2) + s.agents[3].position[1].powi(2)).sqrt();
+        assert!((r0 - r3).abs() < 1e-6);
+    }
+}

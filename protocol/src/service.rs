@@ -1,0 +1,624 @@
+//! Service names, quality of service and the one place every process opens its services.
+//!
+//! Invariants:
+//! - every name lives under a per-run iceoryx2 prefix ([`RunId::config`]), so two runs (or two
+//!   parallel tests) on one machine never see each other;
+//! - every process opens every service through the functions here, with the QoS computed by
+//!   [`Qos::for_swarm`] from the number of agents alone, so the first creator and every opener
+//!   agree (iceoryx2 treats an opener's explicit limits as minimum requirements);
+//! - limits carry headroom for restarted agents whose dead predecessors are not yet cleaned up,
+//!   and for the `iox2` command-line tools (a subscriber and a node each).
+//!
+//! Deliberately not here: waiting strategies (the role shells own their loops).
+
+use std::time::Duration;
+
+use iceoryx2::config::Config;
+use iceoryx2::node::{NodeView, NodeWaitFailure};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+
+use crate::msg::MAX_AGENTS;
+
+/// The iceoryx2 service flavour every role uses (inter-process, single-threaded ports).
+pub type Ipc = ipc::Service;
+
+/// Event id a listener receives when iceoryx2 cleans up a dead notifier (a dead process).
+pub const EV_NOTIFIER_DEAD: usize = 7;
+
+/// Errors of opening the run's services.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// The run id is not usable as an iceoryx2 prefix.
+    #[error("run id {0:?} is invalid: use 1 to 40 characters of [A-Za-z0-9_-]")]
+    BadRunId(String),
+    /// A service could not be created or opened.
+    #[error("service {service:?} of run {run:?}: {reason}")]
+    Open {
+        /// Run id.
+        run: String,
+        /// Service name under the run prefix.
+        service: String,
+        /// What iceoryx2 said.
+        reason: String,
+    },
+    /// A port could not be created.
+    #[error("port on service {service:?}: {reason}")]
+    Port {
+        /// Service name.
+        service: String,
+        /// What iceoryx2 said.
+        reason: String,
+    },
+    /// The node could not be created.
+    #[error("iceoryx2 node {name:?}: {reason}")]
+    Node {
+        /// Node name.
+        name: String,
+        /// What iceoryx2 said.
+        reason: String,
+    },
+}
+
+/// A run id: names one swarm; becomes the iceoryx2 prefix `so_<id>_`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunId(String);
+
+impl RunId {
+    /// Validates a run id.
+    ///
+    /// # Errors
+    /// [`ServiceError::BadRunId`] unless it is 1 to 40 characters of `[A-Za-z0-9_-]`.
+    pub fn new(id: &str) -> Result<Self, ServiceError> {
+        let ok = !id.is_empty()
+            && id.len() <= 40
+            && id
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+        if ok {
+            Ok(Self(id.to_owned()))
+        } else {
+            Err(ServiceError::BadRunId(id.to_owned()))
+        }
+    }
+
+    /// The id as given.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+
+    /// The iceoryx2 prefix of this run's resources.
+    pub fn prefix(&self) -> String {
+        format!("so_{}_", self.0)
+    }
+
+    /// The iceoryx2 configuration of this run: the built-in defaults (no config file is read, so
+    /// a stray `config/iceoryx2.toml` cannot change a run) with the run's prefix.
+    ///
+    /// # Errors
+    /// [`ServiceError::BadRunId`] if the prefix is not a valid file name.
+    pub fn config(&self) -> Result<Config, ServiceError> {
+        let mut c = Config::default();
+        c.global.prefix = FileName::new(self.prefix().as_bytes())
+            .map_err(|_| ServiceError::BadRunId(self.0.clone()))?;
+        Ok(c)
+    }
+}
+
+impl std::fmt::Display for RunId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+/// Creates this process's iceoryx2 node for a run.
+///
+/// # Errors
+/// [`ServiceError::Node`] when iceoryx2 refuses.
+pub fn create_node(run: &RunId, name: &str) -> Result<Node<Ipc>, ServiceError> {
+    let err = |reason: String| ServiceError::Node {
+        name: name.to_owned(),
+        reason,
+    };
+    let config = run.config()?;
+    let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(&config)
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<Ipc>()
+        .map_err(|e| err(format!("{e:?}")))
+}
+
+/// Service names, relative to the run prefix.
+pub mod names {
+    /// Validated scenario (bincode bytes), history 1 for late joiners.
+    pub const SCENARIO: &str = "standoff/scenario";
+    /// The world's clock.
+    pub const TICK: &str = "standoff/tick";
+    /// Agents' measurement information.
+    pub const INFO: &str = "standoff/info";
+    /// Agents' commands, phases and tracks.
+    pub const STATE: &str = "standoff/state";
+    /// Role announcements.
+    pub const HELLO: &str = "standoff/hello";
+    /// Telemetry rows assembled by the world.
+    pub const TELEMETRY: &str = "standoff/telemetry";
+    /// World events (faults, losses, joins).
+    pub const EVENTS: &str = "standoff/events";
+    /// Estimator track.
+    pub const TRACK: &str = "standoff/track";
+    /// Recorder flow-control progress.
+    pub const PROGRESS: &str = "standoff/progress";
+    /// World-to-launcher requests.
+    pub const SUPERVISOR: &str = "standoff/supervisor";
+    /// Wake-up of the world.
+    pub const EV_WORLD: &str = "standoff/wake/world";
+    /// Wake-up of agents and estimator.
+    pub const EV_SWARM: &str = "standoff/wake/swarm";
+    /// Wake-up of the recorder.
+    pub const EV_RECORDER: &str = "standoff/wake/recorder";
+    /// Wake-up of the launcher.
+    pub const EV_LAUNCHER: &str = "standoff/wake/launcher";
+
+    /// Private observation channel of agent `i`.
+    pub fn obs(i: u32) -> String {
+        format!("standoff/obs/{i}")
+    }
+}
+
+/// Limits of every service, computed from the number of agents only.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Qos {
+    /// Number of agents in the scenario.
+    pub n_agents: usize,
+    /// Ports a many-to-many service allows: agents plus world, estimator, recorder, launcher,
+    /// restarted agents whose predecessors are not cleaned yet, and two `iox2` tools.
+    pub slots: usize,
+    /// Processes that may open one service.
+    pub nodes: usize,
+    /// Recorder window: telemetry rows the recorder may lag behind before the world waits.
+    pub recorder_window: usize,
+}
+
+/// Headroom of every limit: 4 roles, 4 restarts in flight, 2 tools, 2 spare.
+pub const HEADROOM: usize = 12;
+
+impl Qos {
+    /// The limits for a swarm of `n_agents` (clamped to 1..=64).
+    pub fn for_swarm(n_agents: usize) -> Self {
+        let n = n_agents.clamp(1, MAX_AGENTS);
+        Self {
+            n_agents: n,
+            slots: n + HEADROOM,
+            nodes: n + HEADROOM,
+            recorder_window: 64,
+        }
+    }
+
+    /// Per-connection buffer of the telemetry stream (twice the recorder window).
+    pub fn telemetry_buffer(&self) -> usize {
+        2 * self.recorder_window
+    }
+}
+
+fn service_name(name: &str) -> Result<ServiceName, ServiceError> {
+    ServiceName::new(name).map_err(|e| ServiceError::Port {
+        service: name.to_owned(),
+        reason: format!("{e:?}"),
+    })
+}
+
+/// Shape of one publish-subscribe service.
+#[derive(Debug, Clone, Copy)]
+pub struct PubSubSpec {
+    /// Maximum publishers.
+    pub publishers: usize,
+    /// Maximum subscribers.
+    pub subscribers: usize,
+    /// Per-connection buffer (samples a subscriber may have pending from one publisher).
+    pub buffer: usize,
+    /// Samples kept for late joiners.
+    pub history: usize,
+}
+
+macro_rules! open_pubsub_impl {
+    ($node:expr, $run:expr, $name:expr, $spec:expr, $qos:expr, $ty:ty) => {{
+        let sname = service_name($name)?;
+        let mut last = String::new();
+        for _ in 0..40 {
+            let r = $node
+                .service_builder(&sname)
+                .publish_subscribe::<$ty>()
+                .max_publishers($spec.publishers)
+                .max_subscribers($spec.subscribers)
+                .max_nodes($qos.nodes)
+                .subscriber_max_buffer_size($spec.buffer)
+                .subscriber_max_borrowed_samples(2)
+                .history_size($spec.history)
+                .enable_safe_overflow(true)
+                .open_or_create();
+            match r {
+                Ok(f) => return Ok(f),
+                Err(e) => {
+                    last = format!("{e:?}");
+                    // Transient while another process creates or cleans the same service.
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+            }
+        }
+        Err(ServiceError::Open {
+            run: $run.to_string(),
+            service: $name.to_owned(),
+            reason: last,
+        })
+    }};
+}
+
+/// Opens (or creates) a publish-subscribe service of fixed-size messages with exactly the given
+/// shape, retrying the transient states iceoryx2 reports while a concurrent dead-node cleanup
+/// runs (iceoryx2 #1578).
+///
+/// # Errors
+/// [`ServiceError::Open`] when the service cannot be opened or created within ~2 s.
+pub fn open_pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<Ipc>,
+    run: &RunId,
+    name: &str,
+    spec: PubSubSpec,
+    qos: &Qos,
+) -> Result<PubSubFactory<Ipc, T, ()>, ServiceError> {
+    open_pubsub_impl!(node, run, name, spec, qos, T)
+}
+
+/// Like [`open_pubsub`] for variable-length slices of `T` (telemetry rows, scenario bytes).
+///
+/// # Errors
+/// [`ServiceError::Open`] when the service cannot be opened or created within ~2 s.
+pub fn open_pubsub_slice<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<Ipc>,
+    run: &RunId,
+    name: &str,
+    spec: PubSubSpec,
+    qos: &Qos,
+) -> Result<PubSubFactory<Ipc, [T], ()>, ServiceError> {
+    open_pubsub_impl!(node, run, name, spec, qos, [T])
+}
+
+/// Opens (or creates) an event service used for wake-ups. Listeners are woken with
+/// [`EV_NOTIFIER_DEAD`] when iceoryx2 cleans up a dead notifier.
+///
+/// # Errors
+/// [`ServiceError::Open`] when the service cannot be opened or created within ~2 s.
+pub fn open_event(
+    node: &Node<Ipc>,
+    run: &RunId,
+    name: &str,
+    listeners: usize,
+    qos: &Qos,
+) -> Result<EventFactory<Ipc>, ServiceError> {
+    let sname = service_name(name)?;
+    let mut last = String::new();
+    for _ in 0..40 {
+        let r = node
+            .service_builder(&sname)
+            .event()
+            .max_notifiers(qos.slots)
+            .max_listeners(listeners)
+            .max_nodes(qos.nodes)
+            .event_id_max_value(EV_NOTIFIER_DEAD)
+            .notifier_dead_event(EventId::new(EV_NOTIFIER_DEAD))
+            .open_or_create();
+        match r {
+            Ok(f) => return Ok(f),
+            Err(e) => {
+                last = format!("{e:?}");
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+    }
+    Err(ServiceError::Open {
+        run: run.to_string(),
+        service: name.to_owned(),
+        reason: last,
+    })
+}
+
+/// The shape of each of the run's services.
+pub mod spec {
+    use super::{PubSubSpec, Qos};
+
+    /// The scenario blob: one publisher (the world; a restarted world may take a second slot),
+    /// history 1.
+    pub fn scenario(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 2,
+            subscribers: q.slots,
+            buffer: 2,
+            history: 1,
+        }
+    }
+    /// World clock: one publisher, everyone subscribes.
+    pub fn tick(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 2,
+            subscribers: q.slots,
+            buffer: 8,
+            history: 0,
+        }
+    }
+    /// One agent's observations: the world publishes, that agent (and its restarts, a tool) read.
+    pub fn obs(_q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 2,
+            subscribers: 6,
+            buffer: 8,
+            history: 0,
+        }
+    }
+    /// Measurement information: all agents publish; agents, estimator, recorder read.
+    pub fn info(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: q.slots,
+            subscribers: q.slots,
+            buffer: 8,
+            history: 0,
+        }
+    }
+    /// Agent answers: all agents publish; world, agents, estimator, recorder read.
+    pub fn state(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: q.slots,
+            subscribers: q.slots,
+            buffer: 8,
+            history: 0,
+        }
+    }
+    /// Announcements to the world.
+    pub fn hello(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: q.slots,
+            subscribers: 4,
+            buffer: 16,
+            history: 0,
+        }
+    }
+    /// Telemetry rows: the world publishes one slice per step; the recorder (and a tool) read.
+    pub fn telemetry(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 2,
+            subscribers: 4,
+            buffer: q.telemetry_buffer(),
+            history: 0,
+        }
+    }
+    /// World events: rare, never to be lost.
+    pub fn events(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 2,
+            subscribers: 6,
+            buffer: q.telemetry_buffer(),
+            history: 0,
+        }
+    }
+    /// Estimator track.
+    pub fn track(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 4,
+            subscribers: 6,
+            buffer: q.telemetry_buffer(),
+            history: 0,
+        }
+    }
+    /// Recorder progress.
+    pub fn progress(_q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 4,
+            subscribers: 4,
+            buffer: 8,
+            history: 0,
+        }
+    }
+    /// Supervisor requests.
+    pub fn supervisor(_q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 2,
+            subscribers: 4,
+            buffer: 16,
+            history: 0,
+        }
+    }
+}
+
+/// A wake-up channel: a notifier on someone else's event service.
+pub struct Waker {
+    notifier: Notifier<Ipc>,
+}
+
+impl Waker {
+    /// Creates a notifier on the event service `name`.
+    ///
+    /// # Errors
+    /// [`ServiceError`] when the service or port cannot be opened.
+    pub fn new(
+        node: &Node<Ipc>,
+        run: &RunId,
+        name: &str,
+        listeners: usize,
+        qos: &Qos,
+    ) -> Result<Self, ServiceError> {
+        let f = open_event(node, run, name, listeners, qos)?;
+        let notifier = f
+            .notifier_builder()
+            .create()
+            .map_err(|e| ServiceError::Port {
+                service: name.to_owned(),
+                reason: format!("{e:?}"),
+            })?;
+        Ok(Self { notifier })
+    }
+
+    /// Wakes every listener. A failure is not fatal for the sender (the receivers also wake on
+    /// their deadlines), so it is reported, not propagated.
+    pub fn wake(&self) -> bool {
+        self.notifier.notify().is_ok()
+    }
+}
+
+/// A process's own wake-up inbox: a listener on its event service.
+pub struct Inbox {
+    listener: Listener<Ipc>,
+}
+
+/// Why [`Inbox::wait`] returned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// At least one notification arrived.
+    Notified,
+    /// A notifier of a dead process was cleaned up.
+    PeerDied,
+    /// The timeout passed with no notification.
+    Timeout,
+    /// SIGINT/SIGTERM reached this process.
+    Terminate,
+}
+
+impl Inbox {
+    /// Creates a listener on the event service `name`.
+    ///
+    /// # Errors
+    /// [`ServiceError`] when the service or port cannot be opened.
+    pub fn new(
+        node: &Node<Ipc>,
+        run: &RunId,
+        name: &str,
+        listeners: usize,
+        qos: &Qos,
+    ) -> Result<Self, ServiceError> {
+        let f = open_event(node, run, name, listeners, qos)?;
+        let listener = f
+            .listener_builder()
+            .create()
+            .map_err(|e| ServiceError::Port {
+                service: name.to_owned(),
+                reason: format!("{e:?}"),
+            })?;
+        Ok(Self { listener })
+    }
+
+    /// Blocks (no spinning) until a notification arrives or `timeout` passes, then consumes
+    /// every pending notification (events coalesce, so callers must drain their subscribers).
+    pub fn wait(&self, timeout: Duration) -> Wake {
+        let mut died = false;
+        let mut any = false;
+        match self.listener.timed_wait(
+            |a| {
+                any = true;
+                if a.id.as_value() == EV_NOTIFIER_DEAD {
+                    died = true;
+                }
+            },
+            timeout,
+        ) {
+            Ok(_) => {}
+            Err(_) => return Wake::Terminate,
+        }
+        // Consume what else is already pending so the next wait blocks.
+        let _ = self.listener.try_wait(|a| {
+            any = true;
+            if a.id.as_value() == EV_NOTIFIER_DEAD {
+                died = true;
+            }
+        });
+        if died {
+            Wake::PeerDied
+        } else if any {
+            Wake::Notified
+        } else {
+            Wake::Timeout
+        }
+    }
+}
+
+/// True once SIGINT or SIGTERM reached this process (iceoryx2's handler records it).
+pub fn termination_requested(node: &Node<Ipc>) -> bool {
+    matches!(
+        node.wait(Duration::ZERO),
+        Err(NodeWaitFailure::TerminationRequest)
+    )
+}
+
+/// Counts the iceoryx2 nodes of a run, as (alive, dead).
+///
+/// # Errors
+/// [`ServiceError::Node`] when the node list cannot be read.
+pub fn count_nodes(run: &RunId) -> Result<(usize, usize), ServiceError> {
+    let config = run.config()?;
+    let mut alive = 0;
+    let mut dead = 0;
+    Node::<Ipc>::list(&config, |s| {
+        match s {
+            NodeState::Alive(_) => alive += 1,
+            NodeState::Dead(_) => dead += 1,
+            _ => {}
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ServiceError::Node {
+        name: "<list>".into(),
+        reason: format!("{e:?}"),
+    })?;
+    Ok((alive, dead))
+}
+
+/// Removes the resources of every dead node of a run with iceoryx2's own calls (never by
+/// deleting files). Returns how many dead nodes were cleaned.
+///
+/// # Errors
+/// [`ServiceError::Node`] when the node list cannot be read.
+pub fn cleanup_dead_nodes(run: &RunId) -> Result<usize, ServiceError> {
+    let config = run.config()?;
+    let mut cleaned = 0;
+    Node::<Ipc>::list(&config, |s| {
+        if let NodeState::Dead(view) = s
+            && view.try_remove_stale_resources().is_ok()
+        {
+            cleaned += 1;
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ServiceError::Node {
+        name: "<list>".into(),
+        reason: format!("{e:?}"),
+    })?;
+    Ok(cleaned)
+}
+
+/// Finds whether the process `pid` has a dead iceoryx2 node in this run (it was killed).
+///
+/// # Errors
+/// [`ServiceError::Node`] when the node list cannot be read.
+pub fn pid_has_dead_node(run: &RunId, pid: u32) -> Result<bool, ServiceError> {
+    let config = run.config()?;
+    let mut dead = false;
+    Node::<Ipc>::list(&config, |s| {
+        if let NodeState::Dead(view) = &s
+            && view
+                .details()
+                .as_ref()
+                .is_some_and(|d| d.process_id().value() as u32 == pid)
+        {
+            dead = true;
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ServiceError::Node {
+        name: "<list>".into(),
+        reason: format!("{e:?}"),
+    })?;
+    Ok(dead)
+}
