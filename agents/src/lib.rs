@@ -1,1 +1,10 @@
-//! placeholder
+//! The robot agent and the estimator: pure step functions ([`agent`], [`filter`], [`inbox`],
+//! [`link`]) and the thin process shells that move their messages over iceoryx2 ([`shell`]).
+#![forbid(unsafe_code)]
+
+pub mod agent;
+pub mod config;
+pub mod filter;
+pub mod inbox;
+pub mod link;
+pub mod shell;

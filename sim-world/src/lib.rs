@@ -1,1 +1,6 @@
-//! placeholder
+//! The world simulator: the truth ([`world`]) and the process that owns the lockstep clock
+//! ([`shell`]).
+#![forbid(unsafe_code)]
+
+pub mod shell;
+pub mod world;

@@ -1,0 +1,191 @@
+//! One robot agent as a pure state machine: `measure` and `decide` are the two halves of a
+//! lockstep step; the process shell (`shell.rs`) only moves messages in and out.
+//!
+//! The agent sees its own pose and its own noisy measurement only (never truth), fuses every
+//! peer contribution the world's FUSE tick lists, builds its loiter ellipse from its own
+//! covariance (eqs 20-22), and chooses its speed from the phases of its live peers (eq 18 and
+//! the N-robot ring) and its heading from the elliptical field (eqs 10, 16, 17, 4).
+#![allow(non_snake_case)]
+
+use standoff_core::ellipse;
+use standoff_core::estimation::{Contribution, EstimationError, Gaussian};
+use standoff_core::field::{self, GuidanceParams};
+use standoff_core::kinematics::{Limits, Pose};
+use standoff_core::nalgebra::{Matrix2, Vector2};
+use standoff_core::phase::{self, PhaseParams};
+use standoff_core::sensor::Measurement;
+use standoff_protocol::msg::MAX_AGENTS;
+
+use crate::filter::{BeginReport, PeerTrack, TrackFilter};
+use crate::inbox::PeerState;
+
+/// Which loiter pattern the agent builds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pattern {
+    /// Eq (22).
+    Paper,
+    /// Grown to a true offset bound (erratum 12).
+    Guaranteed,
+}
+
+/// Everything fixed about one agent for a run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AgentParams {
+    /// Agent id.
+    pub id: u32,
+    /// Speed and turn limits (eq 2).
+    pub limits: Limits,
+    /// Nominal airspeed v0.
+    pub v0: f64,
+    /// Guidance gains.
+    pub guidance: GuidanceParams,
+    /// Phase control gains.
+    pub phase: PhaseParams,
+    /// Confidence scale n_sigma (eq 19).
+    pub n_sigma: f64,
+    /// Standoff distance r_off.
+    pub r_off: f64,
+    /// Pattern construction.
+    pub pattern: Pattern,
+    /// Known wind.
+    pub wind: Vector2<f64>,
+    /// Control period, s.
+    pub ts: f64,
+}
+
+/// The agent's answer for one step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision {
+    /// Airspeed command.
+    pub u1: f64,
+    /// Turn-rate command.
+    pub u2: f64,
+    /// Own phase angle on the own ellipse (NaN without a track).
+    pub phase: f64,
+    /// Ellipse transform (zero without a track).
+    pub M: Matrix2<f64>,
+    /// Posterior after this step's update.
+    pub posterior: Option<Gaussian>,
+    /// Whether the track is degraded.
+    pub degraded: bool,
+    /// Contributions fused.
+    pub fused: u32,
+    /// A guidance failure that forced the fallback command (hold heading at v0).
+    pub guidance_error: Option<String>,
+}
+
+/// The state of one agent.
+#[derive(Debug, Clone)]
+pub struct Agent {
+    params: AgentParams,
+    filter: TrackFilter,
+    peers: Vec<Option<PeerState>>,
+    pose: Option<Pose>,
+}
+
+impl Agent {
+    /// A fresh agent (no track; it initialises from its first fused fix or a peer's track).
+    pub fn new(params: AgentParams, filter: TrackFilter) -> Self {
+        Self { params, filter, peers: vec![None; MAX_AGENTS], pose: None }
+    }
+
+    /// Parameters.
+    pub fn params(&self) -> &AgentParams {
+        &self.params
+    }
+
+    /// The filter.
+    pub fn filter(&self) -> &TrackFilter {
+        &self.filter
+    }
+
+    /// Records a peer's state (phase and track); only a newer state replaces an older one.
+    pub fn observe_peer(&mut self, s: PeerState) {
+        if s.sender == self.params.id {
+            return;
+        }
+        if let Some(slot) = self.peers.get_mut(s.sender as usize) {
+            if slot.is_none_or(|old| old.step < s.step) {
+                *slot = Some(s);
+            }
+        }
+    }
+
+    /// First half of step k: predict (merging peer tracks if degraded), then turn the own
+    /// measurement into information to broadcast. `None` when the measurement carries none.
+    ///
+    /// # Errors
+    /// [`EstimationError`] from the prediction; the agent then has no prior for the step.
+    pub fn measure(&mut self, step: u64, pose: Pose, z: &Measurement) -> Result<(BeginReport, Option<Contribution>), EstimationError> {
+        self.pose = Some(pose);
+        let tracks: Vec<PeerTrack> = self
+            .peers
+            .iter()
+            .flatten()
+            .filter_map(|p| p.track.map(|t| PeerTrack { sender: p.sender, step: p.step, track: t, degraded: p.degraded }))
+            .collect();
+        let report = self.filter.begin_step(step, &tracks)?;
+        let c = if z.is_empty() { None } else { self.filter.contribution(pose.position(), z).ok() };
+        Ok((report, c))
+    }
+
+    /// Second half of step k: fuse the accepted contributions (sorted by sender id) and decide
+    /// the command. `alive_mask` lists the agents taking part in step k; `missed` says that a
+    /// listed contributor's message did not reach this agent.
+    pub fn decide(&mut self, step: u64, alive_mask: u64, parts: &[Contribution], missed: bool) -> Decision {
+        let fused = parts.len() as u32;
+        let post = self.filter.fuse(step, parts, missed).ok();
+        let degraded = self.filter.degraded(step + 1);
+        let p = &self.params;
+        let hold = |why: String, phase: f64, M: Matrix2<f64>| Decision {
+            u1: p.v0,
+            u2: 0.0,
+            phase,
+            M,
+            posterior: post,
+            degraded,
+            fused,
+            guidance_error: Some(why),
+        };
+        let (Some(pose), Some(g)) = (self.pose, post) else {
+            return hold("no track yet".into(), f64::NAN, Matrix2::zeros());
+        };
+        let P_pos = g.position_cov();
+        let M = match p.pattern {
+            Pattern::Paper => ellipse::loiter_transform(&P_pos, p.n_sigma, p.r_off),
+            Pattern::Guaranteed => ellipse::guaranteed_transform(&P_pos, p.n_sigma, p.r_off),
+        };
+        let M = match M {
+            Ok(M) => M,
+            Err(e) => return hold(format!("ellipse: {e}"), f64::NAN, Matrix2::zeros()),
+        };
+        let x_r = pose.position() - g.position();
+        let own_phase = match phase::phase_angle(&M, x_r) {
+            Ok(a) => a,
+            Err(e) => return hold(format!("phase: {e}"), f64::NAN, M),
+        };
+        // Live peers' latest phases, in id order (the ring itself is ordered by phase).
+        let peer_phases: Vec<f64> = self
+            .peers
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| *j as u32 != p.id && alive_mask & (1u64 << *j) != 0)
+            .filter_map(|(_, s)| s.map(|s| s.phase))
+            .filter(|a| a.is_finite())
+            .collect();
+        let v = phase::phase_speed(own_phase, &peer_phases, &p.phase, p.v0, &p.limits);
+        match field::guidance(&pose, g.position(), g.velocity(), p.wind, &M, v, &p.limits, &p.guidance, p.ts) {
+            Ok(c) => Decision {
+                u1: c.u1,
+                u2: c.u2,
+                phase: own_phase,
+                M,
+                posterior: post,
+                degraded,
+                fused,
+                guidance_error: None,
+            },
+            Err(e) => hold(format!("guidance: {e}"), own_phase, M),
+        }
+    }
+}

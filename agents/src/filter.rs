@@ -1,0 +1,238 @@
+//! The decentralized target filter every agent and the estimator run (pure: no IO, no clock).
+//!
+//! One step k has two halves, matching the world's two ticks:
+//! 1. [`TrackFilter::begin_step`]: merge peer tracks if this node is degraded (covariance
+//!    intersection, conservative under unknown correlation), then predict to k. An agent then
+//!    turns its own measurement into a [`Contribution`] linearised at that prediction
+//!    ([`TrackFilter::contribution`]) and broadcasts it.
+//! 2. [`TrackFilter::fuse`]: add the accepted contributions of step k (sorted by sender id, so
+//!    the floating-point sum is the same on every node) to the prediction in information form.
+//!
+//! With full communication every node fuses the same contributions into the same prediction, so
+//! every agent holds the centralised estimate. A node that misses contributions is *degraded*
+//! for [`DEGRADED_STEPS`] steps and pulls itself back towards its peers' tracks by covariance
+//! intersection; it never adds a peer's *track* in information form, so no measurement is
+//! counted twice. See `docs/fusion.md`.
+#![allow(non_snake_case)]
+
+use standoff_core::estimation::{
+    self, Contribution, CrlbPoint, CvModel, EstimationError, Gaussian,
+};
+use standoff_core::nalgebra::{Matrix2, Vector2};
+use standoff_core::sensor::{Measurement, SensorModel, SensorNoise};
+
+/// Steps a node stays degraded after it missed information (or rejoined).
+pub const DEGRADED_STEPS: u64 = 10;
+
+/// How measurements become information.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fusion {
+    /// The paper's two steps (eqs 23-24) with the CRLB at the given point.
+    TwoStep(CrlbPoint),
+    /// Linearised raw measurement (EKF).
+    Ekf,
+}
+
+/// Configuration of the filter, the same on every node of a run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FilterConfig {
+    /// Sensor model of the robots.
+    pub model: SensorModel,
+    /// Sensor noise.
+    pub noise: SensorNoise,
+    /// Measurement-to-information form.
+    pub fusion: Fusion,
+    /// The filter's CV model (eq 5).
+    pub cv: CvModel,
+    /// Initial velocity standard deviation, m/s.
+    pub init_sigma_v: f64,
+    /// Prior for sensors that cannot fix the target from one step (bearing, range only).
+    pub prior: Option<Gaussian>,
+    /// Merge peer tracks when degraded.
+    pub track_exchange: bool,
+}
+
+/// A peer's track as received in its state message for step k-1.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PeerTrack {
+    /// Sender id.
+    pub sender: u32,
+    /// Step of the posterior.
+    pub step: u64,
+    /// The posterior.
+    pub track: Gaussian,
+    /// The peer says its own track is degraded.
+    pub degraded: bool,
+}
+
+/// The filter state of one node.
+#[derive(Debug, Clone)]
+pub struct TrackFilter {
+    cfg: FilterConfig,
+    posterior: Option<(u64, Gaussian)>,
+    prior: Option<Gaussian>,
+    degraded_until: u64,
+}
+
+/// What [`TrackFilter::begin_step`] did, for telemetry and logs.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct BeginReport {
+    /// A peer track was merged; the CI weight of the node's own track.
+    pub merged_omega: Option<f64>,
+    /// The node (re)initialised from a peer's track.
+    pub adopted_from: Option<u32>,
+}
+
+impl TrackFilter {
+    /// A node with no track yet, degraded until it has one.
+    pub fn new(cfg: FilterConfig) -> Self {
+        Self { cfg, posterior: None, prior: None, degraded_until: 0 }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &FilterConfig {
+        &self.cfg
+    }
+
+    /// The latest posterior and its step.
+    pub fn posterior(&self) -> Option<&(u64, Gaussian)> {
+        self.posterior.as_ref()
+    }
+
+    /// The prediction for the current step (after [`TrackFilter::begin_step`]).
+    pub fn prior(&self) -> Option<&Gaussian> {
+        self.prior.as_ref()
+    }
+
+    /// Whether this node missed information recently.
+    pub fn degraded(&self, step: u64) -> bool {
+        self.posterior.is_none() || step < self.degraded_until
+    }
+
+    /// Marks the node degraded from `step` on (it missed a contribution or just rejoined).
+    pub fn mark_degraded(&mut self, step: u64) {
+        self.degraded_until = self.degraded_until.max(step + DEGRADED_STEPS);
+    }
+
+    /// First half of step k: merge peer tracks when degraded, then predict to k.
+    ///
+    /// A posterior older than k-1 (the node was stopped or excluded) is predicted across the gap
+    /// and the node is marked degraded, so it re-synchronises with its peers.
+    ///
+    /// # Errors
+    /// [`EstimationError`] from the prediction or the intersection (the node then has no prior
+    /// for this step and contributes nothing).
+    pub fn begin_step(&mut self, step: u64, peers: &[PeerTrack]) -> Result<BeginReport, EstimationError> {
+        let mut report = BeginReport::default();
+        self.prior = None;
+        if let Some((s, _)) = self.posterior
+            && s + 1 < step
+        {
+            self.mark_degraded(step);
+        }
+        let want_peers = self.cfg.track_exchange && self.degraded(step);
+        // Peer tracks of step-1 only: the same epoch as our own posterior.
+        let mut best: Option<&PeerTrack> = None;
+        if want_peers {
+            for p in peers.iter().filter(|p| !p.degraded && p.step + 1 == step) {
+                let better = match best {
+                    None => true,
+                    Some(b) => p.track.cov().trace() < b.track.cov().trace(),
+                };
+                if better {
+                    best = Some(p);
+                }
+            }
+        }
+        let mut base = match (self.posterior, best) {
+            (None, Some(p)) => {
+                report.adopted_from = Some(p.sender);
+                Some((p.step, p.track))
+            }
+            (Some((s, own)), Some(p)) if s == p.step => {
+                let (merged, omega) = estimation::covariance_intersection(&own, &p.track)?;
+                report.merged_omega = Some(omega);
+                Some((s, merged))
+            }
+            (own, _) => own,
+        };
+        if let Some((s, g)) = base.as_mut() {
+            // Predict across any gap one period at a time (the CV model is per period).
+            while *s < step {
+                *g = estimation::predict(g, &self.cfg.cv)?;
+                *s += 1;
+            }
+        }
+        self.prior = base.map(|(_, g)| g);
+        if self.prior.is_none() {
+            self.prior = self.cfg.prior;
+        }
+        Ok(report)
+    }
+
+    /// The information of this node's own measurement at step k, linearised at the prediction.
+    /// With no prediction yet (first step), the two-step form evaluates the CRLB at the robot's
+    /// own inverted fix: the only point available.
+    ///
+    /// # Errors
+    /// [`EstimationError`] when the measurement cannot be turned into information (empty,
+    /// coincident with the robot, non-finite).
+    pub fn contribution(&self, robot: Vector2<f64>, z: &Measurement) -> Result<Contribution, EstimationError> {
+        let at = self.prior.map(|g| g.position());
+        match (self.cfg.fusion, at) {
+            (Fusion::TwoStep(point), Some(x)) if z.range.is_some() && z.bearing.is_some() => {
+                estimation::contribution_two_step(&self.cfg.noise, robot, z, x, point)
+            }
+            (Fusion::TwoStep(_), None) if z.range.is_some() && z.bearing.is_some() => {
+                let fix = standoff_core::sensor::invert(robot, z).map_err(EstimationError::from)?;
+                estimation::contribution_two_step(&self.cfg.noise, robot, z, fix, CrlbPoint::OwnInverse)
+            }
+            // A bearing-only step of a range-bearing sensor (negative range dropped) or the
+            // EKF form: linearise the raw measurement.
+            (_, Some(x)) => estimation::contribution_ekf(self.cfg.model, &self.cfg.noise, robot, z, x),
+            (_, None) => Err(EstimationError::Unobservable { what: "a single measurement without a prior" }),
+        }
+    }
+
+    /// Second half of step k: fuse the accepted contributions (already sorted by sender id).
+    /// With no prediction, the node initialises from the fused fix (eqs 25-26), which needs the
+    /// contributions to fix the position.
+    ///
+    /// # Errors
+    /// [`EstimationError`] when the update fails; the node then keeps its prediction as the
+    /// posterior (no information is invented) and is marked degraded.
+    pub fn fuse(&mut self, step: u64, parts: &[Contribution], missed: bool) -> Result<Gaussian, EstimationError> {
+        if missed {
+            self.mark_degraded(step);
+        }
+        let total = Contribution::sum(parts);
+        let post = match self.prior {
+            Some(prior) if parts.is_empty() => Ok(prior),
+            Some(prior) => estimation::information_update(&prior, &total),
+            None => estimation::fuse_fix(&total).and_then(|(p, P)| {
+                estimation::init_from_fix(p, &P, self.cfg.init_sigma_v)
+            }),
+        };
+        let post = match post {
+            Ok(g) => g,
+            Err(e) => {
+                self.mark_degraded(step);
+                match self.prior {
+                    Some(prior) => prior,
+                    None => return Err(e),
+                }
+            }
+        };
+        if self.posterior.is_none() {
+            // A fresh node is degraded for a while so that it re-synchronises with its peers.
+            self.mark_degraded(step);
+        }
+        self.posterior = Some((step, post));
+        Ok(post)
+    }
+
+    /// The position covariance of the current posterior.
+    pub fn position_cov(&self) -> Option<Matrix2<f64>> {
+        self.posterior.map(|(_, g)| g.position_cov())
+    }
+}

@@ -1,0 +1,176 @@
+//! Acceptance of peer messages: what a receiver refuses before anything reaches the filter.
+//!
+//! A peer message is rejected (counted by reason, logged by the shell, never fused) when it is
+//! non-finite, carries a non-symmetric or non-positive-semidefinite information matrix or
+//! covariance, belongs to another step than the one being fused, is a duplicate of a sender
+//! already accepted for that step, or names a sender that is not an agent of the scenario.
+//! Receivers sort accepted contributions by sender id, so the fused sum never depends on
+//! arrival order.
+#![allow(non_snake_case)]
+
+use standoff_core::estimation::{Contribution, Gaussian};
+use standoff_core::nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
+use standoff_protocol::msg::{self, Info, State};
+
+/// Why a peer message was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Reject {
+    /// NaN or infinity somewhere in the payload.
+    NonFinite,
+    /// Information matrix or covariance not symmetric / not PSD.
+    NotPsd,
+    /// For an older step than the one being processed.
+    Stale,
+    /// For a later step than the one being processed.
+    Future,
+    /// A second message of the same sender for the same step.
+    Duplicate,
+    /// The sender id is not an agent of this scenario.
+    UnknownSender,
+}
+
+impl Reject {
+    /// Every reason, in counter order.
+    pub const ALL: [Reject; 6] =
+        [Reject::NonFinite, Reject::NotPsd, Reject::Stale, Reject::Future, Reject::Duplicate, Reject::UnknownSender];
+
+    /// A short name for logs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Reject::NonFinite => "non-finite",
+            Reject::NotPsd => "not symmetric PSD",
+            Reject::Stale => "stale step",
+            Reject::Future => "future step",
+            Reject::Duplicate => "duplicate",
+            Reject::UnknownSender => "unknown sender",
+        }
+    }
+}
+
+/// Rejection counters by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RejectCounts([u32; 6]);
+
+impl RejectCounts {
+    /// Counts one rejection.
+    pub fn add(&mut self, r: Reject) {
+        self.0[r as usize] += 1;
+    }
+    /// Total rejections.
+    pub fn total(&self) -> u32 {
+        self.0.iter().sum()
+    }
+    /// Count for one reason.
+    pub fn get(&self, r: Reject) -> u32 {
+        self.0[r as usize]
+    }
+}
+
+/// Checks an `Info` message for step `step` in a scenario of `n_agents`; `seen` is the bit mask
+/// of senders already accepted for this step.
+///
+/// # Errors
+/// The [`Reject`] reason.
+pub fn accept_info(m: &Info, step: u64, n_agents: u32, seen: &mut u64) -> Result<Option<Contribution>, Reject> {
+    check_sender(m.sender, n_agents)?;
+    check_step(m.step, step)?;
+    let bit = 1u64 << m.sender;
+    if *seen & bit != 0 {
+        return Err(Reject::Duplicate);
+    }
+    if m.valid == 0 {
+        *seen |= bit;
+        return Ok(None);
+    }
+    let flat = msg::flat2(&m.info);
+    if !flat.iter().chain(m.i.iter()).all(|v| v.is_finite()) {
+        return Err(Reject::NonFinite);
+    }
+    let c = Contribution::new(Vector2::new(m.i[0], m.i[1]), Matrix2::from_row_slice(&flat))
+        .map_err(|_| Reject::NotPsd)?;
+    *seen |= bit;
+    Ok(Some(c))
+}
+
+/// What a receiver keeps of a peer's `State`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PeerState {
+    /// Sender id.
+    pub sender: u32,
+    /// Step of the state.
+    pub step: u64,
+    /// Phase angle, rad.
+    pub phase: f64,
+    /// The peer's posterior, when it has one.
+    pub track: Option<Gaussian>,
+    /// The peer says its track is degraded.
+    pub degraded: bool,
+}
+
+/// Checks a peer's `State` (any step up to `latest_step`, which is the newest that may exist).
+///
+/// # Errors
+/// The [`Reject`] reason.
+pub fn accept_state(m: &State, latest_step: u64, n_agents: u32) -> Result<PeerState, Reject> {
+    check_sender(m.sender, n_agents)?;
+    if m.step > latest_step {
+        return Err(Reject::Future);
+    }
+    let cov = msg::flat4(&m.cov);
+    if !(m.phase.is_finite() && m.mean.iter().chain(cov.iter()).all(|v| v.is_finite())) {
+        return Err(Reject::NonFinite);
+    }
+    let track = if m.flags & msg::state_flags::HAS_TRACK != 0 {
+        Some(
+            Gaussian::new(Vector4::from_row_slice(&m.mean), Matrix4::from_row_slice(&cov))
+                .map_err(|_| Reject::NotPsd)?,
+        )
+    } else {
+        None
+    };
+    Ok(PeerState {
+        sender: m.sender,
+        step: m.step,
+        phase: standoff_core::angle::wrap_2pi(m.phase),
+        track,
+        degraded: m.flags & msg::state_flags::DEGRADED != 0,
+    })
+}
+
+fn check_sender(sender: u32, n_agents: u32) -> Result<(), Reject> {
+    if sender < n_agents && (sender as usize) < msg::MAX_AGENTS { Ok(()) } else { Err(Reject::UnknownSender) }
+}
+
+fn check_step(got: u64, want: u64) -> Result<(), Reject> {
+    match got.cmp(&want) {
+        std::cmp::Ordering::Less => Err(Reject::Stale),
+        std::cmp::Ordering::Greater => Err(Reject::Future),
+        std::cmp::Ordering::Equal => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info(sender: u32, step: u64, i: [f64; 2], m: [[f64; 2]; 2]) -> Info {
+        Info { step, sender, valid: 1, i, info: m }
+    }
+
+    #[test]
+    fn rejects_every_bad_kind() {
+        let good = [[1e-4, 0.0], [0.0, 2e-4]];
+        let mut seen = 0;
+        assert!(accept_info(&info(0, 5, [1.0, 2.0], good), 5, 2, &mut seen).unwrap().is_some());
+        assert_eq!(accept_info(&info(0, 5, [1.0, 2.0], good), 5, 2, &mut seen), Err(Reject::Duplicate));
+        let mut s = 0;
+        assert_eq!(accept_info(&info(1, 5, [f64::NAN, 2.0], good), 5, 2, &mut s), Err(Reject::NonFinite));
+        assert_eq!(accept_info(&info(1, 5, [1.0, 2.0], [[1.0, 0.5], [0.0, 1.0]]), 5, 2, &mut s), Err(Reject::NotPsd));
+        assert_eq!(accept_info(&info(1, 5, [1.0, 2.0], [[-1.0, 0.0], [0.0, 1.0]]), 5, 2, &mut s), Err(Reject::NotPsd));
+        assert_eq!(accept_info(&info(1, 4, [1.0, 2.0], good), 5, 2, &mut s), Err(Reject::Stale));
+        assert_eq!(accept_info(&info(1, 6, [1.0, 2.0], good), 5, 2, &mut s), Err(Reject::Future));
+        assert_eq!(accept_info(&info(9, 5, [1.0, 2.0], good), 5, 2, &mut s), Err(Reject::UnknownSender));
+        assert_eq!(accept_info(&info(64, 5, [1.0, 2.0], good), 5, 80, &mut s), Err(Reject::UnknownSender));
+        assert_eq!(s, 0, "nothing bad was marked as seen");
+    }
+}

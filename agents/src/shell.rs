@@ -1,0 +1,489 @@
+//! The agent and estimator processes: thin loops that receive, sort, step and publish.
+//!
+//! Only this module touches iceoryx2 and the wall clock. Each wake-up drains every subscriber
+//! (events coalesce), then acts on the world's ticks in order: MEASURE k → publish own
+//! information; FUSE k → fuse the listed contributors' information, publish state (agent) or
+//! track (estimator); STOP → exit. Wall time only bounds waits (to notice a dead world).
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+use standoff_core::estimation::{Contribution, Gaussian};
+use standoff_core::kinematics::Pose;
+use standoff_core::sensor::Measurement;
+use standoff_protocol::msg::{
+    self, Hello, Info, Obs, State, Tick, Track, obs_flags, role, state_flags, tick_kind,
+};
+use standoff_protocol::scenario::Scenario;
+use standoff_protocol::service::{
+    self, Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
+};
+
+use crate::agent::{Agent, Decision};
+use crate::config;
+use crate::filter::TrackFilter;
+use crate::inbox::{self, PeerState, Reject, RejectCounts};
+use crate::link::{Channel, LinkModel};
+
+/// Exit codes of agent and estimator processes.
+pub mod exit {
+    /// The world said STOP.
+    pub const OK: i32 = 0;
+    /// Bad arguments.
+    pub const USAGE: i32 = 2;
+    /// iceoryx2 failure.
+    pub const IPC: i32 = 3;
+    /// No scenario/world within the wait limit, or the world vanished.
+    pub const WORLD_LOST: i32 = 4;
+    /// SIGINT/SIGTERM.
+    pub const TERMINATED: i32 = 5;
+}
+
+/// Errors of the role shells.
+#[derive(Debug, thiserror::Error)]
+pub enum ShellError {
+    /// iceoryx2 refused something.
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    /// A port operation failed.
+    #[error("{what}: {reason}")]
+    Port {
+        /// Which operation.
+        what: &'static str,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// The scenario is unusable.
+    #[error("scenario: {0}")]
+    Scenario(String),
+}
+
+fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ShellError {
+    move |e| ShellError::Port { what, reason: format!("{e:?}") }
+}
+
+/// Reads the run's scenario from the world (history 1), waiting up to `wait`.
+///
+/// # Errors
+/// [`ShellError`] when iceoryx2 fails or the blob is malformed.
+pub fn fetch_scenario(node: &Node<Ipc>, run: &RunId, inbox: &Inbox, wait: Duration) -> Result<Option<Scenario>, ShellError> {
+    let boot = Qos::for_swarm(msg::MAX_AGENTS);
+    let svc = open_pubsub_slice::<u8>(node, run, names::SCENARIO, spec::scenario(&boot), &boot)?;
+    let sub = svc.subscriber_builder().history_request(1).create().map_err(port("scenario subscriber"))?;
+    let t0 = Instant::now();
+    loop {
+        if let Ok(Some(s)) = sub.receive() {
+            let sc = Scenario::from_blob(s.payload()).map_err(|e| ShellError::Scenario(e.to_string()))?;
+            return Ok(Some(sc));
+        }
+        if t0.elapsed() > wait {
+            return Ok(None);
+        }
+        if inbox.wait(Duration::from_millis(100)) == Wake::Terminate {
+            return Ok(None);
+        }
+    }
+}
+
+/// Whether an iceoryx2 node named "world" is alive in this run.
+fn world_alive(run: &RunId) -> bool {
+    let Ok(config) = run.config() else { return false };
+    let mut alive = false;
+    let _ = Node::<Ipc>::list(&config, |s| {
+        if let NodeState::Alive(v) = &s
+            && v.details().as_ref().is_some_and(|d| d.name().to_string() == "world")
+        {
+            alive = true;
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    });
+    alive
+}
+
+struct Common {
+    run: RunId,
+    id: u32,
+    n: u32,
+    link: LinkModel,
+    node: Node<Ipc>,
+    inbox: Inbox,
+    wake_world: Waker,
+    tick: Subscriber<Ipc, Tick, ()>,
+    info: Subscriber<Ipc, Info, ()>,
+    state: Subscriber<Ipc, State, ()>,
+    hello: Publisher<Ipc, Hello, ()>,
+    rejects: RejectCounts,
+    logged: u32,
+    pending_info: Vec<Info>,
+    /// Newest step of any tick received: peer messages beyond it cannot be genuine.
+    latest_tick: u64,
+}
+
+impl Common {
+    fn open(run: &RunId, name: &str, id: u32, wait: Duration) -> Result<Option<(Self, Scenario)>, ShellError> {
+        let node = service::create_node(run, name)?;
+        let boot = Qos::for_swarm(msg::MAX_AGENTS);
+        let inbox = Inbox::new(&node, run, names::EV_SWARM, boot.slots, &boot)?;
+        let Some(s) = fetch_scenario(&node, run, &inbox, wait)? else { return Ok(None) };
+        let qos = Qos::for_swarm(s.agents.len());
+        let tick = open_pubsub::<Tick>(&node, run, names::TICK, spec::tick(&qos), &qos)?;
+        let info = open_pubsub::<Info>(&node, run, names::INFO, spec::info(&qos), &qos)?;
+        let state = open_pubsub::<State>(&node, run, names::STATE, spec::state(&qos), &qos)?;
+        let hello = open_pubsub::<Hello>(&node, run, names::HELLO, spec::hello(&qos), &qos)?;
+        let c = Common {
+            run: run.clone(),
+            id,
+            n: s.agents.len() as u32,
+            link: LinkModel::new(&s),
+            wake_world: Waker::new(&node, run, names::EV_WORLD, boot.slots, &boot)?,
+            tick: tick.subscriber_builder().create().map_err(port("tick subscriber"))?,
+            info: info.subscriber_builder().create().map_err(port("info subscriber"))?,
+            state: state.subscriber_builder().create().map_err(port("state subscriber"))?,
+            hello: hello.publisher_builder().create().map_err(port("hello publisher"))?,
+            node,
+            inbox,
+            rejects: RejectCounts::default(),
+            logged: 0,
+            pending_info: Vec::new(),
+            latest_tick: 0,
+        };
+        Ok(Some((c, s)))
+    }
+
+    fn say_hello(&self, role_id: u32, last_step: Option<u64>) {
+        let h = Hello { role: role_id, sender: self.id, pid: std::process::id(), last_step: last_step.unwrap_or(u64::MAX) };
+        let _ = self.hello.send_copy(h);
+        self.wake_world.wake();
+    }
+
+    fn reject(&mut self, who: u32, what: &str, r: Reject) {
+        self.rejects.add(r);
+        // Log the first few of each process, then stay quiet: a rogue peer must not flood stderr.
+        if self.logged < 20 {
+            self.logged += 1;
+            eprintln!("node {}: rejected {what} from sender {who}: {}", self.id, r.name());
+        }
+    }
+
+    /// Drains the info subscriber into the pending list (they are fused at FUSE time).
+    fn drain_info(&mut self) {
+        while let Ok(Some(m)) = self.info.receive() {
+            self.pending_info.push(*m);
+        }
+    }
+
+    /// Accepted contributions of step k from the listed contributors, sorted by sender id.
+    /// Returns them and whether a listed contributor's message is missing here.
+    fn take_contributions(&mut self, k: u64, contributors: u64, own: Option<(u32, Option<Contribution>)>) -> (Vec<(u32, Contribution)>, bool) {
+        self.drain_info();
+        let mut seen = 0u64;
+        let mut parts = Vec::new();
+        let mut pending = std::mem::take(&mut self.pending_info);
+        // Sort first, so a duplicate is always the later copy of the same content.
+        pending.sort_by_key(|m| (m.step, m.sender));
+        if let Some((me, c)) = own {
+            seen |= 1 << me;
+            if let Some(c) = c {
+                parts.push((me, c));
+            }
+        }
+        for m in pending.iter() {
+            if own.is_some_and(|(me, _)| m.sender == me && m.step == k) {
+                continue; // our own broadcast
+            }
+            if m.step > k {
+                self.pending_info.push(*m);
+                continue;
+            }
+            if m.step == k && m.sender < self.n && contributors & (1 << m.sender) == 0 {
+                continue; // the world did not list it (late): not fused by anyone
+            }
+            if m.sender < self.n && self.link.lost(m.sender, self.id, m.step, Channel::Info) {
+                continue;
+            }
+            match inbox::accept_info(m, k, self.n, &mut seen) {
+                Ok(Some(c)) => parts.push((m.sender, c)),
+                Ok(None) => {}
+                Err(r) => self.reject(m.sender, "info", r),
+            }
+        }
+        parts.sort_by_key(|(s, _)| *s);
+        let missed = contributors & !seen != 0;
+        (parts, missed)
+    }
+
+    /// Drains peer states into `sink`, applying the link model and validation.
+    fn drain_states<F: FnMut(PeerState)>(&mut self, mut sink: F) {
+        let latest = self.latest_tick;
+        let mut got = Vec::new();
+        while let Ok(Some(m)) = self.state.receive() {
+            got.push(*m);
+        }
+        got.sort_by_key(|m| (m.step, m.sender));
+        for m in got {
+            if m.sender == self.id {
+                continue;
+            }
+            if m.sender < self.n && self.link.lost(m.sender, self.id, m.step, Channel::State) {
+                continue;
+            }
+            match inbox::accept_state(&m, latest, self.n) {
+                Ok(s) => sink(s),
+                Err(r) => self.reject(m.sender, "state", r),
+            }
+        }
+    }
+
+    /// Waits for the next batch of ticks; `None` when the process should exit (with a code).
+    fn next_ticks(&mut self, ticks: &mut Vec<Tick>, idle: Duration, hello: Option<(u32, Option<u64>)>) -> Result<(), i32> {
+        let t0 = Instant::now();
+        loop {
+            ticks.clear();
+            while let Ok(Some(t)) = self.tick.receive() {
+                self.latest_tick = self.latest_tick.max(t.step);
+                ticks.push(*t);
+            }
+            if !ticks.is_empty() {
+                return Ok(());
+            }
+            let slice = if hello.is_some() { Duration::from_millis(100) } else { idle };
+            match self.inbox.wait(slice) {
+                Wake::Terminate => return Err(exit::TERMINATED),
+                Wake::Notified => continue,
+                Wake::Timeout | Wake::PeerDied => {
+                    if let Some((r, last)) = hello {
+                        self.say_hello(r, last);
+                    }
+                    if service::termination_requested(&self.node) {
+                        return Err(exit::TERMINATED);
+                    }
+                    if t0.elapsed() >= idle && !world_alive(&self.run) {
+                        eprintln!("node {}: the world is gone; exiting", self.id);
+                        return Err(exit::WORLD_LOST);
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn gaussian_to_wire(g: &Gaussian) -> ([f64; 4], [[f64; 4]; 4]) {
+    let m = g.mean();
+    let c = g.cov();
+    let mut cov = [[0.0; 4]; 4];
+    for (r, row) in cov.iter_mut().enumerate() {
+        for (col, v) in row.iter_mut().enumerate() {
+            *v = c[(r, col)];
+        }
+    }
+    ([m[0], m[1], m[2], m[3]], cov)
+}
+
+fn obs_to_measurement(o: &Obs) -> (Pose, Measurement) {
+    let pose = Pose { x: o.pose[0], y: o.pose[1], psi: o.pose[2] };
+    let z = Measurement {
+        range: (o.flags & obs_flags::RANGE != 0 && o.range.is_finite()).then_some(o.range),
+        bearing: (o.flags & obs_flags::BEARING != 0 && o.bearing.is_finite()).then_some(o.bearing),
+    };
+    (pose, z)
+}
+
+/// Runs agent `id` of `run` until the world stops. Returns the exit code.
+///
+/// # Errors
+/// [`ShellError`] for iceoryx2 failures and an unusable scenario.
+pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError> {
+    let Some((mut c, s)) = Common::open(run, &format!("agent-{id}"), id, wait)? else {
+        eprintln!("agent:{id}: no world published a scenario for run {run} within {} ms", wait.as_millis());
+        return Ok(exit::WORLD_LOST);
+    };
+    let Some(params) = config::agent_params(&s, id) else {
+        return Err(ShellError::Scenario(format!("agent:{id} does not exist (the scenario has {} agents)", s.agents.len())));
+    };
+    let fcfg = config::filter_config(&s).map_err(|e| ShellError::Scenario(e.to_string()))?;
+    let qos = Qos::for_swarm(s.agents.len());
+    let obs_svc = open_pubsub::<Obs>(&c.node, run, &names::obs(id), spec::obs(&qos), &qos)?;
+    let obs_sub = obs_svc.subscriber_builder().create().map_err(port("obs subscriber"))?;
+    let state_svc = open_pubsub::<State>(&c.node, run, names::STATE, spec::state(&qos), &qos)?;
+    let state_pub = state_svc.publisher_builder().create().map_err(port("state publisher"))?;
+    let info_svc = open_pubsub::<Info>(&c.node, run, names::INFO, spec::info(&qos), &qos)?;
+    let info_pub = info_svc.publisher_builder().create().map_err(port("info publisher"))?;
+    let mut agent = Agent::new(params, TrackFilter::new(fcfg));
+    let idle = Duration::from_millis(s.timing.deadline_ms.max(500) * 2);
+    let mut last_step: Option<u64> = None;
+    let mut own: Option<(u64, Option<Contribution>)> = None;
+    let mut participating = false;
+    let mut ticks = Vec::new();
+    c.say_hello(role::AGENT, None);
+    loop {
+        let hello = (!participating).then_some((role::AGENT, last_step));
+        if let Err(code) = c.next_ticks(&mut ticks, idle, hello) {
+            return Ok(code);
+        }
+        let batch = std::mem::take(&mut ticks);
+        for t in &batch {
+            let k = t.step;
+            let me = t.alive_mask & (1u64 << id) != 0;
+            match t.kind {
+                tick_kind::STOP => return Ok(exit::OK),
+                tick_kind::MEASURE if me => {
+                    participating = true;
+                    c.drain_states(|p| agent.observe_peer(p));
+                    let mut latest: Option<Obs> = None;
+                    while let Ok(Some(o)) = obs_sub.receive() {
+                        if o.step == k {
+                            latest = Some(*o);
+                        }
+                    }
+                    let Some(o) = latest else {
+                        eprintln!("agent:{id}: no observation for step {k}");
+                        own = Some((k, None));
+                        send_info(&info_pub, &c, k, id, None);
+                        continue;
+                    };
+                    let (pose, z) = obs_to_measurement(&o);
+                    let contribution = match agent.measure(k, pose, &z) {
+                        Ok((_, ctr)) => ctr,
+                        Err(e) => {
+                            eprintln!("agent:{id}: step {k}: {e}");
+                            None
+                        }
+                    };
+                    own = Some((k, contribution));
+                    send_info(&info_pub, &c, k, id, contribution);
+                }
+                tick_kind::FUSE if me => {
+                    let mine = match own {
+                        Some((s, ctr)) if s == k => ctr,
+                        _ => None,
+                    };
+                    let (parts, missed) = c.take_contributions(k, t.contributor_mask, Some((id, mine)));
+                    let parts: Vec<Contribution> = parts.into_iter().map(|(_, p)| p).collect();
+                    let d = agent.decide(k, t.alive_mask, &parts, missed);
+                    send_state(&state_pub, &c, k, id, &d);
+                    last_step = Some(k);
+                }
+                tick_kind::MEASURE | tick_kind::FUSE => {
+                    // Not (or no longer) a participant: ask to (re)join.
+                    if participating {
+                        participating = false;
+                        eprintln!("agent:{id}: excluded at step {k}; asking to rejoin");
+                    }
+                    c.drain_info();
+                    c.pending_info.clear();
+                }
+                _ => {}
+            }
+        }
+    }
+}
+
+fn send_info(p: &Publisher<Ipc, Info, ()>, c: &Common, k: u64, id: u32, ctr: Option<Contribution>) {
+    let (valid, i, info) = match ctr {
+        Some(ctr) => {
+            let iv = ctr.i();
+            let im = ctr.I();
+            (1, [iv[0], iv[1]], [[im[(0, 0)], im[(0, 1)]], [im[(1, 0)], im[(1, 1)]]])
+        }
+        None => (0, [0.0; 2], [[0.0; 2]; 2]),
+    };
+    if let Err(e) = p.send_copy(Info { step: k, sender: id, valid, i, info }) {
+        eprintln!("agent:{id}: info for step {k} not sent: {e:?}");
+    }
+    c.wake_world.wake();
+}
+
+fn send_state(p: &Publisher<Ipc, State, ()>, c: &Common, k: u64, id: u32, d: &Decision) {
+    let (mean, cov) = d.posterior.as_ref().map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), gaussian_to_wire);
+    let flags = d.posterior.map_or(0, |_| state_flags::HAS_TRACK) | if d.degraded { state_flags::DEGRADED } else { 0 };
+    let st = State {
+        step: k,
+        sender: id,
+        flags,
+        u1: d.u1,
+        u2: d.u2,
+        phase: d.phase,
+        m: [[d.M[(0, 0)], d.M[(0, 1)]], [d.M[(1, 0)], d.M[(1, 1)]]],
+        mean,
+        cov,
+        rejected: c.rejects.total(),
+        fused: d.fused,
+    };
+    if let Err(e) = p.send_copy(st) {
+        eprintln!("agent:{id}: state for step {k} not sent: {e:?}");
+    }
+    c.wake_world.wake();
+}
+
+/// Runs the estimator of `run`: the same filter as the agents, no body; publishes the track.
+///
+/// # Errors
+/// [`ShellError`] for iceoryx2 failures and an unusable scenario.
+pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
+    let Some((mut c, s)) = Common::open(run, "estimator", msg::ESTIMATOR_ID, wait)? else {
+        eprintln!("estimator: no world published a scenario for run {run} within {} ms", wait.as_millis());
+        return Ok(exit::WORLD_LOST);
+    };
+    let fcfg = config::filter_config(&s).map_err(|e| ShellError::Scenario(e.to_string()))?;
+    let qos = Qos::for_swarm(s.agents.len());
+    let track_svc = open_pubsub::<Track>(&c.node, run, names::TRACK, spec::track(&qos), &qos)?;
+    let track_pub = track_svc.publisher_builder().create().map_err(port("track publisher"))?;
+    let boot = Qos::for_swarm(msg::MAX_AGENTS);
+    let wake_recorder = Waker::new(&c.node, run, names::EV_RECORDER, boot.slots, &boot)?;
+    let mut filter = TrackFilter::new(fcfg);
+    let mut peers: Vec<Option<PeerState>> = vec![None; msg::MAX_AGENTS];
+    let idle = Duration::from_millis(s.timing.deadline_ms.max(500) * 2);
+    let mut ticks = Vec::new();
+    c.say_hello(role::ESTIMATOR, None);
+    let mut greeted = false;
+    loop {
+        let hello = (!greeted).then_some((role::ESTIMATOR, None));
+        if let Err(code) = c.next_ticks(&mut ticks, idle, hello) {
+            return Ok(code);
+        }
+        greeted = true;
+        let batch = std::mem::take(&mut ticks);
+        for t in &batch {
+            let k = t.step;
+            match t.kind {
+                tick_kind::STOP => return Ok(exit::OK),
+                tick_kind::MEASURE => {
+                    c.drain_states(|p| {
+                        let slot = &mut peers[p.sender as usize];
+                        if slot.is_none_or(|o| o.step < p.step) {
+                            *slot = Some(p);
+                        }
+                    });
+                    let tracks: Vec<_> = peers
+                        .iter()
+                        .flatten()
+                        .filter_map(|p| {
+                            p.track.map(|tr| crate::filter::PeerTrack { sender: p.sender, step: p.step, track: tr, degraded: p.degraded })
+                        })
+                        .collect();
+                    if let Err(e) = filter.begin_step(k, &tracks) {
+                        eprintln!("estimator: step {k}: {e}");
+                    }
+                }
+                tick_kind::FUSE => {
+                    let (parts, missed) = c.take_contributions(k, t.contributor_mask, None);
+                    let n = parts.len() as u32;
+                    let parts: Vec<Contribution> = parts.into_iter().map(|(_, p)| p).collect();
+                    match filter.fuse(k, &parts, missed) {
+                        Ok(g) => {
+                            let (mean, cov) = gaussian_to_wire(&g);
+                            let _ = track_pub.send_copy(Track { step: k, sender: msg::ESTIMATOR_ID, fused: n, mean, cov });
+                            wake_recorder.wake();
+                        }
+                        Err(e) => eprintln!("estimator: step {k}: {e}"),
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+}

@@ -1,0 +1,8 @@
+//! The `standoff` binary's library: command line, launcher and supervisor, recorder, reports.
+#![forbid(unsafe_code)]
+
+pub mod cli;
+pub mod recorder;
+pub mod report;
+pub mod roles;
+pub mod run;

@@ -1,0 +1,292 @@
+//! The recorder process: writes every telemetry row, track and event it receives, reports its
+//! progress so the world never outruns it (no sample is overwritten), and writes `summary.json`
+//! when the world stops, or when the world vanishes (then with the rows it has).
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use iceoryx2::prelude::*;
+use standoff_agents::shell::fetch_scenario;
+use standoff_protocol::msg::{self, Hello, Progress, TelemetryRow, Tick, Track, WorldEvent, role, stop_reason, tick_kind};
+use standoff_protocol::scenario::Scenario;
+use standoff_protocol::service::{self, Inbox, Qos, RunId, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec};
+
+use crate::report::{self, Accumulator};
+
+/// Columns of `telemetry.csv`: DESIGN.md's stable set first, then extras.
+pub const TELEMETRY_HEADER: &[&str] = &[
+    "t", "step", "agent", "alive", "x", "y", "psi", "u1", "u2", "target_x", "target_y", "target_vx", "target_vy", "est_x",
+    "est_y", "est_vx", "est_vy", "p_xx", "p_xy", "p_yy", "m11", "m12", "m21", "m22", "phase", "p_vxvx", "p_vyvy", "d_m",
+    "separation", "degraded", "fused", "rejected",
+];
+
+/// One telemetry row as CSV fields (shortest round-trip float formatting: deterministic).
+pub fn telemetry_fields(r: &TelemetryRow) -> Vec<String> {
+    let f = |v: f64| v.to_string();
+    vec![
+        f(r.t),
+        r.step.to_string(),
+        r.agent.to_string(),
+        r.alive.to_string(),
+        f(r.pose[0]),
+        f(r.pose[1]),
+        f(r.pose[2]),
+        f(r.u[0]),
+        f(r.u[1]),
+        f(r.target[0]),
+        f(r.target[1]),
+        f(r.target[2]),
+        f(r.target[3]),
+        f(r.est[0]),
+        f(r.est[1]),
+        f(r.est[2]),
+        f(r.est[3]),
+        f(r.cov[0][0]),
+        f(r.cov[0][1]),
+        f(r.cov[1][1]),
+        f(r.m[0][0]),
+        f(r.m[0][1]),
+        f(r.m[1][0]),
+        f(r.m[1][1]),
+        f(r.phase),
+        f(r.cov[2][2]),
+        f(r.cov[3][3]),
+        f(report::row_dm(r)),
+        f(report::row_separation(r)),
+        u32::from(r.flags & msg::state_flags::DEGRADED != 0).to_string(),
+        r.fused.to_string(),
+        r.rejected.to_string(),
+    ]
+}
+
+struct Files {
+    telemetry: csv::Writer<BufWriter<File>>,
+    tracks: csv::Writer<BufWriter<File>>,
+    events: csv::Writer<BufWriter<File>>,
+}
+
+impl Files {
+    fn create(out: &Path) -> Result<Self> {
+        let open = |name: &str| -> Result<csv::Writer<BufWriter<File>>> {
+            let p = out.join(name);
+            let f = File::create(&p).with_context(|| format!("creating {}", p.display()))?;
+            Ok(csv::Writer::from_writer(BufWriter::new(f)))
+        };
+        let mut telemetry = open("telemetry.csv")?;
+        telemetry.write_record(TELEMETRY_HEADER)?;
+        let mut tracks = open("track.csv")?;
+        tracks.write_record(["t", "step", "est_x", "est_y", "est_vx", "est_vy", "p_xx", "p_xy", "p_yy", "fused"])?;
+        let mut events = open("events.csv")?;
+        events.write_record(["t", "step", "kind", "node", "fault", "detail"])?;
+        Ok(Self { telemetry, tracks, events })
+    }
+
+    fn flush(&mut self) -> Result<()> {
+        self.telemetry.flush()?;
+        self.tracks.flush()?;
+        self.events.flush()?;
+        Ok(())
+    }
+}
+
+/// Runs the recorder for `run`, writing into `out`. Returns the exit code.
+///
+/// # Errors
+/// iceoryx2 and file errors.
+pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let node = service::create_node(run, "recorder")?;
+    let boot = Qos::for_swarm(msg::MAX_AGENTS);
+    let inbox = Inbox::new(&node, run, names::EV_RECORDER, boot.slots, &boot)?;
+    let Some(s) = fetch_scenario(&node, run, &inbox, wait)? else {
+        eprintln!("recorder: no world published a scenario for run {run} within {} ms", wait.as_millis());
+        return Ok(4);
+    };
+    let qos = Qos::for_swarm(s.agents.len());
+    let tele = open_pubsub_slice::<TelemetryRow>(&node, run, names::TELEMETRY, spec::telemetry(&qos), &qos)?
+        .subscriber_builder()
+        .buffer_size(qos.telemetry_buffer())
+        .create()
+        .map_err(|e| anyhow::anyhow!("telemetry subscriber: {e:?}"))?;
+    let track = open_pubsub::<Track>(&node, run, names::TRACK, spec::track(&qos), &qos)?
+        .subscriber_builder()
+        .buffer_size(qos.telemetry_buffer())
+        .create()
+        .map_err(|e| anyhow::anyhow!("track subscriber: {e:?}"))?;
+    let events = open_pubsub::<WorldEvent>(&node, run, names::EVENTS, spec::events(&qos), &qos)?
+        .subscriber_builder()
+        .buffer_size(qos.telemetry_buffer())
+        .create()
+        .map_err(|e| anyhow::anyhow!("events subscriber: {e:?}"))?;
+    let tick = open_pubsub::<Tick>(&node, run, names::TICK, spec::tick(&qos), &qos)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("tick subscriber: {e:?}"))?;
+    let progress = open_pubsub::<Progress>(&node, run, names::PROGRESS, spec::progress(&qos), &qos)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("progress publisher: {e:?}"))?;
+    let hello = open_pubsub::<Hello>(&node, run, names::HELLO, spec::hello(&qos), &qos)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("hello publisher: {e:?}"))?;
+    let wake_world = Waker::new(&node, run, names::EV_WORLD, boot.slots, &boot)?;
+
+    let mut files = Files::create(out)?;
+    let mut acc = Accumulator::new(&s);
+    // Truth per step, for scoring the estimator's track (which may arrive before its row).
+    let mut truth: Vec<[f64; 3]> = Vec::new();
+    let mut pending_tracks: Vec<Track> = Vec::new();
+    let mut started = false;
+    let mut outcome = "world_lost";
+    let idle = Duration::from_millis(s.timing.deadline_ms.max(500) * 3);
+    let mut last_heard = Instant::now();
+    let say_hello = || {
+        let _ = hello.send_copy(Hello { role: role::RECORDER, sender: msg::RECORDER_ID, pid: std::process::id(), last_step: u64::MAX });
+        wake_world.wake();
+    };
+    say_hello();
+    'outer: loop {
+        let wake = inbox.wait(Duration::from_millis(if started { 500 } else { 100 }));
+        if wake == Wake::Terminate || service::termination_requested(&node) {
+            outcome = "terminated";
+            break;
+        }
+        let mut any = false;
+        while let Ok(Some(sample)) = tele.receive() {
+            any = true;
+            let rows: &[TelemetryRow] = sample.payload();
+            for r in rows {
+                files.telemetry.write_record(telemetry_fields(r))?;
+            }
+            if let Some(r) = rows.first() {
+                let k = r.step as usize;
+                if truth.len() <= k {
+                    truth.resize(k + 1, [f64::NAN; 3]);
+                }
+                truth[k] = [r.target[0], r.target[1], r.t];
+                acc.add_step(rows);
+                let _ = progress.send_copy(Progress { step: r.step, sender: msg::RECORDER_ID, _pad: 0 });
+                wake_world.wake();
+            }
+        }
+        while let Ok(Some(t)) = track.receive() {
+            any = true;
+            pending_tracks.push(*t);
+        }
+        pending_tracks.retain(|t| {
+            let Some(tr) = truth.get(t.step as usize).filter(|v| v[0].is_finite()) else { return true };
+            acc.add_track([t.mean[0], t.mean[1]], [tr[0], tr[1]], tr[2]);
+            let _ = files.tracks.write_record([
+                tr[2].to_string(),
+                t.step.to_string(),
+                t.mean[0].to_string(),
+                t.mean[1].to_string(),
+                t.mean[2].to_string(),
+                t.mean[3].to_string(),
+                t.cov[0][0].to_string(),
+                t.cov[0][1].to_string(),
+                t.cov[1][1].to_string(),
+                t.fused.to_string(),
+            ]);
+            false
+        });
+        while let Ok(Some(e)) = events.receive() {
+            any = true;
+            files.events.write_record([
+                e.t.to_string(),
+                e.step.to_string(),
+                report::event_name(e.kind).to_string(),
+                report::node_name(e.node),
+                if e.fault == u32::MAX { String::new() } else { e.fault.to_string() },
+                e.detail.to_string(),
+            ])?;
+            acc.add_event(*e);
+        }
+        while let Ok(Some(t)) = tick.receive() {
+            any = true;
+            started = true;
+            if t.kind == tick_kind::STOP {
+                outcome = match t.reason {
+                    stop_reason::FINISHED => "finished",
+                    stop_reason::NO_AGENTS => "no_agents",
+                    _ => "terminated",
+                };
+                // Rows sent before STOP are already queued: drain them once more.
+                while let Ok(Some(sample)) = tele.receive() {
+                    let rows: &[TelemetryRow] = sample.payload();
+                    for r in rows {
+                        files.telemetry.write_record(telemetry_fields(r))?;
+                    }
+                    if let Some(r) = rows.first() {
+                        acc.add_step(rows);
+                        let _ = progress.send_copy(Progress { step: r.step, sender: msg::RECORDER_ID, _pad: 0 });
+                    }
+                }
+                while let Ok(Some(e)) = events.receive() {
+                    acc.add_event(*e);
+                }
+                wake_world.wake();
+                break 'outer;
+            }
+        }
+        if any {
+            last_heard = Instant::now();
+        } else if !started {
+            say_hello();
+        } else if last_heard.elapsed() > idle && !world_is_alive(run) {
+            eprintln!("recorder: the world is gone; writing what was received");
+            break;
+        }
+    }
+    files.flush()?;
+    write_summary(out, &acc.finish(run.as_str(), outcome, &s))?;
+    Ok(0)
+}
+
+fn world_is_alive(run: &RunId) -> bool {
+    use iceoryx2::node::NodeView;
+    let Ok(config) = run.config() else { return false };
+    let mut alive = false;
+    let _ = Node::<service::Ipc>::list(&config, |st| {
+        if let NodeState::Alive(v) = &st
+            && v.details().as_ref().is_some_and(|d| d.name().to_string() == "world")
+        {
+            alive = true;
+        }
+        CallbackProgression::Continue
+    });
+    alive
+}
+
+/// Writes `summary.json` atomically (temp file, then rename).
+///
+/// # Errors
+/// File errors.
+pub fn write_summary(out: &Path, s: &report::Summary) -> Result<PathBuf> {
+    let path = out.join("summary.json");
+    let tmp = out.join("summary.json.tmp");
+    let text = serde_json::to_string_pretty(s)?;
+    std::fs::write(&tmp, text + "\n").with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, &path)?;
+    Ok(path)
+}
+
+/// Reads a run's summary.
+///
+/// # Errors
+/// File or JSON errors.
+pub fn read_summary(dir: &Path) -> Result<report::Summary> {
+    let p = dir.join("summary.json");
+    let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+    let s: report::Summary = serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+    Ok(s)
+}
+
+/// The scenario the recorder was given, for callers that have only a run directory.
+pub fn scenario_of(dir: &Path) -> Result<Scenario> {
+    Ok(read_summary(dir)?.scenario)
+}

@@ -1,0 +1,389 @@
+//! Run statistics: accumulated row by row from the telemetry (the recorder's only state besides
+//! its files), written as `summary.json`, printed as the final table.
+//!
+//! "Settled" statistics use the rows with `t >= SETTLE_T` (the paper's figures settle within
+//! 100 s).
+#![allow(non_snake_case)]
+
+use serde::{Deserialize, Serialize};
+use standoff_core::ellipse;
+use standoff_core::nalgebra::{Matrix2, Vector2};
+use standoff_core::phase;
+use standoff_protocol::msg::{TelemetryRow, WorldEvent, event_kind};
+use standoff_protocol::scenario::Scenario;
+
+/// Start of the settled window, s.
+pub const SETTLE_T: f64 = 100.0;
+/// Format version of `summary.json`.
+pub const SUMMARY_FORMAT: u32 = 1;
+
+/// Reads a number that serde_json wrote as `null` for NaN (JSON has no NaN) back as NaN.
+fn de_f64<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+/// Per-agent statistics.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct AgentSummary {
+    /// Agent id.
+    pub id: u32,
+    /// `ok`, `lost`, `restarted` or `excluded`.
+    pub fate: String,
+    /// Simulated time the agent was lost (first time), s.
+    pub lost_at: Option<f64>,
+    /// Simulated time it (last) rejoined, s.
+    pub rejoined_at: Option<f64>,
+    /// Minimum distance robot to true target over the run, m.
+    #[serde(deserialize_with = "de_f64")]
+    pub min_separation: f64,
+    /// Simulated time inside the standoff distance, s.
+    #[serde(deserialize_with = "de_f64")]
+    pub time_inside_standoff: f64,
+    /// Position error of the agent's estimate at the last step it answered, m.
+    #[serde(deserialize_with = "de_f64")]
+    pub final_position_error: f64,
+    /// RMS position error over settled steps while alive, m.
+    #[serde(deserialize_with = "de_f64")]
+    pub rms_position_error: f64,
+    /// RMS velocity error over settled steps while alive, m/s.
+    #[serde(deserialize_with = "de_f64")]
+    pub rms_velocity_error: f64,
+    /// Mean Mahalanobis distance d_m to its own loiter pattern over settled steps.
+    #[serde(deserialize_with = "de_f64")]
+    pub mean_dm: f64,
+    /// Largest |u2|, rad/s.
+    #[serde(deserialize_with = "de_f64")]
+    pub max_abs_u2: f64,
+    /// Peer messages it rejected.
+    pub rejected: u32,
+    /// Steps it answered.
+    pub steps_alive: u64,
+}
+
+/// One event in the summary.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct EventSummary {
+    /// Step.
+    pub step: u64,
+    /// Simulated time, s.
+    #[serde(deserialize_with = "de_f64")]
+    pub t: f64,
+    /// Kind name.
+    pub kind: String,
+    /// Node (`agent:I`, `estimator`).
+    pub node: String,
+    /// Index into the scenario's faults, if planned.
+    pub fault: Option<u32>,
+}
+
+/// The whole summary.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Summary {
+    /// [`SUMMARY_FORMAT`].
+    pub format: u32,
+    /// Run id.
+    pub run: String,
+    /// Why the run ended: `finished`, `terminated`, `no_agents`, `world_lost`.
+    pub outcome: String,
+    /// r_d of the loiter pattern (M carries the scale; erratum 4).
+    #[serde(deserialize_with = "de_f64")]
+    pub r_d: f64,
+    /// Steps recorded.
+    pub steps: u64,
+    /// Per-agent statistics.
+    pub agents: Vec<AgentSummary>,
+    /// Phase-gap error at the last step, deg.
+    #[serde(deserialize_with = "de_f64")]
+    pub final_spacing_error_deg: f64,
+    /// Mean phase-gap error over settled steps, deg.
+    #[serde(deserialize_with = "de_f64")]
+    pub mean_spacing_error_deg: f64,
+    /// Estimator RMS position error over settled steps, m (NaN without estimator).
+    #[serde(deserialize_with = "de_f64")]
+    pub estimator_rms_position_error: f64,
+    /// Everything the world noticed or did.
+    pub events: Vec<EventSummary>,
+    /// Headline: worst agent RMS position error, m.
+    #[serde(deserialize_with = "de_f64")]
+    pub position_rms: f64,
+    /// Headline: worst agent RMS velocity error, m/s.
+    #[serde(deserialize_with = "de_f64")]
+    pub velocity_rms: f64,
+    /// Headline: minimum separation over all agents, m.
+    #[serde(deserialize_with = "de_f64")]
+    pub min_separation: f64,
+    /// Rows lost in transit (gaps in the step sequence the recorder saw).
+    pub missing_steps: u64,
+    /// The scenario as run.
+    pub scenario: Scenario,
+}
+
+#[derive(Debug, Clone, Default)]
+struct Acc {
+    min_sep: f64,
+    inside: f64,
+    final_err: f64,
+    se_pos: f64,
+    se_vel: f64,
+    n_settled: u64,
+    dm_sum: f64,
+    n_dm: u64,
+    max_u2: f64,
+    rejected: u32,
+    steps_alive: u64,
+}
+
+/// Accumulates statistics over telemetry rows, in step order.
+#[derive(Debug, Clone)]
+pub struct Accumulator {
+    ts: f64,
+    r_off: f64,
+    agents: Vec<Acc>,
+    spacing_sum: f64,
+    spacing_n: u64,
+    last_spacing: f64,
+    est_se: f64,
+    est_n: u64,
+    steps: u64,
+    last_step: Option<u64>,
+    missing: u64,
+    events: Vec<WorldEvent>,
+}
+
+/// The Mahalanobis distance of a telemetry row to its own pattern (NaN when undefined).
+pub fn row_dm(r: &TelemetryRow) -> f64 {
+    let M = Matrix2::new(r.m[0][0], r.m[0][1], r.m[1][0], r.m[1][1]);
+    let x_r = Vector2::new(r.pose[0] - r.est[0], r.pose[1] - r.est[1]);
+    ellipse::mahalanobis_dm(&M, x_r, 1.0).unwrap_or(f64::NAN)
+}
+
+/// Distance of a row's robot to the true target.
+pub fn row_separation(r: &TelemetryRow) -> f64 {
+    (r.pose[0] - r.target[0]).hypot(r.pose[1] - r.target[1])
+}
+
+impl Accumulator {
+    /// An empty accumulator for a scenario.
+    pub fn new(s: &Scenario) -> Self {
+        Self {
+            ts: s.ts,
+            r_off: s.guidance.standoff,
+            agents: (0..s.agents.len())
+                .map(|_| Acc { min_sep: f64::INFINITY, final_err: f64::NAN, ..Acc::default() })
+                .collect(),
+            spacing_sum: 0.0,
+            spacing_n: 0,
+            last_spacing: f64::NAN,
+            est_se: 0.0,
+            est_n: 0,
+            steps: 0,
+            last_step: None,
+            missing: 0,
+            events: Vec::new(),
+        }
+    }
+
+    /// Adds the rows of one step (one row per agent).
+    pub fn add_step(&mut self, rows: &[TelemetryRow]) {
+        let Some(first) = rows.first() else { return };
+        if let Some(l) = self.last_step
+            && first.step > l + 1
+        {
+            self.missing += first.step - l - 1;
+        }
+        self.last_step = Some(first.step);
+        self.steps += 1;
+        let settled = first.t >= SETTLE_T;
+        let mut phases = Vec::with_capacity(rows.len());
+        for r in rows {
+            let Some(a) = self.agents.get_mut(r.agent as usize) else { continue };
+            let sep = row_separation(r);
+            // The robot physically exists whatever its agent's state: separation counts always.
+            a.min_sep = a.min_sep.min(sep);
+            if sep < self.r_off {
+                a.inside += self.ts;
+            }
+            if r.alive == 0 {
+                continue;
+            }
+            a.steps_alive += 1;
+            a.max_u2 = a.max_u2.max(r.u[1].abs());
+            a.rejected = a.rejected.max(r.rejected);
+            let ep = (r.est[0] - r.target[0]).hypot(r.est[1] - r.target[1]);
+            let ev = (r.est[2] - r.target[2]).hypot(r.est[3] - r.target[3]);
+            if ep.is_finite() {
+                a.final_err = ep;
+            }
+            if settled && ep.is_finite() && ev.is_finite() {
+                a.se_pos += ep * ep;
+                a.se_vel += ev * ev;
+                a.n_settled += 1;
+            }
+            let dm = row_dm(r);
+            if settled && dm.is_finite() {
+                a.dm_sum += dm;
+                a.n_dm += 1;
+            }
+            if r.phase.is_finite() {
+                phases.push(r.phase);
+            }
+        }
+        let e = phase::spacing_error(&phases);
+        self.last_spacing = e;
+        if settled && e.is_finite() {
+            self.spacing_sum += e;
+            self.spacing_n += 1;
+        }
+    }
+
+    /// Adds an estimator track sample against the truth of its step.
+    pub fn add_track(&mut self, est: [f64; 2], truth: [f64; 2], t: f64) {
+        if t >= SETTLE_T {
+            let e = (est[0] - truth[0]).hypot(est[1] - truth[1]);
+            if e.is_finite() {
+                self.est_se += e * e;
+                self.est_n += 1;
+            }
+        }
+    }
+
+    /// Records a world event.
+    pub fn add_event(&mut self, e: WorldEvent) {
+        self.events.push(e);
+    }
+
+    /// The summary.
+    pub fn finish(&self, run: &str, outcome: &str, s: &Scenario) -> Summary {
+        let rms = |se: f64, n: u64| if n > 0 { (se / n as f64).sqrt() } else { f64::NAN };
+        let mut agents: Vec<AgentSummary> = self
+            .agents
+            .iter()
+            .enumerate()
+            .map(|(i, a)| AgentSummary {
+                id: i as u32,
+                fate: "ok".into(),
+                min_separation: a.min_sep,
+                time_inside_standoff: a.inside,
+                final_position_error: a.final_err,
+                rms_position_error: rms(a.se_pos, a.n_settled),
+                rms_velocity_error: rms(a.se_vel, a.n_settled),
+                mean_dm: if a.n_dm > 0 { a.dm_sum / a.n_dm as f64 } else { f64::NAN },
+                max_abs_u2: a.max_u2,
+                rejected: a.rejected,
+                steps_alive: a.steps_alive,
+                ..AgentSummary::default()
+            })
+            .collect();
+        for e in &self.events {
+            let Some(a) = agents.get_mut(e.node as usize) else { continue };
+            match e.kind {
+                event_kind::AGENT_LOST => {
+                    a.fate = "lost".into();
+                    a.lost_at.get_or_insert(e.t);
+                }
+                event_kind::AGENT_UNRESPONSIVE => {
+                    a.fate = "excluded".into();
+                    a.lost_at.get_or_insert(e.t);
+                }
+                event_kind::AGENT_JOINED => {
+                    a.fate = if a.fate == "lost" { "restarted".into() } else { "rejoined".into() };
+                    a.rejoined_at = Some(e.t);
+                }
+                _ => {}
+            }
+        }
+        let worst = |f: fn(&AgentSummary) -> f64| agents.iter().map(f).filter(|v| v.is_finite()).fold(f64::NAN, f64::max);
+        let position_rms = worst(|a| a.rms_position_error);
+        let velocity_rms = worst(|a| a.rms_velocity_error);
+        let min_separation = agents.iter().map(|a| a.min_separation).fold(f64::INFINITY, f64::min);
+        Summary {
+            format: SUMMARY_FORMAT,
+            run: run.into(),
+            outcome: outcome.into(),
+            r_d: 1.0,
+            steps: self.steps,
+            final_spacing_error_deg: self.last_spacing.to_degrees(),
+            mean_spacing_error_deg: if self.spacing_n > 0 {
+                (self.spacing_sum / self.spacing_n as f64).to_degrees()
+            } else {
+                f64::NAN
+            },
+            estimator_rms_position_error: rms(self.est_se, self.est_n),
+            events: self.events.iter().map(event_summary).collect(),
+            position_rms,
+            velocity_rms,
+            min_separation,
+            missing_steps: self.missing,
+            agents: std::mem::take(&mut agents),
+            scenario: s.clone(),
+        }
+    }
+}
+
+/// A readable name of an event kind.
+pub fn event_name(kind: u32) -> &'static str {
+    match kind {
+        event_kind::FAULT_EXECUTED => "fault_executed",
+        event_kind::AGENT_LOST => "agent_lost",
+        event_kind::AGENT_UNRESPONSIVE => "agent_unresponsive",
+        event_kind::AGENT_JOINED => "agent_joined",
+        event_kind::FAULT_FAILED => "fault_failed",
+        event_kind::ESTIMATOR_LOST => "estimator_lost",
+        _ => "unknown",
+    }
+}
+
+/// A node id as text.
+pub fn node_name(id: u32) -> String {
+    match id {
+        standoff_protocol::msg::ESTIMATOR_ID => "estimator".into(),
+        standoff_protocol::msg::RECORDER_ID => "recorder".into(),
+        i => format!("agent:{i}"),
+    }
+}
+
+fn event_summary(e: &WorldEvent) -> EventSummary {
+    EventSummary {
+        step: e.step,
+        t: e.t,
+        kind: event_name(e.kind).into(),
+        node: node_name(e.node),
+        fault: (e.fault != u32::MAX).then_some(e.fault),
+    }
+}
+
+/// The final table of `standoff run`.
+pub fn table(s: &Summary, wall_s: f64) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let _ = writeln!(out, "run {} ({}): {} after {} steps, wall time {:.2} s", s.run, s.scenario.name, s.outcome, s.steps, wall_s);
+    let _ = writeln!(
+        out,
+        "{:<8} {:<10} {:>10} {:>9} {:>10} {:>9} {:>9} {:>8}",
+        "agent", "fate", "min sep m", "inside s", "final err", "rms pos", "rms vel", "mean dm"
+    );
+    for a in &s.agents {
+        let _ = writeln!(
+            out,
+            "{:<8} {:<10} {:>10.1} {:>9.1} {:>10.1} {:>9.1} {:>9.2} {:>8.3}",
+            format!("agent:{}", a.id),
+            a.fate,
+            a.min_separation,
+            a.time_inside_standoff,
+            a.final_position_error,
+            a.rms_position_error,
+            a.rms_velocity_error,
+            a.mean_dm
+        );
+    }
+    let _ = writeln!(
+        out,
+        "phase spacing error: final {:.1} deg, mean after {SETTLE_T:.0} s {:.1} deg; estimator rms pos {:.1} m",
+        s.final_spacing_error_deg, s.mean_spacing_error_deg, s.estimator_rms_position_error
+    );
+    for e in &s.events {
+        let planned = e.fault.map_or(String::from("unplanned"), |f| format!("fault #{f}"));
+        let _ = writeln!(out, "  t = {:>7.1} s  {:<20} {:<10} ({planned})", e.t, e.kind, e.node);
+    }
+    out
+}

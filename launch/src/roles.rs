@@ -1,0 +1,143 @@
+//! Dispatch from the command line to the role or experiment.
+
+use std::io::Write;
+use std::time::Duration;
+
+use anyhow::Result;
+use clap::Parser;
+use standoff_protocol::scenario;
+use standoff_protocol::service::RunId;
+use standoff_world::shell::{self as world, Expect};
+
+use crate::cli::{Cli, Command, RunArgs, ScenarioArgs, code};
+use crate::{recorder, report, run};
+
+fn run_id(text: &str) -> Result<RunId, i32> {
+    RunId::new(text).map_err(|e| {
+        eprintln!("standoff: {e}");
+        code::INVALID
+    })
+}
+
+/// Parses the command line and runs what it names; returns the process exit code.
+///
+/// Every role returns from its loop (never `process::exit` inside), so its iceoryx2 node is
+/// dropped and cleaned before the process ends.
+///
+/// # Errors
+/// Failures that are not a documented exit code.
+pub fn main() -> Result<i32> {
+    // iceoryx2 logs at info level by default; keep stderr for what the user needs.
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+    let cli = Cli::parse();
+    match cli.command {
+        None => run::run(&RunArgs::default()),
+        Some(Command::Run(a)) => run::run(&a),
+        Some(Command::Scenario { name }) => match scenario::embedded(&name) {
+            Some(text) => {
+                let mut out = std::io::stdout().lock();
+                // A closed pipe (`| head`) is not an error worth a message.
+                let _ = out.write_all(text.as_bytes());
+                Ok(code::OK)
+            }
+            None => {
+                let names: Vec<&str> = scenario::EMBEDDED.iter().map(|(n, _)| *n).collect();
+                eprintln!("standoff: no embedded scenario {name:?}; known: {}", names.join(", "));
+                Ok(code::INVALID)
+            }
+        },
+        Some(Command::Check { file }) => {
+            let args = ScenarioArgs { scenario: Some(file.display().to_string()), ..ScenarioArgs::default() };
+            match run::load_scenario(&args) {
+                Ok(s) => {
+                    println!("{}: ok ({} agents, {} steps, {} faults)", file.display(), s.agents.len(), s.steps(), s.faults.len());
+                    Ok(code::OK)
+                }
+                Err(lines) => {
+                    for l in lines {
+                        eprintln!("standoff: {l}");
+                    }
+                    Ok(code::INVALID)
+                }
+            }
+        }
+        Some(Command::World(a)) => {
+            let run = match run_id(&a.run) {
+                Ok(r) => r,
+                Err(c) => return Ok(c),
+            };
+            let s = match &a.scenario_json {
+                Some(p) => {
+                    let text = std::fs::read_to_string(p)?;
+                    let s: scenario::Scenario = serde_json::from_str(&text)?;
+                    if let Err(e) = s.validate() {
+                        for i in e.issues {
+                            eprintln!("standoff: {}: {i}", p.display());
+                        }
+                        return Ok(code::INVALID);
+                    }
+                    s
+                }
+                None => match run::load_scenario(&a.scenario) {
+                    Ok(s) => s,
+                    Err(lines) => {
+                        for l in lines {
+                            eprintln!("standoff: {l}");
+                        }
+                        return Ok(code::INVALID);
+                    }
+                },
+            };
+            let expect = Expect { estimator: a.expect_estimator, recorder: a.expect_recorder };
+            match world::run(&run, &s, expect) {
+                Ok(c) => Ok(c),
+                Err(world::WorldError::Startup(m)) => {
+                    eprintln!("world: {m}");
+                    Ok(world::exit::STARTUP)
+                }
+                Err(e) => {
+                    eprintln!("world: {e}");
+                    Ok(world::exit::IPC)
+                }
+            }
+        }
+        Some(Command::Agent { run, id, wait_ms }) => {
+            let run = match run_id(&run) {
+                Ok(r) => r,
+                Err(c) => return Ok(c),
+            };
+            match standoff_agents::shell::run_agent(&run, id, Duration::from_millis(wait_ms)) {
+                Ok(c) => Ok(c),
+                Err(e) => {
+                    eprintln!("agent:{id}: {e}");
+                    Ok(standoff_agents::shell::exit::IPC)
+                }
+            }
+        }
+        Some(Command::Estimator { run, wait_ms }) => {
+            let run = match run_id(&run) {
+                Ok(r) => r,
+                Err(c) => return Ok(c),
+            };
+            match standoff_agents::shell::run_estimator(&run, Duration::from_millis(wait_ms)) {
+                Ok(c) => Ok(c),
+                Err(e) => {
+                    eprintln!("estimator: {e}");
+                    Ok(standoff_agents::shell::exit::IPC)
+                }
+            }
+        }
+        Some(Command::Record { run, out, wait_ms }) => {
+            let run = match run_id(&run) {
+                Ok(r) => r,
+                Err(c) => return Ok(c),
+            };
+            recorder::run(&run, &out, Duration::from_millis(wait_ms))
+        }
+        Some(Command::Report { dir }) => {
+            let s = recorder::read_summary(&dir)?;
+            print!("{}", report::table(&s, f64::NAN));
+            Ok(code::OK)
+        }
+    }
+}

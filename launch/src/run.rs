@@ -1,0 +1,338 @@
+//! `standoff run`: the supervisor. Spawns every role as a child of this same executable (so all
+//! carry the same iceoryx2 build), in one process group of their own; answers the world's
+//! restart requests; on Ctrl-C asks the world to stop, then SIGTERM, then SIGKILL; reaps every
+//! child, cleans dead iceoryx2 nodes of the run with iceoryx2's own calls, and prints the report.
+
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use nix::sys::signal::{Signal, kill, killpg};
+use nix::unistd::Pid;
+use standoff_protocol::msg::{self, SupervisorRequest, Tick, WorldEvent, tick_kind};
+use standoff_protocol::scenario::{self, Scenario};
+use standoff_protocol::service::{self, Inbox, Qos, RunId, Wake, names, open_pubsub, spec};
+
+use crate::cli::{RunArgs, ScenarioArgs, code};
+use crate::recorder;
+use crate::report;
+
+/// Loads the scenario a command line names, with its overrides, and validates it.
+///
+/// # Errors
+/// One line per problem, ready to print.
+pub fn load_scenario(a: &ScenarioArgs) -> Result<Scenario, Vec<String>> {
+    let (origin, text) = match a.scenario.as_deref() {
+        None => ("paper".to_owned(), scenario::embedded("paper").unwrap_or_default().to_owned()),
+        Some(name) if scenario::embedded(name).is_some() && !Path::new(name).exists() => {
+            (name.to_owned(), scenario::embedded(name).unwrap_or_default().to_owned())
+        }
+        Some("-") => {
+            let mut s = String::new();
+            std::io::Read::read_to_string(&mut std::io::stdin(), &mut s).map_err(|e| vec![format!("<stdin>: {e}")])?;
+            ("<stdin>".to_owned(), s)
+        }
+        Some(path) => match std::fs::read_to_string(path) {
+            Ok(t) => (path.to_owned(), t),
+            Err(e) => {
+                let names: Vec<&str> = scenario::EMBEDDED.iter().map(|(n, _)| *n).collect();
+                return Err(vec![format!("{path}: {e} (embedded scenarios: {})", names.join(", "))]);
+            }
+        },
+    };
+    let fmt = |e: scenario::ScenarioError| e.issues.iter().map(|i| format!("{origin}: {i}")).collect::<Vec<_>>();
+    let mut s = scenario::parse(&text).map_err(fmt)?;
+    if let Some(seed) = a.seed {
+        s.seed = seed;
+    }
+    if let Some(d) = a.duration {
+        s.duration = d;
+    }
+    if let Some(n) = a.agents {
+        if n == 0 || n > msg::MAX_AGENTS {
+            return Err(vec![format!("--agents {n}: must be 1..={}", msg::MAX_AGENTS)]);
+        }
+        s = s.with_agent_count(n);
+    }
+    if a.realtime {
+        s.timing.mode = scenario::TimeMode::Realtime;
+    }
+    let mut errs = Vec::new();
+    for f in &a.faults {
+        match scenario::parse_fault_spec(f) {
+            Ok(f) => s.faults.push(f),
+            Err(e) => errs.push(e),
+        }
+    }
+    if let Err(e) = s.validate() {
+        errs.extend(fmt(e));
+    }
+    if errs.is_empty() { Ok(s) } else { Err(errs) }
+}
+
+/// A fresh run id: pid and a wall-clock nonce (never enters a result, only names resources).
+pub fn fresh_run_id() -> String {
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
+    format!("r{}x{:x}", std::process::id(), nanos & 0xffff_ff)
+}
+
+struct Role {
+    name: String,
+    child: Child,
+    status: Option<ExitStatus>,
+}
+
+struct Supervisor {
+    exe: PathBuf,
+    run: RunId,
+    pgid: Option<i32>,
+    roles: Vec<Role>,
+}
+
+impl Supervisor {
+    fn spawn(&mut self, name: &str, args: &[String]) -> Result<u32> {
+        let mut cmd = Command::new(&self.exe);
+        cmd.args(args).stdin(Stdio::null()).stdout(Stdio::null()).stderr(Stdio::inherit());
+        // One process group for the whole swarm: Ctrl-C at the terminal reaches only the
+        // launcher, which then stops the swarm in order; and one killpg reaches every role.
+        cmd.process_group(self.pgid.unwrap_or(0));
+        let child = cmd.spawn().with_context(|| format!("spawning {name}"))?;
+        let pid = child.id();
+        if self.pgid.is_none() {
+            self.pgid = Some(pid as i32);
+        }
+        self.roles.push(Role { name: name.to_owned(), child, status: None });
+        Ok(pid)
+    }
+
+    fn reap(&mut self) {
+        for r in &mut self.roles {
+            if r.status.is_none()
+                && let Ok(Some(st)) = r.child.try_wait()
+            {
+                r.status = Some(st);
+            }
+        }
+    }
+
+    fn status_of(&self, name: &str) -> Option<ExitStatus> {
+        self.roles.iter().rev().find(|r| r.name == name).and_then(|r| r.status)
+    }
+
+    fn all_done(&self) -> bool {
+        self.roles.iter().all(|r| r.status.is_some())
+    }
+
+    /// Waits until every child exited or `limit` passed (children are reaped as they go).
+    fn wait_all(&mut self, inbox: &Inbox, limit: Duration) {
+        let t0 = Instant::now();
+        while !self.all_done() && t0.elapsed() < limit {
+            let _ = inbox.wait(Duration::from_millis(20));
+            self.reap();
+        }
+    }
+
+    fn signal_all(&self, sig: Signal) {
+        for r in self.roles.iter().filter(|r| r.status.is_none()) {
+            let _ = kill(Pid::from_raw(r.child.id() as i32), sig);
+        }
+    }
+
+    fn shutdown(&mut self, inbox: &Inbox) {
+        self.wait_all(inbox, Duration::from_secs(5));
+        if !self.all_done() {
+            self.signal_all(Signal::SIGCONT); // a stopped role cannot act on SIGTERM
+            self.signal_all(Signal::SIGTERM);
+            self.wait_all(inbox, Duration::from_secs(3));
+        }
+        if !self.all_done() {
+            if let Some(g) = self.pgid {
+                let _ = killpg(Pid::from_raw(g), Signal::SIGKILL);
+            }
+            self.signal_all(Signal::SIGKILL);
+            self.wait_all(inbox, Duration::from_secs(3));
+        }
+        let _ = service::cleanup_dead_nodes(&self.run);
+    }
+}
+
+fn exit_text(st: Option<ExitStatus>) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match st {
+        None => "still running".into(),
+        Some(s) => match (s.code(), s.signal()) {
+            (Some(c), _) => format!("exit {c}"),
+            (None, Some(sig)) => format!("signal {sig}"),
+            _ => "unknown".into(),
+        },
+    }
+}
+
+/// Runs the swarm; returns the exit code of `standoff run`.
+///
+/// # Errors
+/// Spawning or iceoryx2 failures of the launcher itself.
+pub fn run(a: &RunArgs) -> Result<i32> {
+    let t0 = Instant::now();
+    let s = match load_scenario(&a.scenario) {
+        Ok(s) => s,
+        Err(lines) => {
+            for l in lines {
+                eprintln!("standoff: {l}");
+            }
+            return Ok(code::INVALID);
+        }
+    };
+    let run_text = a.run.clone().unwrap_or_else(fresh_run_id);
+    let run = match RunId::new(&run_text) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("standoff: {e}");
+            return Ok(code::INVALID);
+        }
+    };
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(run.as_str()));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let scen_path = out.join("scenario.json");
+    std::fs::write(&scen_path, serde_json::to_string_pretty(&s)? + "\n")?;
+    let exe = std::env::current_exe().context("locating the standoff executable")?;
+
+    // The launcher's own node: restart requests, events and progress.
+    let node = service::create_node(&run, "launcher")?;
+    let boot = Qos::for_swarm(msg::MAX_AGENTS);
+    let qos = Qos::for_swarm(s.agents.len());
+    let inbox = Inbox::new(&node, &run, names::EV_LAUNCHER, boot.slots, &boot)?;
+    let sup = open_pubsub::<SupervisorRequest>(&node, &run, names::SUPERVISOR, spec::supervisor(&qos), &qos)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("supervisor subscriber: {e:?}"))?;
+    let events = open_pubsub::<WorldEvent>(&node, &run, names::EVENTS, spec::events(&qos), &qos)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("events subscriber: {e:?}"))?;
+    let ticks = open_pubsub::<Tick>(&node, &run, names::TICK, spec::tick(&qos), &qos)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("tick subscriber: {e:?}"))?;
+
+    let rid = run.as_str().to_owned();
+    let mut sv = Supervisor { exe, run: run.clone(), pgid: None, roles: Vec::new() };
+    let out_s = out.display().to_string();
+    sv.spawn("recorder", &["record".into(), "--run".into(), rid.clone(), "--out".into(), out_s])?;
+    sv.spawn("estimator", &["estimator".into(), "--run".into(), rid.clone()])?;
+    let agent_args = |i: usize| vec!["agent".to_string(), "--run".into(), rid.clone(), "--id".into(), i.to_string()];
+    for i in 0..s.agents.len() {
+        sv.spawn(&format!("agent:{i}"), &agent_args(i))?;
+    }
+    sv.spawn(
+        "world",
+        &[
+            "world".into(),
+            "--run".into(),
+            rid.clone(),
+            "--scenario-json".into(),
+            scen_path.display().to_string(),
+            "--expect-estimator".into(),
+            "--expect-recorder".into(),
+        ],
+    )?;
+    if !a.quiet {
+        eprintln!(
+            "standoff: run {rid}: {} ({} agents, {} s simulated) -> {}",
+            s.name,
+            s.agents.len(),
+            s.duration,
+            out.display()
+        );
+    }
+
+    let steps = s.steps();
+    let show_progress = !a.quiet && std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let mut interrupted = false;
+    let mut last_step = 0u64;
+    loop {
+        let wake = inbox.wait(Duration::from_millis(200));
+        if (wake == Wake::Terminate || service::termination_requested(&node)) && !interrupted {
+            interrupted = true;
+            eprintln!("standoff: interrupted; stopping the swarm");
+            if let Some(w) = sv.roles.iter().find(|r| r.name == "world" && r.status.is_none()) {
+                let _ = kill(Pid::from_raw(w.child.id() as i32), Signal::SIGTERM);
+            }
+        }
+        while let Ok(Some(r)) = sup.receive() {
+            if r.action == 1 {
+                let i = r.agent as usize;
+                match sv.spawn(&format!("agent:{i}"), &agent_args(i)) {
+                    Ok(pid) if !a.quiet => eprintln!("standoff: restarted agent:{i} as pid {pid} (step {})", r.step),
+                    Ok(_) => {}
+                    Err(e) => eprintln!("standoff: restart of agent:{i} failed: {e:#}"),
+                }
+            }
+        }
+        while let Ok(Some(e)) = events.receive() {
+            if !a.quiet {
+                let planned = if e.fault == u32::MAX { "unplanned".to_owned() } else { format!("fault #{}", e.fault) };
+                eprintln!("standoff: t = {:.1} s: {} {} ({planned})", e.t, report::event_name(e.kind), report::node_name(e.node));
+            }
+        }
+        while let Ok(Some(t)) = ticks.receive() {
+            if t.kind == tick_kind::FUSE {
+                last_step = t.step;
+            }
+        }
+        if show_progress {
+            eprint!("\rstandoff: step {last_step}/{steps}   ");
+        }
+        sv.reap();
+        if sv.status_of("world").is_some() {
+            break;
+        }
+        if interrupted && t0.elapsed() > Duration::from_secs(3600) {
+            break;
+        }
+    }
+    if show_progress {
+        eprintln!();
+    }
+    sv.shutdown(&inbox);
+    let world = sv.status_of("world");
+    let recorder = sv.status_of("recorder");
+    drop(ticks);
+    drop(events);
+    drop(sup);
+    drop(inbox);
+    drop(node);
+    let _ = service::cleanup_dead_nodes(&run);
+
+    let summary = recorder::read_summary(&out);
+    let wall = t0.elapsed().as_secs_f64();
+    match &summary {
+        Ok(sum) => {
+            if a.json {
+                println!("{}", serde_json::to_string(sum)?);
+            }
+            if !a.quiet {
+                eprint!("{}", report::table(sum, wall));
+            }
+        }
+        Err(e) => eprintln!("standoff: no summary: {e:#} (recorder {})", exit_text(recorder)),
+    }
+    let code = match world.and_then(|w| w.code()) {
+        _ if interrupted => code::INTERRUPTED,
+        Some(0) => code::OK,
+        Some(4) => code::STARTUP,
+        Some(5) => code::INTERRUPTED,
+        Some(6) => code::NO_AGENTS,
+        Some(3) => code::IPC,
+        _ => {
+            eprintln!("standoff: the world ended with {}", exit_text(world));
+            code::ROLE_FAILED
+        }
+    };
+    if summary.is_err() && code == code::OK {
+        return Ok(code::ROLE_FAILED);
+    }
+    Ok(code)
+}

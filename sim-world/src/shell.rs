@@ -1,0 +1,716 @@
+//! The world process: owns the lockstep clock, publishes observations, collects answers,
+//! executes the fault plan, notices dead or hung agents, and integrates the truth.
+//!
+//! Only this shell touches iceoryx2, signals and the wall clock; the truth is [`World`].
+//! Wall-clock time only bounds how long the world waits for an answer before it checks whether
+//! the silent process died (iceoryx2 dead-node detection) or hangs (missed deadline); it never
+//! enters the simulation, so planned faults, which the world executes at step boundaries, keep
+//! a run byte-identical.
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use standoff_protocol::msg::{
+    self, Hello, Info, Obs, Progress, State, SupervisorRequest, TelemetryRow, Tick, WorldEvent, event_kind,
+    obs_flags, role, stop_reason, tick_kind,
+};
+use standoff_protocol::scenario::{FaultAction, NodeRef, Scenario, TimeMode};
+use standoff_protocol::service::{
+    self, Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
+};
+
+use crate::world::World;
+
+/// Exit codes of the world process (the launcher reads them).
+pub mod exit {
+    /// The scenario ran to its end.
+    pub const OK: i32 = 0;
+    /// Bad arguments or scenario.
+    pub const USAGE: i32 = 2;
+    /// iceoryx2 failure.
+    pub const IPC: i32 = 3;
+    /// Not every role announced itself in time.
+    pub const STARTUP: i32 = 4;
+    /// Stopped by SIGINT/SIGTERM.
+    pub const TERMINATED: i32 = 5;
+    /// Every agent was lost.
+    pub const NO_AGENTS: i32 = 6;
+}
+
+/// Errors of the world shell.
+#[derive(Debug, thiserror::Error)]
+pub enum WorldError {
+    /// iceoryx2 refused something.
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    /// A port operation failed.
+    #[error("{what}: {reason}")]
+    Port {
+        /// Which operation.
+        what: &'static str,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// Roles missing at start-up.
+    #[error("start-up: {0}")]
+    Startup(String),
+}
+
+fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> WorldError {
+    move |e| WorldError::Port { what, reason: format!("{e:?}") }
+}
+
+/// Which roles the world waits for before step 0 besides the agents.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Expect {
+    /// Wait for the estimator's hello.
+    pub estimator: bool,
+    /// Wait for the recorder's hello, and keep the recorder within its window.
+    pub recorder: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Status {
+    /// Not announced yet.
+    Pending,
+    /// Takes part.
+    Alive,
+    /// Stopped by a planned fault (excluded until continued).
+    Stopped,
+    /// Alive but missed a deadline (excluded until it says hello again).
+    Unresponsive,
+    /// Dead.
+    Lost,
+}
+
+struct AgentSlot {
+    status: Status,
+    pid: Option<u32>,
+    last: Option<State>,
+}
+
+struct Ports {
+    tick: Publisher<Ipc, Tick, ()>,
+    obs: Vec<Publisher<Ipc, Obs, ()>>,
+    info: Subscriber<Ipc, Info, ()>,
+    state: Subscriber<Ipc, State, ()>,
+    hello: Subscriber<Ipc, Hello, ()>,
+    telemetry: Publisher<Ipc, [TelemetryRow], ()>,
+    events: Publisher<Ipc, WorldEvent, ()>,
+    supervisor: Publisher<Ipc, SupervisorRequest, ()>,
+    progress: Subscriber<Ipc, Progress, ()>,
+    wake_swarm: Waker,
+    wake_recorder: Waker,
+    wake_launcher: Waker,
+    inbox: Inbox,
+}
+
+/// Runs the world of `scenario` under `run` to the end. Returns the process exit code.
+///
+/// # Errors
+/// [`WorldError`] for iceoryx2 failures and start-up timeouts.
+pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, WorldError> {
+    let node = service::create_node(run, "world")?;
+    let n = scenario.agents.len();
+    let boot = Qos::for_swarm(msg::MAX_AGENTS);
+    let qos = Qos::for_swarm(n);
+    // The scenario goes out first (history 1) so that roles started by hand need only the run id.
+    let scen_svc = open_pubsub_slice::<u8>(&node, run, names::SCENARIO, spec::scenario(&boot), &boot)?;
+    let blob = scenario.to_blob();
+    let scen_pub = scen_svc
+        .publisher_builder()
+        .initial_max_slice_len(blob.len())
+        .create()
+        .map_err(port("scenario publisher"))?;
+    let inbox = Inbox::new(&node, run, names::EV_WORLD, boot.slots, &boot)?;
+    let wake_swarm = Waker::new(&node, run, names::EV_SWARM, boot.slots, &boot)?;
+    let tick_svc = open_pubsub::<Tick>(&node, run, names::TICK, spec::tick(&qos), &qos)?;
+    let mut obs = Vec::with_capacity(n);
+    for i in 0..n as u32 {
+        let svc = open_pubsub::<Obs>(&node, run, &names::obs(i), spec::obs(&qos), &qos)?;
+        obs.push(svc.publisher_builder().create().map_err(port("obs publisher"))?);
+    }
+    let info_svc = open_pubsub::<Info>(&node, run, names::INFO, spec::info(&qos), &qos)?;
+    let state_svc = open_pubsub::<State>(&node, run, names::STATE, spec::state(&qos), &qos)?;
+    let hello_svc = open_pubsub::<Hello>(&node, run, names::HELLO, spec::hello(&qos), &qos)?;
+    let tele_svc = open_pubsub_slice::<TelemetryRow>(&node, run, names::TELEMETRY, spec::telemetry(&qos), &qos)?;
+    let ev_svc = open_pubsub::<WorldEvent>(&node, run, names::EVENTS, spec::events(&qos), &qos)?;
+    let sup_svc = open_pubsub::<SupervisorRequest>(&node, run, names::SUPERVISOR, spec::supervisor(&qos), &qos)?;
+    let prog_svc = open_pubsub::<Progress>(&node, run, names::PROGRESS, spec::progress(&qos), &qos)?;
+    let p = Ports {
+        tick: tick_svc.publisher_builder().create().map_err(port("tick publisher"))?,
+        obs,
+        info: info_svc.subscriber_builder().create().map_err(port("info subscriber"))?,
+        state: state_svc.subscriber_builder().create().map_err(port("state subscriber"))?,
+        hello: hello_svc.subscriber_builder().create().map_err(port("hello subscriber"))?,
+        telemetry: tele_svc.publisher_builder().initial_max_slice_len(n).create().map_err(port("telemetry publisher"))?,
+        events: ev_svc.publisher_builder().create().map_err(port("events publisher"))?,
+        supervisor: sup_svc.publisher_builder().create().map_err(port("supervisor publisher"))?,
+        progress: prog_svc.subscriber_builder().create().map_err(port("progress subscriber"))?,
+        wake_swarm,
+        wake_recorder: Waker::new(&node, run, names::EV_RECORDER, boot.slots, &boot)?,
+        wake_launcher: Waker::new(&node, run, names::EV_LAUNCHER, boot.slots, &boot)?,
+        inbox,
+    };
+    scen_pub
+        .loan_slice_uninit(blob.len())
+        .map_err(port("scenario loan"))?
+        .write_from_slice(&blob)
+        .send()
+        .map_err(port("scenario send"))?;
+    p.wake_swarm.wake();
+
+    let mut w = Shell {
+        run: run.clone(),
+        s: scenario.clone(),
+        world: World::new(scenario),
+        agents: (0..n).map(|_| AgentSlot { status: Status::Pending, pid: None, last: None }).collect(),
+        estimator_pid: None,
+        recorder_pid: None,
+        recorder_step: None,
+        expect,
+        deadline: Duration::from_millis(scenario.timing.deadline_ms),
+        p,
+        node,
+        rows: Vec::with_capacity(n),
+        events_sent: 0,
+        sup_seq: 0,
+    };
+    w.startup()?;
+    let code = w.main_loop()?;
+    w.finish(code);
+    // Keep the scenario publisher alive until the end so late readers still find the history.
+    drop(scen_pub);
+    Ok(code)
+}
+
+struct Shell {
+    run: RunId,
+    s: Scenario,
+    world: World,
+    agents: Vec<AgentSlot>,
+    estimator_pid: Option<u32>,
+    recorder_pid: Option<u32>,
+    recorder_step: Option<u64>,
+    expect: Expect,
+    deadline: Duration,
+    p: Ports,
+    node: Node<Ipc>,
+    rows: Vec<TelemetryRow>,
+    events_sent: u64,
+    sup_seq: u64,
+}
+
+impl Shell {
+    fn alive_mask(&self) -> u64 {
+        self.agents
+            .iter()
+            .enumerate()
+            .filter(|(_, a)| a.status == Status::Alive)
+            .fold(0, |m, (i, _)| m | (1u64 << i))
+    }
+
+    fn tick(&self, kind: u32, mask: u64, contributors: u64, reason: u32) {
+        let t = Tick {
+            step: self.world.step(),
+            t: self.world.time(),
+            kind,
+            n_agents: self.agents.len() as u32,
+            alive_mask: mask,
+            contributor_mask: contributors,
+            sender: msg::WORLD_ID,
+            reason,
+        };
+        if let Err(e) = self.p.tick.send_copy(t) {
+            eprintln!("world: tick {kind} at step {} not sent: {e:?}", t.step);
+        }
+        self.p.wake_swarm.wake();
+    }
+
+    fn event(&mut self, kind: u32, node: u32, fault: u32, detail: u32) {
+        let e = WorldEvent { step: self.world.step(), t: self.world.time(), kind, node, fault, detail };
+        let _ = self.p.events.send_copy(e);
+        self.events_sent += 1;
+        self.p.wake_recorder.wake();
+        self.p.wake_launcher.wake();
+    }
+
+    /// Reads every pending hello; returns the agents that announced themselves.
+    fn drain_hellos(&mut self) -> Vec<u32> {
+        let mut agents = Vec::new();
+        while let Ok(Some(h)) = self.p.hello.receive() {
+            match h.role {
+                role::AGENT if (h.sender as usize) < self.agents.len() => {
+                    self.agents[h.sender as usize].pid = Some(h.pid);
+                    agents.push(h.sender);
+                }
+                role::ESTIMATOR => self.estimator_pid = Some(h.pid),
+                role::RECORDER => self.recorder_pid = Some(h.pid),
+                _ => {}
+            }
+        }
+        agents.sort_unstable();
+        agents.dedup();
+        agents
+    }
+
+    fn startup(&mut self) -> Result<(), WorldError> {
+        let limit = Duration::from_millis(self.s.timing.startup_ms);
+        let t0 = Instant::now();
+        loop {
+            for i in self.drain_hellos() {
+                self.agents[i as usize].status = Status::Alive;
+            }
+            let agents_ok = self.agents.iter().all(|a| a.status == Status::Alive);
+            let est_ok = !self.expect.estimator || self.estimator_pid.is_some();
+            let rec_ok = !self.expect.recorder || self.recorder_pid.is_some();
+            if agents_ok && est_ok && rec_ok {
+                // Every role has its subscribers; connect our publishers to them now, so the first
+                // samples are not lost to lazy connection set-up.
+                let _ = self.p.tick.update_connections();
+                for o in &self.p.obs {
+                    let _ = o.update_connections();
+                }
+                let _ = self.p.telemetry.update_connections();
+                let _ = self.p.events.update_connections();
+                return Ok(());
+            }
+            if t0.elapsed() > limit {
+                let missing: Vec<String> = self
+                    .agents
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, a)| a.status != Status::Alive)
+                    .map(|(i, _)| format!("agent:{i}"))
+                    .chain((!est_ok).then(|| "estimator".to_owned()))
+                    .chain((!rec_ok).then(|| "recorder".to_owned()))
+                    .collect();
+                return Err(WorldError::Startup(format!(
+                    "no hello from {} within {} ms",
+                    missing.join(", "),
+                    limit.as_millis()
+                )));
+            }
+            if self.p.inbox.wait(Duration::from_millis(100)) == Wake::Terminate {
+                return Err(WorldError::Startup("terminated during start-up".into()));
+            }
+            // Roles that started before us wait for the scenario's wake-up.
+            self.p.wake_swarm.wake();
+        }
+    }
+
+    fn fault_step(&self, at: f64) -> u64 {
+        (at / self.s.ts).round() as u64
+    }
+
+    fn signal(pid: Option<u32>, sig: Signal) -> bool {
+        match pid {
+            Some(pid) => kill(Pid::from_raw(pid as i32), sig).is_ok(),
+            None => false,
+        }
+    }
+
+    /// Waits (bounded) until the iceoryx2 node of `pid` is reported dead, then cleans it up
+    /// with iceoryx2's own calls.
+    fn await_death(&self, pid: u32) -> bool {
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(3) {
+            if service::pid_has_dead_node(&self.run, pid).unwrap_or(false) {
+                let _ = service::cleanup_dead_nodes(&self.run);
+                return true;
+            }
+            // Rare (once per kill): a short bounded sleep while the kernel tears the process down.
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        false
+    }
+
+    fn execute_faults(&mut self) {
+        let k = self.world.step();
+        let due: Vec<(usize, (FaultAction, NodeRef))> = self
+            .s
+            .faults
+            .iter()
+            .enumerate()
+            .filter(|(_, f)| self.fault_step(f.at) == k)
+            .map(|(i, f)| (i, (f.action, f.node)))
+            .collect();
+        for (idx, (action, node)) in due {
+            let fi = idx as u32;
+            match (action, node) {
+                (FaultAction::Kill, NodeRef::Agent(a)) => {
+                    let pid = self.agents[a as usize].pid;
+                    if Self::signal(pid, Signal::SIGKILL) {
+                        // A stopped process dies on SIGKILL too.
+                        let _ = pid.map(|p| self.await_death(p));
+                        self.agents[a as usize].status = Status::Lost;
+                        self.event(event_kind::FAULT_EXECUTED, a, fi, pid.unwrap_or(0));
+                        self.event(event_kind::AGENT_LOST, a, fi, pid.unwrap_or(0));
+                    } else {
+                        self.event(event_kind::FAULT_FAILED, a, fi, 0);
+                    }
+                }
+                (FaultAction::Kill, NodeRef::Estimator) => {
+                    let pid = self.estimator_pid;
+                    if Self::signal(pid, Signal::SIGKILL) {
+                        let _ = pid.map(|p| self.await_death(p));
+                        self.event(event_kind::FAULT_EXECUTED, msg::ESTIMATOR_ID, fi, pid.unwrap_or(0));
+                        self.event(event_kind::ESTIMATOR_LOST, msg::ESTIMATOR_ID, fi, pid.unwrap_or(0));
+                    } else {
+                        self.event(event_kind::FAULT_FAILED, msg::ESTIMATOR_ID, fi, 0);
+                    }
+                }
+                (FaultAction::Stop, NodeRef::Agent(a)) => {
+                    if Self::signal(self.agents[a as usize].pid, Signal::SIGSTOP) {
+                        self.agents[a as usize].status = Status::Stopped;
+                        self.event(event_kind::FAULT_EXECUTED, a, fi, 0);
+                    } else {
+                        self.event(event_kind::FAULT_FAILED, a, fi, 0);
+                    }
+                }
+                (FaultAction::Stop, NodeRef::Estimator) | (FaultAction::Continue, NodeRef::Estimator) => {
+                    let sig = if action == FaultAction::Stop { Signal::SIGSTOP } else { Signal::SIGCONT };
+                    let ok = Self::signal(self.estimator_pid, sig);
+                    self.event(if ok { event_kind::FAULT_EXECUTED } else { event_kind::FAULT_FAILED }, msg::ESTIMATOR_ID, fi, 0);
+                }
+                (FaultAction::Continue, NodeRef::Agent(a)) => {
+                    if Self::signal(self.agents[a as usize].pid, Signal::SIGCONT) {
+                        self.event(event_kind::FAULT_EXECUTED, a, fi, 0);
+                        // Deterministic rejoin: wait for its hello before this step goes out.
+                        if self.await_hello(a, None) {
+                            self.agents[a as usize].status = Status::Alive;
+                            self.event(event_kind::AGENT_JOINED, a, fi, 0);
+                        } else {
+                            self.agents[a as usize].status = Status::Unresponsive;
+                        }
+                    } else {
+                        self.event(event_kind::FAULT_FAILED, a, fi, 0);
+                    }
+                }
+                (FaultAction::Restart, NodeRef::Agent(a)) => {
+                    let slot = &self.agents[a as usize];
+                    if slot.status != Status::Lost {
+                        eprintln!("world: restart of agent:{a} at step {k} ignored: it is not dead");
+                        self.event(event_kind::FAULT_FAILED, a, fi, 1);
+                        continue;
+                    }
+                    let old = slot.pid;
+                    self.sup_seq += 1;
+                    let req = SupervisorRequest { seq: self.sup_seq, step: k, agent: a, action: 1 };
+                    let delivered = self.p.supervisor.send_copy(req).unwrap_or(0);
+                    self.p.wake_launcher.wake();
+                    if delivered == 0 {
+                        eprintln!("world: restart of agent:{a} needs the launcher (`standoff run`); none is listening");
+                        self.event(event_kind::FAULT_FAILED, a, fi, 2);
+                        continue;
+                    }
+                    self.event(event_kind::FAULT_EXECUTED, a, fi, 0);
+                    if self.await_hello(a, old) {
+                        self.agents[a as usize].status = Status::Alive;
+                        self.event(event_kind::AGENT_JOINED, a, fi, self.agents[a as usize].pid.unwrap_or(0));
+                    } else {
+                        eprintln!("world: restarted agent:{a} did not announce itself");
+                        self.event(event_kind::FAULT_FAILED, a, fi, 3);
+                    }
+                }
+                (FaultAction::Drop, node) => {
+                    // Receivers apply the loss themselves (agents::link); the world only logs it.
+                    let id = match node {
+                        NodeRef::Agent(a) => a,
+                        NodeRef::Estimator => msg::ESTIMATOR_ID,
+                    };
+                    self.event(event_kind::FAULT_EXECUTED, id, fi, 0);
+                }
+                (FaultAction::Restart, NodeRef::Estimator) => {
+                    self.event(event_kind::FAULT_FAILED, msg::ESTIMATOR_ID, fi, 0);
+                }
+            }
+        }
+    }
+
+    /// Waits for a hello from agent `a` (from a pid other than `not_pid` if given).
+    fn await_hello(&mut self, a: u32, not_pid: Option<u32>) -> bool {
+        let limit = Duration::from_millis(self.s.timing.startup_ms);
+        let t0 = Instant::now();
+        loop {
+            let before = self.agents[a as usize].pid;
+            let heard = self.drain_hellos();
+            if heard.contains(&a) && (not_pid.is_none() || self.agents[a as usize].pid != not_pid) {
+                return true;
+            }
+            // A hello of another agent is a rejoin request; keep its pid, handle it later.
+            let _ = before;
+            if t0.elapsed() > limit {
+                return false;
+            }
+            if self.p.inbox.wait(Duration::from_millis(100)) == Wake::Terminate {
+                return false;
+            }
+        }
+    }
+
+    /// Agents that were excluded because they missed a deadline and have said hello since.
+    fn admit_rejoiners(&mut self) {
+        for a in self.drain_hellos() {
+            let slot = &mut self.agents[a as usize];
+            if slot.status == Status::Unresponsive {
+                slot.status = Status::Alive;
+                self.event(event_kind::AGENT_JOINED, a, u32::MAX, 0);
+            }
+        }
+    }
+
+    /// Waits until every agent in `expect` answered (bit set in the returned mask), checking
+    /// silent ones for death every 100 ms and declaring them unresponsive at the deadline.
+    fn collect<F: FnMut(&mut Shell) -> u64>(&mut self, expect: u64, realtime: Option<Duration>, mut drain: F) -> (u64, bool) {
+        let t0 = Instant::now();
+        let mut seen = drain(self);
+        loop {
+            if seen & expect == expect {
+                return (seen, false);
+            }
+            let elapsed = t0.elapsed();
+            if let Some(budget) = realtime
+                && elapsed >= budget
+            {
+                return (seen, false);
+            }
+            if elapsed >= self.deadline {
+                for i in 0..self.agents.len() {
+                    if expect & !seen & (1 << i) != 0 {
+                        self.lose_or_exclude(i, true);
+                    }
+                }
+                return (seen, false);
+            }
+            let slice = Duration::from_millis(100).min(self.deadline - elapsed);
+            let wake = self.p.inbox.wait(slice);
+            if wake == Wake::Terminate {
+                return (seen, true);
+            }
+            seen |= drain(self);
+            if wake != Wake::Notified && seen & expect != expect {
+                // Silence or a cleaned-up dead notifier: is a silent agent dead?
+                for i in 0..self.agents.len() {
+                    if expect & !seen & (1 << i) != 0 {
+                        self.lose_or_exclude(i, false);
+                    }
+                }
+                seen |= drain(self);
+                let still: u64 = self.alive_mask();
+                if seen & expect & still == expect & still {
+                    return (seen, false);
+                }
+            }
+        }
+    }
+
+    /// Marks a silent agent lost if its process died, or unresponsive if `deadline_passed`.
+    fn lose_or_exclude(&mut self, i: usize, deadline_passed: bool) {
+        if self.agents[i].status != Status::Alive {
+            return;
+        }
+        let pid = self.agents[i].pid.unwrap_or(0);
+        let dead = pid != 0 && service::pid_has_dead_node(&self.run, pid).unwrap_or(false);
+        if dead {
+            let _ = service::cleanup_dead_nodes(&self.run);
+            self.agents[i].status = Status::Lost;
+            eprintln!("world: agent:{i} (pid {pid}) died at step {}; its robot is lost", self.world.step());
+            self.event(event_kind::AGENT_LOST, i as u32, u32::MAX, pid);
+        } else if deadline_passed {
+            self.agents[i].status = Status::Unresponsive;
+            eprintln!("world: agent:{i} (pid {pid}) missed its deadline at step {}; excluded until it says hello", self.world.step());
+            self.event(event_kind::AGENT_UNRESPONSIVE, i as u32, u32::MAX, pid);
+        }
+    }
+
+    fn drain_info(&mut self) -> u64 {
+        let k = self.world.step();
+        let mut seen = 0;
+        while let Ok(Some(m)) = self.p.info.receive() {
+            if m.step == k && (m.sender as usize) < self.agents.len() {
+                seen |= 1 << m.sender;
+            }
+        }
+        seen
+    }
+
+    fn drain_state(&mut self) -> u64 {
+        let k = self.world.step();
+        let mut seen = 0;
+        while let Ok(Some(m)) = self.p.state.receive() {
+            let i = m.sender as usize;
+            if m.step == k && i < self.agents.len() {
+                seen |= 1 << i;
+                self.world.set_command(i, m.u1, m.u2);
+                self.agents[i].last = Some(*m);
+            }
+        }
+        seen
+    }
+
+    fn drain_progress(&mut self) {
+        while let Ok(Some(m)) = self.p.progress.receive() {
+            self.recorder_step = Some(self.recorder_step.map_or(m.step, |s| s.max(m.step)));
+        }
+    }
+
+    /// Keeps the recorder within its window so that no telemetry sample is overwritten.
+    fn flow_control(&mut self) -> bool {
+        if !self.expect.recorder {
+            return true;
+        }
+        let window = Qos::for_swarm(self.agents.len()).recorder_window as u64;
+        let k = self.world.step();
+        self.drain_progress();
+        while self.recorder_step.map_or(k, |s| k.saturating_sub(s)) >= window {
+            match self.p.inbox.wait(Duration::from_millis(100)) {
+                Wake::Terminate => return false,
+                _ => self.drain_progress(),
+            }
+            if let Some(pid) = self.recorder_pid
+                && service::pid_has_dead_node(&self.run, pid).unwrap_or(false)
+            {
+                eprintln!("world: the recorder (pid {pid}) died; going on without it");
+                self.expect.recorder = false;
+                return true;
+            }
+        }
+        true
+    }
+
+    fn publish_telemetry(&mut self) {
+        let k = self.world.step();
+        let t = self.world.time();
+        let target = self.world.target();
+        self.rows.clear();
+        for (i, a) in self.agents.iter().enumerate() {
+            let pose = self.world.robots()[i];
+            let (u1, u2) = self.world.commands()[i];
+            let st = a.last;
+            let answered = st.is_some_and(|s| s.step == k);
+            let nan4 = [f64::NAN; 4];
+            let row = TelemetryRow {
+                step: k,
+                t,
+                agent: i as u32,
+                alive: u32::from(a.status == Status::Alive && answered),
+                pose: [pose.x, pose.y, pose.psi],
+                u: [u1, u2],
+                target: [target[0], target[1], target[2], target[3]],
+                est: st.map_or(nan4, |s| s.mean),
+                cov: st.map_or([nan4; 4], |s| s.cov),
+                m: st.map_or([[f64::NAN; 2]; 2], |s| s.m),
+                phase: st.map_or(f64::NAN, |s| s.phase),
+                flags: st.map_or(0, |s| s.flags),
+                rejected: st.map_or(0, |s| s.rejected),
+                fused: st.map_or(0, |s| if s.step == k { s.fused } else { 0 }),
+                _pad: 0,
+            };
+            self.rows.push(row);
+        }
+        match self.p.telemetry.loan_slice_uninit(self.rows.len()) {
+            Ok(s) => {
+                if let Err(e) = s.write_from_slice(&self.rows).send() {
+                    eprintln!("world: telemetry of step {k} not sent: {e:?}");
+                }
+            }
+            Err(e) => eprintln!("world: telemetry of step {k} not loaned: {e:?}"),
+        }
+        self.p.wake_recorder.wake();
+    }
+
+    fn main_loop(&mut self) -> Result<i32, WorldError> {
+        let steps = self.s.steps();
+        let realtime = self.s.timing.mode == TimeMode::Realtime;
+        let period = Duration::from_secs_f64(self.s.ts / self.s.timing.realtime_factor);
+        let t_start = Instant::now();
+        loop {
+            let k = self.world.step();
+            if realtime {
+                let due = t_start + period.mul_f64(k as f64);
+                let now = Instant::now();
+                if due > now {
+                    // Pacing to the wall clock is the point of realtime mode; a blocking wait on
+                    // the inbox would also work but would wake on every notification.
+                    std::thread::sleep(due - now);
+                }
+            }
+            self.execute_faults();
+            self.admit_rejoiners();
+            let mask = self.alive_mask();
+            if mask == 0 {
+                eprintln!("world: every agent is lost at step {k}; stopping");
+                return Ok(exit::NO_AGENTS);
+            }
+            let z = self.world.observe();
+            for (i, o) in self.p.obs.iter().enumerate() {
+                if mask & (1 << i) == 0 {
+                    continue;
+                }
+                let pose = self.world.robots()[i];
+                let m = z[i];
+                let flags = m.range.map_or(0, |_| obs_flags::RANGE) | m.bearing.map_or(0, |_| obs_flags::BEARING);
+                let msg = Obs {
+                    step: k,
+                    agent: i as u32,
+                    flags,
+                    pose: [pose.x, pose.y, pose.psi],
+                    range: m.range.unwrap_or(f64::NAN),
+                    bearing: m.bearing.unwrap_or(f64::NAN),
+                };
+                if let Err(e) = o.send_copy(msg) {
+                    eprintln!("world: observation for agent:{i} at step {k} not sent: {e:?}");
+                }
+            }
+            self.tick(tick_kind::MEASURE, mask, 0, 0);
+            let budget = realtime.then(|| period / 3);
+            let (contributors, term) = self.collect(mask, budget, Shell::drain_info);
+            if term {
+                return Ok(exit::TERMINATED);
+            }
+            let mask = self.alive_mask();
+            self.tick(tick_kind::FUSE, mask, contributors & mask, 0);
+            let (_, term) = self.collect(mask, budget, Shell::drain_state);
+            if term {
+                return Ok(exit::TERMINATED);
+            }
+            self.publish_telemetry();
+            if !self.flow_control() || service::termination_requested(&self.node) {
+                return Ok(exit::TERMINATED);
+            }
+            if k >= steps {
+                return Ok(exit::OK);
+            }
+            self.world.advance();
+        }
+    }
+
+    fn finish(&mut self, code: i32) {
+        let reason = match code {
+            exit::OK => stop_reason::FINISHED,
+            exit::NO_AGENTS => stop_reason::NO_AGENTS,
+            _ => stop_reason::TERMINATED,
+        };
+        self.tick(tick_kind::STOP, self.alive_mask(), 0, reason);
+        self.p.wake_recorder.wake();
+        self.p.wake_launcher.wake();
+        // Give the recorder the chance to confirm the last rows before our ports go away.
+        if self.expect.recorder {
+            let last = self.world.step();
+            let t0 = Instant::now();
+            while self.recorder_step.is_none_or(|s| s < last) && t0.elapsed() < Duration::from_secs(5) {
+                if self.p.inbox.wait(Duration::from_millis(100)) == Wake::Terminate {
+                    break;
+                }
+                self.drain_progress();
+            }
+        }
+    }
+}
+
