@@ -85,6 +85,11 @@ pub enum Command {
         #[arg(long, default_value_t = 60_000)]
         wait_ms: u64,
     },
+    /// Draw the figures of a recorded run again.
+    Plot {
+        /// Run directory (with telemetry.csv).
+        dir: PathBuf,
+    },
     /// Print the summary table of a recorded run again.
     Report {
         /// Run directory (with summary.json).
@@ -132,6 +137,13 @@ pub struct RunArgs {
     /// Print the summary as JSON on standard output.
     #[arg(long)]
     pub json: bool,
+    /// Do not draw the figures.
+    #[arg(long)]
+    pub no_plots: bool,
+    /// Record each step's wall-clock duration in RUN_DIR/timing.csv and start-up and wall
+    /// times in RUN_DIR/launcher.json (used by `standoff scale`).
+    #[arg(long, hide = true)]
+    pub timing: bool,
 }
 
 /// `standoff world`.
@@ -152,4 +164,7 @@ pub struct WorldArgs {
     /// Wait for the recorder's hello before step 0 and never outrun it.
     #[arg(long)]
     pub expect_recorder: bool,
+    /// Write each step's wall-clock duration to this CSV (for `standoff scale`).
+    #[arg(long)]
+    pub timing_out: Option<PathBuf>,
 }

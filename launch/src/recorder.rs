@@ -20,7 +20,7 @@ use crate::report::{self, Accumulator};
 pub const TELEMETRY_HEADER: &[&str] = &[
     "t", "step", "agent", "alive", "x", "y", "psi", "u1", "u2", "target_x", "target_y", "target_vx", "target_vy", "est_x",
     "est_y", "est_vx", "est_vy", "p_xx", "p_xy", "p_yy", "m11", "m12", "m21", "m22", "phase", "p_vxvx", "p_vyvy", "d_m",
-    "separation", "degraded", "fused", "rejected",
+    "separation", "degraded", "fused", "rejected", "p_xvx", "p_xvy", "p_yvx", "p_yvy", "p_vxvy",
 ];
 
 /// One telemetry row as CSV fields (shortest round-trip float formatting: deterministic).
@@ -59,6 +59,11 @@ pub fn telemetry_fields(r: &TelemetryRow) -> Vec<String> {
         u32::from(r.flags & msg::state_flags::DEGRADED != 0).to_string(),
         r.fused.to_string(),
         r.rejected.to_string(),
+        f(r.cov[0][2]),
+        f(r.cov[0][3]),
+        f(r.cov[1][2]),
+        f(r.cov[1][3]),
+        f(r.cov[2][3]),
     ]
 }
 

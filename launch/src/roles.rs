@@ -88,7 +88,7 @@ pub fn main() -> Result<i32> {
                     }
                 },
             };
-            let expect = Expect { estimator: a.expect_estimator, recorder: a.expect_recorder };
+            let expect = Expect { estimator: a.expect_estimator, recorder: a.expect_recorder, timing: a.timing_out.clone() };
             match world::run(&run, &s, expect) {
                 Ok(c) => Ok(c),
                 Err(world::WorldError::Startup(m)) => {
@@ -133,6 +133,12 @@ pub fn main() -> Result<i32> {
                 Err(c) => return Ok(c),
             };
             recorder::run(&run, &out, Duration::from_millis(wait_ms))
+        }
+        Some(Command::Plot { dir }) => {
+            for p in crate::plot::plot_run(&dir)? {
+                println!("{}", p.display());
+            }
+            Ok(code::OK)
         }
         Some(Command::Report { dir }) => {
             let s = recorder::read_summary(&dir)?;

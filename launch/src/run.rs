@@ -226,18 +226,22 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     for i in 0..s.agents.len() {
         sv.spawn(&format!("agent:{i}"), &agent_args(i))?;
     }
-    sv.spawn(
-        "world",
-        &[
-            "world".into(),
-            "--run".into(),
-            rid.clone(),
-            "--scenario-json".into(),
-            scen_path.display().to_string(),
-            "--expect-estimator".into(),
-            "--expect-recorder".into(),
-        ],
-    )?;
+    let mut world_args: Vec<String> = vec![
+        "world".into(),
+        "--run".into(),
+        rid.clone(),
+        "--scenario-json".into(),
+        scen_path.display().to_string(),
+        "--expect-estimator".into(),
+        "--expect-recorder".into(),
+    ];
+    if a.timing {
+        world_args.push("--timing-out".into());
+        world_args.push(out.join("timing.csv").display().to_string());
+    }
+    sv.spawn("world", &world_args)?;
+    let spawned = t0.elapsed();
+    let mut first_tick: Option<Duration> = None;
     if !a.quiet {
         eprintln!(
             "standoff: run {rid}: {} ({} agents, {} s simulated) -> {}",
@@ -278,6 +282,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
             }
         }
         while let Ok(Some(t)) = ticks.receive() {
+            first_tick.get_or_insert_with(|| t0.elapsed());
             if t.kind == tick_kind::FUSE {
                 last_step = t.step;
             }
@@ -307,7 +312,20 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     let _ = service::cleanup_dead_nodes(&run);
 
     let summary = recorder::read_summary(&out);
+    if summary.is_ok() && !a.no_plots {
+        if let Err(e) = crate::plot::plot_run(&out) {
+            eprintln!("standoff: figures not drawn: {e:#}");
+        }
+    }
     let wall = t0.elapsed().as_secs_f64();
+    if a.timing {
+        let j = serde_json::json!({
+            "spawned_s": spawned.as_secs_f64(),
+            "startup_s": first_tick.map(|d| d.as_secs_f64()),
+            "wall_s": wall,
+        });
+        std::fs::write(out.join("launcher.json"), j.to_string() + "\n")?;
+    }
     match &summary {
         Ok(sum) => {
             if a.json {

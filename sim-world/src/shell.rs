@@ -66,12 +66,15 @@ fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> WorldError {
 }
 
 /// Which roles the world waits for before step 0 besides the agents.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Default)]
 pub struct Expect {
     /// Wait for the estimator's hello.
     pub estimator: bool,
     /// Wait for the recorder's hello, and keep the recorder within its window.
     pub recorder: bool,
+    /// Write the wall-clock duration of every step (ns) to this CSV file at the end (for
+    /// `standoff scale`; wall time never enters the simulation).
+    pub timing: Option<std::path::PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -180,6 +183,7 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
         rows: Vec::with_capacity(n),
         events_sent: 0,
         sup_seq: 0,
+        step_ns: Vec::new(),
     };
     w.startup()?;
     let code = w.main_loop()?;
@@ -204,6 +208,7 @@ struct Shell {
     rows: Vec<TelemetryRow>,
     events_sent: u64,
     sup_seq: u64,
+    step_ns: Vec<u64>,
 }
 
 impl Shell {
@@ -641,6 +646,7 @@ impl Shell {
                     std::thread::sleep(due - now);
                 }
             }
+            let step_t0 = Instant::now();
             self.execute_faults();
             self.admit_rejoiners();
             let mask = self.alive_mask();
@@ -681,6 +687,9 @@ impl Shell {
                 return Ok(exit::TERMINATED);
             }
             self.publish_telemetry();
+            if self.expect.timing.is_some() {
+                self.step_ns.push(step_t0.elapsed().as_nanos() as u64);
+            }
             if !self.flow_control() || service::termination_requested(&self.node) {
                 return Ok(exit::TERMINATED);
             }
@@ -692,6 +701,15 @@ impl Shell {
     }
 
     fn finish(&mut self, code: i32) {
+        if let Some(path) = &self.expect.timing {
+            let mut text = String::from("step,wall_ns\n");
+            for (k, ns) in self.step_ns.iter().enumerate() {
+                text.push_str(&format!("{k},{ns}\n"));
+            }
+            if let Err(e) = std::fs::write(path, text) {
+                eprintln!("world: cannot write {}: {e}", path.display());
+            }
+        }
         let reason = match code {
             exit::OK => stop_reason::FINISHED,
             exit::NO_AGENTS => stop_reason::NO_AGENTS,
