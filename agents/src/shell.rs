@@ -394,7 +394,7 @@ fn send_info(p: &Publisher<Ipc, Info, ()>, c: &Common, k: u64, id: u32, ctr: Opt
     if let Err(e) = p.send_copy(Info { step: k, sender: id, valid, i, info }) {
         eprintln!("agent:{id}: info for step {k} not sent: {e:?}");
     }
-    c.wake_world.wake();
+    c.wake_world.wake_as(id);
 }
 
 fn send_state(p: &Publisher<Ipc, State, ()>, c: &Common, k: u64, id: u32, d: &Decision) {
@@ -416,7 +416,7 @@ fn send_state(p: &Publisher<Ipc, State, ()>, c: &Common, k: u64, id: u32, d: &De
     if let Err(e) = p.send_copy(st) {
         eprintln!("agent:{id}: state for step {k} not sent: {e:?}");
     }
-    c.wake_world.wake();
+    c.wake_world.wake_as(id);
 }
 
 /// Runs the estimator of `run`: the same filter as the agents, no body; publishes the track.

@@ -2,6 +2,7 @@
 #![forbid(unsafe_code)]
 
 pub mod cli;
+pub mod mc;
 pub mod plot;
 pub mod recorder;
 pub mod report;

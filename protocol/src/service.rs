@@ -27,7 +27,13 @@ use crate::msg::MAX_AGENTS;
 pub type Ipc = ipc::Service;
 
 /// Event id a listener receives when iceoryx2 cleans up a dead notifier (a dead process).
-pub const EV_NOTIFIER_DEAD: usize = 7;
+pub const EV_NOTIFIER_DEAD: usize = 127;
+
+/// Event id an agent notifies with: `1 + agent id` (so the world learns *who* finished
+/// sending; id 0 is the anonymous default).
+pub fn agent_event_id(agent: u32) -> usize {
+    1 + agent as usize
+}
 
 /// Errors of opening the run's services.
 #[derive(Debug, thiserror::Error)]
@@ -466,6 +472,13 @@ impl Waker {
     pub fn wake(&self) -> bool {
         self.notifier.notify().is_ok()
     }
+
+    /// Wakes every listener with agent `agent`'s event id ([`agent_event_id`]). An agent calls
+    /// this only after its `send()` returned, so a listener that sees the id knows the sample
+    /// is in *every* subscriber's queue, not just its own (send writes the queues one by one).
+    pub fn wake_as(&self, agent: u32) -> bool {
+        self.notifier.notify_with_custom_event_id(EventId::new(agent_event_id(agent))).is_ok()
+    }
 }
 
 /// A process's own wake-up inbox: a listener on its event service.
@@ -512,27 +525,29 @@ impl Inbox {
     /// Blocks (no spinning) until a notification arrives or `timeout` passes, then consumes
     /// every pending notification (events coalesce, so callers must drain their subscribers).
     pub fn wait(&self, timeout: Duration) -> Wake {
+        let mut ignored = 0;
+        self.wait_ids(timeout, &mut ignored)
+    }
+
+    /// Like [`Inbox::wait`], and sets bit `i` of `agents` for every agent id `i` whose
+    /// [`Waker::wake_as`] notification arrived.
+    pub fn wait_ids(&self, timeout: Duration, agents: &mut u64) -> Wake {
         let mut died = false;
         let mut any = false;
-        match self.listener.timed_wait(
-            |a| {
-                any = true;
-                if a.id.as_value() == EV_NOTIFIER_DEAD {
-                    died = true;
-                }
-            },
-            timeout,
-        ) {
+        let mut on = |id: usize| {
+            any = true;
+            if id == EV_NOTIFIER_DEAD {
+                died = true;
+            } else if (1..=MAX_AGENTS).contains(&id) {
+                *agents |= 1u64 << (id - 1);
+            }
+        };
+        match self.listener.timed_wait(|a| on(a.id.as_value()), timeout) {
             Ok(_) => {}
             Err(_) => return Wake::Terminate,
         }
         // Consume what else is already pending so the next wait blocks.
-        let _ = self.listener.try_wait(|a| {
-            any = true;
-            if a.id.as_value() == EV_NOTIFIER_DEAD {
-                died = true;
-            }
-        });
+        let _ = self.listener.try_wait(|a| on(a.id.as_value()));
         if died {
             Wake::PeerDied
         } else if any {

@@ -16,7 +16,7 @@ use iceoryx2::prelude::*;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use standoff_protocol::msg::{
-    self, Hello, Info, Obs, Progress, State, SupervisorRequest, TelemetryRow, Tick, WorldEvent, event_kind,
+    self, Hello, Info, Obs, Progress, State, SupervisorRequest, TelemetryRow, Tick, Track, WorldEvent, event_kind,
     obs_flags, role, stop_reason, tick_kind,
 };
 use standoff_protocol::scenario::{FaultAction, NodeRef, Scenario, TimeMode};
@@ -98,6 +98,7 @@ struct AgentSlot {
 }
 
 struct Ports {
+    scenario: Publisher<Ipc, [u8], ()>,
     tick: Publisher<Ipc, Tick, ()>,
     obs: Vec<Publisher<Ipc, Obs, ()>>,
     info: Subscriber<Ipc, Info, ()>,
@@ -107,6 +108,7 @@ struct Ports {
     events: Publisher<Ipc, WorldEvent, ()>,
     supervisor: Publisher<Ipc, SupervisorRequest, ()>,
     progress: Subscriber<Ipc, Progress, ()>,
+    track: Subscriber<Ipc, Track, ()>,
     wake_swarm: Waker,
     wake_recorder: Waker,
     wake_launcher: Waker,
@@ -145,7 +147,9 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
     let ev_svc = open_pubsub::<WorldEvent>(&node, run, names::EVENTS, spec::events(&qos), &qos)?;
     let sup_svc = open_pubsub::<SupervisorRequest>(&node, run, names::SUPERVISOR, spec::supervisor(&qos), &qos)?;
     let prog_svc = open_pubsub::<Progress>(&node, run, names::PROGRESS, spec::progress(&qos), &qos)?;
+    let track_svc = open_pubsub::<Track>(&node, run, names::TRACK, spec::track(&qos), &qos)?;
     let p = Ports {
+        scenario: scen_pub,
         tick: tick_svc.publisher_builder().create().map_err(port("tick publisher"))?,
         obs,
         info: info_svc.subscriber_builder().create().map_err(port("info subscriber"))?,
@@ -155,12 +159,13 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
         events: ev_svc.publisher_builder().create().map_err(port("events publisher"))?,
         supervisor: sup_svc.publisher_builder().create().map_err(port("supervisor publisher"))?,
         progress: prog_svc.subscriber_builder().create().map_err(port("progress subscriber"))?,
+        track: track_svc.subscriber_builder().create().map_err(port("track subscriber"))?,
         wake_swarm,
         wake_recorder: Waker::new(&node, run, names::EV_RECORDER, boot.slots, &boot)?,
         wake_launcher: Waker::new(&node, run, names::EV_LAUNCHER, boot.slots, &boot)?,
         inbox,
     };
-    scen_pub
+    p.scenario
         .loan_slice_uninit(blob.len())
         .map_err(port("scenario loan"))?
         .write_from_slice(&blob)
@@ -176,6 +181,8 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
         estimator_pid: None,
         recorder_pid: None,
         recorder_step: None,
+        estimator_step: None,
+        estimator_live: expect.estimator,
         expect,
         deadline: Duration::from_millis(scenario.timing.deadline_ms),
         p,
@@ -188,8 +195,6 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
     w.startup()?;
     let code = w.main_loop()?;
     w.finish(code);
-    // Keep the scenario publisher alive until the end so late readers still find the history.
-    drop(scen_pub);
     Ok(code)
 }
 
@@ -201,6 +206,9 @@ struct Shell {
     estimator_pid: Option<u32>,
     recorder_pid: Option<u32>,
     recorder_step: Option<u64>,
+    estimator_step: Option<u64>,
+    /// The estimator is expected to keep up (not killed, stopped or silent past its deadline).
+    estimator_live: bool,
     expect: Expect,
     deadline: Duration,
     p: Ports,
@@ -301,6 +309,7 @@ impl Shell {
                     limit.as_millis()
                 )));
             }
+            let _ = self.p.scenario.update_connections();
             if self.p.inbox.wait(Duration::from_millis(100)) == Wake::Terminate {
                 return Err(WorldError::Startup("terminated during start-up".into()));
             }
@@ -364,6 +373,7 @@ impl Shell {
                     let pid = self.estimator_pid;
                     if Self::signal(pid, Signal::SIGKILL) {
                         let _ = pid.map(|p| self.await_death(p));
+                        self.estimator_live = false;
                         self.event(event_kind::FAULT_EXECUTED, msg::ESTIMATOR_ID, fi, pid.unwrap_or(0));
                         self.event(event_kind::ESTIMATOR_LOST, msg::ESTIMATOR_ID, fi, pid.unwrap_or(0));
                     } else {
@@ -381,6 +391,9 @@ impl Shell {
                 (FaultAction::Stop, NodeRef::Estimator) | (FaultAction::Continue, NodeRef::Estimator) => {
                     let sig = if action == FaultAction::Stop { Signal::SIGSTOP } else { Signal::SIGCONT };
                     let ok = Self::signal(self.estimator_pid, sig);
+                    // A stopped estimator is not waited for; a continued one catches up by itself.
+                    self.estimator_live = ok && action == FaultAction::Continue;
+                    self.estimator_step = None;
                     self.event(if ok { event_kind::FAULT_EXECUTED } else { event_kind::FAULT_FAILED }, msg::ESTIMATOR_ID, fi, 0);
                 }
                 (FaultAction::Continue, NodeRef::Agent(a)) => {
@@ -453,6 +466,9 @@ impl Shell {
             if t0.elapsed() > limit {
                 return false;
             }
+            // A restarted role's scenario subscriber gets the history only when our publisher
+            // updates its connections.
+            let _ = self.p.scenario.update_connections();
             if self.p.inbox.wait(Duration::from_millis(100)) == Wake::Terminate {
                 return false;
             }
@@ -470,46 +486,47 @@ impl Shell {
         }
     }
 
-    /// Waits until every agent in `expect` answered (bit set in the returned mask), checking
-    /// silent ones for death every 100 ms and declaring them unresponsive at the deadline.
+    /// Waits until every agent in `expect` answered, checking silent ones for death every
+    /// 100 ms and declaring them unresponsive at the deadline. An agent counts as answered when
+    /// its sample is here *and* its own notification arrived: it notifies only after `send()`
+    /// returned, i.e. once the sample sits in every peer's queue too (send fills the queues one
+    /// by one, so seeing the sample alone would let the next tick overtake it at a peer).
     fn collect<F: FnMut(&mut Shell) -> u64>(&mut self, expect: u64, realtime: Option<Duration>, mut drain: F) -> (u64, bool) {
         let t0 = Instant::now();
+        let mut notified = 0u64;
         let mut seen = drain(self);
         loop {
-            if seen & expect == expect {
-                return (seen, false);
+            let done = seen & notified;
+            let live = self.alive_mask();
+            if done & expect & live == expect & live {
+                return (done, false);
             }
             let elapsed = t0.elapsed();
             if let Some(budget) = realtime
                 && elapsed >= budget
             {
-                return (seen, false);
+                return (done, false);
             }
             if elapsed >= self.deadline {
                 for i in 0..self.agents.len() {
-                    if expect & !seen & (1 << i) != 0 {
+                    if expect & !done & (1 << i) != 0 {
                         self.lose_or_exclude(i, true);
                     }
                 }
-                return (seen, false);
+                return (done, false);
             }
             let slice = Duration::from_millis(100).min(self.deadline - elapsed);
-            let wake = self.p.inbox.wait(slice);
+            let wake = self.p.inbox.wait_ids(slice, &mut notified);
             if wake == Wake::Terminate {
-                return (seen, true);
+                return (done, true);
             }
             seen |= drain(self);
-            if wake != Wake::Notified && seen & expect != expect {
+            if wake != Wake::Notified && (seen & notified) & expect != expect {
                 // Silence or a cleaned-up dead notifier: is a silent agent dead?
                 for i in 0..self.agents.len() {
-                    if expect & !seen & (1 << i) != 0 {
+                    if expect & !(seen & notified) & (1 << i) != 0 {
                         self.lose_or_exclude(i, false);
                     }
-                }
-                seen |= drain(self);
-                let still: u64 = self.alive_mask();
-                if seen & expect & still == expect & still {
-                    return (seen, false);
                 }
             }
         }
@@ -565,8 +582,50 @@ impl Shell {
         }
     }
 
+    /// Keeps the estimator within a few steps of the world, so that its tick and information
+    /// buffers never overflow (it is not on the agents' critical path, so on 2 shared cores it
+    /// would otherwise drift behind). A dead, stopped or silent estimator is not waited for.
+    fn estimator_flow(&mut self) -> bool {
+        const WINDOW: u64 = 3;
+        if !self.estimator_live {
+            return true;
+        }
+        let k = self.world.step();
+        let t0 = Instant::now();
+        loop {
+            while let Ok(Some(t)) = self.p.track.receive() {
+                self.estimator_step = Some(self.estimator_step.map_or(t.step, |s| s.max(t.step)));
+            }
+            if self.estimator_step.map_or(k, |s| k.saturating_sub(s)) < WINDOW {
+                return true;
+            }
+            if t0.elapsed() > self.deadline {
+                eprintln!("world: the estimator is silent; going on without waiting for it");
+                self.estimator_live = false;
+                return true;
+            }
+            match self.p.inbox.wait(Duration::from_millis(100)) {
+                Wake::Terminate => return false,
+                Wake::Notified => {}
+                _ => {
+                    if let Some(pid) = self.estimator_pid
+                        && service::pid_has_dead_node(&self.run, pid).unwrap_or(false)
+                    {
+                        let _ = service::cleanup_dead_nodes(&self.run);
+                        self.estimator_live = false;
+                        self.event(event_kind::ESTIMATOR_LOST, msg::ESTIMATOR_ID, u32::MAX, pid);
+                        return true;
+                    }
+                }
+            }
+        }
+    }
+
     /// Keeps the recorder within its window so that no telemetry sample is overwritten.
     fn flow_control(&mut self) -> bool {
+        if !self.estimator_flow() {
+            return false;
+        }
         if !self.expect.recorder {
             return true;
         }
@@ -647,6 +706,8 @@ impl Shell {
                 }
             }
             let step_t0 = Instant::now();
+            // Roles started by hand after us receive the scenario's history on this call.
+            let _ = self.p.scenario.update_connections();
             self.execute_faults();
             self.admit_rejoiners();
             let mask = self.alive_mask();

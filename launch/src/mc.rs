@@ -1,0 +1,1616 @@
+//! `standoff mc`: Monte Carlo over seeds. Runs the whole multi-process swarm K times (seeds
+//! `seed0 .. seed0 + K`, J swarms at a time, each a child `standoff run` of this executable),
+//! then compares the runs' errors with the posterior Cramer-Rao bound along their actual
+//! trajectories and checks the filter's consistency (NEES against its chi-square band).
+//! The method and its choices are in `docs/montecarlo.md`.
+//!
+//! Invariants: the statistics ([`statistics`]) are a pure function of the parsed runs, which it
+//! orders by seed itself, and every sum runs in (seed, step, agent) order, so the same runs give
+//! a byte-identical `mc.csv` however the children were scheduled. A run that fails (non-zero
+//! exit, unreadable telemetry) is named with its seed and reason on stderr and in `report.md`
+//! and excluded; more than 10 % failures make the command fail.
+//!
+//! What it does not do: no watchdog of its own over a child (each `standoff run` has its own
+//! deadlines and supervisor); no statistics of the estimator process (agent 0's estimate
+//! stands for the swarm: with full communication every agent holds the same track, and the
+//! pooled figures over all alive agents are reported beside it).
+#![allow(non_snake_case)]
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, PoisonError};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use standoff_agents::config::{sensor_model, sensor_noise};
+use standoff_core::estimation::{self, CvModel, EstimationError, Gaussian};
+use standoff_core::nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
+use standoff_core::phase;
+use standoff_core::sensor::{SensorModel, SensorNoise};
+use standoff_protocol::scenario::Scenario;
+
+use crate::cli::{ScenarioArgs, code};
+use crate::{recorder, report, run};
+
+/// Confidence of the NEES band.
+pub const NEES_CONFIDENCE: f64 = 0.95;
+/// Degrees of freedom of the full-state NEES (`[x, y, vx, vy]`).
+pub const NEES_DOF: usize = 4;
+/// Largest share of failed runs that still counts as a successful Monte Carlo.
+pub const MAX_FAILED_SHARE: f64 = 0.10;
+
+/// `standoff mc`.
+#[derive(Debug, clap::Args)]
+pub struct McArgs {
+    /// The scenario and its overrides (`--seed` does not apply: use `--seed0`).
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Number of runs (seeds seed0 .. seed0 + runs).
+    #[arg(long, default_value_t = 100)]
+    pub runs: usize,
+    /// Runs at a time (each is a whole swarm of processes).
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+    /// Output directory (default: runs/mc-<scenario name>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// First seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed0: u64,
+    /// Do not show progress or print the table (failures are still reported).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// One agent's telemetry row, as far as the statistics need it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AgentRow {
+    /// Agent id.
+    pub agent: u32,
+    /// The agent answered this step (`alive = 1`).
+    pub alive: bool,
+    /// The robot's true position, m.
+    pub robot: Vector2<f64>,
+    /// True target state `[x, y, vx, vy]`.
+    pub target: Vector4<f64>,
+    /// The agent's estimate after its update (NaN when it has none).
+    pub est: Vector4<f64>,
+    /// Its full covariance (state order `[x, y, vx, vy]`).
+    pub cov: Matrix4<f64>,
+    /// Phase angle on the pattern, rad (NaN when undefined).
+    pub phase: f64,
+}
+
+/// The rows of one step, sorted by agent id.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepRows {
+    /// Step number k.
+    pub step: u64,
+    /// Simulated time, s.
+    pub t: f64,
+    /// One row per agent.
+    pub rows: Vec<AgentRow>,
+}
+
+/// One parsed run: its seed and its steps in increasing order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunData {
+    /// The run's seed.
+    pub seed: u64,
+    /// Steps, increasing (gaps are allowed: rows the recorder lost).
+    pub steps: Vec<StepRows>,
+}
+
+/// What the statistics need from the scenario.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct McConfig {
+    /// The filter's CV model (its Q: the bound is for the model the filter assumes).
+    pub cv: CvModel,
+    /// Sensor model.
+    pub model: SensorModel,
+    /// Sensor noise.
+    pub noise: SensorNoise,
+    /// Fisher information of the filter's initial prior, before the first measurement: the
+    /// velocity prior `I / init_sigma_v^2`, and for sensors that start from a cue also the
+    /// position prior `I / prior_sigma^2` (a range-bearing filter starts from its first fix,
+    /// a flat position prior).
+    pub prior_information: Matrix4<f64>,
+    /// Standoff distance r_off, m.
+    pub r_off: f64,
+    /// Start of the settled window, s.
+    pub settle_t: f64,
+    /// Confidence of the NEES band.
+    pub confidence: f64,
+}
+
+impl McConfig {
+    /// The configuration of a validated scenario.
+    ///
+    /// # Errors
+    /// [`EstimationError::InvalidParameter`] if `ts` or the filter's q is invalid (validated
+    /// scenarios have neither).
+    pub fn from_scenario(s: &Scenario) -> Result<Self, EstimationError> {
+        let model = sensor_model(s.sensor.model);
+        let vi = 1.0 / s.estimator.init_sigma_v.powi(2);
+        let pi = if model == SensorModel::RangeBearing {
+            0.0
+        } else {
+            1.0 / s.estimator.prior_sigma.powi(2)
+        };
+        Ok(Self {
+            cv: CvModel::new(s.ts, s.estimator.q)?,
+            model,
+            noise: sensor_noise(s),
+            prior_information: Matrix4::from_diagonal(&Vector4::new(pi, pi, vi, vi)),
+            r_off: s.guidance.standoff,
+            settle_t: report::SETTLE_T,
+            confidence: NEES_CONFIDENCE,
+        })
+    }
+}
+
+/// Statistics of one step across the runs. RMSEs are over the runs whose agent 0 answered
+/// (`runs`), or over every alive agent of every run (`_all`); bounds are
+/// `sqrt(mean over runs of trace(block of J^-1))`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepStats {
+    /// Step number.
+    pub step: u64,
+    /// Simulated time, s.
+    pub t: f64,
+    /// Runs whose agent 0 has an estimate at this step.
+    pub runs: usize,
+    /// Position RMSE of agent 0, m.
+    pub rmse_pos: f64,
+    /// Velocity RMSE of agent 0, m/s.
+    pub rmse_vel: f64,
+    /// Position RMSE pooled over every alive agent, m.
+    pub rmse_pos_all: f64,
+    /// Velocity RMSE pooled over every alive agent, m/s.
+    pub rmse_vel_all: f64,
+    /// PCRLB position RMSE bound (J0 from the prior and the first measurements at the truth), m.
+    pub pcrlb_pos: f64,
+    /// PCRLB velocity RMSE bound, m/s.
+    pub pcrlb_vel: f64,
+    /// The same bound with J0 from agent 0's first posterior covariance, m.
+    pub pcrlb_pos_post: f64,
+    /// Velocity bound with J0 from the first posterior, m/s.
+    pub pcrlb_vel_post: f64,
+    /// Average NEES of agent 0 (4 dof, full covariance).
+    pub nees: f64,
+    /// Lower limit of the NEES band for `nees_runs` runs.
+    pub nees_lo: f64,
+    /// Upper limit of the NEES band.
+    pub nees_hi: f64,
+    /// Runs in the NEES average (agent 0 estimate with a positive definite covariance).
+    pub nees_runs: usize,
+    /// Mean phase-spacing error over the runs with at least two alive agents, deg.
+    pub spacing_err_deg: f64,
+}
+
+/// Averages over the settled window (`t >= settle_t`), pooled over runs and steps:
+/// `RMSE = sqrt(sum e^2 / n)`, bound `sqrt(mean trace)`, NEES the plain mean.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settled {
+    /// Agent 0 position RMSE, m.
+    pub rmse_pos: f64,
+    /// Agent 0 velocity RMSE, m/s.
+    pub rmse_vel: f64,
+    /// Pooled position RMSE over alive agents, m.
+    pub rmse_pos_all: f64,
+    /// Pooled velocity RMSE over alive agents, m/s.
+    pub rmse_vel_all: f64,
+    /// PCRLB position bound, m.
+    pub pcrlb_pos: f64,
+    /// PCRLB velocity bound, m/s.
+    pub pcrlb_vel: f64,
+    /// PCRLB position bound with J0 from the first posterior, m.
+    pub pcrlb_pos_post: f64,
+    /// PCRLB velocity bound with J0 from the first posterior, m/s.
+    pub pcrlb_vel_post: f64,
+    /// Mean NEES of agent 0.
+    pub nees: f64,
+    /// NEES band for one step's average over all the runs (lower).
+    pub nees_lo: f64,
+    /// NEES band (upper).
+    pub nees_hi: f64,
+    /// Share of settled steps whose average NEES lies inside its band (about 0.95 when
+    /// consistent).
+    pub nees_share_inside: f64,
+    /// Mean NEES before the settled window.
+    pub nees_early: f64,
+    /// Average NEES at the first step (the filter's initialisation).
+    pub nees_first: f64,
+}
+
+/// Standoff statistics: the distance of every robot (alive or not: the vehicle still flies) to
+/// the true target.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StandoffStats {
+    /// Share of runs in which some robot came inside r_off at some step.
+    pub runs_inside: f64,
+    /// The same, counting only settled steps.
+    pub runs_inside_settled: f64,
+    /// Share of robot-steps inside r_off (time share).
+    pub time_inside: f64,
+    /// Smallest separation over all runs, m.
+    pub worst_separation: f64,
+    /// The seed of that run.
+    pub worst_seed: Option<u64>,
+    /// Mean over runs of each run's smallest separation, m.
+    pub mean_min_separation: f64,
+}
+
+/// Phase-spacing error over settled steps (`core::phase::spacing_error` of the alive agents'
+/// phases, per run and step), deg.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PhaseStats {
+    /// Mean, deg.
+    pub mean_deg: f64,
+    /// 95th percentile (nearest rank), deg.
+    pub p95_deg: f64,
+    /// Number of (run, step) samples.
+    pub samples: usize,
+}
+
+/// Everything [`statistics`] computes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct McStats {
+    /// Runs analysed.
+    pub runs: usize,
+    /// Per step, increasing.
+    pub steps: Vec<StepStats>,
+    /// Settled averages.
+    pub settled: Settled,
+    /// Standoff statistics.
+    pub standoff: StandoffStats,
+    /// Phase statistics.
+    pub phase: PhaseStats,
+    /// Numerical trouble met on the way (seed and step named), in seed order.
+    pub warnings: Vec<String>,
+}
+
+/// Per-step sums, in run order.
+#[derive(Debug, Clone, Copy, Default)]
+struct StepAcc {
+    t: f64,
+    n0: usize,
+    sp0: f64,
+    sv0: f64,
+    n_all: usize,
+    sp_all: f64,
+    sv_all: f64,
+    nb: usize,
+    bp: f64,
+    bv: f64,
+    nb_post: usize,
+    bp_post: f64,
+    bv_post: f64,
+    nn: usize,
+    nees: f64,
+    nsp: usize,
+    sp_deg: f64,
+}
+
+/// Where the PCRLB recursion starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum BoundStart {
+    /// `J0 = prior information + measurement information at the true target` of the first
+    /// step: the bound for an estimator that knows what the filter knows at the start.
+    Truth,
+    /// `J0 = P0^-1` of agent 0's first posterior: the filter's own claim, which inherits its
+    /// initialisation's over-confidence (erratum 11).
+    FirstPosterior,
+}
+
+fn embed(I: &Matrix2<f64>) -> Matrix4<f64> {
+    let mut M = Matrix4::zeros();
+    M.fixed_view_mut::<2, 2>(0, 0).copy_from(I);
+    M
+}
+
+fn finite4(v: &Vector4<f64>) -> bool {
+    v.iter().all(|c| c.is_finite())
+}
+
+/// Measurement information of the alive robots of a step about the true target position.
+fn step_information(cfg: &McConfig, s: &StepRows) -> Result<Matrix2<f64>, EstimationError> {
+    let Some(first) = s.rows.first() else {
+        return Ok(Matrix2::zeros());
+    };
+    let at = Vector2::new(first.target[0], first.target[1]);
+    let robots: Vec<Vector2<f64>> = s
+        .rows
+        .iter()
+        .filter(|r| r.alive && r.robot.iter().all(|c| c.is_finite()))
+        .map(|r| r.robot)
+        .collect();
+    estimation::measurement_information(cfg.model, &cfg.noise, &robots, at)
+}
+
+fn agent0(s: &StepRows) -> Option<&AgentRow> {
+    s.rows
+        .iter()
+        .find(|r| r.agent == 0 && r.alive && finite4(&r.est))
+}
+
+/// Position and velocity traces of the bound `J^-1` along one run, one entry per step of the
+/// run (`None` before the recursion starts or after it failed), and what went wrong.
+fn bound_along(
+    cfg: &McConfig,
+    run: &RunData,
+    start: BoundStart,
+) -> (Vec<Option<(f64, f64)>>, Option<String>) {
+    let mut out = vec![None; run.steps.len()];
+    let mut J: Option<(u64, Matrix4<f64>)> = None;
+    for (i, s) in run.steps.iter().enumerate() {
+        let next = (|| -> Result<Option<Matrix4<f64>>, EstimationError> {
+            let I = step_information(cfg, s)?;
+            match J {
+                None => match start {
+                    BoundStart::Truth => Ok(Some(cfg.prior_information + embed(&I))),
+                    BoundStart::FirstPosterior => match agent0(s) {
+                        Some(r) => Ok(Some(estimation::pcrlb_init(&r.cov)?)),
+                        None => Ok(None),
+                    },
+                },
+                Some((k, mut J)) => {
+                    // Steps the recorder lost carry no information here (the filter had it),
+                    // which loosens the bound over the gap; it is reported, not hidden.
+                    for _ in k + 1..s.step {
+                        J = estimation::pcrlb_step(&J, &cfg.cv, &Matrix2::zeros())?;
+                    }
+                    Ok(Some(estimation::pcrlb_step(&J, &cfg.cv, &I)?))
+                }
+            }
+        })();
+        let bound = next.and_then(|Jn| match Jn {
+            Some(Jn) => {
+                let B = estimation::pcrlb_bound(&Jn)?;
+                Ok(Some((Jn, B)))
+            }
+            None => Ok(None),
+        });
+        match bound {
+            Ok(Some((Jn, B))) => {
+                out[i] = Some((B[(0, 0)] + B[(1, 1)], B[(2, 2)] + B[(3, 3)]));
+                J = Some((s.step, Jn));
+            }
+            Ok(None) => {}
+            Err(e) => {
+                let what = match start {
+                    BoundStart::Truth => "PCRLB",
+                    BoundStart::FirstPosterior => "PCRLB (J0 from first posterior)",
+                };
+                return (
+                    out,
+                    Some(format!(
+                        "seed {}: {what} stopped at step {}: {e}",
+                        run.seed, s.step
+                    )),
+                );
+            }
+        }
+    }
+    (out, None)
+}
+
+fn ratio(num: f64, n: usize) -> f64 {
+    if n > 0 { num / n as f64 } else { f64::NAN }
+}
+
+fn rms(se: f64, n: usize) -> f64 {
+    ratio(se, n).sqrt()
+}
+
+/// Nearest-rank percentile of sorted values (NaN when empty).
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let rank = (p * sorted.len() as f64).ceil() as usize;
+    sorted[rank.clamp(1, sorted.len()) - 1]
+}
+
+/// The Monte Carlo statistics of parsed runs (pure: no IO). The runs are ordered by seed here,
+/// so the caller's order does not matter.
+pub fn statistics(cfg: &McConfig, runs: &[RunData]) -> McStats {
+    let mut order: Vec<&RunData> = runs.iter().collect();
+    order.sort_by_key(|r| r.seed);
+    let mut acc: BTreeMap<u64, StepAcc> = BTreeMap::new();
+    let mut warnings = Vec::new();
+    let mut nees_invalid = 0usize;
+    let mut phase_settled: Vec<f64> = Vec::new();
+    let (mut runs_in, mut runs_in_settled) = (0usize, 0usize);
+    let (mut rows_in, mut rows_total) = (0usize, 0usize);
+    let mut worst = (f64::INFINITY, None);
+    let (mut min_sep_sum, mut min_sep_n) = (0.0, 0usize);
+
+    for run in &order {
+        let (bound, w) = bound_along(cfg, run, BoundStart::Truth);
+        warnings.extend(w);
+        let (bound_post, w) = bound_along(cfg, run, BoundStart::FirstPosterior);
+        warnings.extend(w);
+        let (mut inside, mut inside_settled) = (false, false);
+        let mut run_min = f64::INFINITY;
+        for (i, s) in run.steps.iter().enumerate() {
+            let a = acc.entry(s.step).or_default();
+            a.t = s.t;
+            let settled = s.t >= cfg.settle_t;
+            if let Some(r) = agent0(s) {
+                let e = r.target - r.est;
+                a.n0 += 1;
+                a.sp0 += e[0] * e[0] + e[1] * e[1];
+                a.sv0 += e[2] * e[2] + e[3] * e[3];
+                match Gaussian::new(r.est, r.cov).and_then(|g| estimation::nees(&g, r.target)) {
+                    Ok(v) => {
+                        a.nn += 1;
+                        a.nees += v;
+                    }
+                    Err(_) => nees_invalid += 1,
+                }
+            }
+            let mut phases = Vec::with_capacity(s.rows.len());
+            for r in &s.rows {
+                let sep = (r.robot - Vector2::new(r.target[0], r.target[1])).norm();
+                if sep.is_finite() {
+                    rows_total += 1;
+                    run_min = run_min.min(sep);
+                    if sep < cfg.r_off {
+                        rows_in += 1;
+                        inside = true;
+                        inside_settled |= settled;
+                    }
+                }
+                if !r.alive || !finite4(&r.est) {
+                    continue;
+                }
+                let e = r.target - r.est;
+                a.n_all += 1;
+                a.sp_all += e[0] * e[0] + e[1] * e[1];
+                a.sv_all += e[2] * e[2] + e[3] * e[3];
+                if r.phase.is_finite() {
+                    phases.push(r.phase);
+                }
+            }
+            if phases.len() >= 2 {
+                let e = phase::spacing_error(&phases).to_degrees();
+                a.nsp += 1;
+                a.sp_deg += e;
+                if settled {
+                    phase_settled.push(e);
+                }
+            }
+            if let Some(Some((p, v))) = bound.get(i) {
+                a.nb += 1;
+                a.bp += p;
+                a.bv += v;
+            }
+            if let Some(Some((p, v))) = bound_post.get(i) {
+                a.nb_post += 1;
+                a.bp_post += p;
+                a.bv_post += v;
+            }
+        }
+        runs_in += usize::from(inside);
+        runs_in_settled += usize::from(inside_settled);
+        if run_min.is_finite() {
+            min_sep_sum += run_min;
+            min_sep_n += 1;
+            if run_min < worst.0 {
+                worst = (run_min, Some(run.seed));
+            }
+        }
+    }
+    if nees_invalid > 0 {
+        warnings.push(format!(
+            "{nees_invalid} agent-0 estimates without a positive definite covariance left out of the NEES"
+        ));
+    }
+
+    let band = |n: usize| {
+        if n == 0 {
+            (f64::NAN, f64::NAN)
+        } else {
+            estimation::chi2_band(NEES_DOF, n, cfg.confidence).unwrap_or((f64::NAN, f64::NAN))
+        }
+    };
+    let steps: Vec<StepStats> = acc
+        .iter()
+        .map(|(&step, a)| {
+            let (lo, hi) = band(a.nn);
+            StepStats {
+                step,
+                t: a.t,
+                runs: a.n0,
+                rmse_pos: rms(a.sp0, a.n0),
+                rmse_vel: rms(a.sv0, a.n0),
+                rmse_pos_all: rms(a.sp_all, a.n_all),
+                rmse_vel_all: rms(a.sv_all, a.n_all),
+                pcrlb_pos: rms(a.bp, a.nb),
+                pcrlb_vel: rms(a.bv, a.nb),
+                pcrlb_pos_post: rms(a.bp_post, a.nb_post),
+                pcrlb_vel_post: rms(a.bv_post, a.nb_post),
+                nees: ratio(a.nees, a.nn),
+                nees_lo: lo,
+                nees_hi: hi,
+                nees_runs: a.nn,
+                spacing_err_deg: ratio(a.sp_deg, a.nsp),
+            }
+        })
+        .collect();
+
+    let mut tot = StepAcc::default();
+    let (mut early_nees, mut early_n) = (0.0, 0usize);
+    let (mut settled_steps, mut settled_inside) = (0usize, 0usize);
+    for (a, st) in acc.values().zip(&steps) {
+        if a.t < cfg.settle_t {
+            early_nees += a.nees;
+            early_n += a.nn;
+            continue;
+        }
+        tot.n0 += a.n0;
+        tot.sp0 += a.sp0;
+        tot.sv0 += a.sv0;
+        tot.n_all += a.n_all;
+        tot.sp_all += a.sp_all;
+        tot.sv_all += a.sv_all;
+        tot.nb += a.nb;
+        tot.bp += a.bp;
+        tot.bv += a.bv;
+        tot.nb_post += a.nb_post;
+        tot.bp_post += a.bp_post;
+        tot.bv_post += a.bv_post;
+        tot.nn += a.nn;
+        tot.nees += a.nees;
+        if a.nn > 0 {
+            settled_steps += 1;
+            settled_inside += usize::from(st.nees >= st.nees_lo && st.nees <= st.nees_hi);
+        }
+    }
+    let (lo, hi) = band(order.len());
+    let settled = Settled {
+        rmse_pos: rms(tot.sp0, tot.n0),
+        rmse_vel: rms(tot.sv0, tot.n0),
+        rmse_pos_all: rms(tot.sp_all, tot.n_all),
+        rmse_vel_all: rms(tot.sv_all, tot.n_all),
+        pcrlb_pos: rms(tot.bp, tot.nb),
+        pcrlb_vel: rms(tot.bv, tot.nb),
+        pcrlb_pos_post: rms(tot.bp_post, tot.nb_post),
+        pcrlb_vel_post: rms(tot.bv_post, tot.nb_post),
+        nees: ratio(tot.nees, tot.nn),
+        nees_lo: lo,
+        nees_hi: hi,
+        nees_share_inside: ratio(settled_inside as f64, settled_steps),
+        nees_early: ratio(early_nees, early_n),
+        nees_first: steps.first().map_or(f64::NAN, |s| s.nees),
+    };
+    phase_settled.sort_by(f64::total_cmp);
+    let n = order.len();
+    McStats {
+        runs: n,
+        steps,
+        settled,
+        standoff: StandoffStats {
+            runs_inside: ratio(runs_in as f64, n),
+            runs_inside_settled: ratio(runs_in_settled as f64, n),
+            time_inside: ratio(rows_in as f64, rows_total),
+            worst_separation: if worst.0.is_finite() {
+                worst.0
+            } else {
+                f64::NAN
+            },
+            worst_seed: worst.1,
+            mean_min_separation: ratio(min_sep_sum, min_sep_n),
+        },
+        phase: PhaseStats {
+            mean_deg: ratio(phase_settled.iter().sum(), phase_settled.len()),
+            p95_deg: percentile(&phase_settled, 0.95),
+            samples: phase_settled.len(),
+        },
+        warnings,
+    }
+}
+
+/// Telemetry columns the statistics read, by name.
+const COLUMNS: &[&str] = &[
+    "t",
+    "step",
+    "agent",
+    "alive",
+    "x",
+    "y",
+    "target_x",
+    "target_y",
+    "target_vx",
+    "target_vy",
+    "est_x",
+    "est_y",
+    "est_vx",
+    "est_vy",
+    "p_xx",
+    "p_xy",
+    "p_yy",
+    "p_vxvx",
+    "p_vyvy",
+    "p_xvx",
+    "p_xvy",
+    "p_yvx",
+    "p_yvy",
+    "p_vxvy",
+    "phase",
+];
+
+/// Reads a run's `telemetry.csv` (columns found by name).
+///
+/// # Errors
+/// A missing file or column, an unparsable field or a duplicate (step, agent) row, each
+/// naming the file and line.
+pub fn read_telemetry(path: &Path, seed: u64) -> Result<RunData> {
+    let mut rdr =
+        csv::Reader::from_path(path).with_context(|| format!("opening {}", path.display()))?;
+    let headers = rdr.headers()?.clone();
+    let mut idx = [0usize; COLUMNS.len()];
+    for (slot, name) in idx.iter_mut().zip(COLUMNS) {
+        *slot = headers
+            .iter()
+            .position(|h| h == *name)
+            .with_context(|| format!("{}: no column {name}", path.display()))?;
+    }
+    let mut steps: BTreeMap<u64, StepRows> = BTreeMap::new();
+    for (line, rec) in rdr.records().enumerate() {
+        let rec = rec.with_context(|| format!("{}: line {}", path.display(), line + 2))?;
+        let mut v = [0.0f64; COLUMNS.len()];
+        for (j, (slot, &i)) in v.iter_mut().zip(&idx).enumerate() {
+            let field = rec.get(i).unwrap_or("");
+            *slot = field.parse().with_context(|| {
+                format!(
+                    "{}: line {}: {} = {field:?}",
+                    path.display(),
+                    line + 2,
+                    COLUMNS[j]
+                )
+            })?;
+        }
+        let [
+            t,
+            step,
+            agent,
+            alive,
+            x,
+            y,
+            tx,
+            ty,
+            tvx,
+            tvy,
+            ex,
+            ey,
+            evx,
+            evy,
+            pxx,
+            pxy,
+            pyy,
+            pvxvx,
+            pvyvy,
+            pxvx,
+            pxvy,
+            pyvx,
+            pyvy,
+            pvxvy,
+            phase,
+        ] = v;
+        #[rustfmt::skip]
+        let cov = Matrix4::new(
+            pxx,  pxy,  pxvx,  pxvy,
+            pxy,  pyy,  pyvx,  pyvy,
+            pxvx, pyvx, pvxvx, pvxvy,
+            pxvy, pyvy, pvxvy, pvyvy,
+        );
+        let row = AgentRow {
+            agent: agent as u32,
+            alive: alive != 0.0,
+            robot: Vector2::new(x, y),
+            target: Vector4::new(tx, ty, tvx, tvy),
+            est: Vector4::new(ex, ey, evx, evy),
+            cov,
+            phase,
+        };
+        let s = steps.entry(step as u64).or_insert_with(|| StepRows {
+            step: step as u64,
+            t,
+            rows: Vec::new(),
+        });
+        if s.rows.iter().any(|r| r.agent == row.agent) {
+            bail!(
+                "{}: line {}: second row for step {} agent {}",
+                path.display(),
+                line + 2,
+                s.step,
+                row.agent
+            );
+        }
+        s.rows.push(row);
+    }
+    let mut steps: Vec<StepRows> = steps.into_values().collect();
+    for s in &mut steps {
+        s.rows.sort_by_key(|r| r.agent);
+    }
+    if steps.is_empty() {
+        bail!("{}: no telemetry rows", path.display());
+    }
+    Ok(RunData { seed, steps })
+}
+
+/// Columns of `mc.csv`: the set first, then the extras.
+pub const MC_HEADER: &[&str] = &[
+    "t",
+    "rmse_pos",
+    "rmse_vel",
+    "pcrlb_pos",
+    "pcrlb_vel",
+    "nees",
+    "nees_lo",
+    "nees_hi",
+    "spacing_err_deg",
+    "runs",
+    "step",
+    "rmse_pos_all",
+    "rmse_vel_all",
+    "pcrlb_pos_post",
+    "pcrlb_vel_post",
+    "nees_runs",
+];
+
+/// Writes `mc.csv` (shortest round-trip float formatting: deterministic).
+///
+/// # Errors
+/// File errors.
+pub fn write_csv(path: &Path, stats: &McStats) -> Result<()> {
+    let mut w =
+        csv::Writer::from_path(path).with_context(|| format!("creating {}", path.display()))?;
+    w.write_record(MC_HEADER)?;
+    for s in &stats.steps {
+        let f = |v: f64| v.to_string();
+        w.write_record([
+            f(s.t),
+            f(s.rmse_pos),
+            f(s.rmse_vel),
+            f(s.pcrlb_pos),
+            f(s.pcrlb_vel),
+            f(s.nees),
+            f(s.nees_lo),
+            f(s.nees_hi),
+            f(s.spacing_err_deg),
+            s.runs.to_string(),
+            s.step.to_string(),
+            f(s.rmse_pos_all),
+            f(s.rmse_vel_all),
+            f(s.pcrlb_pos_post),
+            f(s.pcrlb_vel_post),
+            s.nees_runs.to_string(),
+        ])?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+/// A run that did not make it into the statistics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Failure {
+    /// Its seed.
+    pub seed: u64,
+    /// Exit status or read error, and the last line of its stderr.
+    pub reason: String,
+}
+
+/// What the report says besides the statistics.
+#[derive(Debug, Clone)]
+pub struct ReportInfo {
+    /// Scenario as named on the command line.
+    pub scenario: String,
+    /// The scenario (seed aside).
+    pub s: Scenario,
+    /// Runs asked for.
+    pub requested: usize,
+    /// First seed.
+    pub seed0: u64,
+    /// Runs at a time.
+    pub jobs: usize,
+    /// Failed runs, by seed.
+    pub failures: Vec<Failure>,
+    /// Wall time of the runs, s.
+    pub wall_runs: f64,
+    /// Wall time of the whole command, s.
+    pub wall_total: f64,
+}
+
+fn fmt3(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.3}")
+    } else {
+        "n/a".into()
+    }
+}
+
+fn pct(v: f64) -> String {
+    if v.is_finite() {
+        format!("{:.1} %", 100.0 * v)
+    } else {
+        "n/a".into()
+    }
+}
+
+/// The Markdown report: one table of the settled figures and the run facts.
+pub fn report_markdown(info: &ReportInfo, st: &McStats) -> String {
+    let s = &st.settled;
+    let mut rows: Vec<(String, String)> = Vec::new();
+    let mut row = |k: &str, v: String| rows.push((k.to_owned(), v));
+    row(
+        "scenario",
+        format!(
+            "{} ({}), {} agents, {} s",
+            info.s.name,
+            info.scenario,
+            info.s.agents.len(),
+            info.s.duration
+        ),
+    );
+    row(
+        "runs (K)",
+        format!(
+            "{} of {} (seeds {}..{}), {} failed",
+            st.runs,
+            info.requested,
+            info.seed0,
+            info.seed0 + info.requested as u64 - 1,
+            info.failures.len()
+        ),
+    );
+    row(
+        "filter q / truth q",
+        format!("{} / {} (m/s^2)^2", info.s.estimator.q, info.s.target.q),
+    );
+    let settle = report::SETTLE_T;
+    row(
+        &format!("RMSE position, agent 0 (t >= {settle} s)"),
+        format!("{} m", fmt3(s.rmse_pos)),
+    );
+    row(
+        "RMSE position, all alive agents",
+        format!("{} m", fmt3(s.rmse_pos_all)),
+    );
+    row("PCRLB position", format!("{} m", fmt3(s.pcrlb_pos)));
+    row("RMSE / PCRLB position", fmt3(s.rmse_pos / s.pcrlb_pos));
+    row(
+        "RMSE velocity, agent 0",
+        format!("{} m/s", fmt3(s.rmse_vel)),
+    );
+    row(
+        "RMSE velocity, all alive agents",
+        format!("{} m/s", fmt3(s.rmse_vel_all)),
+    );
+    row("PCRLB velocity", format!("{} m/s", fmt3(s.pcrlb_vel)));
+    row("RMSE / PCRLB velocity", fmt3(s.rmse_vel / s.pcrlb_vel));
+    row(
+        "PCRLB pos / vel, J0 from first posterior",
+        format!(
+            "{} m / {} m/s",
+            fmt3(s.pcrlb_pos_post),
+            fmt3(s.pcrlb_vel_post)
+        ),
+    );
+    let inside = s.nees >= s.nees_lo && s.nees <= s.nees_hi;
+    row(
+        "average NEES (4 dof), settled",
+        format!(
+            "{} in [{}, {}] ({}% band, K = {}): {}",
+            fmt3(s.nees),
+            fmt3(s.nees_lo),
+            fmt3(s.nees_hi),
+            (100.0 * NEES_CONFIDENCE).round(),
+            st.runs,
+            if inside { "inside" } else { "OUTSIDE" }
+        ),
+    );
+    row(
+        "settled steps with NEES inside band",
+        pct(s.nees_share_inside),
+    );
+    row(
+        "average NEES at step 0 / before settling",
+        format!("{} / {}", fmt3(s.nees_first), fmt3(s.nees_early)),
+    );
+    let so = &st.standoff;
+    row(
+        &format!(
+            "runs with a robot inside r_off = {} m",
+            info.s.guidance.standoff
+        ),
+        format!(
+            "{} (settled: {})",
+            pct(so.runs_inside),
+            pct(so.runs_inside_settled)
+        ),
+    );
+    row("robot time inside r_off", pct(so.time_inside));
+    row(
+        "worst separation",
+        match so.worst_seed {
+            Some(seed) => format!("{} m (seed {seed})", fmt3(so.worst_separation)),
+            None => "n/a".into(),
+        },
+    );
+    row(
+        "mean of per-run minimum separation",
+        format!("{} m", fmt3(so.mean_min_separation)),
+    );
+    row(
+        "phase-spacing error, settled: mean / p95",
+        format!(
+            "{} / {} deg ({} samples)",
+            fmt3(st.phase.mean_deg),
+            fmt3(st.phase.p95_deg),
+            st.phase.samples
+        ),
+    );
+    row(
+        "wall time",
+        format!(
+            "{:.1} s ({:.1} s of runs, {} at a time, {:.2} s per run)",
+            info.wall_total,
+            info.wall_runs,
+            info.jobs,
+            info.wall_runs / info.requested.max(1) as f64 * info.jobs as f64
+        ),
+    );
+    let w = rows.iter().map(|(k, _)| k.len()).max().unwrap_or(0);
+    let mut out = String::new();
+    let _ = writeln!(out, "| {:w$} | value |", "quantity");
+    let _ = writeln!(out, "|{}|-------|", "-".repeat(w + 2));
+    for (k, v) in &rows {
+        let _ = writeln!(out, "| {k:w$} | {v} |");
+    }
+    if !info.failures.is_empty() {
+        let _ = writeln!(out, "\nFailed runs (excluded):\n");
+        for f in &info.failures {
+            let _ = writeln!(out, "- seed {}: {}", f.seed, f.reason);
+        }
+    }
+    if !st.warnings.is_empty() {
+        let _ = writeln!(out, "\nWarnings:\n");
+        for wn in &st.warnings {
+            let _ = writeln!(out, "- {wn}");
+        }
+    }
+    out
+}
+
+/// Draws one line chart (PNG and SVG).
+///
+/// This is where the shared plotting helper plugs in: replace the body with
+/// `crate::plot::line_chart(stem, title, x_label, y_label, series, hlines)` once it exists.
+fn chart(
+    stem: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[(String, Vec<(f64, f64)>)],
+    hlines: &[(String, f64)],
+) -> Result<Vec<PathBuf>> {
+    fallback_chart::line_chart(stem, title, x_label, y_label, series, hlines)
+}
+
+/// A minimal plotters line chart, standing in for `crate::plot::line_chart` until that exists.
+mod fallback_chart {
+    use std::path::{Path, PathBuf};
+    use std::sync::OnceLock;
+
+    use anyhow::{Result, anyhow};
+    use plotters::coord::Shift;
+    use plotters::prelude::*;
+
+    static FONT: OnceLock<bool> = OnceLock::new();
+    const COLORS: [RGBColor; 6] = [
+        RGBColor(31, 119, 180),
+        RGBColor(214, 39, 40),
+        RGBColor(44, 160, 44),
+        RGBColor(255, 127, 14),
+        RGBColor(148, 103, 189),
+        RGBColor(90, 90, 90),
+    ];
+
+    fn font() -> Result<()> {
+        let ok = *FONT.get_or_init(|| {
+            plotters::style::register_font(
+                "sans-serif",
+                FontStyle::Normal,
+                include_bytes!("../assets/fonts/DejaVuSans.ttf"),
+            )
+            .is_ok()
+        });
+        if ok {
+            Ok(())
+        } else {
+            Err(anyhow!("the shipped font could not be registered"))
+        }
+    }
+
+    type Series = [(String, Vec<(f64, f64)>)];
+
+    fn draw<DB: DrawingBackend>(
+        root: &DrawingArea<DB, Shift>,
+        title: &str,
+        labels: (&str, &str),
+        series: &Series,
+        hlines: &[(String, f64)],
+        range: ((f64, f64), (f64, f64)),
+    ) -> Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        let e = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing: {e}");
+        root.fill(&WHITE).map_err(e)?;
+        let ((x0, x1), (y0, y1)) = range;
+        let mut c = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(e)?;
+        c.configure_mesh()
+            .x_desc(labels.0)
+            .y_desc(labels.1)
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        for (i, (name, pts)) in series.iter().enumerate() {
+            let col = COLORS[i % COLORS.len()];
+            let pts: Vec<(f64, f64)> = pts
+                .iter()
+                .copied()
+                .filter(|(x, y)| x.is_finite() && y.is_finite())
+                .collect();
+            c.draw_series(LineSeries::new(pts, col.stroke_width(2)))
+                .map_err(e)?
+                .label(name.as_str())
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], col.stroke_width(2)));
+        }
+        for (name, y) in hlines {
+            let col = RGBColor(120, 120, 120);
+            c.draw_series(LineSeries::new([(x0, *y), (x1, *y)], col.stroke_width(1)))
+                .map_err(e)?
+                .label(name.as_str())
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], col));
+        }
+        c.configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(e)?;
+        root.present().map_err(e)?;
+        Ok(())
+    }
+
+    /// Same contract as the shared helper: writes `stem.png` and `stem.svg`.
+    pub(super) fn line_chart(
+        stem: &Path,
+        title: &str,
+        x_label: &str,
+        y_label: &str,
+        series: &Series,
+        hlines: &[(String, f64)],
+    ) -> Result<Vec<PathBuf>> {
+        font()?;
+        let mut x = (f64::INFINITY, f64::NEG_INFINITY);
+        let mut y = (f64::INFINITY, f64::NEG_INFINITY);
+        for (px, py) in series.iter().flat_map(|(_, p)| p.iter()) {
+            if px.is_finite() && py.is_finite() {
+                x = (x.0.min(*px), x.1.max(*px));
+                y = (y.0.min(*py), y.1.max(*py));
+            }
+        }
+        for (_, h) in hlines {
+            y = (y.0.min(*h), y.1.max(*h));
+        }
+        if !(x.0.is_finite() && y.0.is_finite()) {
+            return Err(anyhow!("{}: nothing to draw", stem.display()));
+        }
+        if x.1 <= x.0 {
+            x.1 = x.0 + 1.0;
+        }
+        let pad = 0.05 * (y.1 - y.0).max(1e-9);
+        let range = (x, (y.0.min(0.0), y.1 + pad));
+        let png = stem.with_extension("png");
+        let svg = stem.with_extension("svg");
+        {
+            let root = BitMapBackend::new(&png, (960, 540)).into_drawing_area();
+            draw(&root, title, (x_label, y_label), series, hlines, range)?;
+        }
+        {
+            let root = SVGBackend::new(&svg, (960, 540)).into_drawing_area();
+            draw(&root, title, (x_label, y_label), series, hlines, range)?;
+        }
+        Ok(vec![png, svg])
+    }
+}
+
+/// Draws the three Monte Carlo figures into `out`; returns the files written.
+///
+/// # Errors
+/// Drawing and file errors.
+pub fn plot(out: &Path, st: &McStats) -> Result<Vec<PathBuf>> {
+    let pick = |f: fn(&StepStats) -> f64| -> Vec<(f64, f64)> {
+        st.steps.iter().map(|s| (s.t, f(s))).collect()
+    };
+    let mut files = chart(
+        &out.join("mc_position"),
+        &format!("Position RMSE vs PCRLB ({} runs)", st.runs),
+        "t [s]",
+        "position error [m]",
+        &[
+            ("RMSE agent 0".into(), pick(|s| s.rmse_pos)),
+            ("RMSE all agents".into(), pick(|s| s.rmse_pos_all)),
+            ("PCRLB".into(), pick(|s| s.pcrlb_pos)),
+        ],
+        &[],
+    )?;
+    files.extend(chart(
+        &out.join("mc_velocity"),
+        &format!("Velocity RMSE vs PCRLB ({} runs)", st.runs),
+        "t [s]",
+        "velocity error [m/s]",
+        &[
+            ("RMSE agent 0".into(), pick(|s| s.rmse_vel)),
+            ("RMSE all agents".into(), pick(|s| s.rmse_vel_all)),
+            ("PCRLB".into(), pick(|s| s.pcrlb_vel)),
+        ],
+        &[],
+    )?);
+    // The first steps' NEES can be orders of magnitude above the band (an over-confident
+    // initialisation); clip the plotted values so the band stays readable, and say so.
+    let hi = st
+        .steps
+        .iter()
+        .map(|s| s.nees_hi)
+        .filter(|v| v.is_finite())
+        .fold(0.0, f64::max);
+    let cap = (3.0 * hi).max(3.0 * NEES_DOF as f64);
+    let clipped = st.steps.iter().any(|s| s.nees > cap);
+    let title = format!(
+        "Average NEES, agent 0 ({} runs){}",
+        st.runs,
+        if clipped {
+            format!(", clipped at {cap:.1}")
+        } else {
+            String::new()
+        }
+    );
+    files.extend(chart(
+        &out.join("mc_nees"),
+        &title,
+        "t [s]",
+        "NEES (4 dof)",
+        &[
+            ("average NEES".into(), pick(|s| s.nees.min(cap))),
+            ("95 % band, low".into(), pick(|s| s.nees_lo)),
+            ("95 % band, high".into(), pick(|s| s.nees_hi)),
+        ],
+        &[("expected (4)".into(), NEES_DOF as f64)],
+    )?);
+    Ok(files)
+}
+
+fn exit_text(st: &ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (st.code(), st.signal()) {
+        (Some(c), _) => format!("exit {c}"),
+        (None, Some(sig)) => format!("signal {sig}"),
+        _ => "unknown status".into(),
+    }
+}
+
+fn last_line(path: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(path).ok()?;
+    text.lines()
+        .rev()
+        .find(|l| !l.trim().is_empty())
+        .map(str::to_owned)
+}
+
+/// The `standoff run` arguments that reproduce the scenario choice of `a`, seed aside.
+fn scenario_passthrough(a: &ScenarioArgs) -> Vec<String> {
+    let mut v = Vec::new();
+    if let Some(s) = &a.scenario {
+        v.push(s.clone());
+    }
+    if let Some(n) = a.agents {
+        v.extend(["--agents".into(), n.to_string()]);
+    }
+    for f in &a.faults {
+        v.extend(["--fault".into(), f.clone()]);
+    }
+    if let Some(d) = a.duration {
+        v.extend(["--duration".into(), d.to_string()]);
+    }
+    if a.realtime {
+        v.push("--realtime".into());
+    }
+    v
+}
+
+/// Runs one seed as a child `standoff run`; `Err` is the reason it failed.
+fn run_one(exe: &Path, base: &[String], runs_dir: &Path, seed: u64) -> Result<(), String> {
+    let dir = runs_dir.join(format!("seed-{seed}"));
+    std::fs::create_dir_all(&dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
+    let log = dir.join("stderr.log");
+    let err =
+        std::fs::File::create(&log).map_err(|e| format!("creating {}: {e}", log.display()))?;
+    let status = Command::new(exe)
+        .arg("run")
+        .args(base)
+        .args(["--seed".into(), seed.to_string()])
+        .arg("--out")
+        .arg(&dir)
+        .args(["--quiet", "--no-plots", "--run"])
+        .arg(format!("mc{}s{seed}", std::process::id()))
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(err)
+        .status()
+        .map_err(|e| format!("spawning {}: {e}", exe.display()))?;
+    if status.success() {
+        Ok(())
+    } else {
+        let tail = last_line(&log).map_or(String::new(), |l| format!(": {l}"));
+        Err(format!("{} ({}){tail}", exit_text(&status), log.display()))
+    }
+}
+
+/// Runs every seed, `jobs` at a time; returns the failures (unsorted).
+fn run_all(
+    exe: &Path,
+    base: &[String],
+    runs_dir: &Path,
+    seeds: &[u64],
+    jobs: usize,
+    pb: &ProgressBar,
+) -> Vec<Failure> {
+    let next = AtomicUsize::new(0);
+    let failures = Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.min(seeds.len()) {
+            scope.spawn(|| {
+                while let Some(&seed) = seeds.get(next.fetch_add(1, Ordering::Relaxed)) {
+                    if let Err(reason) = run_one(exe, base, runs_dir, seed) {
+                        pb.suspend(|| eprintln!("standoff mc: seed {seed} failed: {reason}"));
+                        failures
+                            .lock()
+                            .unwrap_or_else(PoisonError::into_inner)
+                            .push(Failure { seed, reason });
+                    }
+                    pb.inc(1);
+                }
+            });
+        }
+    });
+    failures
+        .into_inner()
+        .unwrap_or_else(PoisonError::into_inner)
+}
+
+/// `standoff mc`: runs the seeds, writes `mc.csv`, `report.md` and the figures into the output
+/// directory; returns the exit code (`ROLE_FAILED` when more than 10 % of the runs failed).
+///
+/// # Errors
+/// Failures of the command itself (output directory, writing the results).
+pub fn mc(a: &McArgs) -> Result<i32> {
+    let t0 = Instant::now();
+    if a.scenario.seed.is_some() {
+        eprintln!("standoff mc: --seed does not apply; the seeds are --seed0 .. --seed0 + --runs");
+        return Ok(code::INVALID);
+    }
+    if a.scenario.scenario.as_deref() == Some("-") {
+        eprintln!("standoff mc: the scenario must be a file or an embedded name, not stdin");
+        return Ok(code::INVALID);
+    }
+    if a.runs == 0 || a.jobs == 0 {
+        eprintln!("standoff mc: --runs and --jobs must be at least 1");
+        return Ok(code::INVALID);
+    }
+    let s = match run::load_scenario(&a.scenario) {
+        Ok(s) => s,
+        Err(lines) => {
+            for l in lines {
+                eprintln!("standoff: {l}");
+            }
+            return Ok(code::INVALID);
+        }
+    };
+    let Some(last_seed) = a.seed0.checked_add(a.runs as u64 - 1) else {
+        eprintln!("standoff mc: --seed0 + --runs overflows");
+        return Ok(code::INVALID);
+    };
+    let cfg = McConfig::from_scenario(&s).context("filter model of the scenario")?;
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(format!("mc-{}", s.name)));
+    let runs_dir = out.join("runs");
+    std::fs::create_dir_all(&runs_dir)
+        .with_context(|| format!("creating {}", runs_dir.display()))?;
+    let exe = std::env::current_exe().context("locating the standoff executable")?;
+    let seeds: Vec<u64> = (a.seed0..=last_seed).collect();
+    let base = scenario_passthrough(&a.scenario);
+    let label = a
+        .scenario
+        .scenario
+        .clone()
+        .unwrap_or_else(|| "paper".into());
+    if !a.quiet {
+        eprintln!(
+            "standoff mc: {} runs of {label}, {} at a time -> {}",
+            a.runs,
+            a.jobs,
+            out.display()
+        );
+    }
+
+    let visible = !a.quiet && std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let target = if visible {
+        ProgressDrawTarget::stderr()
+    } else {
+        ProgressDrawTarget::hidden()
+    };
+    let pb = ProgressBar::with_draw_target(Some(a.runs as u64), target);
+    if let Ok(style) =
+        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} runs, eta {eta}")
+    {
+        pb.set_style(style.progress_chars("=> "));
+    }
+    let t_runs = Instant::now();
+    let mut failures = run_all(&exe, &base, &runs_dir, &seeds, a.jobs, &pb);
+    pb.finish_and_clear();
+    let wall_runs = t_runs.elapsed().as_secs_f64();
+
+    failures.sort_by_key(|f| f.seed);
+    let mut data = Vec::with_capacity(seeds.len());
+    let mut warnings = Vec::new();
+    for &seed in &seeds {
+        if failures.iter().any(|f| f.seed == seed) {
+            continue;
+        }
+        let dir = runs_dir.join(format!("seed-{seed}"));
+        let read = recorder::read_summary(&dir)
+            .and_then(|sum| read_telemetry(&dir.join("telemetry.csv"), seed).map(|d| (sum, d)));
+        match read {
+            Ok((sum, d)) => {
+                let mut expect = s.clone();
+                expect.seed = seed;
+                if sum.scenario != expect {
+                    warnings.push(format!(
+                        "seed {seed}: the run's scenario differs from the one loaded here"
+                    ));
+                }
+                data.push(d);
+            }
+            Err(e) => {
+                let reason = format!("{e:#}");
+                eprintln!("standoff mc: seed {seed} failed: {reason}");
+                failures.push(Failure { seed, reason });
+            }
+        }
+    }
+    failures.sort_by_key(|f| f.seed);
+    let too_many = failures.len() as f64 > MAX_FAILED_SHARE * a.runs as f64;
+    if data.is_empty() {
+        eprintln!("standoff mc: no run succeeded");
+        return Ok(code::ROLE_FAILED);
+    }
+
+    let mut stats = statistics(&cfg, &data);
+    warnings.append(&mut stats.warnings);
+    stats.warnings = warnings;
+    for w in &stats.warnings {
+        eprintln!("standoff mc: warning: {w}");
+    }
+    write_csv(&out.join("mc.csv"), &stats)?;
+    if let Err(e) = plot(&out, &stats) {
+        eprintln!("standoff mc: figures not drawn: {e:#}");
+    }
+    let info = ReportInfo {
+        scenario: label,
+        s,
+        requested: a.runs,
+        seed0: a.seed0,
+        jobs: a.jobs,
+        failures,
+        wall_runs,
+        wall_total: t0.elapsed().as_secs_f64(),
+    };
+    let md = report_markdown(&info, &stats);
+    let report_path = out.join("report.md");
+    std::fs::write(
+        &report_path,
+        format!("# Monte Carlo: {}\n\n{md}", info.s.name),
+    )
+    .with_context(|| format!("writing {}", report_path.display()))?;
+    if !a.quiet {
+        eprint!("{md}");
+    }
+    if too_many {
+        eprintln!(
+            "standoff mc: {} of {} runs failed (more than {:.0} %)",
+            info.failures.len(),
+            a.runs,
+            100.0 * MAX_FAILED_SHARE
+        );
+        return Ok(code::ROLE_FAILED);
+    }
+    Ok(code::OK)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    use standoff_core::sensor;
+
+    fn cfg(q: f64) -> McConfig {
+        let vi = 1.0 / 400.0;
+        McConfig {
+            cv: CvModel::new(1.0, q).unwrap(),
+            model: SensorModel::RangeBearing,
+            noise: SensorNoise::from_degrees(200.0, 5.0),
+            prior_information: Matrix4::from_diagonal(&Vector4::new(0.0, 0.0, vi, vi)),
+            r_off: 300.0,
+            settle_t: 100.0,
+            confidence: 0.95,
+        }
+    }
+
+    fn row(
+        agent: u32,
+        robot: [f64; 2],
+        target: Vector4<f64>,
+        est: Vector4<f64>,
+        cov: Matrix4<f64>,
+    ) -> AgentRow {
+        AgentRow {
+            agent,
+            alive: true,
+            robot: Vector2::new(robot[0], robot[1]),
+            target,
+            est,
+            cov,
+            phase: 0.0,
+        }
+    }
+
+    /// A straight target at 10 m/s, two robots on fixed circles; the estimate is the truth plus
+    /// a given error.
+    fn synthetic(seed: u64, steps: u64, err: impl Fn(u64) -> Vector4<f64>) -> RunData {
+        let steps = (0..steps)
+            .map(|k| {
+                let t = k as f64;
+                let target = Vector4::new(10.0 * t, 0.0, 10.0, 0.0);
+                let a = 0.05 * t;
+                let r0 = [target[0] + 500.0 * a.cos(), 500.0 * a.sin()];
+                let r1 = [target[0] - 400.0 * a.sin(), 400.0 * a.cos()];
+                let e = err(k);
+                let cov = Matrix4::identity() * 4.0;
+                StepRows {
+                    step: k,
+                    t,
+                    rows: vec![
+                        row(0, r0, target, target + e, cov),
+                        row(1, r1, target, target - e, cov),
+                    ],
+                }
+            })
+            .collect();
+        RunData { seed, steps }
+    }
+
+    #[test]
+    fn rmse_and_nees_average_over_runs() {
+        // Run A: error (3, 4, 0, 0) -> |e_p|^2 = 25, NEES = 25/4; run B: (0, 0, 1, 0) -> 1, 1/4.
+        let a = synthetic(7, 3, |_| Vector4::new(3.0, 4.0, 0.0, 0.0));
+        let b = synthetic(2, 3, |_| Vector4::new(0.0, 0.0, 1.0, 0.0));
+        let st = statistics(&cfg(1.0), &[a.clone(), b.clone()]);
+        assert_eq!(st.steps.len(), 3);
+        for s in &st.steps {
+            assert_eq!(s.runs, 2);
+            assert!((s.rmse_pos - 12.5f64.sqrt()).abs() < 1e-12);
+            assert!((s.rmse_vel - 0.5f64.sqrt()).abs() < 1e-12);
+            // Agent 1 has the opposite error: the pooled RMSE is the same.
+            assert!((s.rmse_pos_all - s.rmse_pos).abs() < 1e-12);
+            assert!((s.nees - (25.0 / 4.0 + 0.25) / 2.0).abs() < 1e-12);
+            let (lo, hi) = estimation::chi2_band(4, 2, 0.95).unwrap();
+            assert_eq!((s.nees_lo, s.nees_hi), (lo, hi));
+        }
+        // Order of the input does not matter, bit for bit.
+        assert_eq!(st, statistics(&cfg(1.0), &[b, a]));
+    }
+
+    #[test]
+    fn pcrlb_along_a_trajectory_is_the_kalman_covariance() {
+        // With H = [I 0] and R_k the CRLB at the truth, the PCRLB recursion is the Kalman
+        // filter's covariance recursion: run a Kalman filter (Joseph form, core) beside it.
+        let c = cfg(0.5);
+        let run = synthetic(1, 60, |_| Vector4::zeros());
+        let (bound, warn) = bound_along(&c, &run, BoundStart::Truth);
+        assert_eq!(warn, None);
+        let mut kf: Option<Gaussian> = None;
+        for (s, b) in run.steps.iter().zip(&bound) {
+            let at = Vector2::new(s.rows[0].target[0], s.rows[0].target[1]);
+            let I: Matrix2<f64> = s
+                .rows
+                .iter()
+                .map(|r| sensor::information(c.model, &c.noise, r.robot, at).unwrap())
+                .sum();
+            let R = I.try_inverse().unwrap();
+            let g = match kf {
+                // The first step: the fix's covariance and the velocity prior.
+                None => estimation::init_from_fix(at, &R, 20.0).unwrap(),
+                Some(g) => {
+                    let p = estimation::predict(&g, &c.cv).unwrap();
+                    estimation::kalman_update(&p, at, &R).unwrap()
+                }
+            };
+            let P = g.cov();
+            let (bp, bv) = b.unwrap();
+            let (kp, kv) = (P[(0, 0)] + P[(1, 1)], P[(2, 2)] + P[(3, 3)]);
+            assert!((bp - kp).abs() < 1e-9 * kp, "step {}: {bp} vs {kp}", s.step);
+            assert!((bv - kv).abs() < 1e-9 * kv, "step {}: {bv} vs {kv}", s.step);
+            kf = Some(g);
+        }
+        // A lost step is a prediction without information.
+        let mut gap = run.clone();
+        gap.steps.remove(10);
+        let (gb, _) = bound_along(&c, &gap, BoundStart::Truth);
+        assert!(gb[10].unwrap().0 > bound[11].unwrap().0);
+        // J0 from the first posterior (4 I) instead.
+        let (post, _) = bound_along(&c, &run, BoundStart::FirstPosterior);
+        assert!((post[0].unwrap().0 - 8.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn settled_window_standoff_and_phase() {
+        let mut a = synthetic(1, 120, |k| {
+            Vector4::new(if k >= 100 { 2.0 } else { 50.0 }, 0.0, 0.0, 0.0)
+        });
+        // Robot 1 of run 1 dives inside r_off at step 110; phases give a 30 deg spacing error.
+        a.steps[110].rows[1].robot = Vector2::new(a.steps[110].rows[1].target[0] + 100.0, 0.0);
+        for s in &mut a.steps {
+            s.rows[1].phase = 120f64.to_radians();
+        }
+        let b = synthetic(2, 120, |_| Vector4::new(2.0, 0.0, 0.0, 0.0));
+        let st = statistics(&cfg(1.0), &[a, b]);
+        assert!((st.settled.rmse_pos - 2.0).abs() < 1e-12);
+        assert!((st.standoff.runs_inside - 0.5).abs() < 1e-12);
+        assert!((st.standoff.runs_inside_settled - 0.5).abs() < 1e-12);
+        assert!((st.standoff.worst_separation - 100.0).abs() < 1e-9);
+        assert_eq!(st.standoff.worst_seed, Some(1));
+        assert!((st.standoff.time_inside - 1.0 / 480.0).abs() < 1e-15);
+        // Run 1: |120 - 90| = 30 deg; run 2: both phases 0, |0 - 90| = 90 deg.
+        assert_eq!(st.phase.samples, 40);
+        assert!((st.phase.mean_deg - 60.0).abs() < 1e-9);
+        assert!((st.phase.p95_deg - 90.0).abs() < 1e-9);
+        assert!(st.settled.pcrlb_pos.is_finite() && st.settled.pcrlb_pos > 0.0);
+    }
+
+    #[test]
+    fn percentile_is_nearest_rank() {
+        let v: Vec<f64> = (1..=20).map(f64::from).collect();
+        assert_eq!(percentile(&v, 0.95), 19.0);
+        assert_eq!(percentile(&v, 1.0), 20.0);
+        assert!(percentile(&[], 0.5).is_nan());
+    }
+}
