@@ -86,7 +86,12 @@ pub struct Agent {
 impl Agent {
     /// A fresh agent (no track; it initialises from its first fused fix or a peer's track).
     pub fn new(params: AgentParams, filter: TrackFilter) -> Self {
-        Self { params, filter, peers: vec![None; MAX_AGENTS], pose: None }
+        Self {
+            params,
+            filter,
+            peers: vec![None; MAX_AGENTS],
+            pose: None,
+        }
     }
 
     /// Parameters.
@@ -116,23 +121,45 @@ impl Agent {
     ///
     /// # Errors
     /// [`EstimationError`] from the prediction; the agent then has no prior for the step.
-    pub fn measure(&mut self, step: u64, pose: Pose, z: &Measurement) -> Result<(BeginReport, Option<Contribution>), EstimationError> {
+    pub fn measure(
+        &mut self,
+        step: u64,
+        pose: Pose,
+        z: &Measurement,
+    ) -> Result<(BeginReport, Option<Contribution>), EstimationError> {
         self.pose = Some(pose);
         let tracks: Vec<PeerTrack> = self
             .peers
             .iter()
             .flatten()
-            .filter_map(|p| p.track.map(|t| PeerTrack { sender: p.sender, step: p.step, track: t, degraded: p.degraded }))
+            .filter_map(|p| {
+                p.track.map(|t| PeerTrack {
+                    sender: p.sender,
+                    step: p.step,
+                    track: t,
+                    degraded: p.degraded,
+                })
+            })
             .collect();
         let report = self.filter.begin_step(step, &tracks)?;
-        let c = if z.is_empty() { None } else { self.filter.contribution(pose.position(), z).ok() };
+        let c = if z.is_empty() {
+            None
+        } else {
+            self.filter.contribution(pose.position(), z).ok()
+        };
         Ok((report, c))
     }
 
     /// Second half of step k: fuse the accepted contributions (sorted by sender id) and decide
     /// the command. `alive_mask` lists the agents taking part in step k; `missed` says that a
     /// listed contributor's message did not reach this agent.
-    pub fn decide(&mut self, step: u64, alive_mask: u64, parts: &[Contribution], missed: bool) -> Decision {
+    pub fn decide(
+        &mut self,
+        step: u64,
+        alive_mask: u64,
+        parts: &[Contribution],
+        missed: bool,
+    ) -> Decision {
         let fused = parts.len() as u32;
         let post = self.filter.fuse(step, parts, missed).ok();
         let degraded = self.filter.degraded(step + 1);
@@ -174,7 +201,17 @@ impl Agent {
             .filter(|a| a.is_finite())
             .collect();
         let v = phase::phase_speed(own_phase, &peer_phases, &p.phase, p.v0, &p.limits);
-        match field::guidance(&pose, g.position(), g.velocity(), p.wind, &M, v, &p.limits, &p.guidance, p.ts) {
+        match field::guidance(
+            &pose,
+            g.position(),
+            g.velocity(),
+            p.wind,
+            &M,
+            v,
+            &p.limits,
+            &p.guidance,
+            p.ts,
+        ) {
             Ok(c) => Decision {
                 u1: c.u1,
                 u2: c.u2,

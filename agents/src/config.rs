@@ -79,7 +79,11 @@ pub fn agent_params(s: &Scenario, id: u32) -> Option<AgentParams> {
     let a = s.agents.get(id as usize)?;
     Some(AgentParams {
         id,
-        limits: Limits { v_min: a.v_min, v_max: a.v_max, omega_max: a.omega_max },
+        limits: Limits {
+            v_min: a.v_min,
+            v_max: a.v_max,
+            omega_max: a.omega_max,
+        },
         v0: a.v0,
         guidance: GuidanceParams {
             r_d: 1.0,
@@ -90,7 +94,10 @@ pub fn agent_params(s: &Scenario, id: u32) -> Option<AgentParams> {
                 FeedForwardKind::None => FeedForward::None,
             },
         },
-        phase: PhaseParams { k: s.guidance.k, r_d: 1.0 },
+        phase: PhaseParams {
+            k: s.guidance.k,
+            r_d: 1.0,
+        },
         n_sigma: s.estimator.n_sigma,
         r_off: s.guidance.standoff,
         pattern: match s.guidance.pattern {

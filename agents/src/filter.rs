@@ -86,7 +86,12 @@ pub struct BeginReport {
 impl TrackFilter {
     /// A node with no track yet, degraded until it has one.
     pub fn new(cfg: FilterConfig) -> Self {
-        Self { cfg, posterior: None, prior: None, degraded_until: 0 }
+        Self {
+            cfg,
+            posterior: None,
+            prior: None,
+            degraded_until: 0,
+        }
     }
 
     /// The configuration.
@@ -122,7 +127,11 @@ impl TrackFilter {
     /// # Errors
     /// [`EstimationError`] from the prediction or the intersection (the node then has no prior
     /// for this step and contributes nothing).
-    pub fn begin_step(&mut self, step: u64, peers: &[PeerTrack]) -> Result<BeginReport, EstimationError> {
+    pub fn begin_step(
+        &mut self,
+        step: u64,
+        peers: &[PeerTrack],
+    ) -> Result<BeginReport, EstimationError> {
         let mut report = BeginReport::default();
         self.prior = None;
         if let Some((s, _)) = self.posterior
@@ -177,7 +186,11 @@ impl TrackFilter {
     /// # Errors
     /// [`EstimationError`] when the measurement cannot be turned into information (empty,
     /// coincident with the robot, non-finite).
-    pub fn contribution(&self, robot: Vector2<f64>, z: &Measurement) -> Result<Contribution, EstimationError> {
+    pub fn contribution(
+        &self,
+        robot: Vector2<f64>,
+        z: &Measurement,
+    ) -> Result<Contribution, EstimationError> {
         let at = self.prior.map(|g| g.position());
         match (self.cfg.fusion, at) {
             (Fusion::TwoStep(point), Some(x)) if z.range.is_some() && z.bearing.is_some() => {
@@ -185,12 +198,22 @@ impl TrackFilter {
             }
             (Fusion::TwoStep(_), None) if z.range.is_some() && z.bearing.is_some() => {
                 let fix = standoff_core::sensor::invert(robot, z).map_err(EstimationError::from)?;
-                estimation::contribution_two_step(&self.cfg.noise, robot, z, fix, CrlbPoint::OwnInverse)
+                estimation::contribution_two_step(
+                    &self.cfg.noise,
+                    robot,
+                    z,
+                    fix,
+                    CrlbPoint::OwnInverse,
+                )
             }
             // A bearing-only step of a range-bearing sensor (negative range dropped) or the
             // EKF form: linearise the raw measurement.
-            (_, Some(x)) => estimation::contribution_ekf(self.cfg.model, &self.cfg.noise, robot, z, x),
-            (_, None) => Err(EstimationError::Unobservable { what: "a single measurement without a prior" }),
+            (_, Some(x)) => {
+                estimation::contribution_ekf(self.cfg.model, &self.cfg.noise, robot, z, x)
+            }
+            (_, None) => Err(EstimationError::Unobservable {
+                what: "a single measurement without a prior",
+            }),
         }
     }
 
@@ -201,7 +224,12 @@ impl TrackFilter {
     /// # Errors
     /// [`EstimationError`] when the update fails; the node then keeps its prediction as the
     /// posterior (no information is invented) and is marked degraded.
-    pub fn fuse(&mut self, step: u64, parts: &[Contribution], missed: bool) -> Result<Gaussian, EstimationError> {
+    pub fn fuse(
+        &mut self,
+        step: u64,
+        parts: &[Contribution],
+        missed: bool,
+    ) -> Result<Gaussian, EstimationError> {
         if missed {
             self.mark_degraded(step);
         }
@@ -209,9 +237,8 @@ impl TrackFilter {
         let post = match self.prior {
             Some(prior) if parts.is_empty() => Ok(prior),
             Some(prior) => estimation::information_update(&prior, &total),
-            None => estimation::fuse_fix(&total).and_then(|(p, P)| {
-                estimation::init_from_fix(p, &P, self.cfg.init_sigma_v)
-            }),
+            None => estimation::fuse_fix(&total)
+                .and_then(|(p, P)| estimation::init_from_fix(p, &P, self.cfg.init_sigma_v)),
         };
         let post = match post {
             Ok(g) => g,

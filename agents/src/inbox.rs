@@ -31,8 +31,14 @@ pub enum Reject {
 
 impl Reject {
     /// Every reason, in counter order.
-    pub const ALL: [Reject; 6] =
-        [Reject::NonFinite, Reject::NotPsd, Reject::Stale, Reject::Future, Reject::Duplicate, Reject::UnknownSender];
+    pub const ALL: [Reject; 6] = [
+        Reject::NonFinite,
+        Reject::NotPsd,
+        Reject::Stale,
+        Reject::Future,
+        Reject::Duplicate,
+        Reject::UnknownSender,
+    ];
 
     /// A short name for logs.
     pub fn name(self) -> &'static str {
@@ -71,7 +77,12 @@ impl RejectCounts {
 ///
 /// # Errors
 /// The [`Reject`] reason.
-pub fn accept_info(m: &Info, step: u64, n_agents: u32, seen: &mut u64) -> Result<Option<Contribution>, Reject> {
+pub fn accept_info(
+    m: &Info,
+    step: u64,
+    n_agents: u32,
+    seen: &mut u64,
+) -> Result<Option<Contribution>, Reject> {
     check_sender(m.sender, n_agents)?;
     check_step(m.step, step)?;
     let bit = 1u64 << m.sender;
@@ -122,8 +133,11 @@ pub fn accept_state(m: &State, latest_step: u64, n_agents: u32) -> Result<PeerSt
     }
     let track = if m.flags & msg::state_flags::HAS_TRACK != 0 {
         Some(
-            Gaussian::new(Vector4::from_row_slice(&m.mean), Matrix4::from_row_slice(&cov))
-                .map_err(|_| Reject::NotPsd)?,
+            Gaussian::new(
+                Vector4::from_row_slice(&m.mean),
+                Matrix4::from_row_slice(&cov),
+            )
+            .map_err(|_| Reject::NotPsd)?,
         )
     } else {
         None
@@ -138,7 +152,11 @@ pub fn accept_state(m: &State, latest_step: u64, n_agents: u32) -> Result<PeerSt
 }
 
 fn check_sender(sender: u32, n_agents: u32) -> Result<(), Reject> {
-    if sender < n_agents && (sender as usize) < msg::MAX_AGENTS { Ok(()) } else { Err(Reject::UnknownSender) }
+    if sender < n_agents && (sender as usize) < msg::MAX_AGENTS {
+        Ok(())
+    } else {
+        Err(Reject::UnknownSender)
+    }
 }
 
 fn check_step(got: u64, want: u64) -> Result<(), Reject> {
@@ -154,23 +172,67 @@ mod tests {
     use super::*;
 
     fn info(sender: u32, step: u64, i: [f64; 2], m: [[f64; 2]; 2]) -> Info {
-        Info { step, sender, valid: 1, i, info: m }
+        Info {
+            step,
+            sender,
+            valid: 1,
+            i,
+            info: m,
+        }
     }
 
     #[test]
     fn rejects_every_bad_kind() {
         let good = [[1e-4, 0.0], [0.0, 2e-4]];
         let mut seen = 0;
-        assert!(accept_info(&info(0, 5, [1.0, 2.0], good), 5, 2, &mut seen).unwrap().is_some());
-        assert_eq!(accept_info(&info(0, 5, [1.0, 2.0], good), 5, 2, &mut seen), Err(Reject::Duplicate));
+        assert!(
+            accept_info(&info(0, 5, [1.0, 2.0], good), 5, 2, &mut seen)
+                .unwrap()
+                .is_some()
+        );
+        assert_eq!(
+            accept_info(&info(0, 5, [1.0, 2.0], good), 5, 2, &mut seen),
+            Err(Reject::Duplicate)
+        );
         let mut s = 0;
-        assert_eq!(accept_info(&info(1, 5, [f64::NAN, 2.0], good), 5, 2, &mut s), Err(Reject::NonFinite));
-        assert_eq!(accept_info(&info(1, 5, [1.0, 2.0], [[1.0, 0.5], [0.0, 1.0]]), 5, 2, &mut s), Err(Reject::NotPsd));
-        assert_eq!(accept_info(&info(1, 5, [1.0, 2.0], [[-1.0, 0.0], [0.0, 1.0]]), 5, 2, &mut s), Err(Reject::NotPsd));
-        assert_eq!(accept_info(&info(1, 4, [1.0, 2.0], good), 5, 2, &mut s), Err(Reject::Stale));
-        assert_eq!(accept_info(&info(1, 6, [1.0, 2.0], good), 5, 2, &mut s), Err(Reject::Future));
-        assert_eq!(accept_info(&info(9, 5, [1.0, 2.0], good), 5, 2, &mut s), Err(Reject::UnknownSender));
-        assert_eq!(accept_info(&info(64, 5, [1.0, 2.0], good), 5, 80, &mut s), Err(Reject::UnknownSender));
+        assert_eq!(
+            accept_info(&info(1, 5, [f64::NAN, 2.0], good), 5, 2, &mut s),
+            Err(Reject::NonFinite)
+        );
+        assert_eq!(
+            accept_info(
+                &info(1, 5, [1.0, 2.0], [[1.0, 0.5], [0.0, 1.0]]),
+                5,
+                2,
+                &mut s
+            ),
+            Err(Reject::NotPsd)
+        );
+        assert_eq!(
+            accept_info(
+                &info(1, 5, [1.0, 2.0], [[-1.0, 0.0], [0.0, 1.0]]),
+                5,
+                2,
+                &mut s
+            ),
+            Err(Reject::NotPsd)
+        );
+        assert_eq!(
+            accept_info(&info(1, 4, [1.0, 2.0], good), 5, 2, &mut s),
+            Err(Reject::Stale)
+        );
+        assert_eq!(
+            accept_info(&info(1, 6, [1.0, 2.0], good), 5, 2, &mut s),
+            Err(Reject::Future)
+        );
+        assert_eq!(
+            accept_info(&info(9, 5, [1.0, 2.0], good), 5, 2, &mut s),
+            Err(Reject::UnknownSender)
+        );
+        assert_eq!(
+            accept_info(&info(64, 5, [1.0, 2.0], good), 5, 80, &mut s),
+            Err(Reject::UnknownSender)
+        );
         assert_eq!(s, 0, "nothing bad was marked as seen");
     }
 }

@@ -7,9 +7,9 @@
 
 use std::time::{Duration, Instant};
 
+use iceoryx2::node::NodeView;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use standoff_core::estimation::{Contribution, Gaussian};
 use standoff_core::kinematics::Pose;
@@ -19,7 +19,8 @@ use standoff_protocol::msg::{
 };
 use standoff_protocol::scenario::Scenario;
 use standoff_protocol::service::{
-    self, Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
+    self, Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names, open_pubsub, open_pubsub_slice,
+    spec,
 };
 
 use crate::agent::{Agent, Decision};
@@ -62,21 +63,34 @@ pub enum ShellError {
 }
 
 fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ShellError {
-    move |e| ShellError::Port { what, reason: format!("{e:?}") }
+    move |e| ShellError::Port {
+        what,
+        reason: format!("{e:?}"),
+    }
 }
 
 /// Reads the run's scenario from the world (history 1), waiting up to `wait`.
 ///
 /// # Errors
 /// [`ShellError`] when iceoryx2 fails or the blob is malformed.
-pub fn fetch_scenario(node: &Node<Ipc>, run: &RunId, inbox: &Inbox, wait: Duration) -> Result<Option<Scenario>, ShellError> {
+pub fn fetch_scenario(
+    node: &Node<Ipc>,
+    run: &RunId,
+    inbox: &Inbox,
+    wait: Duration,
+) -> Result<Option<Scenario>, ShellError> {
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let svc = open_pubsub_slice::<u8>(node, run, names::SCENARIO, spec::scenario(&boot), &boot)?;
-    let sub = svc.subscriber_builder().history_request(1).create().map_err(port("scenario subscriber"))?;
+    let sub = svc
+        .subscriber_builder()
+        .history_request(1)
+        .create()
+        .map_err(port("scenario subscriber"))?;
     let t0 = Instant::now();
     loop {
         if let Ok(Some(s)) = sub.receive() {
-            let sc = Scenario::from_blob(s.payload()).map_err(|e| ShellError::Scenario(e.to_string()))?;
+            let sc = Scenario::from_blob(s.payload())
+                .map_err(|e| ShellError::Scenario(e.to_string()))?;
             return Ok(Some(sc));
         }
         if t0.elapsed() > wait {
@@ -90,11 +104,15 @@ pub fn fetch_scenario(node: &Node<Ipc>, run: &RunId, inbox: &Inbox, wait: Durati
 
 /// Whether an iceoryx2 node named "world" is alive in this run.
 fn world_alive(run: &RunId) -> bool {
-    let Ok(config) = run.config() else { return false };
+    let Ok(config) = run.config() else {
+        return false;
+    };
     let mut alive = false;
     let _ = Node::<Ipc>::list(&config, |s| {
         if let NodeState::Alive(v) = &s
-            && v.details().as_ref().is_some_and(|d| d.name().to_string() == "world")
+            && v.details()
+                .as_ref()
+                .is_some_and(|d| d.name().to_string() == "world")
         {
             alive = true;
             return CallbackProgression::Stop;
@@ -124,11 +142,18 @@ struct Common {
 }
 
 impl Common {
-    fn open(run: &RunId, name: &str, id: u32, wait: Duration) -> Result<Option<(Self, Scenario)>, ShellError> {
+    fn open(
+        run: &RunId,
+        name: &str,
+        id: u32,
+        wait: Duration,
+    ) -> Result<Option<(Self, Scenario)>, ShellError> {
         let node = service::create_node(run, name)?;
         let boot = Qos::for_swarm(msg::MAX_AGENTS);
         let inbox = Inbox::new(&node, run, names::EV_SWARM, boot.slots, &boot)?;
-        let Some(s) = fetch_scenario(&node, run, &inbox, wait)? else { return Ok(None) };
+        let Some(s) = fetch_scenario(&node, run, &inbox, wait)? else {
+            return Ok(None);
+        };
         let qos = Qos::for_swarm(s.agents.len());
         let tick = open_pubsub::<Tick>(&node, run, names::TICK, spec::tick(&qos), &qos)?;
         let info = open_pubsub::<Info>(&node, run, names::INFO, spec::info(&qos), &qos)?;
@@ -140,10 +165,22 @@ impl Common {
             n: s.agents.len() as u32,
             link: LinkModel::new(&s),
             wake_world: Waker::new(&node, run, names::EV_WORLD, boot.slots, &boot)?,
-            tick: tick.subscriber_builder().create().map_err(port("tick subscriber"))?,
-            info: info.subscriber_builder().create().map_err(port("info subscriber"))?,
-            state: state.subscriber_builder().create().map_err(port("state subscriber"))?,
-            hello: hello.publisher_builder().create().map_err(port("hello publisher"))?,
+            tick: tick
+                .subscriber_builder()
+                .create()
+                .map_err(port("tick subscriber"))?,
+            info: info
+                .subscriber_builder()
+                .create()
+                .map_err(port("info subscriber"))?,
+            state: state
+                .subscriber_builder()
+                .create()
+                .map_err(port("state subscriber"))?,
+            hello: hello
+                .publisher_builder()
+                .create()
+                .map_err(port("hello publisher"))?,
             node,
             inbox,
             rejects: RejectCounts::default(),
@@ -155,7 +192,12 @@ impl Common {
     }
 
     fn say_hello(&self, role_id: u32, last_step: Option<u64>) {
-        let h = Hello { role: role_id, sender: self.id, pid: std::process::id(), last_step: last_step.unwrap_or(u64::MAX) };
+        let h = Hello {
+            role: role_id,
+            sender: self.id,
+            pid: std::process::id(),
+            last_step: last_step.unwrap_or(u64::MAX),
+        };
         let _ = self.hello.send_copy(h);
         self.wake_world.wake();
     }
@@ -165,7 +207,11 @@ impl Common {
         // Log the first few of each process, then stay quiet: a rogue peer must not flood stderr.
         if self.logged < 20 {
             self.logged += 1;
-            eprintln!("node {}: rejected {what} from sender {who}: {}", self.id, r.name());
+            eprintln!(
+                "node {}: rejected {what} from sender {who}: {}",
+                self.id,
+                r.name()
+            );
         }
     }
 
@@ -178,7 +224,12 @@ impl Common {
 
     /// Accepted contributions of step k from the listed contributors, sorted by sender id.
     /// Returns them and whether a listed contributor's message is missing here.
-    fn take_contributions(&mut self, k: u64, contributors: u64, own: Option<(u32, Option<Contribution>)>) -> (Vec<(u32, Contribution)>, bool) {
+    fn take_contributions(
+        &mut self,
+        k: u64,
+        contributors: u64,
+        own: Option<(u32, Option<Contribution>)>,
+    ) -> (Vec<(u32, Contribution)>, bool) {
         self.drain_info();
         let mut seen = 0u64;
         let mut parts = Vec::new();
@@ -239,7 +290,12 @@ impl Common {
     }
 
     /// Waits for the next batch of ticks; `None` when the process should exit (with a code).
-    fn next_ticks(&mut self, ticks: &mut Vec<Tick>, idle: Duration, hello: Option<(u32, Option<u64>)>) -> Result<(), i32> {
+    fn next_ticks(
+        &mut self,
+        ticks: &mut Vec<Tick>,
+        idle: Duration,
+        hello: Option<(u32, Option<u64>)>,
+    ) -> Result<(), i32> {
         let t0 = Instant::now();
         loop {
             ticks.clear();
@@ -250,7 +306,11 @@ impl Common {
             if !ticks.is_empty() {
                 return Ok(());
             }
-            let slice = if hello.is_some() { Duration::from_millis(100) } else { idle };
+            let slice = if hello.is_some() {
+                Duration::from_millis(100)
+            } else {
+                idle
+            };
             match self.inbox.wait(slice) {
                 Wake::Terminate => return Err(exit::TERMINATED),
                 Wake::Notified => continue,
@@ -284,7 +344,11 @@ fn gaussian_to_wire(g: &Gaussian) -> ([f64; 4], [[f64; 4]; 4]) {
 }
 
 fn obs_to_measurement(o: &Obs) -> (Pose, Measurement) {
-    let pose = Pose { x: o.pose[0], y: o.pose[1], psi: o.pose[2] };
+    let pose = Pose {
+        x: o.pose[0],
+        y: o.pose[1],
+        psi: o.pose[2],
+    };
     let z = Measurement {
         range: (o.flags & obs_flags::RANGE != 0 && o.range.is_finite()).then_some(o.range),
         bearing: (o.flags & obs_flags::BEARING != 0 && o.bearing.is_finite()).then_some(o.bearing),
@@ -298,20 +362,35 @@ fn obs_to_measurement(o: &Obs) -> (Pose, Measurement) {
 /// [`ShellError`] for iceoryx2 failures and an unusable scenario.
 pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError> {
     let Some((mut c, s)) = Common::open(run, &format!("agent-{id}"), id, wait)? else {
-        eprintln!("agent:{id}: no world published a scenario for run {run} within {} ms", wait.as_millis());
+        eprintln!(
+            "agent:{id}: no world published a scenario for run {run} within {} ms",
+            wait.as_millis()
+        );
         return Ok(exit::WORLD_LOST);
     };
     let Some(params) = config::agent_params(&s, id) else {
-        return Err(ShellError::Scenario(format!("agent:{id} does not exist (the scenario has {} agents)", s.agents.len())));
+        return Err(ShellError::Scenario(format!(
+            "agent:{id} does not exist (the scenario has {} agents)",
+            s.agents.len()
+        )));
     };
     let fcfg = config::filter_config(&s).map_err(|e| ShellError::Scenario(e.to_string()))?;
     let qos = Qos::for_swarm(s.agents.len());
     let obs_svc = open_pubsub::<Obs>(&c.node, run, &names::obs(id), spec::obs(&qos), &qos)?;
-    let obs_sub = obs_svc.subscriber_builder().create().map_err(port("obs subscriber"))?;
+    let obs_sub = obs_svc
+        .subscriber_builder()
+        .create()
+        .map_err(port("obs subscriber"))?;
     let state_svc = open_pubsub::<State>(&c.node, run, names::STATE, spec::state(&qos), &qos)?;
-    let state_pub = state_svc.publisher_builder().create().map_err(port("state publisher"))?;
+    let state_pub = state_svc
+        .publisher_builder()
+        .create()
+        .map_err(port("state publisher"))?;
     let info_svc = open_pubsub::<Info>(&c.node, run, names::INFO, spec::info(&qos), &qos)?;
-    let info_pub = info_svc.publisher_builder().create().map_err(port("info publisher"))?;
+    let info_pub = info_svc
+        .publisher_builder()
+        .create()
+        .map_err(port("info publisher"))?;
     let mut agent = Agent::new(params, TrackFilter::new(fcfg));
     let idle = Duration::from_millis(s.timing.deadline_ms.max(500) * 2);
     let mut last_step: Option<u64> = None;
@@ -361,7 +440,8 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
                         Some((s, ctr)) if s == k => ctr,
                         _ => None,
                     };
-                    let (parts, missed) = c.take_contributions(k, t.contributor_mask, Some((id, mine)));
+                    let (parts, missed) =
+                        c.take_contributions(k, t.contributor_mask, Some((id, mine)));
                     let parts: Vec<Contribution> = parts.into_iter().map(|(_, p)| p).collect();
                     let d = agent.decide(k, t.alive_mask, &parts, missed);
                     send_state(&state_pub, &c, k, id, &d);
@@ -387,19 +467,33 @@ fn send_info(p: &Publisher<Ipc, Info, ()>, c: &Common, k: u64, id: u32, ctr: Opt
         Some(ctr) => {
             let iv = ctr.i();
             let im = ctr.I();
-            (1, [iv[0], iv[1]], [[im[(0, 0)], im[(0, 1)]], [im[(1, 0)], im[(1, 1)]]])
+            (
+                1,
+                [iv[0], iv[1]],
+                [[im[(0, 0)], im[(0, 1)]], [im[(1, 0)], im[(1, 1)]]],
+            )
         }
         None => (0, [0.0; 2], [[0.0; 2]; 2]),
     };
-    if let Err(e) = p.send_copy(Info { step: k, sender: id, valid, i, info }) {
+    if let Err(e) = p.send_copy(Info {
+        step: k,
+        sender: id,
+        valid,
+        i,
+        info,
+    }) {
         eprintln!("agent:{id}: info for step {k} not sent: {e:?}");
     }
     c.wake_world.wake_as(id);
 }
 
 fn send_state(p: &Publisher<Ipc, State, ()>, c: &Common, k: u64, id: u32, d: &Decision) {
-    let (mean, cov) = d.posterior.as_ref().map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), gaussian_to_wire);
-    let flags = d.posterior.map_or(0, |_| state_flags::HAS_TRACK) | if d.degraded { state_flags::DEGRADED } else { 0 };
+    let (mean, cov) = d
+        .posterior
+        .as_ref()
+        .map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), gaussian_to_wire);
+    let flags = d.posterior.map_or(0, |_| state_flags::HAS_TRACK)
+        | if d.degraded { state_flags::DEGRADED } else { 0 };
     let st = State {
         step: k,
         sender: id,
@@ -425,13 +519,19 @@ fn send_state(p: &Publisher<Ipc, State, ()>, c: &Common, k: u64, id: u32, d: &De
 /// [`ShellError`] for iceoryx2 failures and an unusable scenario.
 pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
     let Some((mut c, s)) = Common::open(run, "estimator", msg::ESTIMATOR_ID, wait)? else {
-        eprintln!("estimator: no world published a scenario for run {run} within {} ms", wait.as_millis());
+        eprintln!(
+            "estimator: no world published a scenario for run {run} within {} ms",
+            wait.as_millis()
+        );
         return Ok(exit::WORLD_LOST);
     };
     let fcfg = config::filter_config(&s).map_err(|e| ShellError::Scenario(e.to_string()))?;
     let qos = Qos::for_swarm(s.agents.len());
     let track_svc = open_pubsub::<Track>(&c.node, run, names::TRACK, spec::track(&qos), &qos)?;
-    let track_pub = track_svc.publisher_builder().create().map_err(port("track publisher"))?;
+    let track_pub = track_svc
+        .publisher_builder()
+        .create()
+        .map_err(port("track publisher"))?;
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let wake_recorder = Waker::new(&c.node, run, names::EV_RECORDER, boot.slots, &boot)?;
     let mut filter = TrackFilter::new(fcfg);
@@ -462,7 +562,12 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
                         .iter()
                         .flatten()
                         .filter_map(|p| {
-                            p.track.map(|tr| crate::filter::PeerTrack { sender: p.sender, step: p.step, track: tr, degraded: p.degraded })
+                            p.track.map(|tr| crate::filter::PeerTrack {
+                                sender: p.sender,
+                                step: p.step,
+                                track: tr,
+                                degraded: p.degraded,
+                            })
                         })
                         .collect();
                     if let Err(e) = filter.begin_step(k, &tracks) {
@@ -476,7 +581,13 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
                     match filter.fuse(k, &parts, missed) {
                         Ok(g) => {
                             let (mean, cov) = gaussian_to_wire(&g);
-                            let _ = track_pub.send_copy(Track { step: k, sender: msg::ESTIMATOR_ID, fused: n, mean, cov });
+                            let _ = track_pub.send_copy(Track {
+                                step: k,
+                                sender: msg::ESTIMATOR_ID,
+                                fused: n,
+                                mean,
+                                cov,
+                            });
                             wake_recorder.wake();
                         }
                         Err(e) => eprintln!("estimator: step {k}: {e}"),

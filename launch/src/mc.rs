@@ -989,187 +989,35 @@ pub fn report_markdown(info: &ReportInfo, st: &McStats) -> String {
     out
 }
 
-/// Draws one line chart (PNG and SVG).
-///
-/// This is where the shared plotting helper plugs in: replace the body with
-/// `crate::plot::line_chart(stem, title, x_label, y_label, series, hlines)` once it exists.
-fn chart(
-    stem: &Path,
-    title: &str,
-    x_label: &str,
-    y_label: &str,
-    series: &[(String, Vec<(f64, f64)>)],
-    hlines: &[(String, f64)],
-) -> Result<Vec<PathBuf>> {
-    fallback_chart::line_chart(stem, title, x_label, y_label, series, hlines)
-}
-
-/// A minimal plotters line chart, standing in for `crate::plot::line_chart` until that exists.
-mod fallback_chart {
-    use std::path::{Path, PathBuf};
-    use std::sync::OnceLock;
-
-    use anyhow::{Result, anyhow};
-    use plotters::coord::Shift;
-    use plotters::prelude::*;
-
-    static FONT: OnceLock<bool> = OnceLock::new();
-    const COLORS: [RGBColor; 6] = [
-        RGBColor(31, 119, 180),
-        RGBColor(214, 39, 40),
-        RGBColor(44, 160, 44),
-        RGBColor(255, 127, 14),
-        RGBColor(148, 103, 189),
-        RGBColor(90, 90, 90),
-    ];
-
-    fn font() -> Result<()> {
-        let ok = *FONT.get_or_init(|| {
-            plotters::style::register_font(
-                "sans-serif",
-                FontStyle::Normal,
-                include_bytes!("../assets/fonts/DejaVuSans.ttf"),
-            )
-            .is_ok()
-        });
-        if ok {
-            Ok(())
-        } else {
-            Err(anyhow!("the shipped font could not be registered"))
-        }
-    }
-
-    type Series = [(String, Vec<(f64, f64)>)];
-
-    fn draw<DB: DrawingBackend>(
-        root: &DrawingArea<DB, Shift>,
-        title: &str,
-        labels: (&str, &str),
-        series: &Series,
-        hlines: &[(String, f64)],
-        range: ((f64, f64), (f64, f64)),
-    ) -> Result<()>
-    where
-        DB::ErrorType: 'static,
-    {
-        let e = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing: {e}");
-        root.fill(&WHITE).map_err(e)?;
-        let ((x0, x1), (y0, y1)) = range;
-        let mut c = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 22))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
-            .build_cartesian_2d(x0..x1, y0..y1)
-            .map_err(e)?;
-        c.configure_mesh()
-            .x_desc(labels.0)
-            .y_desc(labels.1)
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(e)?;
-        for (i, (name, pts)) in series.iter().enumerate() {
-            let col = COLORS[i % COLORS.len()];
-            let pts: Vec<(f64, f64)> = pts
-                .iter()
-                .copied()
-                .filter(|(x, y)| x.is_finite() && y.is_finite())
-                .collect();
-            c.draw_series(LineSeries::new(pts, col.stroke_width(2)))
-                .map_err(e)?
-                .label(name.as_str())
-                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], col.stroke_width(2)));
-        }
-        for (name, y) in hlines {
-            let col = RGBColor(120, 120, 120);
-            c.draw_series(LineSeries::new([(x0, *y), (x1, *y)], col.stroke_width(1)))
-                .map_err(e)?
-                .label(name.as_str())
-                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], col));
-        }
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 14))
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(e)?;
-        root.present().map_err(e)?;
-        Ok(())
-    }
-
-    /// Same contract as the shared helper: writes `stem.png` and `stem.svg`.
-    pub(super) fn line_chart(
-        stem: &Path,
-        title: &str,
-        x_label: &str,
-        y_label: &str,
-        series: &Series,
-        hlines: &[(String, f64)],
-    ) -> Result<Vec<PathBuf>> {
-        font()?;
-        let mut x = (f64::INFINITY, f64::NEG_INFINITY);
-        let mut y = (f64::INFINITY, f64::NEG_INFINITY);
-        for (px, py) in series.iter().flat_map(|(_, p)| p.iter()) {
-            if px.is_finite() && py.is_finite() {
-                x = (x.0.min(*px), x.1.max(*px));
-                y = (y.0.min(*py), y.1.max(*py));
-            }
-        }
-        for (_, h) in hlines {
-            y = (y.0.min(*h), y.1.max(*h));
-        }
-        if !(x.0.is_finite() && y.0.is_finite()) {
-            return Err(anyhow!("{}: nothing to draw", stem.display()));
-        }
-        if x.1 <= x.0 {
-            x.1 = x.0 + 1.0;
-        }
-        let pad = 0.05 * (y.1 - y.0).max(1e-9);
-        let range = (x, (y.0.min(0.0), y.1 + pad));
-        let png = stem.with_extension("png");
-        let svg = stem.with_extension("svg");
-        {
-            let root = BitMapBackend::new(&png, (960, 540)).into_drawing_area();
-            draw(&root, title, (x_label, y_label), series, hlines, range)?;
-        }
-        {
-            let root = SVGBackend::new(&svg, (960, 540)).into_drawing_area();
-            draw(&root, title, (x_label, y_label), series, hlines, range)?;
-        }
-        Ok(vec![png, svg])
-    }
-}
-
 /// Draws the three Monte Carlo figures into `out`; returns the files written.
 ///
 /// # Errors
 /// Drawing and file errors.
 pub fn plot(out: &Path, st: &McStats) -> Result<Vec<PathBuf>> {
-    let pick = |f: fn(&StepStats) -> f64| -> Vec<(f64, f64)> {
+    let pick = |f: &dyn Fn(&StepStats) -> f64| -> Vec<(f64, f64)> {
         st.steps.iter().map(|s| (s.t, f(s))).collect()
     };
-    let mut files = chart(
+    let mut files = crate::plot::line_chart(
         &out.join("mc_position"),
         &format!("Position RMSE vs PCRLB ({} runs)", st.runs),
         "t [s]",
         "position error [m]",
         &[
-            ("RMSE agent 0".into(), pick(|s| s.rmse_pos)),
-            ("RMSE all agents".into(), pick(|s| s.rmse_pos_all)),
-            ("PCRLB".into(), pick(|s| s.pcrlb_pos)),
+            ("RMSE agent 0".into(), pick(&|s| s.rmse_pos)),
+            ("RMSE all agents".into(), pick(&|s| s.rmse_pos_all)),
+            ("PCRLB".into(), pick(&|s| s.pcrlb_pos)),
         ],
         &[],
     )?;
-    files.extend(chart(
+    files.extend(crate::plot::line_chart(
         &out.join("mc_velocity"),
         &format!("Velocity RMSE vs PCRLB ({} runs)", st.runs),
         "t [s]",
         "velocity error [m/s]",
         &[
-            ("RMSE agent 0".into(), pick(|s| s.rmse_vel)),
-            ("RMSE all agents".into(), pick(|s| s.rmse_vel_all)),
-            ("PCRLB".into(), pick(|s| s.pcrlb_vel)),
+            ("RMSE agent 0".into(), pick(&|s| s.rmse_vel)),
+            ("RMSE all agents".into(), pick(&|s| s.rmse_vel_all)),
+            ("PCRLB".into(), pick(&|s| s.pcrlb_vel)),
         ],
         &[],
     )?);
@@ -1192,15 +1040,15 @@ pub fn plot(out: &Path, st: &McStats) -> Result<Vec<PathBuf>> {
             String::new()
         }
     );
-    files.extend(chart(
+    files.extend(crate::plot::line_chart(
         &out.join("mc_nees"),
         &title,
         "t [s]",
         "NEES (4 dof)",
         &[
-            ("average NEES".into(), pick(|s| s.nees.min(cap))),
-            ("95 % band, low".into(), pick(|s| s.nees_lo)),
-            ("95 % band, high".into(), pick(|s| s.nees_hi)),
+            ("average NEES".into(), pick(&|s| s.nees.min(cap))),
+            ("95 % band, low".into(), pick(&|s| s.nees_lo)),
+            ("95 % band, high".into(), pick(&|s| s.nees_hi)),
         ],
         &[("expected (4)".into(), NEES_DOF as f64)],
     )?);

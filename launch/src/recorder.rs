@@ -10,17 +10,55 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
 use standoff_agents::shell::fetch_scenario;
-use standoff_protocol::msg::{self, Hello, Progress, TelemetryRow, Tick, Track, WorldEvent, role, stop_reason, tick_kind};
+use standoff_protocol::msg::{
+    self, Hello, Progress, TelemetryRow, Tick, Track, WorldEvent, role, stop_reason, tick_kind,
+};
 use standoff_protocol::scenario::Scenario;
-use standoff_protocol::service::{self, Inbox, Qos, RunId, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec};
+use standoff_protocol::service::{
+    self, Inbox, Qos, RunId, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
+};
 
 use crate::report::{self, Accumulator};
 
 /// Columns of `telemetry.csv`: DESIGN.md's stable set first, then extras.
 pub const TELEMETRY_HEADER: &[&str] = &[
-    "t", "step", "agent", "alive", "x", "y", "psi", "u1", "u2", "target_x", "target_y", "target_vx", "target_vy", "est_x",
-    "est_y", "est_vx", "est_vy", "p_xx", "p_xy", "p_yy", "m11", "m12", "m21", "m22", "phase", "p_vxvx", "p_vyvy", "d_m",
-    "separation", "degraded", "fused", "rejected", "p_xvx", "p_xvy", "p_yvx", "p_yvy", "p_vxvy",
+    "t",
+    "step",
+    "agent",
+    "alive",
+    "x",
+    "y",
+    "psi",
+    "u1",
+    "u2",
+    "target_x",
+    "target_y",
+    "target_vx",
+    "target_vy",
+    "est_x",
+    "est_y",
+    "est_vx",
+    "est_vy",
+    "p_xx",
+    "p_xy",
+    "p_yy",
+    "m11",
+    "m12",
+    "m21",
+    "m22",
+    "phase",
+    "p_vxvx",
+    "p_vyvy",
+    "d_m",
+    "separation",
+    "degraded",
+    "fused",
+    "rejected",
+    "p_xvx",
+    "p_xvy",
+    "p_yvx",
+    "p_yvy",
+    "p_vxvy",
 ];
 
 /// One telemetry row as CSV fields (shortest round-trip float formatting: deterministic).
@@ -83,10 +121,16 @@ impl Files {
         let mut telemetry = open("telemetry.csv")?;
         telemetry.write_record(TELEMETRY_HEADER)?;
         let mut tracks = open("track.csv")?;
-        tracks.write_record(["t", "step", "est_x", "est_y", "est_vx", "est_vy", "p_xx", "p_xy", "p_yy", "fused"])?;
+        tracks.write_record([
+            "t", "step", "est_x", "est_y", "est_vx", "est_vy", "p_xx", "p_xy", "p_yy", "fused",
+        ])?;
         let mut events = open("events.csv")?;
         events.write_record(["t", "step", "kind", "node", "fault", "detail"])?;
-        Ok(Self { telemetry, tracks, events })
+        Ok(Self {
+            telemetry,
+            tracks,
+            events,
+        })
     }
 
     fn flush(&mut self) -> Result<()> {
@@ -107,15 +151,24 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let inbox = Inbox::new(&node, run, names::EV_RECORDER, boot.slots, &boot)?;
     let Some(s) = fetch_scenario(&node, run, &inbox, wait)? else {
-        eprintln!("recorder: no world published a scenario for run {run} within {} ms", wait.as_millis());
+        eprintln!(
+            "recorder: no world published a scenario for run {run} within {} ms",
+            wait.as_millis()
+        );
         return Ok(4);
     };
     let qos = Qos::for_swarm(s.agents.len());
-    let tele = open_pubsub_slice::<TelemetryRow>(&node, run, names::TELEMETRY, spec::telemetry(&qos), &qos)?
-        .subscriber_builder()
-        .buffer_size(qos.telemetry_buffer())
-        .create()
-        .map_err(|e| anyhow::anyhow!("telemetry subscriber: {e:?}"))?;
+    let tele = open_pubsub_slice::<TelemetryRow>(
+        &node,
+        run,
+        names::TELEMETRY,
+        spec::telemetry(&qos),
+        &qos,
+    )?
+    .subscriber_builder()
+    .buffer_size(qos.telemetry_buffer())
+    .create()
+    .map_err(|e| anyhow::anyhow!("telemetry subscriber: {e:?}"))?;
     let track = open_pubsub::<Track>(&node, run, names::TRACK, spec::track(&qos), &qos)?
         .subscriber_builder()
         .buffer_size(qos.telemetry_buffer())
@@ -130,10 +183,11 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("tick subscriber: {e:?}"))?;
-    let progress = open_pubsub::<Progress>(&node, run, names::PROGRESS, spec::progress(&qos), &qos)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("progress publisher: {e:?}"))?;
+    let progress =
+        open_pubsub::<Progress>(&node, run, names::PROGRESS, spec::progress(&qos), &qos)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("progress publisher: {e:?}"))?;
     let hello = open_pubsub::<Hello>(&node, run, names::HELLO, spec::hello(&qos), &qos)?
         .publisher_builder()
         .create()
@@ -150,7 +204,12 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
     let idle = Duration::from_millis(s.timing.deadline_ms.max(500) * 3);
     let mut last_heard = Instant::now();
     let say_hello = || {
-        let _ = hello.send_copy(Hello { role: role::RECORDER, sender: msg::RECORDER_ID, pid: std::process::id(), last_step: u64::MAX });
+        let _ = hello.send_copy(Hello {
+            role: role::RECORDER,
+            sender: msg::RECORDER_ID,
+            pid: std::process::id(),
+            last_step: u64::MAX,
+        });
         wake_world.wake();
     };
     say_hello();
@@ -174,7 +233,11 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
                 }
                 truth[k] = [r.target[0], r.target[1], r.t];
                 acc.add_step(rows);
-                let _ = progress.send_copy(Progress { step: r.step, sender: msg::RECORDER_ID, _pad: 0 });
+                let _ = progress.send_copy(Progress {
+                    step: r.step,
+                    sender: msg::RECORDER_ID,
+                    _pad: 0,
+                });
                 wake_world.wake();
             }
         }
@@ -183,7 +246,9 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
             pending_tracks.push(*t);
         }
         pending_tracks.retain(|t| {
-            let Some(tr) = truth.get(t.step as usize).filter(|v| v[0].is_finite()) else { return true };
+            let Some(tr) = truth.get(t.step as usize).filter(|v| v[0].is_finite()) else {
+                return true;
+            };
             acc.add_track([t.mean[0], t.mean[1]], [tr[0], tr[1]], tr[2]);
             let _ = files.tracks.write_record([
                 tr[2].to_string(),
@@ -206,7 +271,11 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
                 e.step.to_string(),
                 report::event_name(e.kind).to_string(),
                 report::node_name(e.node),
-                if e.fault == u32::MAX { String::new() } else { e.fault.to_string() },
+                if e.fault == u32::MAX {
+                    String::new()
+                } else {
+                    e.fault.to_string()
+                },
                 e.detail.to_string(),
             ])?;
             acc.add_event(*e);
@@ -228,7 +297,11 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
                     }
                     if let Some(r) = rows.first() {
                         acc.add_step(rows);
-                        let _ = progress.send_copy(Progress { step: r.step, sender: msg::RECORDER_ID, _pad: 0 });
+                        let _ = progress.send_copy(Progress {
+                            step: r.step,
+                            sender: msg::RECORDER_ID,
+                            _pad: 0,
+                        });
                     }
                 }
                 while let Ok(Some(e)) = events.receive() {
@@ -254,11 +327,15 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
 
 fn world_is_alive(run: &RunId) -> bool {
     use iceoryx2::node::NodeView;
-    let Ok(config) = run.config() else { return false };
+    let Ok(config) = run.config() else {
+        return false;
+    };
     let mut alive = false;
     let _ = Node::<service::Ipc>::list(&config, |st| {
         if let NodeState::Alive(v) = &st
-            && v.details().as_ref().is_some_and(|d| d.name().to_string() == "world")
+            && v.details()
+                .as_ref()
+                .is_some_and(|d| d.name().to_string() == "world")
         {
             alive = true;
         }
@@ -287,7 +364,8 @@ pub fn write_summary(out: &Path, s: &report::Summary) -> Result<PathBuf> {
 pub fn read_summary(dir: &Path) -> Result<report::Summary> {
     let p = dir.join("summary.json");
     let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
-    let s: report::Summary = serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+    let s: report::Summary =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
     Ok(s)
 }
 

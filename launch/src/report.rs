@@ -169,7 +169,11 @@ impl Accumulator {
             ts: s.ts,
             r_off: s.guidance.standoff,
             agents: (0..s.agents.len())
-                .map(|_| Acc { min_sep: f64::INFINITY, final_err: f64::NAN, ..Acc::default() })
+                .map(|_| Acc {
+                    min_sep: f64::INFINITY,
+                    final_err: f64::NAN,
+                    ..Acc::default()
+                })
                 .collect(),
             spacing_sum: 0.0,
             spacing_n: 0,
@@ -196,7 +200,9 @@ impl Accumulator {
         let settled = first.t >= SETTLE_T;
         let mut phases = Vec::with_capacity(rows.len());
         for r in rows {
-            let Some(a) = self.agents.get_mut(r.agent as usize) else { continue };
+            let Some(a) = self.agents.get_mut(r.agent as usize) else {
+                continue;
+            };
             let sep = row_separation(r);
             // The robot physically exists whatever its agent's state: separation counts always.
             a.min_sep = a.min_sep.min(sep);
@@ -254,7 +260,13 @@ impl Accumulator {
 
     /// The summary.
     pub fn finish(&self, run: &str, outcome: &str, s: &Scenario) -> Summary {
-        let rms = |se: f64, n: u64| if n > 0 { (se / n as f64).sqrt() } else { f64::NAN };
+        let rms = |se: f64, n: u64| {
+            if n > 0 {
+                (se / n as f64).sqrt()
+            } else {
+                f64::NAN
+            }
+        };
         let mut agents: Vec<AgentSummary> = self
             .agents
             .iter()
@@ -267,7 +279,11 @@ impl Accumulator {
                 final_position_error: a.final_err,
                 rms_position_error: rms(a.se_pos, a.n_settled),
                 rms_velocity_error: rms(a.se_vel, a.n_settled),
-                mean_dm: if a.n_dm > 0 { a.dm_sum / a.n_dm as f64 } else { f64::NAN },
+                mean_dm: if a.n_dm > 0 {
+                    a.dm_sum / a.n_dm as f64
+                } else {
+                    f64::NAN
+                },
                 max_abs_u2: a.max_u2,
                 rejected: a.rejected,
                 steps_alive: a.steps_alive,
@@ -275,7 +291,9 @@ impl Accumulator {
             })
             .collect();
         for e in &self.events {
-            let Some(a) = agents.get_mut(e.node as usize) else { continue };
+            let Some(a) = agents.get_mut(e.node as usize) else {
+                continue;
+            };
             match e.kind {
                 event_kind::AGENT_LOST => {
                     a.fate = "lost".into();
@@ -286,16 +304,29 @@ impl Accumulator {
                     a.lost_at.get_or_insert(e.t);
                 }
                 event_kind::AGENT_JOINED => {
-                    a.fate = if a.fate == "lost" { "restarted".into() } else { "rejoined".into() };
+                    a.fate = if a.fate == "lost" {
+                        "restarted".into()
+                    } else {
+                        "rejoined".into()
+                    };
                     a.rejoined_at = Some(e.t);
                 }
                 _ => {}
             }
         }
-        let worst = |f: fn(&AgentSummary) -> f64| agents.iter().map(f).filter(|v| v.is_finite()).fold(f64::NAN, f64::max);
+        let worst = |f: fn(&AgentSummary) -> f64| {
+            agents
+                .iter()
+                .map(f)
+                .filter(|v| v.is_finite())
+                .fold(f64::NAN, f64::max)
+        };
         let position_rms = worst(|a| a.rms_position_error);
         let velocity_rms = worst(|a| a.rms_velocity_error);
-        let min_separation = agents.iter().map(|a| a.min_separation).fold(f64::INFINITY, f64::min);
+        let min_separation = agents
+            .iter()
+            .map(|a| a.min_separation)
+            .fold(f64::INFINITY, f64::min);
         Summary {
             format: SUMMARY_FORMAT,
             run: run.into(),
@@ -356,7 +387,11 @@ fn event_summary(e: &WorldEvent) -> EventSummary {
 pub fn table(s: &Summary, wall_s: f64) -> String {
     use std::fmt::Write;
     let mut out = String::new();
-    let _ = writeln!(out, "run {} ({}): {} after {} steps, wall time {:.2} s", s.run, s.scenario.name, s.outcome, s.steps, wall_s);
+    let _ = writeln!(
+        out,
+        "run {} ({}): {} after {} steps, wall time {:.2} s",
+        s.run, s.scenario.name, s.outcome, s.steps, wall_s
+    );
     let _ = writeln!(
         out,
         "{:<8} {:<10} {:>10} {:>9} {:>10} {:>9} {:>9} {:>8}",
@@ -382,8 +417,14 @@ pub fn table(s: &Summary, wall_s: f64) -> String {
         s.final_spacing_error_deg, s.mean_spacing_error_deg, s.estimator_rms_position_error
     );
     for e in &s.events {
-        let planned = e.fault.map_or(String::from("unplanned"), |f| format!("fault #{f}"));
-        let _ = writeln!(out, "  t = {:>7.1} s  {:<20} {:<10} ({planned})", e.t, e.kind, e.node);
+        let planned = e
+            .fault
+            .map_or(String::from("unplanned"), |f| format!("fault #{f}"));
+        let _ = writeln!(
+            out,
+            "  t = {:>7.1} s  {:<20} {:<10} ({planned})",
+            e.t, e.kind, e.node
+        );
     }
     out
 }

@@ -42,15 +42,27 @@ pub fn main() -> Result<i32> {
             }
             None => {
                 let names: Vec<&str> = scenario::EMBEDDED.iter().map(|(n, _)| *n).collect();
-                eprintln!("standoff: no embedded scenario {name:?}; known: {}", names.join(", "));
+                eprintln!(
+                    "standoff: no embedded scenario {name:?}; known: {}",
+                    names.join(", ")
+                );
                 Ok(code::INVALID)
             }
         },
         Some(Command::Check { file }) => {
-            let args = ScenarioArgs { scenario: Some(file.display().to_string()), ..ScenarioArgs::default() };
+            let args = ScenarioArgs {
+                scenario: Some(file.display().to_string()),
+                ..ScenarioArgs::default()
+            };
             match run::load_scenario(&args) {
                 Ok(s) => {
-                    println!("{}: ok ({} agents, {} steps, {} faults)", file.display(), s.agents.len(), s.steps(), s.faults.len());
+                    println!(
+                        "{}: ok ({} agents, {} steps, {} faults)",
+                        file.display(),
+                        s.agents.len(),
+                        s.steps(),
+                        s.faults.len()
+                    );
                     Ok(code::OK)
                 }
                 Err(lines) => {
@@ -88,7 +100,11 @@ pub fn main() -> Result<i32> {
                     }
                 },
             };
-            let expect = Expect { estimator: a.expect_estimator, recorder: a.expect_recorder, timing: a.timing_out.clone() };
+            let expect = Expect {
+                estimator: a.expect_estimator,
+                recorder: a.expect_recorder,
+                timing: a.timing_out.clone(),
+            };
             match world::run(&run, &s, expect) {
                 Ok(c) => Ok(c),
                 Err(world::WorldError::Startup(m)) => {

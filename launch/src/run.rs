@@ -25,24 +25,37 @@ use crate::report;
 /// One line per problem, ready to print.
 pub fn load_scenario(a: &ScenarioArgs) -> Result<Scenario, Vec<String>> {
     let (origin, text) = match a.scenario.as_deref() {
-        None => ("paper".to_owned(), scenario::embedded("paper").unwrap_or_default().to_owned()),
-        Some(name) if scenario::embedded(name).is_some() && !Path::new(name).exists() => {
-            (name.to_owned(), scenario::embedded(name).unwrap_or_default().to_owned())
-        }
+        None => (
+            "paper".to_owned(),
+            scenario::embedded("paper").unwrap_or_default().to_owned(),
+        ),
+        Some(name) if scenario::embedded(name).is_some() && !Path::new(name).exists() => (
+            name.to_owned(),
+            scenario::embedded(name).unwrap_or_default().to_owned(),
+        ),
         Some("-") => {
             let mut s = String::new();
-            std::io::Read::read_to_string(&mut std::io::stdin(), &mut s).map_err(|e| vec![format!("<stdin>: {e}")])?;
+            std::io::Read::read_to_string(&mut std::io::stdin(), &mut s)
+                .map_err(|e| vec![format!("<stdin>: {e}")])?;
             ("<stdin>".to_owned(), s)
         }
         Some(path) => match std::fs::read_to_string(path) {
             Ok(t) => (path.to_owned(), t),
             Err(e) => {
                 let names: Vec<&str> = scenario::EMBEDDED.iter().map(|(n, _)| *n).collect();
-                return Err(vec![format!("{path}: {e} (embedded scenarios: {})", names.join(", "))]);
+                return Err(vec![format!(
+                    "{path}: {e} (embedded scenarios: {})",
+                    names.join(", ")
+                )]);
             }
         },
     };
-    let fmt = |e: scenario::ScenarioError| e.issues.iter().map(|i| format!("{origin}: {i}")).collect::<Vec<_>>();
+    let fmt = |e: scenario::ScenarioError| {
+        e.issues
+            .iter()
+            .map(|i| format!("{origin}: {i}"))
+            .collect::<Vec<_>>()
+    };
     let mut s = scenario::parse(&text).map_err(fmt)?;
     if let Some(seed) = a.seed {
         s.seed = seed;
@@ -52,7 +65,10 @@ pub fn load_scenario(a: &ScenarioArgs) -> Result<Scenario, Vec<String>> {
     }
     if let Some(n) = a.agents {
         if n == 0 || n > msg::MAX_AGENTS {
-            return Err(vec![format!("--agents {n}: must be 1..={}", msg::MAX_AGENTS)]);
+            return Err(vec![format!(
+                "--agents {n}: must be 1..={}",
+                msg::MAX_AGENTS
+            )]);
         }
         s = s.with_agent_count(n);
     }
@@ -74,7 +90,9 @@ pub fn load_scenario(a: &ScenarioArgs) -> Result<Scenario, Vec<String>> {
 
 /// A fresh run id: pid and a wall-clock nonce (never enters a result, only names resources).
 pub fn fresh_run_id() -> String {
-    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
     format!("r{}x{:x}", std::process::id(), nanos & 0xffff_ff)
 }
 
@@ -94,7 +112,10 @@ struct Supervisor {
 impl Supervisor {
     fn spawn(&mut self, name: &str, args: &[String]) -> Result<u32> {
         let mut cmd = Command::new(&self.exe);
-        cmd.args(args).stdin(Stdio::null()).stdout(Stdio::null()).stderr(Stdio::inherit());
+        cmd.args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit());
         // One process group for the whole swarm: Ctrl-C at the terminal reaches only the
         // launcher, which then stops the swarm in order; and one killpg reaches every role.
         cmd.process_group(self.pgid.unwrap_or(0));
@@ -103,7 +124,11 @@ impl Supervisor {
         if self.pgid.is_none() {
             self.pgid = Some(pid as i32);
         }
-        self.roles.push(Role { name: name.to_owned(), child, status: None });
+        self.roles.push(Role {
+            name: name.to_owned(),
+            child,
+            status: None,
+        });
         Ok(pid)
     }
 
@@ -118,7 +143,11 @@ impl Supervisor {
     }
 
     fn status_of(&self, name: &str) -> Option<ExitStatus> {
-        self.roles.iter().rev().find(|r| r.name == name).and_then(|r| r.status)
+        self.roles
+            .iter()
+            .rev()
+            .find(|r| r.name == name)
+            .and_then(|r| r.status)
     }
 
     fn all_done(&self) -> bool {
@@ -193,7 +222,10 @@ pub fn run(a: &RunArgs) -> Result<i32> {
             return Ok(code::INVALID);
         }
     };
-    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(run.as_str()));
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(run.as_str()));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let scen_path = out.join("scenario.json");
     std::fs::write(&scen_path, serde_json::to_string_pretty(&s)? + "\n")?;
@@ -204,10 +236,16 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let qos = Qos::for_swarm(s.agents.len());
     let inbox = Inbox::new(&node, &run, names::EV_LAUNCHER, boot.slots, &boot)?;
-    let sup = open_pubsub::<SupervisorRequest>(&node, &run, names::SUPERVISOR, spec::supervisor(&qos), &qos)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("supervisor subscriber: {e:?}"))?;
+    let sup = open_pubsub::<SupervisorRequest>(
+        &node,
+        &run,
+        names::SUPERVISOR,
+        spec::supervisor(&qos),
+        &qos,
+    )?
+    .subscriber_builder()
+    .create()
+    .map_err(|e| anyhow::anyhow!("supervisor subscriber: {e:?}"))?;
     let events = open_pubsub::<WorldEvent>(&node, &run, names::EVENTS, spec::events(&qos), &qos)?
         .subscriber_builder()
         .create()
@@ -218,11 +256,36 @@ pub fn run(a: &RunArgs) -> Result<i32> {
         .map_err(|e| anyhow::anyhow!("tick subscriber: {e:?}"))?;
 
     let rid = run.as_str().to_owned();
-    let mut sv = Supervisor { exe, run: run.clone(), pgid: None, roles: Vec::new() };
+    let mut sv = Supervisor {
+        exe,
+        run: run.clone(),
+        pgid: None,
+        roles: Vec::new(),
+    };
     let out_s = out.display().to_string();
-    sv.spawn("recorder", &["record".into(), "--run".into(), rid.clone(), "--out".into(), out_s])?;
-    sv.spawn("estimator", &["estimator".into(), "--run".into(), rid.clone()])?;
-    let agent_args = |i: usize| vec!["agent".to_string(), "--run".into(), rid.clone(), "--id".into(), i.to_string()];
+    sv.spawn(
+        "recorder",
+        &[
+            "record".into(),
+            "--run".into(),
+            rid.clone(),
+            "--out".into(),
+            out_s,
+        ],
+    )?;
+    sv.spawn(
+        "estimator",
+        &["estimator".into(), "--run".into(), rid.clone()],
+    )?;
+    let agent_args = |i: usize| {
+        vec![
+            "agent".to_string(),
+            "--run".into(),
+            rid.clone(),
+            "--id".into(),
+            i.to_string(),
+        ]
+    };
     for i in 0..s.agents.len() {
         sv.spawn(&format!("agent:{i}"), &agent_args(i))?;
     }
@@ -261,7 +324,11 @@ pub fn run(a: &RunArgs) -> Result<i32> {
         if (wake == Wake::Terminate || service::termination_requested(&node)) && !interrupted {
             interrupted = true;
             eprintln!("standoff: interrupted; stopping the swarm");
-            if let Some(w) = sv.roles.iter().find(|r| r.name == "world" && r.status.is_none()) {
+            if let Some(w) = sv
+                .roles
+                .iter()
+                .find(|r| r.name == "world" && r.status.is_none())
+            {
                 let _ = kill(Pid::from_raw(w.child.id() as i32), Signal::SIGTERM);
             }
         }
@@ -269,7 +336,10 @@ pub fn run(a: &RunArgs) -> Result<i32> {
             if r.action == 1 {
                 let i = r.agent as usize;
                 match sv.spawn(&format!("agent:{i}"), &agent_args(i)) {
-                    Ok(pid) if !a.quiet => eprintln!("standoff: restarted agent:{i} as pid {pid} (step {})", r.step),
+                    Ok(pid) if !a.quiet => eprintln!(
+                        "standoff: restarted agent:{i} as pid {pid} (step {})",
+                        r.step
+                    ),
                     Ok(_) => {}
                     Err(e) => eprintln!("standoff: restart of agent:{i} failed: {e:#}"),
                 }
@@ -277,8 +347,17 @@ pub fn run(a: &RunArgs) -> Result<i32> {
         }
         while let Ok(Some(e)) = events.receive() {
             if !a.quiet {
-                let planned = if e.fault == u32::MAX { "unplanned".to_owned() } else { format!("fault #{}", e.fault) };
-                eprintln!("standoff: t = {:.1} s: {} {} ({planned})", e.t, report::event_name(e.kind), report::node_name(e.node));
+                let planned = if e.fault == u32::MAX {
+                    "unplanned".to_owned()
+                } else {
+                    format!("fault #{}", e.fault)
+                };
+                eprintln!(
+                    "standoff: t = {:.1} s: {} {} ({planned})",
+                    e.t,
+                    report::event_name(e.kind),
+                    report::node_name(e.node)
+                );
             }
         }
         while let Ok(Some(t)) = ticks.receive() {
@@ -335,7 +414,10 @@ pub fn run(a: &RunArgs) -> Result<i32> {
                 eprint!("{}", report::table(sum, wall));
             }
         }
-        Err(e) => eprintln!("standoff: no summary: {e:#} (recorder {})", exit_text(recorder)),
+        Err(e) => eprintln!(
+            "standoff: no summary: {e:#} (recorder {})",
+            exit_text(recorder)
+        ),
     }
     let code = match world.and_then(|w| w.code()) {
         _ if interrupted => code::INTERRUPTED,

@@ -13,7 +13,12 @@ fn standoff(args: &[&str], stdin: Option<&str>) -> Output {
         .spawn()
         .expect("spawn standoff");
     if let Some(text) = stdin {
-        child.stdin.take().expect("stdin").write_all(text.as_bytes()).expect("write stdin");
+        child
+            .stdin
+            .take()
+            .expect("stdin")
+            .write_all(text.as_bytes())
+            .expect("write stdin");
     }
     drop(child.stdin.take());
     child.wait_with_output().expect("wait")
@@ -23,13 +28,22 @@ const INVALID: i32 = 2;
 
 #[test]
 fn every_embedded_scenario_prints_and_checks() {
-    for name in ["paper", "single-robot", "four-robots-wind", "turning-target"] {
+    for name in [
+        "paper",
+        "single-robot",
+        "four-robots-wind",
+        "turning-target",
+    ] {
         let out = standoff(&["scenario", name], None);
         assert!(out.status.success(), "scenario {name}");
         let text = String::from_utf8(out.stdout).unwrap();
         assert!(text.contains('#'), "{name} is commented");
         let check = standoff(&["check", "-"], Some(&text));
-        assert!(check.status.success(), "check {name}: {}", String::from_utf8_lossy(&check.stderr));
+        assert!(
+            check.status.success(),
+            "check {name}: {}",
+            String::from_utf8_lossy(&check.stderr)
+        );
     }
     let out = standoff(&["scenario", "nope"], None);
     assert_eq!(out.status.code(), Some(INVALID));
@@ -40,29 +54,63 @@ fn every_embedded_scenario_prints_and_checks() {
 fn bad_scenarios_name_the_key_and_exit_2() {
     let paper = String::from_utf8(standoff(&["scenario", "paper"], None).stdout).unwrap();
     let cases: Vec<(&str, String, &str)> = vec![
-        ("unknown key", paper.replace("[wind]", "[wind]\ngust = 3.0"), "wind.gust"),
-        ("wrong type", paper.replace("duration = 300.0", "duration = \"long\""), "duration"),
-        ("negative sigma", paper.replace("sigma_range = 200.0", "sigma_range = -200.0"), "sensor.sigma_range"),
-        ("v_min > v_max", paper.replacen("v_min = 15.0", "v_min = 30.0", 1), "agents[0].v_max"),
-        ("too slow", paper.replace("velocity = [10.0, 0.0]", "velocity = [16.0, 0.0]"), "agents[0].v_min"),
-        ("zero agents", paper.split("[[agents]]").next().unwrap().to_owned(), "agents"),
+        (
+            "unknown key",
+            paper.replace("[wind]", "[wind]\ngust = 3.0"),
+            "wind.gust",
+        ),
+        (
+            "wrong type",
+            paper.replace("duration = 300.0", "duration = \"long\""),
+            "duration",
+        ),
+        (
+            "negative sigma",
+            paper.replace("sigma_range = 200.0", "sigma_range = -200.0"),
+            "sensor.sigma_range",
+        ),
+        (
+            "v_min > v_max",
+            paper.replacen("v_min = 15.0", "v_min = 30.0", 1),
+            "agents[0].v_max",
+        ),
+        (
+            "too slow",
+            paper.replace("velocity = [10.0, 0.0]", "velocity = [16.0, 0.0]"),
+            "agents[0].v_min",
+        ),
+        (
+            "zero agents",
+            paper.split("[[agents]]").next().unwrap().to_owned(),
+            "agents",
+        ),
         (
             "fault on a missing node",
             format!("{paper}\n[[faults]]\nat = 10.0\naction = \"kill\"\nnode = \"agent:9\"\n"),
             "faults[0].node",
         ),
-        ("bad enum", paper.replace("model = \"range_bearing\"", "model = \"sonar\""), "sensor.model"),
+        (
+            "bad enum",
+            paper.replace("model = \"range_bearing\"", "model = \"sonar\""),
+            "sensor.model",
+        ),
     ];
     let dir = tempfile::tempdir().unwrap();
     for (what, text, key) in &cases {
         let path = dir.path().join("bad.toml");
         std::fs::write(&path, text).unwrap();
         let p = path.display().to_string();
-        for cmd in [vec!["check", p.as_str()], vec!["run", p.as_str(), "--out", dir.path().to_str().unwrap()]] {
+        for cmd in [
+            vec!["check", p.as_str()],
+            vec!["run", p.as_str(), "--out", dir.path().to_str().unwrap()],
+        ] {
             let out = standoff(&cmd, None);
             let err = String::from_utf8_lossy(&out.stderr);
             assert_eq!(out.status.code(), Some(INVALID), "{what} ({cmd:?}): {err}");
-            let line = err.lines().find(|l| l.contains(&format!(": {key}: "))).unwrap_or_else(|| panic!("{what}: no line naming {key} in:\n{err}"));
+            let line = err
+                .lines()
+                .find(|l| l.contains(&format!(": {key}: ")))
+                .unwrap_or_else(|| panic!("{what}: no line naming {key} in:\n{err}"));
             assert!(line.starts_with("standoff: "), "{line}");
             assert!(!err.contains("panicked"), "{what}: {err}");
         }
@@ -78,7 +126,10 @@ fn all_errors_of_a_file_come_at_once() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(INVALID));
     for key in ["bogus", "duration", "sensor.colour"] {
-        assert!(err.contains(&format!(": {key}: ")), "{key} missing in:\n{err}");
+        assert!(
+            err.contains(&format!(": {key}: ")),
+            "{key} missing in:\n{err}"
+        );
     }
 }
 

@@ -477,7 +477,9 @@ impl Waker {
     /// this only after its `send()` returned, so a listener that sees the id knows the sample
     /// is in *every* subscriber's queue, not just its own (send writes the queues one by one).
     pub fn wake_as(&self, agent: u32) -> bool {
-        self.notifier.notify_with_custom_event_id(EventId::new(agent_event_id(agent))).is_ok()
+        self.notifier
+            .notify_with_custom_event_id(EventId::new(agent_event_id(agent)))
+            .is_ok()
     }
 }
 

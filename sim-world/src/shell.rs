@@ -16,12 +16,13 @@ use iceoryx2::prelude::*;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use standoff_protocol::msg::{
-    self, Hello, Info, Obs, Progress, State, SupervisorRequest, TelemetryRow, Tick, Track, WorldEvent, event_kind,
-    obs_flags, role, stop_reason, tick_kind,
+    self, Hello, Info, Obs, Progress, State, SupervisorRequest, TelemetryRow, Tick, Track,
+    WorldEvent, event_kind, obs_flags, role, stop_reason, tick_kind,
 };
 use standoff_protocol::scenario::{FaultAction, NodeRef, Scenario, TimeMode};
 use standoff_protocol::service::{
-    self, Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
+    self, Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names, open_pubsub, open_pubsub_slice,
+    spec,
 };
 
 use crate::world::World;
@@ -62,7 +63,10 @@ pub enum WorldError {
 }
 
 fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> WorldError {
-    move |e| WorldError::Port { what, reason: format!("{e:?}") }
+    move |e| WorldError::Port {
+        what,
+        reason: format!("{e:?}"),
+    }
 }
 
 /// Which roles the world waits for before step 0 besides the agents.
@@ -125,7 +129,8 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let qos = Qos::for_swarm(n);
     // The scenario goes out first (history 1) so that roles started by hand need only the run id.
-    let scen_svc = open_pubsub_slice::<u8>(&node, run, names::SCENARIO, spec::scenario(&boot), &boot)?;
+    let scen_svc =
+        open_pubsub_slice::<u8>(&node, run, names::SCENARIO, spec::scenario(&boot), &boot)?;
     let blob = scenario.to_blob();
     let scen_pub = scen_svc
         .publisher_builder()
@@ -138,28 +143,73 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
     let mut obs = Vec::with_capacity(n);
     for i in 0..n as u32 {
         let svc = open_pubsub::<Obs>(&node, run, &names::obs(i), spec::obs(&qos), &qos)?;
-        obs.push(svc.publisher_builder().create().map_err(port("obs publisher"))?);
+        obs.push(
+            svc.publisher_builder()
+                .create()
+                .map_err(port("obs publisher"))?,
+        );
     }
     let info_svc = open_pubsub::<Info>(&node, run, names::INFO, spec::info(&qos), &qos)?;
     let state_svc = open_pubsub::<State>(&node, run, names::STATE, spec::state(&qos), &qos)?;
     let hello_svc = open_pubsub::<Hello>(&node, run, names::HELLO, spec::hello(&qos), &qos)?;
-    let tele_svc = open_pubsub_slice::<TelemetryRow>(&node, run, names::TELEMETRY, spec::telemetry(&qos), &qos)?;
+    let tele_svc = open_pubsub_slice::<TelemetryRow>(
+        &node,
+        run,
+        names::TELEMETRY,
+        spec::telemetry(&qos),
+        &qos,
+    )?;
     let ev_svc = open_pubsub::<WorldEvent>(&node, run, names::EVENTS, spec::events(&qos), &qos)?;
-    let sup_svc = open_pubsub::<SupervisorRequest>(&node, run, names::SUPERVISOR, spec::supervisor(&qos), &qos)?;
-    let prog_svc = open_pubsub::<Progress>(&node, run, names::PROGRESS, spec::progress(&qos), &qos)?;
+    let sup_svc = open_pubsub::<SupervisorRequest>(
+        &node,
+        run,
+        names::SUPERVISOR,
+        spec::supervisor(&qos),
+        &qos,
+    )?;
+    let prog_svc =
+        open_pubsub::<Progress>(&node, run, names::PROGRESS, spec::progress(&qos), &qos)?;
     let track_svc = open_pubsub::<Track>(&node, run, names::TRACK, spec::track(&qos), &qos)?;
     let p = Ports {
         scenario: scen_pub,
-        tick: tick_svc.publisher_builder().create().map_err(port("tick publisher"))?,
+        tick: tick_svc
+            .publisher_builder()
+            .create()
+            .map_err(port("tick publisher"))?,
         obs,
-        info: info_svc.subscriber_builder().create().map_err(port("info subscriber"))?,
-        state: state_svc.subscriber_builder().create().map_err(port("state subscriber"))?,
-        hello: hello_svc.subscriber_builder().create().map_err(port("hello subscriber"))?,
-        telemetry: tele_svc.publisher_builder().initial_max_slice_len(n).create().map_err(port("telemetry publisher"))?,
-        events: ev_svc.publisher_builder().create().map_err(port("events publisher"))?,
-        supervisor: sup_svc.publisher_builder().create().map_err(port("supervisor publisher"))?,
-        progress: prog_svc.subscriber_builder().create().map_err(port("progress subscriber"))?,
-        track: track_svc.subscriber_builder().create().map_err(port("track subscriber"))?,
+        info: info_svc
+            .subscriber_builder()
+            .create()
+            .map_err(port("info subscriber"))?,
+        state: state_svc
+            .subscriber_builder()
+            .create()
+            .map_err(port("state subscriber"))?,
+        hello: hello_svc
+            .subscriber_builder()
+            .create()
+            .map_err(port("hello subscriber"))?,
+        telemetry: tele_svc
+            .publisher_builder()
+            .initial_max_slice_len(n)
+            .create()
+            .map_err(port("telemetry publisher"))?,
+        events: ev_svc
+            .publisher_builder()
+            .create()
+            .map_err(port("events publisher"))?,
+        supervisor: sup_svc
+            .publisher_builder()
+            .create()
+            .map_err(port("supervisor publisher"))?,
+        progress: prog_svc
+            .subscriber_builder()
+            .create()
+            .map_err(port("progress subscriber"))?,
+        track: track_svc
+            .subscriber_builder()
+            .create()
+            .map_err(port("track subscriber"))?,
         wake_swarm,
         wake_recorder: Waker::new(&node, run, names::EV_RECORDER, boot.slots, &boot)?,
         wake_launcher: Waker::new(&node, run, names::EV_LAUNCHER, boot.slots, &boot)?,
@@ -177,7 +227,13 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
         run: run.clone(),
         s: scenario.clone(),
         world: World::new(scenario),
-        agents: (0..n).map(|_| AgentSlot { status: Status::Pending, pid: None, last: None }).collect(),
+        agents: (0..n)
+            .map(|_| AgentSlot {
+                status: Status::Pending,
+                pid: None,
+                last: None,
+            })
+            .collect(),
         estimator_pid: None,
         recorder_pid: None,
         recorder_step: None,
@@ -246,7 +302,14 @@ impl Shell {
     }
 
     fn event(&mut self, kind: u32, node: u32, fault: u32, detail: u32) {
-        let e = WorldEvent { step: self.world.step(), t: self.world.time(), kind, node, fault, detail };
+        let e = WorldEvent {
+            step: self.world.step(),
+            t: self.world.time(),
+            kind,
+            node,
+            fault,
+            detail,
+        };
         let _ = self.p.events.send_copy(e);
         self.events_sent += 1;
         self.p.wake_recorder.wake();
@@ -374,8 +437,18 @@ impl Shell {
                     if Self::signal(pid, Signal::SIGKILL) {
                         let _ = pid.map(|p| self.await_death(p));
                         self.estimator_live = false;
-                        self.event(event_kind::FAULT_EXECUTED, msg::ESTIMATOR_ID, fi, pid.unwrap_or(0));
-                        self.event(event_kind::ESTIMATOR_LOST, msg::ESTIMATOR_ID, fi, pid.unwrap_or(0));
+                        self.event(
+                            event_kind::FAULT_EXECUTED,
+                            msg::ESTIMATOR_ID,
+                            fi,
+                            pid.unwrap_or(0),
+                        );
+                        self.event(
+                            event_kind::ESTIMATOR_LOST,
+                            msg::ESTIMATOR_ID,
+                            fi,
+                            pid.unwrap_or(0),
+                        );
                     } else {
                         self.event(event_kind::FAULT_FAILED, msg::ESTIMATOR_ID, fi, 0);
                     }
@@ -388,13 +461,27 @@ impl Shell {
                         self.event(event_kind::FAULT_FAILED, a, fi, 0);
                     }
                 }
-                (FaultAction::Stop, NodeRef::Estimator) | (FaultAction::Continue, NodeRef::Estimator) => {
-                    let sig = if action == FaultAction::Stop { Signal::SIGSTOP } else { Signal::SIGCONT };
+                (FaultAction::Stop, NodeRef::Estimator)
+                | (FaultAction::Continue, NodeRef::Estimator) => {
+                    let sig = if action == FaultAction::Stop {
+                        Signal::SIGSTOP
+                    } else {
+                        Signal::SIGCONT
+                    };
                     let ok = Self::signal(self.estimator_pid, sig);
                     // A stopped estimator is not waited for; a continued one catches up by itself.
                     self.estimator_live = ok && action == FaultAction::Continue;
                     self.estimator_step = None;
-                    self.event(if ok { event_kind::FAULT_EXECUTED } else { event_kind::FAULT_FAILED }, msg::ESTIMATOR_ID, fi, 0);
+                    self.event(
+                        if ok {
+                            event_kind::FAULT_EXECUTED
+                        } else {
+                            event_kind::FAULT_FAILED
+                        },
+                        msg::ESTIMATOR_ID,
+                        fi,
+                        0,
+                    );
                 }
                 (FaultAction::Continue, NodeRef::Agent(a)) => {
                     if Self::signal(self.agents[a as usize].pid, Signal::SIGCONT) {
@@ -413,24 +500,38 @@ impl Shell {
                 (FaultAction::Restart, NodeRef::Agent(a)) => {
                     let slot = &self.agents[a as usize];
                     if slot.status != Status::Lost {
-                        eprintln!("world: restart of agent:{a} at step {k} ignored: it is not dead");
+                        eprintln!(
+                            "world: restart of agent:{a} at step {k} ignored: it is not dead"
+                        );
                         self.event(event_kind::FAULT_FAILED, a, fi, 1);
                         continue;
                     }
                     let old = slot.pid;
                     self.sup_seq += 1;
-                    let req = SupervisorRequest { seq: self.sup_seq, step: k, agent: a, action: 1 };
+                    let req = SupervisorRequest {
+                        seq: self.sup_seq,
+                        step: k,
+                        agent: a,
+                        action: 1,
+                    };
                     let delivered = self.p.supervisor.send_copy(req).unwrap_or(0);
                     self.p.wake_launcher.wake();
                     if delivered == 0 {
-                        eprintln!("world: restart of agent:{a} needs the launcher (`standoff run`); none is listening");
+                        eprintln!(
+                            "world: restart of agent:{a} needs the launcher (`standoff run`); none is listening"
+                        );
                         self.event(event_kind::FAULT_FAILED, a, fi, 2);
                         continue;
                     }
                     self.event(event_kind::FAULT_EXECUTED, a, fi, 0);
                     if self.await_hello(a, old) {
                         self.agents[a as usize].status = Status::Alive;
-                        self.event(event_kind::AGENT_JOINED, a, fi, self.agents[a as usize].pid.unwrap_or(0));
+                        self.event(
+                            event_kind::AGENT_JOINED,
+                            a,
+                            fi,
+                            self.agents[a as usize].pid.unwrap_or(0),
+                        );
                     } else {
                         eprintln!("world: restarted agent:{a} did not announce itself");
                         self.event(event_kind::FAULT_FAILED, a, fi, 3);
@@ -491,7 +592,12 @@ impl Shell {
     /// its sample is here *and* its own notification arrived: it notifies only after `send()`
     /// returned, i.e. once the sample sits in every peer's queue too (send fills the queues one
     /// by one, so seeing the sample alone would let the next tick overtake it at a peer).
-    fn collect<F: FnMut(&mut Shell) -> u64>(&mut self, expect: u64, realtime: Option<Duration>, mut drain: F) -> (u64, bool) {
+    fn collect<F: FnMut(&mut Shell) -> u64>(
+        &mut self,
+        expect: u64,
+        realtime: Option<Duration>,
+        mut drain: F,
+    ) -> (u64, bool) {
         let t0 = Instant::now();
         let mut notified = 0u64;
         let mut seen = drain(self);
@@ -542,11 +648,17 @@ impl Shell {
         if dead {
             let _ = service::cleanup_dead_nodes(&self.run);
             self.agents[i].status = Status::Lost;
-            eprintln!("world: agent:{i} (pid {pid}) died at step {}; its robot is lost", self.world.step());
+            eprintln!(
+                "world: agent:{i} (pid {pid}) died at step {}; its robot is lost",
+                self.world.step()
+            );
             self.event(event_kind::AGENT_LOST, i as u32, u32::MAX, pid);
         } else if deadline_passed {
             self.agents[i].status = Status::Unresponsive;
-            eprintln!("world: agent:{i} (pid {pid}) missed its deadline at step {}; excluded until it says hello", self.world.step());
+            eprintln!(
+                "world: agent:{i} (pid {pid}) missed its deadline at step {}; excluded until it says hello",
+                self.world.step()
+            );
             self.event(event_kind::AGENT_UNRESPONSIVE, i as u32, u32::MAX, pid);
         }
     }
@@ -722,7 +834,8 @@ impl Shell {
                 }
                 let pose = self.world.robots()[i];
                 let m = z[i];
-                let flags = m.range.map_or(0, |_| obs_flags::RANGE) | m.bearing.map_or(0, |_| obs_flags::BEARING);
+                let flags = m.range.map_or(0, |_| obs_flags::RANGE)
+                    | m.bearing.map_or(0, |_| obs_flags::BEARING);
                 let msg = Obs {
                     step: k,
                     agent: i as u32,
@@ -783,7 +896,9 @@ impl Shell {
         if self.expect.recorder {
             let last = self.world.step();
             let t0 = Instant::now();
-            while self.recorder_step.is_none_or(|s| s < last) && t0.elapsed() < Duration::from_secs(5) {
+            while self.recorder_step.is_none_or(|s| s < last)
+                && t0.elapsed() < Duration::from_secs(5)
+            {
                 if self.p.inbox.wait(Duration::from_millis(100)) == Wake::Terminate {
                     break;
                 }
@@ -792,4 +907,3 @@ impl Shell {
         }
     }
 }
-

@@ -77,7 +77,11 @@ impl World {
         let robots: Vec<Pose> = s
             .agents
             .iter()
-            .map(|a| Pose { x: a.position[0], y: a.position[1], psi: standoff_core::angle::wrap_2pi(a.heading_deg.to_radians()) })
+            .map(|a| Pose {
+                x: a.position[0],
+                y: a.position[1],
+                psi: standoff_core::angle::wrap_2pi(a.heading_deg.to_radians()),
+            })
             .collect();
         let commands = s.agents.iter().map(|a| (a.v0, 0.0)).collect();
         Self {
@@ -90,9 +94,16 @@ impl World {
             noise: sensor_noise(s),
             negative: negative_range(s.sensor.negative_range),
             step: 0,
-            target: Vector4::new(s.target.position[0], s.target.position[1], s.target.velocity[0], s.target.velocity[1]),
+            target: Vector4::new(
+                s.target.position[0],
+                s.target.position[1],
+                s.target.velocity[0],
+                s.target.velocity[1],
+            ),
             rng_target: stream(s.seed, STREAM_TARGET),
-            rng_sensor: (0..s.agents.len() as u64).map(|i| stream(s.seed, STREAM_SENSOR + i)).collect(),
+            rng_sensor: (0..s.agents.len() as u64)
+                .map(|i| stream(s.seed, STREAM_SENSOR + i))
+                .collect(),
             robots,
             commands,
         }
@@ -154,7 +165,12 @@ impl World {
         for (p, (u1, u2)) in self.robots.iter_mut().zip(&self.commands) {
             *p = kinematics::integrate(p, *u1, *u2, self.wind, self.ts, self.substeps);
         }
-        let (x, y, vx, vy) = (self.target[0], self.target[1], self.target[2], self.target[3]);
+        let (x, y, vx, vy) = (
+            self.target[0],
+            self.target[1],
+            self.target[2],
+            self.target[3],
+        );
         let w = self.turn_rate;
         let dt = self.ts;
         let (nx, ny, nvx, nvy) = if w.abs() < 1e-12 {
@@ -223,7 +239,11 @@ mod tests {
             w.advance();
         }
         // 180 s at 2 deg/s is a full circle: back at the start, same velocity.
-        assert!(w.target()[0].abs() < 1e-6 && w.target()[1].abs() < 1e-6, "{:?}", w.target());
+        assert!(
+            w.target()[0].abs() < 1e-6 && w.target()[1].abs() < 1e-6,
+            "{:?}",
+            w.target()
+        );
         assert!((w.target()[2] - 10.0).abs() < 1e-9);
     }
 }

@@ -24,7 +24,9 @@ fn paper_scenario_over_20_seeds_meets_the_bounds() {
         let vel = sum["velocity_rms"].as_f64().unwrap();
         let sep = sum["min_separation"].as_f64().unwrap();
         let dm = agent_values(&sum, "mean_dm");
-        lines.push(format!("seed {seed}: pos {pos:.1} m, vel {vel:.2} m/s, min sep {sep:.1} m, mean dm {dm:?}"));
+        lines.push(format!(
+            "seed {seed}: pos {pos:.1} m, vel {vel:.2} m/s, min sep {sep:.1} m, mean dm {dm:?}"
+        ));
         assert!(pos < 35.0, "seed {seed}: position RMS {pos} m >= 35 m");
         assert!(vel < 4.0, "seed {seed}: velocity RMS {vel} m/s >= 4 m/s");
         assert!(sep > 250.0, "seed {seed}: min separation {sep} m <= 250 m");
@@ -44,10 +46,18 @@ fn same_seed_gives_byte_identical_telemetry() {
     let b = run_swarm(tmp.path(), "detB", &["--seed", "7", "--quiet"]);
     a.assert_ok();
     b.assert_ok();
-    assert_eq!(a.telemetry_bytes(), b.telemetry_bytes(), "telemetry differs between two runs of seed 7");
+    assert_eq!(
+        a.telemetry_bytes(),
+        b.telemetry_bytes(),
+        "telemetry differs between two runs of seed 7"
+    );
     let c = run_swarm(tmp.path(), "detC", &["--seed", "8", "--quiet"]);
     c.assert_ok();
-    assert_ne!(a.telemetry_bytes(), c.telemetry_bytes(), "another seed must give other telemetry");
+    assert_ne!(
+        a.telemetry_bytes(),
+        c.telemetry_bytes(),
+        "another seed must give other telemetry"
+    );
 }
 
 /// Alive nodes of a run as (name, pid).
@@ -71,20 +81,44 @@ fn every_role_is_its_own_process_and_nothing_remains() {
     let run = run_id("procs");
     let dir = tmp.path().join(&run).display().to_string();
     // A long scenario (about 3000 steps) so the test can look at the processes while it runs.
-    let child = spawn(&["run", "--run", &run, "--out", &dir, "--duration", "3000", "--quiet", "--no-plots"]);
+    let child = spawn(&[
+        "run",
+        "--run",
+        &run,
+        "--out",
+        &dir,
+        "--duration",
+        "3000",
+        "--quiet",
+        "--no-plots",
+    ]);
     let launcher = child.id();
     let t0 = Instant::now();
     let mut seen = BTreeMap::new();
     while t0.elapsed() < Duration::from_secs(30) {
         let nodes = alive_nodes(&run);
-        if ["world", "agent-0", "agent-1", "estimator", "recorder", "launcher"].iter().all(|n| nodes.contains_key(*n)) {
+        if [
+            "world",
+            "agent-0",
+            "agent-1",
+            "estimator",
+            "recorder",
+            "launcher",
+        ]
+        .iter()
+        .all(|n| nodes.contains_key(*n))
+        {
             seen = nodes;
             break;
         }
         std::thread::sleep(Duration::from_millis(10));
     }
     let out = wait_with_watchdog(child, Duration::from_secs(120));
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert_eq!(seen.len(), 6, "did not see every role alive: {seen:?}");
     let mut pids: Vec<u32> = seen.values().copied().collect();
     pids.sort_unstable();
@@ -101,18 +135,57 @@ fn two_runs_at_once_are_isolated_and_match_their_solo_runs() {
     let (ra, rb) = (run_id("isoA"), run_id("isoB"));
     let (da, db) = (tmp.path().join(&ra), tmp.path().join(&rb));
     let (das, dbs) = (da.display().to_string(), db.display().to_string());
-    let a = spawn(&["run", "--run", &ra, "--out", &das, "--seed", "3", "--quiet", "--no-plots"]);
-    let b = spawn(&["run", "four-robots-wind", "--run", &rb, "--out", &dbs, "--seed", "4", "--quiet", "--no-plots"]);
+    let a = spawn(&[
+        "run",
+        "--run",
+        &ra,
+        "--out",
+        &das,
+        "--seed",
+        "3",
+        "--quiet",
+        "--no-plots",
+    ]);
+    let b = spawn(&[
+        "run",
+        "four-robots-wind",
+        "--run",
+        &rb,
+        "--out",
+        &dbs,
+        "--seed",
+        "4",
+        "--quiet",
+        "--no-plots",
+    ]);
     let oa = wait_with_watchdog(a, Duration::from_secs(120));
     let ob = wait_with_watchdog(b, Duration::from_secs(120));
-    assert!(oa.status.success(), "{}", String::from_utf8_lossy(&oa.stderr));
-    assert!(ob.status.success(), "{}", String::from_utf8_lossy(&ob.stderr));
+    assert!(
+        oa.status.success(),
+        "{}",
+        String::from_utf8_lossy(&oa.stderr)
+    );
+    assert!(
+        ob.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ob.stderr)
+    );
     assert_no_leftovers(&ra);
     assert_no_leftovers(&rb);
     let solo_a = run_swarm(tmp.path(), "soloA", &["--seed", "3", "--quiet"]);
-    let solo_b = run_swarm(tmp.path(), "soloB", &["four-robots-wind", "--seed", "4", "--quiet"]);
-    assert_eq!(std::fs::read(da.join("telemetry.csv")).unwrap(), solo_a.telemetry_bytes());
-    assert_eq!(std::fs::read(db.join("telemetry.csv")).unwrap(), solo_b.telemetry_bytes());
+    let solo_b = run_swarm(
+        tmp.path(),
+        "soloB",
+        &["four-robots-wind", "--seed", "4", "--quiet"],
+    );
+    assert_eq!(
+        std::fs::read(da.join("telemetry.csv")).unwrap(),
+        solo_a.telemetry_bytes()
+    );
+    assert_eq!(
+        std::fs::read(db.join("telemetry.csv")).unwrap(),
+        solo_b.telemetry_bytes()
+    );
 }
 
 #[test]
@@ -121,18 +194,38 @@ fn ctrl_c_stops_the_swarm_and_leaves_nothing() {
     let run = run_id("sigint");
     let dir = tmp.path().join(&run);
     let dir_s = dir.display().to_string();
-    let child = spawn(&["run", "--run", &run, "--out", &dir_s, "--duration", "100000", "--quiet", "--no-plots"]);
+    let child = spawn(&[
+        "run",
+        "--run",
+        &run,
+        "--out",
+        &dir_s,
+        "--duration",
+        "100000",
+        "--quiet",
+        "--no-plots",
+    ]);
     let t0 = Instant::now();
     while !alive_nodes(&run).contains_key("world") && t0.elapsed() < Duration::from_secs(30) {
         std::thread::sleep(Duration::from_millis(10));
     }
     std::thread::sleep(Duration::from_millis(1000));
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(child.id() as i32), nix::sys::signal::Signal::SIGINT).unwrap();
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(child.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .unwrap();
     let out = wait_with_watchdog(child, Duration::from_secs(60));
-    assert_eq!(out.status.code(), Some(5), "exit code after Ctrl-C: {}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(5),
+        "exit code after Ctrl-C: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert_no_leftovers(&run);
     // The recorder flushed what it had and said why it stopped.
-    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(s["outcome"], "terminated");
     assert!(s["steps"].as_u64().unwrap() > 10);
 }

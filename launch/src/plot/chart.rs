@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use plotters::coord::Shift;
+use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 
 /// The font family every text uses; [`super::register_font`] registers it.
@@ -41,7 +42,13 @@ pub(crate) struct Line {
 }
 
 impl Line {
-    pub fn new(label: Option<String>, color: RGBAColor, stroke: Stroke, width: u32, points: Vec<(f64, f64)>) -> Self {
+    pub fn new(
+        label: Option<String>,
+        color: RGBAColor,
+        stroke: Stroke,
+        width: u32,
+        points: Vec<(f64, f64)>,
+    ) -> Self {
         Self {
             label,
             color,
@@ -61,6 +68,8 @@ pub(crate) struct RefLine {
     pub vertical: bool,
     pub color: RGBAColor,
     pub stroke: Stroke,
+    /// Text at the top of a vertical line (an event's name).
+    pub note: Option<String>,
 }
 
 /// Marker shapes.
@@ -69,6 +78,7 @@ pub(crate) enum Shape {
     Circle,
     Cross,
     Square,
+    Triangle,
 }
 
 /// A marker with an optional text beside it.
@@ -84,9 +94,8 @@ pub(crate) struct Marker {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum LegendAt {
     None,
-    UpperRight,
-    LowerRight,
-    UpperLeft,
+    /// The corner with the fewest data points under it.
+    Auto,
 }
 
 /// One chart.
@@ -116,7 +125,7 @@ impl Panel {
             markers: Vec::new(),
             y_range: None,
             equal_aspect: false,
-            legend: LegendAt::UpperRight,
+            legend: LegendAt::Auto,
         }
     }
 
@@ -128,17 +137,19 @@ impl Panel {
             vertical: false,
             color,
             stroke,
+            note: None,
         });
     }
 
-    /// Adds a vertical reference line.
-    pub fn vline(&mut self, label: Option<String>, x: f64, color: RGBAColor, stroke: Stroke) {
+    /// Adds a vertical, dotted reference line with `note` written at its top.
+    pub fn vline(&mut self, x: f64, color: RGBAColor, note: Option<String>) {
         self.refs.push(RefLine {
-            label,
+            label: None,
             value: x,
             vertical: true,
             color,
-            stroke,
+            stroke: Stroke::Dotted,
+            note,
         });
     }
 }
@@ -328,17 +339,29 @@ fn panel_bounds(p: &Panel) -> Bounds {
     Bounds { x0, x1, y0, y1 }
 }
 
-/// Tick label text with as many decimals as the axis span needs (plotters' default can print
-/// binary-rounding noise such as `0.30000000000000004`).
+/// Tick label text with the fewest decimals (at most 6) that show `v` to a millionth of the
+/// axis span: ticks are round numbers, and plotters' default would print `1000.0` or, for
+/// binary-rounded ticks, noise.
 fn tick_label(v: f64, span: f64) -> String {
-    let decimals = if span > 0.0 && span.is_finite() {
-        (2.0 - span.log10().floor()).clamp(0.0, 6.0) as usize
+    let tol = if span > 0.0 && span.is_finite() {
+        span * 1e-6
     } else {
-        2
+        1e-9
     };
+    let mut decimals = 6;
+    for d in 0..=6 {
+        let k = 10f64.powi(d);
+        if ((v * k).round() / k - v).abs() <= tol {
+            decimals = d as usize;
+            break;
+        }
+    }
     let s = format!("{v:.decimals$}");
     // "-0" and "-0.00" are zero.
-    if s.trim_start_matches('-').chars().all(|c| c == '0' || c == '.') {
+    if s.trim_start_matches('-')
+        .chars()
+        .all(|c| c == '0' || c == '.')
+    {
         s.trim_start_matches('-').to_string()
     } else {
         s
@@ -411,6 +434,19 @@ where
         let line = Line::new(r.label.clone(), r.color, r.stroke, 1, pts);
         labelled |= draw_line(&mut chart, &line, p.legend != LegendAt::None)?;
     }
+    let notes = p
+        .refs
+        .iter()
+        .filter(|r| r.vertical)
+        .filter_map(|r| r.note.as_ref().map(|n| (r, n)));
+    for (k, (r, note)) in notes.enumerate() {
+        // Stagger neighbouring notes so events close in time stay readable.
+        let dy = 4 + 15 * (k % 3) as i32;
+        let font = TextStyle::from((FONT, 12.0)).color(&r.color);
+        chart.draw_series(std::iter::once(
+            EmptyElement::at((r.value, b.y1)) + Text::new(note.clone(), (4, dy), font),
+        ))?;
+    }
     for l in &p.lines {
         labelled |= draw_line(&mut chart, l, p.legend != LegendAt::None)?;
     }
@@ -419,9 +455,7 @@ where
     }
     let pos = match p.legend {
         LegendAt::None => None,
-        LegendAt::UpperRight => Some(SeriesLabelPosition::UpperRight),
-        LegendAt::LowerRight => Some(SeriesLabelPosition::LowerRight),
-        LegendAt::UpperLeft => Some(SeriesLabelPosition::UpperLeft),
+        LegendAt::Auto => Some(legend_corner(p, b, chart.plotting_area().dim_in_pixel())),
     };
     if let (true, Some(pos)) = (labelled, pos) {
         chart
@@ -435,7 +469,81 @@ where
     Ok(())
 }
 
-type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>;
+/// The legend corner covering the fewest points (ties: upper right, upper left, lower right,
+/// lower left), from the legend's size estimated from its entries at 13 px text.
+fn legend_corner(p: &Panel, b: Bounds, (pw, ph): (u32, u32)) -> SeriesLabelPosition {
+    let labels = p
+        .refs
+        .iter()
+        .filter_map(|r| r.label.as_ref())
+        .chain(p.lines.iter().filter_map(|l| l.label.as_ref()));
+    let (n, chars) = labels.fold((0usize, 0usize), |(n, c), l| {
+        (n + 1, c.max(l.chars().count()))
+    });
+    let w = ((chars as f64 * 7.0 + 50.0) / f64::from(pw.max(1))).min(1.0) * (b.x1 - b.x0);
+    let h = ((n as f64 * 17.0 + 14.0) / f64::from(ph.max(1))).min(1.0) * (b.y1 - b.y0);
+    let corners = [
+        (
+            SeriesLabelPosition::UpperRight,
+            b.x1 - w,
+            b.x1,
+            b.y1 - h,
+            b.y1,
+        ),
+        (
+            SeriesLabelPosition::UpperLeft,
+            b.x0,
+            b.x0 + w,
+            b.y1 - h,
+            b.y1,
+        ),
+        (
+            SeriesLabelPosition::LowerRight,
+            b.x1 - w,
+            b.x1,
+            b.y0,
+            b.y0 + h,
+        ),
+        (
+            SeriesLabelPosition::LowerLeft,
+            b.x0,
+            b.x0 + w,
+            b.y0,
+            b.y0 + h,
+        ),
+    ];
+    let points = p
+        .lines
+        .iter()
+        .flat_map(|l| l.points.iter())
+        .chain(p.markers.iter().map(|m| &m.at));
+    let mut counts = [0usize; 4];
+    for &(x, y) in points {
+        for (k, &(_, x0, x1, y0, y1)) in corners.iter().enumerate() {
+            if x >= x0 && x <= x1 && y >= y0 && y <= y1 {
+                counts[k] += 1;
+            }
+        }
+    }
+    let mut best = 0;
+    for k in 1..4 {
+        if counts[k] < counts[best] {
+            best = k;
+        }
+    }
+    match best {
+        0 => SeriesLabelPosition::UpperRight,
+        1 => SeriesLabelPosition::UpperLeft,
+        2 => SeriesLabelPosition::LowerRight,
+        _ => SeriesLabelPosition::LowerLeft,
+    }
+}
+
+type Chart<'a, DB> = ChartContext<
+    'a,
+    DB,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
 
 /// Draws one line; returns whether it put an entry in the legend.
 fn draw_line<DB: DrawingBackend>(chart: &mut Chart<'_, DB>, l: &Line, legend: bool) -> Result<bool>
@@ -464,8 +572,9 @@ where
             };
             match l.stroke {
                 Stroke::Solid => {
-                    anno.label(text)
-                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], legend_style));
+                    anno.label(text).legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 24, y)], legend_style)
+                    });
                 }
                 Stroke::Dashed => {
                     anno.label(text).legend(move |(x, y)| {
@@ -504,9 +613,16 @@ where
     let font = TextStyle::from((FONT, 13.0)).color(&m.color);
     let base = EmptyElement::at(m.at) + Text::new(text, (8, -16), font);
     match m.shape {
-        Shape::Circle => chart.draw_series(std::iter::once(base + Circle::new((0, 0), 4, filled)))?,
+        Shape::Circle => {
+            chart.draw_series(std::iter::once(base + Circle::new((0, 0), 4, filled)))?
+        }
         Shape::Cross => chart.draw_series(std::iter::once(base + Cross::new((0, 0), 5, stroke)))?,
-        Shape::Square => chart.draw_series(std::iter::once(base + Rectangle::new([(-4, -4), (4, 4)], filled)))?,
+        Shape::Square => chart.draw_series(std::iter::once(
+            base + Rectangle::new([(-4, -4), (4, 4)], filled),
+        ))?,
+        Shape::Triangle => chart.draw_series(std::iter::once(
+            base + TriangleMarker::new((0, 0), 7, filled),
+        ))?,
     };
     Ok(())
 }
@@ -557,14 +673,23 @@ pub fn line_chart(
     let mut panel = Panel::new("", x_label, y_label);
     for (i, (label, pts)) in series.iter().enumerate() {
         let label = (!label.is_empty()).then(|| label.clone());
-        panel
-            .lines
-            .push(Line::new(label, series_color(i).to_rgba(), Stroke::Solid, 2, pts.clone()));
+        panel.lines.push(Line::new(
+            label,
+            series_color(i).to_rgba(),
+            Stroke::Solid,
+            2,
+            pts.clone(),
+        ));
     }
     for (i, (label, y)) in hlines.iter().enumerate() {
         let label = (!label.is_empty()).then(|| label.clone());
         let grey = [0u8, 90, 150][i % 3];
-        panel.hline(label, *y, RGBColor(grey, grey, grey).to_rgba(), Stroke::Dashed);
+        panel.hline(
+            label,
+            *y,
+            RGBColor(grey, grey, grey).to_rgba(),
+            Stroke::Dashed,
+        );
     }
     let fig = Figure {
         title: title.into(),
@@ -581,13 +706,24 @@ mod tests {
 
     #[test]
     fn segments_break_at_nan() {
-        let pts = [(0.0, 1.0), (1.0, f64::NAN), (2.0, 2.0), (3.0, 3.0), (f64::NAN, 0.0)];
-        assert_eq!(segments(&pts), vec![vec![(0.0, 1.0)], vec![(2.0, 2.0), (3.0, 3.0)]]);
+        let pts = [
+            (0.0, 1.0),
+            (1.0, f64::NAN),
+            (2.0, 2.0),
+            (3.0, 3.0),
+            (f64::NAN, 0.0),
+        ];
+        assert_eq!(
+            segments(&pts),
+            vec![vec![(0.0, 1.0)], vec![(2.0, 2.0), (3.0, 3.0)]]
+        );
     }
 
     #[test]
     fn decimation_keeps_extremes_and_ends() {
-        let seg: Vec<(f64, f64)> = (0..10_000).map(|i| (i as f64, ((i * 7919) % 1000) as f64)).collect();
+        let seg: Vec<(f64, f64)> = (0..10_000)
+            .map(|i| (i as f64, ((i * 7919) % 1000) as f64))
+            .collect();
         let d = decimate(seg.clone(), 400);
         assert!(d.len() <= 400);
         assert_eq!(d[0], seg[0]);
@@ -599,8 +735,10 @@ mod tests {
 
     #[test]
     fn tick_labels_have_no_rounding_noise() {
-        assert_eq!(tick_label(0.30000000000000004, 1.0), "0.30");
-        assert_eq!(tick_label(-0.0001, 1.0), "0.00");
+        assert_eq!(tick_label(0.30000000000000004, 1.0), "0.3");
+        assert_eq!(tick_label(-1e-12, 1.0), "0");
         assert_eq!(tick_label(1500.0, 3000.0), "1500");
+        assert_eq!(tick_label(0.05, 0.4), "0.05");
+        assert_eq!(tick_label(2.5, 10.0), "2.5");
     }
 }

@@ -84,21 +84,51 @@ fn compress_runs(points: Vec<(f64, f64)>) -> Vec<(f64, f64)> {
     out
 }
 
-/// Vertical lines at the run's events (agent lost, fault executed, ...), in the agent's colour
-/// when the event names one.
+/// A short name of an event kind for a note on the time axis.
+fn short_kind(kind: &str) -> &str {
+    match kind {
+        "fault_executed" => "fault",
+        "agent_lost" | "estimator_lost" => "lost",
+        "agent_unresponsive" => "unresponsive",
+        "agent_joined" => "joined",
+        "fault_failed" => "fault failed",
+        other => other,
+    }
+}
+
+/// Vertical dotted lines at the run's events (agent lost, fault executed, ...), one per time and
+/// node, in the agent's colour when the event names one, with the events' names at the top.
 fn add_events(panel: &mut Panel, s: &Summary) {
-    for e in &s.events {
-        let color = e
-            .node
+    // (t bits for ordering, node) -> kinds; t is finite and >= 0, so its bits sort like t.
+    let mut groups: BTreeMap<(u64, String), Vec<&str>> = BTreeMap::new();
+    for e in s.events.iter().filter(|e| e.t.is_finite()) {
+        let kinds = groups
+            .entry((e.t.max(0.0).to_bits(), e.node.clone()))
+            .or_default();
+        let k = short_kind(&e.kind);
+        if !kinds.contains(&k) {
+            kinds.push(k);
+        }
+    }
+    for ((t, node), kinds) in groups {
+        let color = node
             .strip_prefix("agent:")
             .and_then(|i| i.parse::<u32>().ok())
             .map_or(grey(90), agent_color);
-        panel.vline(None, e.t, color, Stroke::Dotted);
+        panel.vline(
+            f64::from_bits(t),
+            color,
+            Some(format!("{node} {}", kinds.join(", "))),
+        );
     }
 }
 
 fn legend_for(n_agents: usize, at: LegendAt) -> LegendAt {
-    if n_agents > MAX_LEGEND_AGENTS { LegendAt::None } else { at }
+    if n_agents > MAX_LEGEND_AGENTS {
+        LegendAt::None
+    } else {
+        at
+    }
 }
 
 /// All figures of the run, with their file stems.
@@ -118,13 +148,15 @@ fn paths(tel: &Telemetry, s: &Summary) -> Figure {
     let show = n <= MAX_LEGEND_AGENTS;
     let mut panel = Panel::new("", "x (m)", "y (m)");
     panel.equal_aspect = true;
-    panel.legend = LegendAt::UpperRight;
+    panel.legend = LegendAt::Auto;
 
     // Truth: one target for everyone; take it from the first agent that reports each step.
     let mut truth: BTreeMap<u64, (f64, f64, f64)> = BTreeMap::new();
     for rows in tel.agents.values() {
         for r in rows {
-            truth.entry(r.step).or_insert((r.t, r.target[0], r.target[1]));
+            truth
+                .entry(r.step)
+                .or_insert((r.t, r.target[0], r.target[1]));
         }
     }
     let mut target_pts = Vec::with_capacity(truth.len());
@@ -136,10 +168,15 @@ fn paths(tel: &Telemetry, s: &Summary) -> Figure {
         prev = Some(step);
         target_pts.push((x, y));
     }
-    panel
-        .lines
-        .push(Line::new(Some("target (truth)".into()), BLACK.to_rgba(), Stroke::Solid, 2, target_pts));
+    panel.lines.push(Line::new(
+        Some("target (truth)".into()),
+        BLACK.to_rgba(),
+        Stroke::Solid,
+        2,
+        target_pts,
+    ));
 
+    let last_step = truth.keys().next_back().copied().unwrap_or(0);
     for (&id, rows) in &tel.agents {
         let mut pts = Vec::with_capacity(rows.len());
         let mut prev: Option<u64> = None;
@@ -159,6 +196,22 @@ fn paths(tel: &Telemetry, s: &Summary) -> Figure {
             2,
             pts,
         ));
+        // Where the agent stopped answering: its last alive row before a dead row, a gap in
+        // the steps, or the end of its rows before the end of the run.
+        for (i, r) in rows.iter().enumerate() {
+            let ends = match rows.get(i + 1) {
+                Some(next) => !next.alive || next.step > r.step + 1,
+                None => r.step < last_step,
+            };
+            if r.alive && ends {
+                panel.markers.push(Marker {
+                    at: (r.x, r.y),
+                    color: agent_color(id),
+                    shape: Shape::Triangle,
+                    text: Some(format!("agent {id} lost, t = {:.0} s", r.t)),
+                });
+            }
+        }
     }
 
     // Instants evenly spread over the recorded steps.
@@ -167,7 +220,11 @@ fn paths(tel: &Telemetry, s: &Summary) -> Figure {
     if !steps.is_empty() {
         let k = ELLIPSE_INSTANTS.min(steps.len());
         for i in 0..k {
-            let j = if k == 1 { 0 } else { i * (steps.len() - 1) / (k - 1) };
+            let j = if k == 1 {
+                0
+            } else {
+                i * (steps.len() - 1) / (k - 1)
+            };
             if instants.last() != Some(&steps[j]) {
                 instants.push(steps[j]);
             }
@@ -175,6 +232,7 @@ fn paths(tel: &Telemetry, s: &Summary) -> Figure {
     }
     let r_d = if s.r_d.is_finite() { s.r_d } else { 1.0 };
     let mut times = Vec::new();
+    let mut patterns_labelled = false;
     for &step in &instants {
         if let Some(&(t, tx, ty)) = truth.get(&step) {
             times.push(format!("{t:.0}"));
@@ -205,9 +263,10 @@ fn paths(tel: &Telemetry, s: &Summary) -> Figure {
                     (p.x, p.y)
                 })
                 .collect();
-            let first = step == instants[0];
+            let first = !patterns_labelled;
+            patterns_labelled = true;
             panel.lines.push(Line::new(
-                label(show && first, format!("agent {id} loiter pattern")),
+                label(first, "loiter patterns (dashed, agent colour)".into()),
                 agent_color(id).mix(0.8),
                 Stroke::Dashed,
                 1,
@@ -227,14 +286,71 @@ fn paths(tel: &Telemetry, s: &Summary) -> Figure {
             });
         }
     }
+    thin_time_labels(&mut panel);
     Figure {
         title: format!(
             "Paths (truth) and loiter patterns around each agent's estimate (x) at t = {} s",
             times.join(", ")
         ),
-        size: (1400, 1000),
+        size: (PATHS_WIDTH, paths_height(&panel)),
         grid: (1, 1),
         panels: vec![panel],
+    }
+}
+
+/// Width of the paths figure, px; its height follows the data's aspect ratio.
+const PATHS_WIDTH: u32 = 1400;
+
+/// The extent of everything finite in `panel`: `(x0, x1, y0, y1)`.
+fn extent(panel: &Panel) -> Option<(f64, f64, f64, f64)> {
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    let pts = panel
+        .lines
+        .iter()
+        .flat_map(|l| l.points.iter())
+        .chain(panel.markers.iter().map(|m| &m.at));
+    for &(x, y) in pts {
+        if x.is_finite() && y.is_finite() {
+            (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+        }
+    }
+    (x1 > x0 && y1 > y0).then_some((x0, x1, y0, y1))
+}
+
+/// A height that makes the equal-aspect plot fill the figure: the data's aspect ratio times the
+/// plotting width, plus title and axis room, within 600-1400 px.
+fn paths_height(panel: &Panel) -> u32 {
+    let Some((x0, x1, y0, y1)) = extent(panel) else {
+        return 1000;
+    };
+    let plot_w = f64::from(PATHS_WIDTH - 100);
+    let h = plot_w * (y1 - y0) / (x1 - x0) + 130.0;
+    h.clamp(600.0, 1400.0).round() as u32
+}
+
+/// Drops the time labels of target markers that would overlap the previous label (a slow or
+/// stationary target).
+fn thin_time_labels(panel: &mut Panel) {
+    let Some((x0, x1, y0, y1)) = extent(panel) else {
+        return;
+    };
+    let min_dist = 0.06 * (x1 - x0).max(y1 - y0);
+    let mut last: Option<(f64, f64)> = None;
+    for m in panel
+        .markers
+        .iter_mut()
+        .filter(|m| m.shape == Shape::Square)
+    {
+        if last.is_some_and(|(lx, ly)| (m.at.0 - lx).hypot(m.at.1 - ly) < min_dist) {
+            m.text = None;
+        } else {
+            last = Some(m.at);
+        }
     }
 }
 
@@ -247,16 +363,35 @@ fn standoff(tel: &Telemetry, s: &Summary) -> Figure {
         "time (s)",
         "d_m",
     );
-    let mut b = Panel::new("(b) Separation robot - true target", "time (s)", "separation (m)");
-    a.legend = legend_for(n, LegendAt::UpperRight);
-    b.legend = legend_for(n, LegendAt::UpperRight);
-    a.hline(Some("on the pattern (d_m = 0)".into()), 0.0, grey(0), Stroke::Dashed);
+    let mut b = Panel::new(
+        "(b) Separation robot - true target",
+        "time (s)",
+        "separation (m)",
+    );
+    a.legend = legend_for(n, LegendAt::Auto);
+    b.legend = legend_for(n, LegendAt::Auto);
+    a.hline(
+        Some("on the pattern (d_m = 0)".into()),
+        0.0,
+        grey(0),
+        Stroke::Dashed,
+    );
     let r_off = s.scenario.guidance.standoff;
-    b.hline(Some(format!("standoff r_off = {r_off} m")), r_off, grey(0), Stroke::Dashed);
+    b.hline(
+        Some(format!("standoff r_off = {r_off} m")),
+        r_off,
+        grey(0),
+        Stroke::Dashed,
+    );
     for (&id, rows) in &tel.agents {
         let c = agent_color(id);
-        a.lines
-            .push(Line::new(label(show, format!("agent {id}")), c, Stroke::Solid, 2, series(rows, |r| r.d_m)));
+        a.lines.push(Line::new(
+            label(show, format!("agent {id}")),
+            c,
+            Stroke::Solid,
+            2,
+            series(rows, |r| r.d_m),
+        ));
         b.lines.push(Line::new(
             label(show, format!("agent {id}")),
             c,
@@ -277,7 +412,13 @@ fn standoff(tel: &Telemetry, s: &Summary) -> Figure {
 
 /// The distinct values of `f` over the scenario's agents, sorted.
 fn distinct(s: &Summary, f: impl Fn(&standoff_protocol::scenario::AgentSpec) -> f64) -> Vec<f64> {
-    let mut v: Vec<f64> = s.scenario.agents.iter().map(f).filter(|x| x.is_finite()).collect();
+    let mut v: Vec<f64> = s
+        .scenario
+        .agents
+        .iter()
+        .map(f)
+        .filter(|x| x.is_finite())
+        .collect();
     v.sort_by(f64::total_cmp);
     v.dedup();
     v
@@ -289,10 +430,15 @@ fn commands(tel: &Telemetry, s: &Summary) -> Figure {
     let show = n <= MAX_LEGEND_AGENTS;
     let mut a = Panel::new("(a) Turn-rate command u2", "time (s)", "u2 (rad/s)");
     let mut b = Panel::new("(b) Speed command u1", "time (s)", "u1 (m/s)");
-    a.legend = legend_for(n, LegendAt::UpperRight);
-    b.legend = legend_for(n, LegendAt::UpperRight);
+    a.legend = legend_for(n, LegendAt::Auto);
+    b.legend = legend_for(n, LegendAt::Auto);
     for w in distinct(s, |a| a.omega_max) {
-        a.hline(Some(format!("+-omega_max = {w} rad/s")), w, grey(0), Stroke::Dashed);
+        a.hline(
+            Some(format!("±ω_max = {w} rad/s")),
+            w,
+            grey(0),
+            Stroke::Dashed,
+        );
         a.hline(None, -w, grey(0), Stroke::Dashed);
     }
     for v in distinct(s, |a| a.v_max) {
@@ -306,10 +452,20 @@ fn commands(tel: &Telemetry, s: &Summary) -> Figure {
     }
     for (&id, rows) in &tel.agents {
         let c = agent_color(id);
-        a.lines
-            .push(Line::new(label(show, format!("agent {id}")), c, Stroke::Solid, 1, series(rows, |r| r.u2)));
-        b.lines
-            .push(Line::new(label(show, format!("agent {id}")), c, Stroke::Solid, 1, series(rows, |r| r.u1)));
+        a.lines.push(Line::new(
+            label(show, format!("agent {id}")),
+            c,
+            Stroke::Solid,
+            1,
+            series(rows, |r| r.u2),
+        ));
+        b.lines.push(Line::new(
+            label(show, format!("agent {id}")),
+            c,
+            Stroke::Solid,
+            1,
+            series(rows, |r| r.u1),
+        ));
     }
     add_events(&mut a, s);
     add_events(&mut b, s);
@@ -321,12 +477,53 @@ fn commands(tel: &Telemetry, s: &Summary) -> Figure {
     }
 }
 
-/// Fig. 8: estimate errors (estimate - truth) with +-3 sigma bounds, per agent.
+/// Whether agent `a`'s estimate equals `b`'s at every step where `b` is alive (with track
+/// exchange every agent holds the fused track, and drawing it N times would hide all but one).
+fn covers(a: &[Row], b: &[Row]) -> bool {
+    b.iter().filter(|r| r.alive).all(|rb| {
+        a.binary_search_by_key(&rb.step, |r| r.step).is_ok_and(|i| {
+            let ra = &a[i];
+            ra.alive
+                && ra.est == rb.est
+                && ra.target == rb.target
+                && [ra.p_xx, ra.p_yy, ra.p_vxvx, ra.p_vyvy]
+                    == [rb.p_xx, rb.p_yy, rb.p_vxvx, rb.p_vyvy]
+        })
+    })
+}
+
+/// Agents grouped by identical estimates: `(drawn agent, the agents it stands for)`, by id.
+fn estimate_groups(tel: &Telemetry) -> Vec<(u32, Vec<u32>)> {
+    let mut groups: Vec<(u32, Vec<u32>)> = Vec::new();
+    for (&id, rows) in &tel.agents {
+        let leader = groups
+            .iter_mut()
+            .find(|(lead, _)| tel.agents.get(lead).is_some_and(|lr| covers(lr, rows)));
+        match leader {
+            Some((_, members)) => members.push(id),
+            None => groups.push((id, vec![id])),
+        }
+    }
+    groups
+}
+
+fn group_label(members: &[u32]) -> String {
+    match members {
+        [one] => format!("agent {one}"),
+        _ => {
+            let ids: Vec<String> = members.iter().map(u32::to_string).collect();
+            format!("agents {} (same estimate)", ids.join(", "))
+        }
+    }
+}
+
+/// Fig. 8: estimate errors (estimate - truth) with +-3 sigma bounds, per agent (agents holding
+/// the same estimate drawn once, in the colour of the lowest id).
 fn estimation(tel: &Telemetry, s: &Summary) -> Figure {
-    let n = tel.agents.len();
-    let show = n <= MAX_LEGEND_AGENTS;
-    // (title, unit, state index, variance)
+    let groups = estimate_groups(tel);
+    let show = groups.len() <= MAX_LEGEND_AGENTS;
     type Var = fn(&Row) -> f64;
+    // (title, unit, state index, its variance)
     let specs: [(&str, &str, usize, Var); 4] = [
         ("(a) x position error", "m", 0, |r| r.p_xx),
         ("(b) y position error", "m", 1, |r| r.p_yy),
@@ -336,12 +533,15 @@ fn estimation(tel: &Telemetry, s: &Summary) -> Figure {
     let mut panels = Vec::new();
     for (title, unit, k, var) in specs {
         let mut p = Panel::new(title, "time (s)", &format!("error ({unit})"));
-        p.legend = legend_for(n, LegendAt::UpperRight);
+        p.legend = legend_for(groups.len(), LegendAt::Auto);
         p.hline(None, 0.0, grey(150), Stroke::Solid);
-        for (&id, rows) in &tel.agents {
-            let c = agent_color(id);
+        for (gi, (id, members)) in groups.iter().enumerate() {
+            let Some(rows) = tel.agents.get(id) else {
+                continue;
+            };
+            let c = agent_color(*id);
             p.lines.push(Line::new(
-                label(show, format!("agent {id}")),
+                label(show, group_label(members)),
                 c,
                 Stroke::Solid,
                 2,
@@ -349,20 +549,25 @@ fn estimation(tel: &Telemetry, s: &Summary) -> Figure {
             ));
             let sig = |r: &Row| N_SIGMA_BOUND * var(r).sqrt();
             p.lines.push(Line::new(
-                label(show, format!("agent {id} +-3 sigma")),
-                c.mix(0.7),
+                label(show && gi == 0, "±3σ bounds (dashed, same colour)".into()),
+                c.mix(0.75),
                 Stroke::Dashed,
                 1,
                 series(rows, sig),
             ));
-            p.lines
-                .push(Line::new(None, c.mix(0.7), Stroke::Dashed, 1, series(rows, |r| -sig(r))));
+            p.lines.push(Line::new(
+                None,
+                c.mix(0.75),
+                Stroke::Dashed,
+                1,
+                series(rows, |r| -sig(r)),
+            ));
         }
         add_events(&mut p, s);
         panels.push(p);
     }
     Figure {
-        title: "Estimator performance: estimate - truth, with +-3 sigma bounds".into(),
+        title: "Estimator performance: estimate − truth, with ±3σ bounds".into(),
         size: (1400, 1000),
         grid: (2, 2),
         panels,
@@ -387,12 +592,21 @@ fn phase(tel: &Telemetry, s: &Summary) -> Figure {
     let max_alive = by_step.values().map(|(_, v)| v.len()).max().unwrap_or(0);
     let mut p;
     if max_alive < 2 {
-        p = Panel::new("Phase angle (fewer than two robots: no gaps)", "time (s)", "phase (deg)");
+        p = Panel::new(
+            "Phase angle (fewer than two robots: no gaps)",
+            "time (s)",
+            "phase (deg)",
+        );
         p.y_range = Some((0.0, 360.0));
         for (&id, rows) in &tel.agents {
             let pts = break_jumps(series(rows, |r| r.phase.to_degrees()), 180.0);
-            p.lines
-                .push(Line::new(label(show, format!("agent {id}")), agent_color(id), Stroke::Solid, 2, pts));
+            p.lines.push(Line::new(
+                label(show, format!("agent {id}")),
+                agent_color(id),
+                Stroke::Solid,
+                2,
+                pts,
+            ));
         }
     } else {
         p = Panel::new(
@@ -401,19 +615,39 @@ fn phase(tel: &Telemetry, s: &Summary) -> Figure {
             "phase gap (deg)",
         );
         p.y_range = Some((0.0, 360.0));
-        let mut gaps: BTreeMap<u32, Vec<(f64, f64)>> = tel.agents.keys().map(|&id| (id, Vec::new())).collect();
+        let mut gaps: BTreeMap<u32, Vec<(f64, f64)>> =
+            tel.agents.keys().map(|&id| (id, Vec::new())).collect();
         let mut desired = Vec::with_capacity(by_step.len());
         let mut complement = Vec::with_capacity(by_step.len());
+        let mut prev_k: Option<usize> = None;
         for (t, live) in by_step.values() {
             let k = live.len();
-            let d = if k >= 2 { desired_spacing(k).to_degrees() } else { f64::NAN };
+            // A robot lost or joining re-partitions the ring: the gaps jump, so break the lines.
+            if prev_k.is_some_and(|p| p != k) {
+                let gap = (f64::NAN, f64::NAN);
+                desired.push(gap);
+                complement.push(gap);
+                for pts in gaps.values_mut() {
+                    pts.push(gap);
+                }
+            }
+            prev_k = Some(k);
+            let d = if k >= 2 {
+                desired_spacing(k).to_degrees()
+            } else {
+                f64::NAN
+            };
             desired.push((*t, d));
             complement.push((*t, if k == 2 { 360.0 - d } else { f64::NAN }));
             for (&id, pts) in gaps.iter_mut() {
                 let own = live.iter().find(|(a, _)| *a == id).map(|&(_, ph)| ph);
                 let g = match own {
                     Some(own) if k >= 2 => {
-                        let peers: Vec<f64> = live.iter().filter(|(a, _)| *a != id).map(|&(_, ph)| ph).collect();
+                        let peers: Vec<f64> = live
+                            .iter()
+                            .filter(|(a, _)| *a != id)
+                            .map(|&(_, ph)| ph)
+                            .collect();
                         ring_gaps(own, &peers).map_or(f64::NAN, |(ahead, _)| ahead.to_degrees())
                     }
                     _ => f64::NAN,
@@ -421,13 +655,28 @@ fn phase(tel: &Telemetry, s: &Summary) -> Figure {
                 pts.push((*t, g));
             }
         }
-        let k_text = if by_step.values().all(|(_, v)| v.len() == 2 || v.len() < 2) {
-            "desired 90 deg".to_string()
-        } else {
-            "desired 360/N deg".to_string()
+        let mut ks: Vec<usize> = by_step
+            .values()
+            .map(|(_, v)| v.len())
+            .filter(|&k| k >= 2)
+            .collect();
+        ks.sort_unstable();
+        ks.dedup();
+        let k_text = match ks.as_slice() {
+            [2] => "desired 90 deg".to_string(),
+            [k] => format!(
+                "desired 360/{k} = {:.0} deg",
+                desired_spacing(*k).to_degrees()
+            ),
+            _ => "desired: 90 deg for 2 alive, 360/N for N ≥ 3".to_string(),
         };
-        p.lines
-            .push(Line::new(Some(k_text), grey(0), Stroke::Dashed, 1, compress_runs(desired)));
+        p.lines.push(Line::new(
+            Some(k_text),
+            grey(0),
+            Stroke::Dashed,
+            1,
+            compress_runs(desired),
+        ));
         if complement.iter().any(|c| c.1.is_finite()) {
             p.lines.push(Line::new(
                 Some("360 - 90 deg (the leader's gap)".into()),
@@ -447,12 +696,88 @@ fn phase(tel: &Telemetry, s: &Summary) -> Figure {
             ));
         }
     }
-    p.legend = legend_for(n, LegendAt::UpperRight);
+    if max_alive >= 2 {
+        // Many robots have small gaps: fit the axis to them rather than to a full turn.
+        let top = p
+            .lines
+            .iter()
+            .flat_map(|l| l.points.iter())
+            .map(|q| q.1)
+            .filter(|v| v.is_finite())
+            .fold(0.0, f64::max);
+        p.y_range = Some((0.0, (top * 1.05).clamp(10.0, 360.0)));
+    }
+    p.legend = legend_for(n, LegendAt::Auto);
     add_events(&mut p, s);
     Figure {
         title: "Phase coordination".into(),
         size: (1200, 650),
         grid: (1, 1),
         panels: vec![p],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(step: u64, alive: bool, est_x: f64) -> Row {
+        Row {
+            t: step as f64,
+            step,
+            alive,
+            x: 1.0,
+            y: 2.0,
+            u1: 20.0,
+            u2: 0.1,
+            target: [0.0; 4],
+            est: [est_x, 0.0, 0.0, 0.0],
+            p_xx: 1.0,
+            p_yy: 1.0,
+            p_vxvx: 1.0,
+            p_vyvy: 1.0,
+            m: [300.0, 0.0, 0.0, 300.0],
+            phase: 0.0,
+            d_m: 0.0,
+            separation: 300.0,
+        }
+    }
+
+    #[test]
+    fn series_breaks_at_dead_rows_and_missing_steps() {
+        let rows = [
+            row(0, true, 0.0),
+            row(1, false, 0.0),
+            row(2, true, 0.0),
+            row(5, true, 0.0),
+        ];
+        let pts = series(&rows, |r| r.u1);
+        let segs = super::super::chart::segments(&pts);
+        assert_eq!(
+            segs,
+            vec![vec![(0.0, 20.0)], vec![(2.0, 20.0)], vec![(5.0, 20.0)]]
+        );
+    }
+
+    #[test]
+    fn identical_estimates_are_drawn_once() {
+        let mut tel = Telemetry::default();
+        tel.agents
+            .insert(0, vec![row(0, true, 1.0), row(1, true, 2.0)]);
+        // Agent 1 holds the same track while alive (it dies at step 1).
+        tel.agents
+            .insert(1, vec![row(0, true, 1.0), row(1, false, 9.0)]);
+        tel.agents
+            .insert(2, vec![row(0, true, 1.0), row(1, true, 3.0)]);
+        assert_eq!(estimate_groups(&tel), vec![(0, vec![0, 1]), (2, vec![2])]);
+        assert_eq!(group_label(&[0, 1]), "agents 0, 1 (same estimate)");
+    }
+
+    #[test]
+    fn jumps_and_runs() {
+        let pts = break_jumps(vec![(0.0, 350.0), (1.0, 5.0), (2.0, 10.0)], 180.0);
+        assert!(pts[1].0.is_nan());
+        let c = compress_runs(vec![(0.0, 1.0), (1.0, 1.0), (2.0, 1.0), (3.0, 2.0)]);
+        assert_eq!(c, vec![(0.0, 1.0), (2.0, 1.0), (3.0, 2.0)]);
     }
 }

@@ -47,8 +47,9 @@ static FONT: OnceLock<Result<(), String>> = OnceLock::new();
 pub fn register_font() {
     FONT.get_or_init(|| {
         for family in ["sans-serif", "serif", "monospace"] {
-            plotters::style::register_font(family, FontStyle::Normal, FONT_BYTES)
-                .map_err(|_| format!("the embedded font is not a valid TrueType font (family {family})"))?;
+            plotters::style::register_font(family, FontStyle::Normal, FONT_BYTES).map_err(
+                |_| format!("the embedded font is not a valid TrueType font (family {family})"),
+            )?;
         }
         Ok(())
     });
@@ -76,7 +77,8 @@ pub fn plot_run(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let tel = data::read(&dir.join("telemetry.csv"), summary.r_d)?;
     let mut out = Vec::new();
     for (stem, fig) in figures::all(&tel, &summary) {
-        let files = chart::render(&dir.join(stem), &fig).with_context(|| format!("drawing {stem}"))?;
+        let files =
+            chart::render(&dir.join(stem), &fig).with_context(|| format!("drawing {stem}"))?;
         out.extend(files);
     }
     Ok(out)
@@ -90,7 +92,10 @@ mod tests {
     /// A small synthetic run: two agents circling a target moving along x, agent 1 dead for a
     /// few steps, a NaN in agent 0's d_m.
     fn write_run(dir: &Path) {
-        let s = standoff_protocol::scenario::load(standoff_protocol::scenario::embedded("paper").unwrap()).unwrap();
+        let s = standoff_protocol::scenario::load(
+            standoff_protocol::scenario::embedded("paper").unwrap(),
+        )
+        .unwrap();
         let summary = crate::report::Accumulator::new(&s).finish("t", "finished", &s);
         crate::recorder::write_summary(dir, &summary).unwrap();
         let mut csv = crate::recorder::TELEMETRY_HEADER.join(",");
@@ -105,7 +110,11 @@ mod tests {
                 let alive = u32::from(!(agent == 1 && (20..25).contains(&step)));
                 let pxx = 4000.0 / (1.0 + t);
                 let m = 300.0 + 3.0 * pxx.sqrt();
-                let dm = if agent == 0 && step == 30 { f64::NAN } else { (r / m).powi(2) - 1.0 };
+                let dm = if agent == 0 && step == 30 {
+                    f64::NAN
+                } else {
+                    (r / m).powi(2) - 1.0
+                };
                 let ex = tx + 20.0 * (0.3 * t).sin();
                 let ey = ty + 15.0 * (0.2 * t).cos();
                 let vals: Vec<f64> = vec![
@@ -150,7 +159,13 @@ mod tests {
                 assert_eq!(vals.len(), crate::recorder::TELEMETRY_HEADER.len());
                 let fields: Vec<String> = vals
                     .iter()
-                    .map(|v| if v.is_nan() { "NaN".to_string() } else { v.to_string() })
+                    .map(|v| {
+                        if v.is_nan() {
+                            "NaN".to_string()
+                        } else {
+                            v.to_string()
+                        }
+                    })
                     .collect();
                 writeln!(csv, "{}", fields.join(",")).unwrap();
             }
@@ -163,7 +178,13 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         write_run(dir.path());
         let first = plot_run(dir.path()).unwrap();
-        let stems = ["fig_paths", "fig_standoff", "fig_commands", "fig_estimation", "fig_phase"];
+        let stems = [
+            "fig_paths",
+            "fig_standoff",
+            "fig_commands",
+            "fig_estimation",
+            "fig_phase",
+        ];
         assert_eq!(first.len(), 2 * stems.len());
         for stem in stems {
             for ext in ["png", "svg"] {
@@ -177,7 +198,12 @@ mod tests {
         let second = plot_run(dir.path()).unwrap();
         assert_eq!(first, second);
         for (p, b) in second.iter().zip(&bytes) {
-            assert_eq!(&std::fs::read(p).unwrap(), b, "{} differs between two plots", p.display());
+            assert_eq!(
+                &std::fs::read(p).unwrap(),
+                b,
+                "{} differs between two plots",
+                p.display()
+            );
         }
         let png = std::fs::read(dir.path().join("fig_paths.png")).unwrap();
         assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
@@ -189,7 +215,10 @@ mod tests {
     fn line_chart_writes_both_formats() {
         let dir = tempfile::tempdir().unwrap();
         let series = vec![
-            ("rms".to_string(), vec![(0.0, 1.0), (1.0, 2.0), (2.0, f64::NAN), (3.0, 1.5)]),
+            (
+                "rms".to_string(),
+                vec![(0.0, 1.0), (1.0, 2.0), (2.0, f64::NAN), (3.0, 1.5)],
+            ),
             (String::new(), vec![(0.0, 0.5), (3.0, 0.7)]),
         ];
         let files = line_chart(
@@ -201,7 +230,10 @@ mod tests {
             &[("limit".to_string(), 2.5)],
         )
         .unwrap();
-        assert_eq!(files, vec![dir.path().join("mc.fig.png"), dir.path().join("mc.fig.svg")]);
+        assert_eq!(
+            files,
+            vec![dir.path().join("mc.fig.png"), dir.path().join("mc.fig.svg")]
+        );
         for f in files {
             assert!(std::fs::metadata(f).unwrap().len() > 1000);
         }

@@ -29,7 +29,12 @@ static COUNTER: AtomicU32 = AtomicU32::new(0);
 
 /// A run id unique to this test process and call.
 pub fn run_id(tag: &str) -> String {
-    format!("t{}{}{}", std::process::id(), tag, COUNTER.fetch_add(1, Ordering::SeqCst))
+    format!(
+        "t{}{}{}",
+        std::process::id(),
+        tag,
+        COUNTER.fetch_add(1, Ordering::SeqCst)
+    )
 }
 
 /// Waits for a child with a watchdog: kills it (and fails the test) after `limit`.
@@ -41,9 +46,15 @@ pub fn wait_with_watchdog(mut child: Child, limit: Duration) -> Output {
             Ok(None) if t0.elapsed() > limit => {
                 // Kill the launcher's whole process group (its children) and the launcher.
                 let pid = child.id() as i32;
-                let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), nix::sys::signal::Signal::SIGKILL);
+                let _ = nix::sys::signal::kill(
+                    nix::unistd::Pid::from_raw(pid),
+                    nix::sys::signal::Signal::SIGKILL,
+                );
                 let out = child.wait_with_output().expect("collect output");
-                panic!("watchdog: standoff did not finish within {limit:?}; stderr:\n{}", String::from_utf8_lossy(&out.stderr));
+                panic!(
+                    "watchdog: standoff did not finish within {limit:?}; stderr:\n{}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
             }
             Ok(None) => std::thread::sleep(Duration::from_millis(20)),
             Err(e) => panic!("waiting for standoff: {e}"),
@@ -83,7 +94,8 @@ impl RunResult {
     /// summary.json.
     pub fn summary(&self) -> serde_json::Value {
         let p = self.dir.join("summary.json");
-        let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}\nstderr:\n{}", p.display(), self.stderr));
+        let text = std::fs::read_to_string(&p)
+            .unwrap_or_else(|e| panic!("{}: {e}\nstderr:\n{}", p.display(), self.stderr));
         serde_json::from_str(&text).expect("summary.json parses")
     }
 
@@ -95,18 +107,33 @@ impl RunResult {
     /// telemetry.csv rows as maps from column to value.
     pub fn telemetry(&self) -> Vec<std::collections::BTreeMap<String, f64>> {
         let mut r = csv::Reader::from_path(self.dir.join("telemetry.csv")).expect("telemetry.csv");
-        let headers: Vec<String> = r.headers().expect("header").iter().map(str::to_owned).collect();
+        let headers: Vec<String> = r
+            .headers()
+            .expect("header")
+            .iter()
+            .map(str::to_owned)
+            .collect();
         r.records()
             .map(|rec| {
                 let rec = rec.expect("row");
-                headers.iter().cloned().zip(rec.iter().map(|v| v.parse::<f64>().unwrap_or(f64::NAN))).collect()
+                headers
+                    .iter()
+                    .cloned()
+                    .zip(rec.iter().map(|v| v.parse::<f64>().unwrap_or(f64::NAN)))
+                    .collect()
             })
             .collect()
     }
 
     /// Asserts a zero exit code, printing stderr otherwise.
     pub fn assert_ok(&self) -> &Self {
-        assert!(self.status.success(), "standoff run {} failed ({}):\n{}", self.run, self.status, self.stderr);
+        assert!(
+            self.status.success(),
+            "standoff run {} failed ({}):\n{}",
+            self.run,
+            self.status,
+            self.stderr
+        );
         self
     }
 }
@@ -119,7 +146,12 @@ pub fn run_swarm(tmp: &Path, tag: &str, extra: &[&str]) -> RunResult {
     let mut args = vec!["run", "--run", &run, "--out", &dir_s, "--no-plots"];
     args.extend_from_slice(extra);
     let out = standoff(&args, Duration::from_secs(180));
-    let res = RunResult { run: run.clone(), dir, status: out.status, stderr: String::from_utf8_lossy(&out.stderr).into_owned() };
+    let res = RunResult {
+        run: run.clone(),
+        dir,
+        status: out.status,
+        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+    };
     assert_no_leftovers(&run);
     res
 }
@@ -128,22 +160,35 @@ pub fn run_swarm(tmp: &Path, tag: &str, extra: &[&str]) -> RunResult {
 pub fn assert_no_leftovers(run: &str) {
     let id = RunId::new(run).expect("run id");
     let (alive, dead) = service::count_nodes(&id).expect("node list");
-    assert_eq!((alive, dead), (0, 0), "run {run} left iceoryx2 nodes behind (alive, dead)");
+    assert_eq!(
+        (alive, dead),
+        (0, 0),
+        "run {run} left iceoryx2 nodes behind (alive, dead)"
+    );
     let procs = processes_of(run);
-    assert!(procs.is_empty(), "run {run} left processes behind: {procs:?}");
+    assert!(
+        procs.is_empty(),
+        "run {run} left processes behind: {procs:?}"
+    );
 }
 
 /// Pids of processes whose command line mentions `run` (excluding this test process).
 pub fn processes_of(run: &str) -> Vec<u32> {
     let me = std::process::id();
     let mut out = Vec::new();
-    let Ok(rd) = std::fs::read_dir("/proc") else { return out };
+    let Ok(rd) = std::fs::read_dir("/proc") else {
+        return out;
+    };
     for e in rd.flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
         if pid == me {
             continue;
         }
-        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else { continue };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
         let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
         // Zombies have an empty cmdline and are someone else's to reap.
         if cmd.split(' ').any(|a| a == run) {
@@ -155,10 +200,18 @@ pub fn processes_of(run: &str) -> Vec<u32> {
 
 /// A temp dir for one test.
 pub fn tempdir() -> tempfile::TempDir {
-    tempfile::Builder::new().prefix("standoff-test-").tempdir().expect("tempdir")
+    tempfile::Builder::new()
+        .prefix("standoff-test-")
+        .tempdir()
+        .expect("tempdir")
 }
 
 /// Per-agent summary values as (id, value).
 pub fn agent_values(summary: &serde_json::Value, key: &str) -> Vec<f64> {
-    summary["agents"].as_array().expect("agents").iter().map(|a| a[key].as_f64().unwrap_or(f64::NAN)).collect()
+    summary["agents"]
+        .as_array()
+        .expect("agents")
+        .iter()
+        .map(|a| a[key].as_f64().unwrap_or(f64::NAN))
+        .collect()
 }

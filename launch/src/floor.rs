@@ -1,0 +1,655 @@
+//! The two floors `standoff scale` compares the swarm with (see `docs/performance.md`).
+//!
+//! - **IPC floor** ([`floor_world`], [`floor_agent`]): real processes exchanging the swarm's
+//!   lockstep pattern over the same iceoryx2 services, QoS and event wake-ups as the roles
+//!   (`standoff_protocol::service`), with no math: per step the world sends N observations and a
+//!   MEASURE tick and wakes the swarm; every agent answers with an `Info` on the broadcast
+//!   service (so every peer receives it) and wakes the world with its own event id; the world
+//!   waits for all N (sample *and* notification, as the real world does), sends FUSE and wakes
+//!   the swarm; every agent drains its peers' `Info`, answers with a `State` (also broadcast)
+//!   and wakes the world; the world waits for all N states. What the swarm costs beyond this is
+//!   what its shells and extra roles (estimator, recorder, telemetry) add.
+//! - **Compute floor** ([`floor_compute`]): the agents' and the estimator's step functions and
+//!   the world's truth in one process with no IPC: per step the world observes, every agent
+//!   validates its peers' previous states (`inbox::accept_state`), predicts and turns its
+//!   measurement into information (`Agent::measure`), validates its peers' information
+//!   (`inbox::accept_info`), fuses and decides (`Agent::decide`); the estimator does the same
+//!   without a body; the world integrates. This is the work the swarm must do whatever the
+//!   transport, serialised on one core.
+//!
+//! Invariants: every wait is event-driven (`Inbox::wait_ids` with a timeout that only bounds
+//! how long a silent peer is tolerated), never a sleep or a spin; a wake-up with nothing new
+//! (iceoryx2 can report a notification whose bits a previous drain already consumed) is
+//! counted and waited through, never taken for silence. Wall time is measured around each step
+//! and written to `timing.csv` (`step,wall_ns`, the format the world writes), plus a small JSON
+//! file of counters.
+//!
+//! Deliberately not here: fault tolerance (a floor that misses its deadline fails loudly; it is
+//! a benchmark, not a swarm), telemetry, recording, estimator and recorder processes.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use standoff_agents::agent::{Agent, Decision};
+use standoff_agents::config;
+use standoff_agents::filter::{PeerTrack, TrackFilter};
+use standoff_agents::inbox::{self, PeerState};
+use standoff_core::estimation::{Contribution, Gaussian};
+use standoff_core::kinematics::Pose;
+use standoff_protocol::msg::{self, Hello, Info, Obs, State, Tick, role, state_flags, tick_kind};
+use standoff_protocol::scenario::Scenario;
+use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, Wake, Waker, names, open_pubsub, spec};
+use standoff_world::world::World;
+
+/// Exit code of a floor process whose peers fell silent past the deadline.
+pub const EXIT_DEADLINE: i32 = 4;
+
+/// `standoff floor-world` (hidden): the IPC floor's clock.
+#[derive(Debug, Clone, clap::Args)]
+pub struct FloorWorldArgs {
+    /// Run id (iceoryx2 prefix `so_<id>_`), shared with the floor agents.
+    #[arg(long)]
+    pub run: String,
+    /// Number of floor agents to wait for (1..=64).
+    #[arg(long)]
+    pub agents: usize,
+    /// Steps after step 0 (the world runs steps 0..=K, as the real world does).
+    #[arg(long)]
+    pub steps: u64,
+    /// Write each step's wall-clock duration here (`step,wall_ns`) and the counters beside it
+    /// (same stem, `.json`).
+    #[arg(long)]
+    pub timing_out: Option<PathBuf>,
+    /// How long to wait for every agent's hello, ms.
+    #[arg(long, default_value_t = 60_000)]
+    pub startup_ms: u64,
+    /// How long one half-step may wait for the last answer before the floor fails, ms.
+    #[arg(long, default_value_t = 10_000)]
+    pub deadline_ms: u64,
+}
+
+/// `standoff floor-agent` (hidden): one IPC floor agent.
+#[derive(Debug, Clone, clap::Args)]
+pub struct FloorAgentArgs {
+    /// Run id, shared with the floor world.
+    #[arg(long)]
+    pub run: String,
+    /// Agent id (0-based).
+    #[arg(long)]
+    pub id: u32,
+    /// Number of agents of the floor (fixes the services' QoS).
+    #[arg(long)]
+    pub agents: usize,
+    /// How long to wait without a tick before giving up, ms.
+    #[arg(long, default_value_t = 60_000)]
+    pub wait_ms: u64,
+}
+
+/// `standoff floor-compute` (hidden): the compute floor.
+#[derive(Debug, Clone, clap::Args)]
+pub struct FloorComputeArgs {
+    /// Scenario file or embedded name (default: paper), as for `standoff run`.
+    pub scenario: Option<String>,
+    /// Number of agents (the scenario's robots are replaced as `run --agents` does).
+    #[arg(long)]
+    pub agents: usize,
+    /// Steps after step 0.
+    #[arg(long)]
+    pub steps: u64,
+    /// Override the scenario's seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Write each step's wall-clock duration here (`step,wall_ns`) and the counters beside it
+    /// (same stem, `.json`).
+    #[arg(long)]
+    pub timing_out: Option<PathBuf>,
+}
+
+fn ipc<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> anyhow::Error {
+    move |e| anyhow!("{what}: {e:?}")
+}
+
+fn all_mask(n: usize) -> u64 {
+    if n >= 64 { u64::MAX } else { (1u64 << n) - 1 }
+}
+
+fn check_agents(n: usize) -> Result<()> {
+    if n == 0 || n > msg::MAX_AGENTS {
+        bail!("--agents {n}: must be 1..={}", msg::MAX_AGENTS);
+    }
+    Ok(())
+}
+
+/// Writes `timing.csv` (`step,wall_ns`) and the counters as `<stem>.json`.
+fn write_timing(path: &Path, step_ns: &[u64], counters: &serde_json::Value) -> Result<()> {
+    let mut text = String::with_capacity(16 * step_ns.len() + 16);
+    text.push_str("step,wall_ns\n");
+    for (k, ns) in step_ns.iter().enumerate() {
+        text.push_str(&format!("{k},{ns}\n"));
+    }
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+    let json = path.with_extension("json");
+    std::fs::write(&json, counters.to_string() + "\n").with_context(|| format!("writing {}", json.display()))?;
+    Ok(())
+}
+
+/// Wake-up counters of one waiting process.
+#[derive(Debug, Default, Clone, Copy)]
+struct WakeStats {
+    /// Returns from `Inbox::wait_ids`.
+    wakeups: u64,
+    /// Of those, returns that reported nothing although the timeout had not passed.
+    empty: u64,
+}
+
+impl WakeStats {
+    fn wait(&mut self, inbox: &Inbox, slice: Duration, notified: &mut u64) -> Wake {
+        let t0 = Instant::now();
+        let w = inbox.wait_ids(slice, notified);
+        self.wakeups += 1;
+        if w == Wake::Timeout && t0.elapsed() < slice {
+            self.empty += 1;
+        }
+        w
+    }
+}
+
+struct FloorWorld {
+    n: usize,
+    inbox: Inbox,
+    wake_swarm: Waker,
+    tick: Publisher<Ipc, Tick, ()>,
+    obs: Vec<Publisher<Ipc, Obs, ()>>,
+    info: Subscriber<Ipc, Info, ()>,
+    state: Subscriber<Ipc, State, ()>,
+    hello: Subscriber<Ipc, Hello, ()>,
+    deadline: Duration,
+    stats: WakeStats,
+    /// Peer `Info`s the agents reported finding at FUSE (sum of `State::fused`).
+    peer_infos_seen: u64,
+}
+
+impl FloorWorld {
+    fn tick(&self, step: u64, kind: u32, contributors: u64) -> Result<()> {
+        let t = Tick {
+            step,
+            t: step as f64,
+            kind,
+            n_agents: self.n as u32,
+            alive_mask: all_mask(self.n),
+            contributor_mask: contributors,
+            sender: msg::WORLD_ID,
+            reason: 0,
+        };
+        self.tick.send_copy(t).map_err(ipc("tick send"))?;
+        self.wake_swarm.wake();
+        Ok(())
+    }
+
+    fn startup(&mut self, limit: Duration) -> Result<()> {
+        let t0 = Instant::now();
+        let want = all_mask(self.n);
+        let mut seen = 0u64;
+        loop {
+            while let Ok(Some(h)) = self.hello.receive() {
+                if h.role == role::AGENT && (h.sender as usize) < self.n {
+                    seen |= 1 << h.sender;
+                }
+            }
+            if seen == want {
+                // Every agent has its subscribers: connect now, so the first samples are not lost
+                // to lazy connection set-up (as the real world does).
+                let _ = self.tick.update_connections();
+                for o in &self.obs {
+                    let _ = o.update_connections();
+                }
+                return Ok(());
+            }
+            if t0.elapsed() > limit {
+                bail!("floor world: {} of {} agents said hello within {} ms", seen.count_ones(), self.n, limit.as_millis());
+            }
+            let mut ignored = 0;
+            if self.inbox.wait_ids(Duration::from_millis(100), &mut ignored) == Wake::Terminate {
+                bail!("floor world: terminated during start-up");
+            }
+        }
+    }
+
+    /// Waits until every agent's answer for step `k` is here and its notification arrived.
+    fn collect(&mut self, k: u64, states: bool) -> Result<u64> {
+        let want = all_mask(self.n);
+        let mut seen = 0u64;
+        let mut notified = 0u64;
+        let t0 = Instant::now();
+        loop {
+            if states {
+                while let Ok(Some(m)) = self.state.receive() {
+                    if m.step == k && (m.sender as usize) < self.n {
+                        seen |= 1 << m.sender;
+                        self.peer_infos_seen += u64::from(m.fused);
+                    }
+                }
+            } else {
+                while let Ok(Some(m)) = self.info.receive() {
+                    if m.step == k && (m.sender as usize) < self.n {
+                        seen |= 1 << m.sender;
+                    }
+                }
+            }
+            if seen & notified & want == want {
+                return Ok(seen);
+            }
+            let elapsed = t0.elapsed();
+            if elapsed >= self.deadline {
+                bail!(
+                    "floor world: step {k}: no {} from agents {:#x} within {} ms",
+                    if states { "state" } else { "info" },
+                    want & !(seen & notified),
+                    self.deadline.as_millis()
+                );
+            }
+            let slice = (self.deadline - elapsed).min(Duration::from_millis(100));
+            if self.stats.wait(&self.inbox, slice, &mut notified) == Wake::Terminate {
+                bail!("floor world: terminated at step {k}");
+            }
+        }
+    }
+}
+
+/// Runs the IPC floor's world: waits for every floor agent's hello, runs steps `0..=K` of the
+/// lockstep pattern, sends STOP. Returns the process exit code.
+///
+/// # Errors
+/// iceoryx2 failures, a start-up or step deadline passed, an unwritable timing file.
+pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
+    check_agents(a.agents)?;
+    let run = RunId::new(&a.run)?;
+    let n = a.agents;
+    let node = service::create_node(&run, "world")?;
+    let boot = Qos::for_swarm(msg::MAX_AGENTS);
+    let qos = Qos::for_swarm(n);
+    let inbox = Inbox::new(&node, &run, names::EV_WORLD, boot.slots, &boot)?;
+    let wake_swarm = Waker::new(&node, &run, names::EV_SWARM, boot.slots, &boot)?;
+    let tick = open_pubsub::<Tick>(&node, &run, names::TICK, spec::tick(&qos), &qos)?
+        .publisher_builder()
+        .create()
+        .map_err(ipc("tick publisher"))?;
+    let mut obs = Vec::with_capacity(n);
+    for i in 0..n as u32 {
+        let svc = open_pubsub::<Obs>(&node, &run, &names::obs(i), spec::obs(&qos), &qos)?;
+        obs.push(svc.publisher_builder().create().map_err(ipc("obs publisher"))?);
+    }
+    let info = open_pubsub::<Info>(&node, &run, names::INFO, spec::info(&qos), &qos)?
+        .subscriber_builder()
+        .create()
+        .map_err(ipc("info subscriber"))?;
+    let state = open_pubsub::<State>(&node, &run, names::STATE, spec::state(&qos), &qos)?
+        .subscriber_builder()
+        .create()
+        .map_err(ipc("state subscriber"))?;
+    let hello = open_pubsub::<Hello>(&node, &run, names::HELLO, spec::hello(&qos), &qos)?
+        .subscriber_builder()
+        .create()
+        .map_err(ipc("hello subscriber"))?;
+    let mut w = FloorWorld {
+        n,
+        inbox,
+        wake_swarm,
+        tick,
+        obs,
+        info,
+        state,
+        hello,
+        deadline: Duration::from_millis(a.deadline_ms),
+        stats: WakeStats::default(),
+        peer_infos_seen: 0,
+    };
+    w.startup(Duration::from_millis(a.startup_ms))?;
+    let mut step_ns = Vec::with_capacity(a.steps as usize + 1);
+    for k in 0..=a.steps {
+        let t0 = Instant::now();
+        for (i, o) in w.obs.iter().enumerate() {
+            let m = Obs {
+                step: k,
+                agent: i as u32,
+                flags: msg::obs_flags::RANGE | msg::obs_flags::BEARING,
+                pose: [0.0; 3],
+                range: 300.0,
+                bearing: 0.0,
+            };
+            o.send_copy(m).map_err(ipc("obs send"))?;
+        }
+        w.tick(k, tick_kind::MEASURE, 0)?;
+        let contributors = w.collect(k, false)?;
+        w.tick(k, tick_kind::FUSE, contributors)?;
+        w.collect(k, true)?;
+        step_ns.push(t0.elapsed().as_nanos() as u64);
+    }
+    w.tick(a.steps, tick_kind::STOP, 0)?;
+    if let Some(p) = &a.timing_out {
+        let steps = a.steps + 1;
+        let counters = serde_json::json!({
+            "mode": "ipc_floor",
+            "agents": n,
+            "steps": steps,
+            "world_wakeups": w.stats.wakeups,
+            "world_empty_wakeups": w.stats.empty,
+            "peer_infos_seen": w.peer_infos_seen,
+            "peer_infos_expected": steps * (n as u64) * (n as u64 - 1),
+        });
+        write_timing(p, &step_ns, &counters)?;
+    }
+    Ok(0)
+}
+
+/// Runs one IPC floor agent until the floor world's STOP. Returns the process exit code.
+///
+/// # Errors
+/// iceoryx2 failures.
+pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
+    check_agents(a.agents)?;
+    let run = RunId::new(&a.run)?;
+    let id = a.id;
+    if id as usize >= a.agents {
+        bail!("--id {id}: the floor has {} agents", a.agents);
+    }
+    let node = service::create_node(&run, &format!("agent-{id}"))?;
+    let boot = Qos::for_swarm(msg::MAX_AGENTS);
+    let qos = Qos::for_swarm(a.agents);
+    // The same ports in the same order as the real agent (`agents::shell`).
+    let inbox = Inbox::new(&node, &run, names::EV_SWARM, boot.slots, &boot)?;
+    let tick = open_pubsub::<Tick>(&node, &run, names::TICK, spec::tick(&qos), &qos)?
+        .subscriber_builder()
+        .create()
+        .map_err(ipc("tick subscriber"))?;
+    let info_svc = open_pubsub::<Info>(&node, &run, names::INFO, spec::info(&qos), &qos)?;
+    let info_sub = info_svc.subscriber_builder().create().map_err(ipc("info subscriber"))?;
+    let state_svc = open_pubsub::<State>(&node, &run, names::STATE, spec::state(&qos), &qos)?;
+    let state_sub = state_svc.subscriber_builder().create().map_err(ipc("state subscriber"))?;
+    let hello = open_pubsub::<Hello>(&node, &run, names::HELLO, spec::hello(&qos), &qos)?
+        .publisher_builder()
+        .create()
+        .map_err(ipc("hello publisher"))?;
+    let wake_world = Waker::new(&node, &run, names::EV_WORLD, boot.slots, &boot)?;
+    let obs_sub = open_pubsub::<Obs>(&node, &run, &names::obs(id), spec::obs(&qos), &qos)?
+        .subscriber_builder()
+        .create()
+        .map_err(ipc("obs subscriber"))?;
+    let state_pub = state_svc.publisher_builder().create().map_err(ipc("state publisher"))?;
+    let info_pub = info_svc.publisher_builder().create().map_err(ipc("info publisher"))?;
+    let say_hello = || {
+        let h = Hello { role: role::AGENT, sender: id, pid: std::process::id(), last_step: u64::MAX };
+        let _ = hello.send_copy(h);
+        wake_world.wake();
+    };
+    say_hello();
+    let me = 1u64 << id;
+    let mut started = false;
+    let mut last_tick = Instant::now();
+    let idle = Duration::from_millis(a.wait_ms);
+    let mut ticks: Vec<Tick> = Vec::with_capacity(8);
+    loop {
+        ticks.clear();
+        while let Ok(Some(t)) = tick.receive() {
+            ticks.push(*t);
+        }
+        if ticks.is_empty() {
+            let slice = if started { idle } else { Duration::from_millis(100) };
+            let mut ignored = 0;
+            match inbox.wait_ids(slice, &mut ignored) {
+                Wake::Terminate => return Ok(5),
+                Wake::Timeout | Wake::PeerDied if !started => say_hello(),
+                _ => {}
+            }
+            if last_tick.elapsed() > idle {
+                eprintln!("floor agent {id}: no tick for {} ms; exiting", idle.as_millis());
+                return Ok(EXIT_DEADLINE);
+            }
+            continue;
+        }
+        last_tick = Instant::now();
+        started = true;
+        for t in &ticks {
+            let k = t.step;
+            match t.kind {
+                tick_kind::STOP => return Ok(0),
+                tick_kind::MEASURE if t.alive_mask & me != 0 => {
+                    // Peers' states of the previous step, then the own observation (as the agent).
+                    while let Ok(Some(_)) = state_sub.receive() {}
+                    while let Ok(Some(_)) = obs_sub.receive() {}
+                    let m = Info { step: k, sender: id, valid: 1, i: [0.0; 2], info: [[1.0, 0.0], [0.0, 1.0]] };
+                    info_pub.send_copy(m).map_err(ipc("info send"))?;
+                    wake_world.wake_as(id);
+                }
+                tick_kind::FUSE if t.alive_mask & me != 0 => {
+                    let mut fused = 0u32;
+                    while let Ok(Some(m)) = info_sub.receive() {
+                        if m.step == k && m.sender != id && t.contributor_mask & (1 << m.sender) != 0 {
+                            fused += 1;
+                        }
+                    }
+                    let s = State {
+                        step: k,
+                        sender: id,
+                        flags: 0,
+                        u1: 0.0,
+                        u2: 0.0,
+                        phase: 0.0,
+                        m: [[0.0; 2]; 2],
+                        mean: [0.0; 4],
+                        cov: [[0.0; 4]; 4],
+                        rejected: 0,
+                        fused,
+                    };
+                    state_pub.send_copy(s).map_err(ipc("state send"))?;
+                    wake_world.wake_as(id);
+                }
+                _ => {}
+            }
+        }
+    }
+}
+
+/// The information an agent broadcasts, as `agents::shell` builds it.
+fn info_wire(step: u64, sender: u32, c: Option<Contribution>) -> Info {
+    let (valid, i, info) = match c {
+        Some(c) => {
+            let iv = c.i();
+            let im = c.I();
+            (1, [iv[0], iv[1]], [[im[(0, 0)], im[(0, 1)]], [im[(1, 0)], im[(1, 1)]]])
+        }
+        None => (0, [0.0; 2], [[0.0; 2]; 2]),
+    };
+    Info { step, sender, valid, i, info }
+}
+
+fn gaussian_wire(g: &Gaussian) -> ([f64; 4], [[f64; 4]; 4]) {
+    let m = g.mean();
+    let c = g.cov();
+    let mut cov = [[0.0; 4]; 4];
+    for (r, row) in cov.iter_mut().enumerate() {
+        for (col, v) in row.iter_mut().enumerate() {
+            *v = c[(r, col)];
+        }
+    }
+    ([m[0], m[1], m[2], m[3]], cov)
+}
+
+/// The answer an agent publishes, as `agents::shell` builds it.
+fn state_wire(step: u64, sender: u32, d: &Decision) -> State {
+    let (mean, cov) = d.posterior.as_ref().map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), gaussian_wire);
+    let flags = d.posterior.map_or(0, |_| state_flags::HAS_TRACK) | if d.degraded { state_flags::DEGRADED } else { 0 };
+    State {
+        step,
+        sender,
+        flags,
+        u1: d.u1,
+        u2: d.u2,
+        phase: d.phase,
+        m: [[d.M[(0, 0)], d.M[(0, 1)]], [d.M[(1, 0)], d.M[(1, 1)]]],
+        mean,
+        cov,
+        rejected: 0,
+        fused: d.fused,
+    }
+}
+
+/// The scenario the compute floor runs: as `standoff run --agents N --duration K*ts` would.
+///
+/// # Errors
+/// One line per scenario problem.
+pub fn floor_scenario(scenario: Option<&str>, seed: Option<u64>, agents: usize, steps: u64) -> Result<Scenario> {
+    let base = crate::cli::ScenarioArgs { scenario: scenario.map(str::to_owned), seed, ..Default::default() };
+    let s = crate::run::load_scenario(&base).map_err(|lines| anyhow!("{}", lines.join("; ")))?;
+    let args = crate::cli::ScenarioArgs {
+        scenario: scenario.map(str::to_owned),
+        seed,
+        agents: Some(agents),
+        duration: Some(steps as f64 * s.ts),
+        ..Default::default()
+    };
+    crate::run::load_scenario(&args).map_err(|lines| anyhow!("{}", lines.join("; ")))
+}
+
+/// Per-step work of the compute floor; see the module documentation. Returns the wall time of
+/// every step `0..=K`, ns.
+///
+/// # Errors
+/// An agent that does not exist in the scenario, or a filter configuration that cannot be built.
+pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<u64>> {
+    let n = s.agents.len();
+    let n32 = n as u32;
+    let fcfg = config::filter_config(s).map_err(|e| anyhow!("filter configuration: {e}"))?;
+    let mut agents = Vec::with_capacity(n);
+    for i in 0..n32 {
+        let p = config::agent_params(s, i).ok_or_else(|| anyhow!("agent {i} is not in the scenario"))?;
+        agents.push(Agent::new(p, TrackFilter::new(fcfg)));
+    }
+    let mut estimator = TrackFilter::new(fcfg);
+    let mut est_peers: Vec<Option<PeerState>> = vec![None; n];
+    let mut world = World::new(s);
+    let mask = all_mask(n);
+    let mut states: Vec<Option<State>> = vec![None; n];
+    let mut infos: Vec<Info> = Vec::with_capacity(n);
+    let mut own: Vec<Option<Contribution>> = vec![None; n];
+    let mut step_ns = Vec::with_capacity(steps as usize + 1);
+    for k in 0..=steps {
+        let t0 = Instant::now();
+        let z = world.observe();
+        // MEASURE: each agent takes its peers' states of k-1, predicts, measures.
+        infos.clear();
+        for (i, agent) in agents.iter_mut().enumerate() {
+            for st in states.iter().flatten().filter(|st| st.sender as usize != i) {
+                if let Ok(p) = inbox::accept_state(st, k, n32) {
+                    agent.observe_peer(p);
+                }
+            }
+            let r = world.robots()[i];
+            let pose = Pose { x: r.x, y: r.y, psi: r.psi };
+            let c = agent.measure(k, pose, &z[i]).ok().and_then(|(_, c)| c);
+            own[i] = c;
+            infos.push(info_wire(k, i as u32, c));
+        }
+        for st in states.iter().flatten() {
+            if let Ok(p) = inbox::accept_state(st, k, n32) {
+                let slot = &mut est_peers[p.sender as usize];
+                if slot.is_none_or(|o| o.step < p.step) {
+                    *slot = Some(p);
+                }
+            }
+        }
+        let tracks: Vec<PeerTrack> = est_peers
+            .iter()
+            .flatten()
+            .filter_map(|p| p.track.map(|t| PeerTrack { sender: p.sender, step: p.step, track: t, degraded: p.degraded }))
+            .collect();
+        let _ = estimator.begin_step(k, &tracks);
+        // FUSE: each agent validates its peers' information (sorted by sender), fuses, decides.
+        for (i, agent) in agents.iter_mut().enumerate() {
+            let mut seen = 1u64 << i;
+            let mut parts = Vec::with_capacity(n);
+            for m in &infos {
+                if m.sender as usize == i {
+                    if let Some(c) = own[i] {
+                        parts.push(c);
+                    }
+                } else if let Ok(Some(c)) = inbox::accept_info(m, k, n32, &mut seen) {
+                    parts.push(c);
+                }
+            }
+            let d = agent.decide(k, mask, &parts, false);
+            world.set_command(i, d.u1, d.u2);
+            states[i] = Some(state_wire(k, i as u32, &d));
+        }
+        let mut seen = 0u64;
+        let parts: Vec<Contribution> =
+            infos.iter().filter_map(|m| inbox::accept_info(m, k, n32, &mut seen).ok().flatten()).collect();
+        let _ = estimator.fuse(k, &parts, false);
+        if k < steps {
+            world.advance();
+        }
+        step_ns.push(t0.elapsed().as_nanos() as u64);
+    }
+    Ok(step_ns)
+}
+
+/// Reads this process's CPU time (ns, `/proc/self/schedstat`) and peak RSS (kB, `VmHWM`).
+fn own_cpu_and_hwm() -> (Option<u64>, Option<u64>) {
+    let cpu = std::fs::read_to_string("/proc/self/schedstat")
+        .ok()
+        .and_then(|t| t.split_whitespace().next().and_then(|v| v.parse().ok()));
+    let hwm = std::fs::read_to_string("/proc/self/status").ok().and_then(|t| {
+        t.lines()
+            .find(|l| l.starts_with("VmHWM:"))
+            .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse().ok()))
+    });
+    (cpu, hwm)
+}
+
+/// Runs the compute floor (`standoff floor-compute`). Returns the process exit code.
+///
+/// # Errors
+/// Scenario problems and an unwritable timing file.
+pub fn floor_compute(a: &FloorComputeArgs) -> Result<i32> {
+    check_agents(a.agents)?;
+    let s = floor_scenario(a.scenario.as_deref(), a.seed, a.agents, a.steps)?;
+    let (cpu0, _) = own_cpu_and_hwm();
+    let step_ns = compute_steps(&s, a.steps)?;
+    let (cpu1, hwm) = own_cpu_and_hwm();
+    if let Some(p) = &a.timing_out {
+        let counters = serde_json::json!({
+            "mode": "compute_floor",
+            "agents": a.agents,
+            "steps": step_ns.len(),
+            "cpu_ns": cpu0.zip(cpu1).map(|(a, b)| b.saturating_sub(a)),
+            "rss_peak_kb": hwm,
+        });
+        write_timing(p, &step_ns, &counters)?;
+    }
+    Ok(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn masks_cover_every_agent() {
+        assert_eq!(all_mask(1), 1);
+        assert_eq!(all_mask(4), 0b1111);
+        assert_eq!(all_mask(64), u64::MAX);
+    }
+
+    #[test]
+    fn compute_floor_runs_the_paper_scenario_for_four_agents() {
+        let s = floor_scenario(None, None, 4, 20).unwrap();
+        assert_eq!(s.agents.len(), 4);
+        let t = compute_steps(&s, 20).unwrap();
+        assert_eq!(t.len(), 21);
+        assert!(t.iter().all(|&ns| ns > 0));
+    }
+}

@@ -1,0 +1,1253 @@
+//! `standoff scale`: how the lockstep swarm scales with the number of agents N, against two
+//! floors (see [`crate::floor`] and `docs/performance.md`):
+//!
+//! | mode            | what runs                                                                   |
+//! |-----------------|-----------------------------------------------------------------------------|
+//! | `swarm`         | `standoff run --agents N --timing`: world, N agents, estimator, recorder     |
+//! | `ipc_floor`     | `floor-world` + N `floor-agent`s: the same services and wake-ups, no math    |
+//! | `compute_floor` | `floor-compute`: every agent's step functions in one process, no IPC         |
+//!
+//! For every N, mode and repeat it spawns the run as a child of this executable, watches it
+//! from outside and reads what it wrote:
+//! - **step times**: `timing.csv` (`step,wall_ns`, measured by the world around each step);
+//!   step 0 carries connection set-up and is left out, so K steady steps remain. steps/s is
+//!   K / (sum of steady step times), the median over repeats; latency median and p99 pool the
+//!   steady steps of all repeats.
+//! - **start-up**: an observer node in the run's iceoryx2 prefix listens on the swarm's wake-up
+//!   service and tick stream until the first tick (then drops its listener, so it does not wake
+//!   during the steps); start-up is spawn → first tick.
+//! - **throughput on the wall clock**: the observer's tick subscriber (drained only when the
+//!   sampler runs) dates the steps, so `wall_steps_per_s` includes what the world does between
+//!   its timed windows (flow control, telemetry, termination checks).
+//! - **CPU, context switches, memory**: `/proc/<pid>/schedstat` (ns on the CPU), `status`
+//!   (`VmHWM`, `RssAnon`, context switches) of every process of the run, sampled every few tens
+//!   of ms while it steps; CPU and switches per agent-step are differences between the first and
+//!   the last sample taken while stepping, so start-up and teardown are excluded.
+//! - **shared memory**: the apparent and allocated sizes of the `/dev/shm` objects under the
+//!   run's prefix `so_<run id>_`, the maximum over the samples.
+//! - **messages and bytes per step** follow from the design ([`traffic`]), not from counting.
+//!
+//! Invariants: the tables are a pure function of the measured runs (sorted by N, mode, repeat);
+//! a failed run is reported with its reason and left out of the statistics, and makes the
+//! command exit non-zero. What it does not do: pin processes to cores, or assert a time.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use standoff_protocol::msg::{self, Info, Obs, Progress, State, TelemetryRow, Tick, Track, tick_kind};
+use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, names, open_pubsub, spec};
+
+use crate::cli::code;
+
+/// What one run of the experiment measures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, clap::ValueEnum)]
+pub enum Mode {
+    /// The real multi-process swarm (`standoff run`).
+    #[value(name = "swarm")]
+    Swarm,
+    /// Bare iceoryx2 processes with the swarm's message pattern.
+    #[value(name = "ipc_floor")]
+    IpcFloor,
+    /// The step functions in one process, no IPC.
+    #[value(name = "compute_floor")]
+    ComputeFloor,
+}
+
+impl Mode {
+    /// The name used on the command line and in the tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Swarm => "swarm",
+            Mode::IpcFloor => "ipc_floor",
+            Mode::ComputeFloor => "compute_floor",
+        }
+    }
+
+    fn tag(self) -> &'static str {
+        match self {
+            Mode::Swarm => "sw",
+            Mode::IpcFloor => "ip",
+            Mode::ComputeFloor => "cp",
+        }
+    }
+}
+
+/// `standoff scale`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ScaleArgs {
+    /// Scenario file or embedded name (default: paper); its first robot is replicated N times.
+    pub scenario: Option<String>,
+    /// Swarm sizes N, comma-separated (1..=64 each).
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,32,64")]
+    pub agents: Vec<usize>,
+    /// Steady lockstep steps per run (step 0, with its connection set-up, comes on top).
+    #[arg(long, default_value_t = 1000)]
+    pub steps: u64,
+    /// Runs per N and mode; the tables give medians over them.
+    #[arg(long, default_value_t = 3)]
+    pub repeats: usize,
+    /// Modes to run, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "swarm,ipc_floor,compute_floor")]
+    pub modes: Vec<Mode>,
+    /// Output directory (default: runs/scale).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Override the scenario's seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Kill a run that has not finished after this many seconds.
+    #[arg(long, default_value_t = 300)]
+    pub timeout_s: u64,
+    /// Do not print progress.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Messages of one lockstep step, from the design (not counted at run time).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Traffic {
+    /// Samples published per step.
+    pub msgs: u64,
+    /// Payload bytes published per step (`size_of` of the wire structs; iceoryx2's per-sample
+    /// header is not included).
+    pub bytes: u64,
+    /// Samples received per step (a broadcast sample counts once per subscriber).
+    pub deliveries: u64,
+    /// Payload bytes received per step.
+    pub delivered_bytes: u64,
+    /// Event notifications sent per step (`Notifier::notify` calls).
+    pub notifications: u64,
+    /// Listener wake-ups those notifications cause per step (one datagram per listener).
+    pub wakeups: u64,
+}
+
+/// The traffic of one step of `mode` with `n` agents (`docs/performance.md` derives it):
+///
+/// - `swarm`: the world publishes N `Obs`, 2 `Tick`s (MEASURE, FUSE) and one telemetry slice of
+///   N `TelemetryRow`s; every agent publishes one `Info` and one `State`; the estimator one
+///   `Track`; the recorder one `Progress`: 3N + 5 samples. Ticks reach N agents, the estimator,
+///   the recorder and the launcher; `Info` and `State` reach every agent (its own subscriber
+///   included), the world and the estimator; the track reaches world and recorder. The world
+///   notifies the swarm twice (N agents + estimator listen) and the recorder once, every agent
+///   notifies the world twice, the estimator the recorder once and the recorder the world once.
+/// - `ipc_floor`: the same without estimator, recorder, launcher and telemetry: 3N + 2 samples.
+/// - `compute_floor`: nothing crosses a process boundary.
+pub fn traffic(mode: Mode, n: u64) -> Traffic {
+    let sz = |s: usize| s as u64;
+    let (obs, tick, info, state) =
+        (sz(size_of::<Obs>()), sz(size_of::<Tick>()), sz(size_of::<Info>()), sz(size_of::<State>()));
+    match mode {
+        Mode::Swarm => {
+            let (row, track, prog) = (sz(size_of::<TelemetryRow>()), sz(size_of::<Track>()), sz(size_of::<Progress>()));
+            let tick_subs = n + 3;
+            let peer_subs = n + 2;
+            Traffic {
+                msgs: 3 * n + 5,
+                bytes: n * obs + 2 * tick + n * info + n * state + n * row + track + prog,
+                deliveries: n + 2 * tick_subs + 2 * n * peer_subs + 1 + 2 + 1,
+                delivered_bytes: n * obs
+                    + 2 * tick_subs * tick
+                    + n * peer_subs * (info + state)
+                    + n * row
+                    + 2 * track
+                    + prog,
+                notifications: 2 + 1 + 2 * n + 1 + 1,
+                wakeups: 2 * (n + 1) + 1 + 2 * n + 1 + 1,
+            }
+        }
+        Mode::IpcFloor => {
+            let peer_subs = n + 1;
+            Traffic {
+                msgs: 3 * n + 2,
+                bytes: n * obs + 2 * tick + n * info + n * state,
+                deliveries: n + 2 * n + 2 * n * peer_subs,
+                delivered_bytes: n * obs + 2 * n * tick + n * peer_subs * (info + state),
+                notifications: 2 + 2 * n,
+                wakeups: 2 * n + 2 * n,
+            }
+        }
+        Mode::ComputeFloor => Traffic::default(),
+    }
+}
+
+/// One process's `/proc` counters.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct ProcCounters {
+    /// Time on the CPU, ns (`schedstat`).
+    cpu_ns: u64,
+    /// Voluntary plus involuntary context switches.
+    ctxsw: u64,
+    /// Peak resident set, kB (`VmHWM`).
+    hwm_kb: u64,
+    /// Private resident memory, kB (`RssAnon`).
+    anon_kb: u64,
+}
+
+fn read_counters(pid: u32) -> Option<ProcCounters> {
+    let sched = std::fs::read_to_string(format!("/proc/{pid}/schedstat")).ok()?;
+    let cpu_ns = sched.split_whitespace().next()?.parse().ok()?;
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let find = |name: &str| -> Option<u64> {
+        status.lines().find(|l| l.starts_with(name)).and_then(|l| l.split_whitespace().nth(1)).and_then(|v| v.parse().ok())
+    };
+    // A zombie (exited, not yet reaped) has no memory lines: it is gone for the sampler.
+    find("VmHWM:")?;
+    let field = |name: &str| find(name).unwrap_or(0);
+    Some(ProcCounters {
+        cpu_ns,
+        ctxsw: field("voluntary_ctxt_switches:") + field("nonvoluntary_ctxt_switches:"),
+        hwm_kb: field("VmHWM:"),
+        anon_kb: field("RssAnon:"),
+    })
+}
+
+/// The children of `pid` (every thread's list).
+fn children_of(pid: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    if let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) {
+        for t in tasks.flatten() {
+            if let Ok(text) = std::fs::read_to_string(t.path().join("children")) {
+                out.extend(text.split_whitespace().filter_map(|v| v.parse::<u32>().ok()));
+            }
+        }
+    }
+    out.sort_unstable();
+    out.dedup();
+    out
+}
+
+/// The role of a `standoff` process: its subcommand (`agent`, `world`, `floor-agent`, ...).
+fn role_of(pid: u32) -> String {
+    std::fs::read(format!("/proc/{pid}/cmdline"))
+        .ok()
+        .and_then(|b| b.split(|c| *c == 0).nth(1).map(|s| String::from_utf8_lossy(s).into_owned()))
+        .unwrap_or_default()
+}
+
+fn is_agent(role: &str) -> bool {
+    role == "agent" || role == "floor-agent"
+}
+
+fn is_world(role: &str) -> bool {
+    role == "world" || role == "floor-world" || role == "floor-compute"
+}
+
+/// Sum of the apparent and allocated sizes of the `/dev/shm` objects whose name starts with
+/// `prefix`, and their count.
+fn shm_usage(prefix: &str) -> (u64, u64, u64) {
+    use std::os::unix::fs::MetadataExt;
+    let mut apparent = 0;
+    let mut allocated = 0;
+    let mut count = 0;
+    if let Ok(dir) = std::fs::read_dir("/dev/shm") {
+        for e in dir.flatten() {
+            if e.file_name().to_string_lossy().starts_with(prefix)
+                && let Ok(m) = e.metadata()
+            {
+                apparent += m.len();
+                allocated += m.blocks() * 512;
+                count += 1;
+            }
+        }
+    }
+    (apparent, allocated, count)
+}
+
+/// What the sampler keeps of one process.
+#[derive(Debug, Clone, Default)]
+struct ProcTrack {
+    role: String,
+    /// First sample while stepping: (step, counters).
+    first: Option<(u64, ProcCounters)>,
+    /// Last sample while stepping.
+    last: Option<(u64, ProcCounters)>,
+    /// Last sample of any kind (for the memory high-water mark).
+    latest: Option<ProcCounters>,
+}
+
+/// Watches one run from outside: an iceoryx2 observer in the run's prefix (first tick, current
+/// step) and `/proc` samples of its processes.
+struct Watch {
+    _node: Node<Ipc>,
+    tick: Subscriber<Ipc, Tick, ()>,
+    inbox: Option<Inbox>,
+    step: Option<u64>,
+    stopped: bool,
+    shm_prefix: String,
+    procs: BTreeMap<u32, ProcTrack>,
+    /// (wall time since spawn, step) of the first and last sample while stepping.
+    first_at: Option<(Duration, u64)>,
+    last_at: Option<(Duration, u64)>,
+    shm: (u64, u64, u64),
+    samples: u64,
+}
+
+impl Watch {
+    fn new(run: &RunId, n: usize) -> Result<Self> {
+        let node = service::create_node(run, "scale-observer")?;
+        let boot = Qos::for_swarm(msg::MAX_AGENTS);
+        let qos = Qos::for_swarm(n);
+        let inbox = Inbox::new(&node, run, names::EV_SWARM, boot.slots, &boot)?;
+        let tick = open_pubsub::<Tick>(&node, run, names::TICK, spec::tick(&qos), &qos)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow!("observer tick subscriber: {e:?}"))?;
+        Ok(Self {
+            _node: node,
+            tick,
+            inbox: Some(inbox),
+            step: None,
+            stopped: false,
+            shm_prefix: run.prefix(),
+            procs: BTreeMap::new(),
+            first_at: None,
+            last_at: None,
+            shm: (0, 0, 0),
+            samples: 0,
+        })
+    }
+
+    /// Drains the tick stream; true if a tick arrived.
+    fn drain_ticks(&mut self) -> bool {
+        let mut any = false;
+        while let Ok(Some(t)) = self.tick.receive() {
+            any = true;
+            self.step = Some(self.step.map_or(t.step, |s| s.max(t.step)));
+            if t.kind == tick_kind::STOP {
+                self.stopped = true;
+            }
+        }
+        any
+    }
+
+    /// Blocks (event-driven) until the first tick, the child's exit (`done`) or `limit`.
+    fn await_first_tick(&mut self, limit: Instant, done: &mpsc::Receiver<(usize, ExitStatus)>) -> bool {
+        loop {
+            if self.drain_ticks() {
+                // From now on the observer must not be woken with the swarm.
+                self.inbox = None;
+                return true;
+            }
+            if Instant::now() >= limit {
+                return false;
+            }
+            match done.try_recv() {
+                Ok(_) | Err(mpsc::TryRecvError::Disconnected) => return false,
+                Err(mpsc::TryRecvError::Empty) => {}
+            }
+            match &self.inbox {
+                Some(inbox) => {
+                    let _ = inbox.wait(Duration::from_millis(100));
+                }
+                None => return false,
+            }
+        }
+    }
+
+    /// One sample of every process in `pids` (with their roles).
+    fn sample(&mut self, since: Duration, pids: &[(u32, String)], with_shm: bool) {
+        self.drain_ticks();
+        self.samples += 1;
+        let stepping = self.step.is_some_and(|s| s >= 1) && !self.stopped;
+        let step = self.step.unwrap_or(0);
+        for (pid, role) in pids {
+            let Some(c) = read_counters(*pid) else { continue };
+            let t = self.procs.entry(*pid).or_insert_with(|| ProcTrack { role: role.clone(), ..ProcTrack::default() });
+            t.latest = Some(c);
+            if stepping {
+                if t.first.is_none() {
+                    t.first = Some((step, c));
+                }
+                t.last = Some((step, c));
+            }
+        }
+        if stepping {
+            self.first_at.get_or_insert((since, step));
+            self.last_at = Some((since, step));
+        }
+        if with_shm {
+            let s = shm_usage(&self.shm_prefix);
+            if s.0 > self.shm.0 {
+                self.shm = s;
+            }
+        }
+    }
+}
+
+/// What one run measured.
+#[derive(Debug, Clone, Default)]
+struct RunResult {
+    mode: Option<Mode>,
+    n: usize,
+    repeat: usize,
+    error: Option<String>,
+    /// Steady step times (step 0 left out), ns.
+    step_ns: Vec<u64>,
+    startup_s: Option<f64>,
+    startup_launcher_s: Option<f64>,
+    wall_steps_per_s: Option<f64>,
+    cpu_ns_per_agent_step: Option<f64>,
+    cpu_ns_per_step: Option<f64>,
+    world_cpu_ns_per_step: Option<f64>,
+    ctxsw_per_agent_step: Option<f64>,
+    rss_agent_kb: Option<u64>,
+    rss_anon_agent_kb: Option<u64>,
+    rss_world_kb: Option<u64>,
+    rss_total_kb: Option<u64>,
+    shm: Option<(u64, u64, u64)>,
+    counters: Option<serde_json::Value>,
+}
+
+impl RunResult {
+    fn steps_per_s(&self) -> Option<f64> {
+        let total: u64 = self.step_ns.iter().sum();
+        (total > 0).then(|| self.step_ns.len() as f64 * 1e9 / total as f64)
+    }
+}
+
+/// Reads a `step,wall_ns` file; returns the steady steps (step 0 dropped).
+fn read_timing(path: &Path) -> Result<Vec<u64>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate().skip(1) {
+        let ns = line
+            .split(',')
+            .nth(1)
+            .and_then(|v| v.trim().parse::<u64>().ok())
+            .ok_or_else(|| anyhow!("{}:{}: not `step,wall_ns`", path.display(), i + 1))?;
+        out.push(ns);
+    }
+    if out.len() < 2 {
+        bail!("{}: {} steps recorded", path.display(), out.len());
+    }
+    out.remove(0);
+    Ok(out)
+}
+
+fn spawn(exe: &Path, args: &[String], log: &std::fs::File) -> Result<Child> {
+    Command::new(exe)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(log.try_clone().context("duplicating the log file")?)
+        .spawn()
+        .with_context(|| format!("spawning {} {}", exe.display(), args.join(" ")))
+}
+
+/// The last `n` lines of a run's `stderr.log`, joined, for a failure message.
+fn log_tail(path: &Path, n: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
+    lines[lines.len().saturating_sub(n)..].join(" | ")
+}
+
+/// Everything one run needs to be started and watched.
+struct Plan<'a> {
+    exe: &'a Path,
+    a: &'a ScaleArgs,
+    mode: Mode,
+    n: usize,
+    repeat: usize,
+    dir: PathBuf,
+    run: RunId,
+    ts: f64,
+}
+
+/// Starts the children of a plan; the first child is the one whose exit ends the run.
+fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
+    let log_path = p.dir.join("stderr.log");
+    let log = std::fs::File::create(&log_path).with_context(|| format!("creating {}", log_path.display()))?;
+    let rid = p.run.as_str().to_owned();
+    let steps = p.a.steps.to_string();
+    let n = p.n.to_string();
+    let timing = p.dir.join("timing.csv").display().to_string();
+    let mut children = Vec::new();
+    match p.mode {
+        Mode::Swarm => {
+            let mut args: Vec<String> = vec!["run".into()];
+            args.extend(p.a.scenario.iter().cloned());
+            if let Some(seed) = p.a.seed {
+                args.extend(["--seed".into(), seed.to_string()]);
+            }
+            args.extend([
+                "--agents".into(),
+                n,
+                "--duration".into(),
+                format!("{}", p.a.steps as f64 * p.ts),
+                "--timing".into(),
+                "--quiet".into(),
+                "--no-plots".into(),
+                "--out".into(),
+                p.dir.display().to_string(),
+                "--run".into(),
+                rid,
+            ]);
+            children.push(("launcher".to_owned(), spawn(p.exe, &args, &log)?));
+        }
+        Mode::IpcFloor => {
+            // Agents first, the world last, as the launcher does; the world leads the list.
+            let mut agents = Vec::with_capacity(p.n);
+            for i in 0..p.n {
+                let args: Vec<String> = vec![
+                    "floor-agent".into(),
+                    "--run".into(),
+                    rid.clone(),
+                    "--id".into(),
+                    i.to_string(),
+                    "--agents".into(),
+                    n.clone(),
+                ];
+                agents.push((format!("floor-agent:{i}"), spawn(p.exe, &args, &log)?));
+            }
+            let args: Vec<String> = vec![
+                "floor-world".into(),
+                "--run".into(),
+                rid,
+                "--agents".into(),
+                n,
+                "--steps".into(),
+                steps,
+                "--timing-out".into(),
+                timing,
+            ];
+            children.push(("floor-world".to_owned(), spawn(p.exe, &args, &log)?));
+            children.extend(agents);
+        }
+        Mode::ComputeFloor => {
+            let mut args: Vec<String> = vec!["floor-compute".into()];
+            args.extend(p.a.scenario.iter().cloned());
+            if let Some(seed) = p.a.seed {
+                args.extend(["--seed".into(), seed.to_string()]);
+            }
+            args.extend(["--agents".into(), n, "--steps".into(), steps, "--timing-out".into(), timing]);
+            children.push(("floor-compute".to_owned(), spawn(p.exe, &args, &log)?));
+        }
+    }
+    Ok(children)
+}
+
+/// The pids (and roles) a run consists of right now.
+fn run_pids(mode: Mode, lead: u32, own: &[(u32, String)]) -> Vec<(u32, String)> {
+    match mode {
+        Mode::Swarm => {
+            let mut v: Vec<(u32, String)> = children_of(lead).into_iter().map(|p| (p, role_of(p))).collect();
+            v.push((lead, "launcher".into()));
+            v
+        }
+        _ => own.to_vec(),
+    }
+}
+
+fn kill_all(pids: &[(u32, String)], sig: Signal) {
+    for (pid, _) in pids {
+        let _ = kill(Pid::from_raw(*pid as i32), sig);
+    }
+}
+
+/// Runs one plan and measures it.
+fn measure(p: &Plan) -> RunResult {
+    let mut r = RunResult { mode: Some(p.mode), n: p.n, repeat: p.repeat, ..RunResult::default() };
+    if let Err(e) = measure_into(p, &mut r) {
+        r.error = Some(format!("{e:#}"));
+    }
+    r
+}
+
+fn measure_into(p: &Plan, r: &mut RunResult) -> Result<()> {
+    std::fs::create_dir_all(&p.dir).with_context(|| format!("creating {}", p.dir.display()))?;
+    let mut watch = match p.mode {
+        Mode::ComputeFloor => None,
+        _ => Some(Watch::new(&p.run, p.n)?),
+    };
+    let t0 = Instant::now();
+    let children = start(p)?;
+    let own: Vec<(u32, String)> = children.iter().map(|(role, c)| (c.id(), role.clone())).collect();
+    let lead = own[0].0;
+    // One thread reaps the children in order and reports each exit, so the sampler below never
+    // polls for them.
+    let (tx, rx) = mpsc::channel::<(usize, ExitStatus)>();
+    let reaper = std::thread::spawn(move || {
+        for (i, (_, mut c)) in children.into_iter().enumerate() {
+            if let Ok(st) = c.wait() {
+                let _ = tx.send((i, st));
+            }
+        }
+    });
+    let limit = t0 + Duration::from_secs(p.a.timeout_s);
+    let interval = Duration::from_millis((p.n as u64 + 4).clamp(10, 60));
+    let mut lead_status: Option<ExitStatus> = None;
+    let mut pids = own.clone();
+    if let Some(w) = watch.as_mut()
+        && w.await_first_tick(limit, &rx)
+    {
+        r.startup_s = Some(t0.elapsed().as_secs_f64());
+    }
+    let mut n_samples = 0u64;
+    while lead_status.is_none() {
+        match rx.recv_timeout(interval) {
+            Ok((0, st)) => lead_status = Some(st),
+            Ok(_) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+            Err(mpsc::RecvTimeoutError::Timeout) => {
+                if Instant::now() > limit {
+                    kill_all(&pids, Signal::SIGTERM);
+                    std::thread::sleep(Duration::from_secs(3));
+                    kill_all(&run_pids(p.mode, lead, &own), Signal::SIGKILL);
+                    kill_all(&pids, Signal::SIGKILL);
+                    let _ = reaper.join();
+                    bail!("{} N={} did not finish within {} s; killed", p.mode.name(), p.n, p.a.timeout_s);
+                }
+                if let Some(w) = watch.as_mut() {
+                    pids = run_pids(p.mode, lead, &own);
+                    w.sample(t0.elapsed(), &pids, n_samples % 4 == 0);
+                    n_samples += 1;
+                }
+            }
+        }
+    }
+    // The lead is gone: give the rest a moment to follow, then make sure they did.
+    let rest = own.len().saturating_sub(1);
+    let grace = Instant::now() + Duration::from_secs(10);
+    let mut exited = 0;
+    while exited < rest {
+        match rx.recv_timeout(grace.saturating_duration_since(Instant::now())) {
+            Ok(_) => exited += 1,
+            Err(_) => {
+                kill_all(&own[1..], Signal::SIGKILL);
+                break;
+            }
+        }
+    }
+    let _ = reaper.join();
+    let status = lead_status.ok_or_else(|| anyhow!("the {} process vanished", own[0].1))?;
+    if !status.success() {
+        bail!("{} exited with {status}: {}", own[0].1, log_tail(&p.dir.join("stderr.log"), 4));
+    }
+    r.step_ns = read_timing(&p.dir.join("timing.csv"))?;
+    if p.mode == Mode::Swarm {
+        let j: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(p.dir.join("launcher.json")).context("reading launcher.json")?)?;
+        r.startup_launcher_s = j.get("startup_s").and_then(serde_json::Value::as_f64);
+    } else if let Ok(text) = std::fs::read_to_string(p.dir.join("timing.json")) {
+        r.counters = serde_json::from_str(&text).ok();
+    }
+    if let Some(w) = watch {
+        summarize_watch(&w, r);
+        write_proc_report(&p.dir.join("procs.json"), &w)?;
+    } else if let Some(c) = &r.counters {
+        let steps = c.get("steps").and_then(serde_json::Value::as_u64).unwrap_or(0);
+        if let Some(cpu) = c.get("cpu_ns").and_then(serde_json::Value::as_u64)
+            && steps > 0
+        {
+            r.cpu_ns_per_step = Some(cpu as f64 / steps as f64);
+            r.world_cpu_ns_per_step = r.cpu_ns_per_step;
+            r.cpu_ns_per_agent_step = Some(cpu as f64 / (steps as f64 * p.n as f64));
+        }
+        r.rss_agent_kb = c.get("rss_peak_kb").and_then(serde_json::Value::as_u64);
+        r.rss_world_kb = r.rss_agent_kb;
+        r.rss_total_kb = r.rss_agent_kb;
+    }
+    Ok(())
+}
+
+fn summarize_watch(w: &Watch, r: &mut RunResult) {
+    if let (Some((t1, s1)), Some((t2, s2))) = (w.first_at, w.last_at)
+        && s2 > s1
+        && t2 > t1
+    {
+        r.wall_steps_per_s = Some((s2 - s1) as f64 / (t2 - t1).as_secs_f64());
+    }
+    let mut agent_cpu = 0u64;
+    let mut agent_steps = 0u64;
+    let mut agent_sw = 0u64;
+    let mut all_cpu = 0.0;
+    let mut world_cpu = None;
+    for t in w.procs.values() {
+        let hwm = t.latest.map_or(0, |c| c.hwm_kb);
+        let anon = t.latest.map_or(0, |c| c.anon_kb);
+        r.rss_total_kb = Some(r.rss_total_kb.unwrap_or(0) + hwm);
+        if is_agent(&t.role) {
+            r.rss_agent_kb = Some(r.rss_agent_kb.unwrap_or(0).max(hwm));
+            r.rss_anon_agent_kb = Some(r.rss_anon_agent_kb.unwrap_or(0).max(anon));
+        }
+        if is_world(&t.role) {
+            r.rss_world_kb = Some(hwm);
+        }
+        if let (Some((s1, c1)), Some((s2, c2))) = (t.first, t.last)
+            && s2 > s1
+        {
+            let per_step = c2.cpu_ns.saturating_sub(c1.cpu_ns) as f64 / (s2 - s1) as f64;
+            all_cpu += per_step;
+            if is_agent(&t.role) {
+                agent_cpu += c2.cpu_ns.saturating_sub(c1.cpu_ns);
+                agent_sw += c2.ctxsw.saturating_sub(c1.ctxsw);
+                agent_steps += s2 - s1;
+            }
+            if is_world(&t.role) {
+                world_cpu = Some(per_step);
+            }
+        }
+    }
+    if agent_steps > 0 {
+        r.cpu_ns_per_agent_step = Some(agent_cpu as f64 / agent_steps as f64);
+        r.ctxsw_per_agent_step = Some(agent_sw as f64 / agent_steps as f64);
+        r.cpu_ns_per_step = Some(all_cpu);
+        r.world_cpu_ns_per_step = world_cpu;
+    }
+    if w.shm.2 > 0 {
+        r.shm = Some(w.shm);
+    }
+}
+
+fn write_proc_report(path: &Path, w: &Watch) -> Result<()> {
+    let procs: Vec<serde_json::Value> = w
+        .procs
+        .iter()
+        .map(|(pid, t)| {
+            let c = |x: Option<(u64, ProcCounters)>| {
+                x.map(|(s, c)| serde_json::json!({"step": s, "cpu_ns": c.cpu_ns, "ctxsw": c.ctxsw}))
+            };
+            serde_json::json!({
+                "pid": pid,
+                "role": t.role,
+                "first": c(t.first),
+                "last": c(t.last),
+                "hwm_kb": t.latest.map(|c| c.hwm_kb),
+                "rss_anon_kb": t.latest.map(|c| c.anon_kb),
+            })
+        })
+        .collect();
+    let j = serde_json::json!({
+        "samples": w.samples,
+        "first": w.first_at.map(|(t, s)| serde_json::json!({"t_s": t.as_secs_f64(), "step": s})),
+        "last": w.last_at.map(|(t, s)| serde_json::json!({"t_s": t.as_secs_f64(), "step": s})),
+        "shm": {"bytes": w.shm.0, "allocated": w.shm.1, "objects": w.shm.2},
+        "procs": procs,
+    });
+    std::fs::write(path, serde_json::to_string_pretty(&j)? + "\n").with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// Nearest-rank percentile of sorted values (`p` in 0..=1).
+pub fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let rank = (p * sorted.len() as f64).ceil() as usize;
+    sorted[rank.clamp(1, sorted.len()) - 1]
+}
+
+/// Median of values (NaN for none); the mean of the middle two for an even count.
+pub fn median(values: &[f64]) -> f64 {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 { v[m] } else { 0.5 * (v[m - 1] + v[m]) }
+}
+
+/// One row of `scale.csv`: the statistics of one (N, mode) over its repeats.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    /// N.
+    pub agents: usize,
+    /// The mode.
+    pub mode: Mode,
+    /// Runs that succeeded / runs made.
+    pub runs_ok: usize,
+    /// Runs made.
+    pub runs: usize,
+    /// Median over repeats of K / (sum of steady step times).
+    pub steps_per_s: f64,
+    /// Median over repeats of the steps dated by the observer per wall second.
+    pub wall_steps_per_s: f64,
+    /// Median steady step time over every repeat, µs.
+    pub latency_median_us: f64,
+    /// 99th percentile of the steady step times over every repeat, µs.
+    pub latency_p99_us: f64,
+    /// Largest agent process's peak RSS (`VmHWM`), kB (compute floor: the one process).
+    pub rss_peak_kb: f64,
+    /// Largest agent process's private resident memory (`RssAnon`), kB.
+    pub rss_anon_kb: f64,
+    /// World process's peak RSS, kB.
+    pub rss_world_kb: f64,
+    /// Sum of every process's peak RSS, kB (shared pages counted once per process).
+    pub rss_total_kb: f64,
+    /// CPU time per agent per step, µs (compute floor: process CPU / (N K)).
+    pub cpu_us_per_agent_step: f64,
+    /// CPU time of every process of the run per step, µs.
+    pub cpu_us_per_step: f64,
+    /// CPU time of the world per step, µs.
+    pub world_cpu_us_per_step: f64,
+    /// Context switches per agent per step.
+    pub ctxsw_per_agent_step: f64,
+    /// Shared memory under the run's prefix, apparent bytes.
+    pub shm_bytes: f64,
+    /// Shared memory under the run's prefix, allocated bytes.
+    pub shm_alloc_bytes: f64,
+    /// Shared-memory objects under the run's prefix.
+    pub shm_objects: f64,
+    /// Messages per step ([`traffic`]).
+    pub traffic: Traffic,
+    /// Spawn to first tick, s (median).
+    pub startup_s: f64,
+    /// The launcher's own start-up figure (`launcher.json`), s (median).
+    pub startup_launcher_s: f64,
+}
+
+fn med_of(rs: &[&RunResult], f: impl Fn(&RunResult) -> Option<f64>) -> f64 {
+    let v: Vec<f64> = rs.iter().filter_map(|r| f(r)).collect();
+    median(&v)
+}
+
+fn max_of(rs: &[&RunResult], f: impl Fn(&RunResult) -> Option<f64>) -> f64 {
+    rs.iter().filter_map(|r| f(r)).fold(f64::NAN, f64::max)
+}
+
+/// The statistics of every (N, mode), sorted by N then mode.
+fn rows(results: &[RunResult]) -> Vec<Row> {
+    let mut groups: BTreeMap<(usize, Mode), Vec<&RunResult>> = BTreeMap::new();
+    for r in results {
+        if let Some(m) = r.mode {
+            groups.entry((r.n, m)).or_default().push(r);
+        }
+    }
+    groups
+        .into_iter()
+        .map(|((n, mode), all)| {
+            let ok: Vec<&RunResult> = all.iter().copied().filter(|r| r.error.is_none()).collect();
+            let mut pooled: Vec<f64> = ok.iter().flat_map(|r| r.step_ns.iter().map(|&ns| ns as f64 / 1e3)).collect();
+            pooled.sort_by(f64::total_cmp);
+            Row {
+                agents: n,
+                mode,
+                runs_ok: ok.len(),
+                runs: all.len(),
+                steps_per_s: med_of(&ok, RunResult::steps_per_s),
+                wall_steps_per_s: med_of(&ok, |r| r.wall_steps_per_s),
+                latency_median_us: percentile(&pooled, 0.5),
+                latency_p99_us: percentile(&pooled, 0.99),
+                rss_peak_kb: max_of(&ok, |r| r.rss_agent_kb.map(|v| v as f64)),
+                rss_anon_kb: max_of(&ok, |r| r.rss_anon_agent_kb.map(|v| v as f64)),
+                rss_world_kb: max_of(&ok, |r| r.rss_world_kb.map(|v| v as f64)),
+                rss_total_kb: max_of(&ok, |r| r.rss_total_kb.map(|v| v as f64)),
+                cpu_us_per_agent_step: med_of(&ok, |r| r.cpu_ns_per_agent_step.map(|v| v / 1e3)),
+                cpu_us_per_step: med_of(&ok, |r| r.cpu_ns_per_step.map(|v| v / 1e3)),
+                world_cpu_us_per_step: med_of(&ok, |r| r.world_cpu_ns_per_step.map(|v| v / 1e3)),
+                ctxsw_per_agent_step: med_of(&ok, |r| r.ctxsw_per_agent_step),
+                shm_bytes: max_of(&ok, |r| r.shm.map(|s| s.0 as f64)),
+                shm_alloc_bytes: max_of(&ok, |r| r.shm.map(|s| s.1 as f64)),
+                shm_objects: max_of(&ok, |r| r.shm.map(|s| s.2 as f64)),
+                traffic: traffic(mode, n as u64),
+                startup_s: med_of(&ok, |r| r.startup_s),
+                startup_launcher_s: med_of(&ok, |r| r.startup_launcher_s),
+            }
+        })
+        .collect()
+}
+
+/// Columns of `scale.csv`.
+pub const CSV_HEADER: &[&str] = &[
+    "agents",
+    "mode",
+    "runs_ok",
+    "runs",
+    "steps_per_s",
+    "wall_steps_per_s",
+    "us_per_step",
+    "latency_median_us",
+    "latency_p99_us",
+    "rss_peak_kb",
+    "rss_anon_kb",
+    "rss_world_kb",
+    "rss_total_kb",
+    "cpu_us_per_agent_step",
+    "cpu_us_per_step",
+    "world_cpu_us_per_step",
+    "ctxsw_per_agent_step",
+    "shm_bytes",
+    "shm_alloc_bytes",
+    "shm_objects",
+    "msgs_per_step",
+    "bytes_per_step",
+    "deliveries_per_step",
+    "delivered_bytes_per_step",
+    "notifications_per_step",
+    "wakeups_per_step",
+    "startup_s",
+    "startup_launcher_s",
+];
+
+/// A number for the CSV: empty when not measured (NaN), else up to 3 decimals.
+fn num(v: f64) -> String {
+    if !v.is_finite() {
+        String::new()
+    } else if v == v.trunc() && v.abs() < 1e15 {
+        format!("{v:.0}")
+    } else {
+        format!("{v:.3}")
+    }
+}
+
+/// Writes `scale.csv`.
+///
+/// # Errors
+/// File errors.
+fn write_csv(path: &Path, rows: &[Row]) -> Result<()> {
+    let mut w = csv::Writer::from_path(path).with_context(|| format!("creating {}", path.display()))?;
+    w.write_record(CSV_HEADER)?;
+    for r in rows {
+        let t = &r.traffic;
+        let rec = [
+            r.agents.to_string(),
+            r.mode.name().to_owned(),
+            r.runs_ok.to_string(),
+            r.runs.to_string(),
+            num(r.steps_per_s),
+            num(r.wall_steps_per_s),
+            num(1e6 / r.steps_per_s),
+            num(r.latency_median_us),
+            num(r.latency_p99_us),
+            num(r.rss_peak_kb),
+            num(r.rss_anon_kb),
+            num(r.rss_world_kb),
+            num(r.rss_total_kb),
+            num(r.cpu_us_per_agent_step),
+            num(r.cpu_us_per_step),
+            num(r.world_cpu_us_per_step),
+            num(r.ctxsw_per_agent_step),
+            num(r.shm_bytes),
+            num(r.shm_alloc_bytes),
+            num(r.shm_objects),
+            t.msgs.to_string(),
+            t.bytes.to_string(),
+            t.deliveries.to_string(),
+            t.delivered_bytes.to_string(),
+            t.notifications.to_string(),
+            t.wakeups.to_string(),
+            num(r.startup_s),
+            num(r.startup_launcher_s),
+        ];
+        w.write_record(&rec)?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+fn find(rows: &[Row], n: usize, mode: Mode) -> Option<&Row> {
+    rows.iter().find(|r| r.agents == n && r.mode == mode)
+}
+
+/// A cell: the value with `digits` decimals, or an em dash.
+fn cell(v: f64, digits: usize) -> String {
+    if v.is_finite() { format!("{v:.digits$}") } else { "—".to_owned() }
+}
+
+/// The targets of issue 5, checked against the rows that exist.
+fn targets(rows: &[Row]) -> Vec<(String, String, String)> {
+    let mut out = Vec::new();
+    let sw = |n| find(rows, n, Mode::Swarm);
+    let verdict = |ok: bool| if ok { "met" } else { "missed" }.to_owned();
+    for (n, want) in [(32usize, 1000.0), (64, 400.0)] {
+        if let Some(r) = sw(n) {
+            out.push((
+                format!("lockstep N={n} >= {want:.0} steps/s"),
+                format!("{:.0} steps/s", r.steps_per_s),
+                verdict(r.steps_per_s >= want),
+            ));
+        }
+    }
+    for r in rows.iter().filter(|r| r.mode == Mode::Swarm && r.agents >= 8) {
+        if let Some(f) = find(rows, r.agents, Mode::IpcFloor) {
+            let ratio = f.steps_per_s / r.steps_per_s;
+            out.push((format!("N={}: swarm within 1.5x of the IPC floor", r.agents), format!("{ratio:.2}x"), verdict(ratio <= 1.5)));
+        }
+    }
+    if let Some(r) = sw(64) {
+        out.push((
+            "N=64: peak RSS per agent <= 16 MB".to_owned(),
+            format!("{:.1} MB", r.rss_peak_kb / 1024.0),
+            verdict(r.rss_peak_kb <= 16.0 * 1024.0),
+        ));
+        out.push(("N=64: stepping within 3 s of launch".to_owned(), format!("{:.2} s", r.startup_s), verdict(r.startup_s <= 3.0)));
+    }
+    out
+}
+
+/// `scale.md`: time per step and the ratios to the floors, the targets, the full table.
+fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> String {
+    let mut s = String::new();
+    let ns: Vec<usize> = {
+        let mut v: Vec<usize> = rows.iter().map(|r| r.agents).collect();
+        v.dedup();
+        v
+    };
+    let _ = writeln!(s, "# standoff scale\n");
+    let _ = writeln!(
+        s,
+        "{} steady steps per run (step 0 excluded), {} repeat(s), medians over repeats; {machine}.\n",
+        a.steps, a.repeats
+    );
+    let _ = writeln!(s, "## Time per step and the floors\n");
+    let _ = writeln!(
+        s,
+        "| N | swarm µs/step | ipc_floor µs/step | compute_floor µs/step | swarm / ipc_floor | swarm / compute_floor | swarm steps/s | swarm p99 µs |"
+    );
+    let _ = writeln!(s, "|---:|---:|---:|---:|---:|---:|---:|---:|");
+    let tps = |r: Option<&Row>| r.map_or(f64::NAN, |r| 1e6 / r.steps_per_s);
+    for &n in &ns {
+        let (sw, ip, cp) = (find(rows, n, Mode::Swarm), find(rows, n, Mode::IpcFloor), find(rows, n, Mode::ComputeFloor));
+        let (t_sw, t_ip, t_cp) = (tps(sw), tps(ip), tps(cp));
+        let _ = writeln!(
+            s,
+            "| {n} | {} | {} | {} | {} | {} | {} | {} |",
+            cell(t_sw, 1),
+            cell(t_ip, 1),
+            cell(t_cp, 1),
+            cell(t_sw / t_ip, 2),
+            cell(t_sw / t_cp, 2),
+            cell(sw.map_or(f64::NAN, |r| r.steps_per_s), 0),
+            cell(sw.map_or(f64::NAN, |r| r.latency_p99_us), 0),
+        );
+    }
+    let t = targets(rows);
+    if !t.is_empty() {
+        let _ = writeln!(s, "\n## Targets\n\n| target | measured | |\n|---|---:|---|");
+        for (what, got, verdict) in t {
+            let _ = writeln!(s, "| {what} | {got} | {verdict} |");
+        }
+    }
+    let _ = writeln!(s, "\n## Every mode\n");
+    let _ = writeln!(
+        s,
+        "| N | mode | runs | steps/s | wall steps/s | median µs | p99 µs | CPU µs/agent-step | CPU µs/step (all) | world CPU µs/step | ctx sw/agent-step | agent RSS MB | agent anon MB | shm KB | msgs/step | bytes/step | deliveries/step | wake-ups/step | start-up s |"
+    );
+    let _ = writeln!(s, "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {}/{} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            r.agents,
+            r.mode.name(),
+            r.runs_ok,
+            r.runs,
+            cell(r.steps_per_s, 0),
+            cell(r.wall_steps_per_s, 0),
+            cell(r.latency_median_us, 1),
+            cell(r.latency_p99_us, 1),
+            cell(r.cpu_us_per_agent_step, 1),
+            cell(r.cpu_us_per_step, 1),
+            cell(r.world_cpu_us_per_step, 1),
+            cell(r.ctxsw_per_agent_step, 2),
+            cell(r.rss_peak_kb / 1024.0, 1),
+            cell(r.rss_anon_kb / 1024.0, 2),
+            cell(r.shm_bytes / 1024.0, 0),
+            r.traffic.msgs,
+            r.traffic.bytes,
+            r.traffic.deliveries,
+            r.traffic.wakeups,
+            cell(r.startup_s, 2),
+        );
+    }
+    if !failures.is_empty() {
+        let _ = writeln!(s, "\n## Failed runs\n");
+        for f in failures {
+            let _ = writeln!(s, "- {f}");
+        }
+    }
+    let _ = writeln!(s, "\nColumns and method: `docs/performance.md`. Plots: `scale_steps.png`, `scale_latency.png` (and `.svg`).");
+    s
+}
+
+/// Draws steps/s and latency against N.
+fn plot(out: &Path, rows: &[Row]) -> Result<Vec<PathBuf>> {
+    let modes = [Mode::Swarm, Mode::IpcFloor, Mode::ComputeFloor];
+    let by_mode = |f: &dyn Fn(&Row) -> f64| -> Vec<(Mode, Vec<(f64, f64)>)> {
+        modes
+            .iter()
+            .map(|&m| (m, rows.iter().filter(|r| r.mode == m).map(|r| (r.agents as f64, f(r))).collect::<Vec<_>>()))
+            .filter(|(_, pts)| !pts.is_empty())
+            .collect()
+    };
+    let mut files = Vec::new();
+    let steps: Vec<(String, Vec<(f64, f64)>)> =
+        by_mode(&|r| r.steps_per_s).into_iter().map(|(m, p)| (m.name().to_owned(), p)).collect();
+    let mut hl = Vec::new();
+    if rows.iter().any(|r| r.agents >= 32) {
+        hl.push(("target N=32: 1000 steps/s".to_owned(), 1000.0));
+        hl.push(("target N=64: 400 steps/s".to_owned(), 400.0));
+    }
+    files.extend(crate::plot::line_chart(
+        &out.join("scale_steps"),
+        "Lockstep steps per second against the number of agents",
+        "agents N",
+        "steps / s",
+        &steps,
+        &hl,
+    )?);
+    let mut lat: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    for (m, p) in by_mode(&|r| r.latency_median_us) {
+        lat.push((format!("{} median", m.name()), p));
+    }
+    for (m, p) in by_mode(&|r| r.latency_p99_us) {
+        lat.push((format!("{} p99", m.name()), p));
+    }
+    files.extend(crate::plot::line_chart(
+        &out.join("scale_latency"),
+        "Step latency against the number of agents",
+        "agents N",
+        "µs per step",
+        &lat,
+        &[],
+    )?);
+    Ok(files)
+}
+
+fn machine() -> String {
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let load = std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|l| l.split_whitespace().next().map(str::to_owned))
+        .unwrap_or_else(|| "?".into());
+    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").map_or_else(|_| "?".into(), |s| s.trim().to_owned());
+    format!("{cores} cores, Linux {kernel}, load average {load} at the start")
+}
+
+/// Runs the scaling experiment; returns the exit code of `standoff scale`.
+///
+/// # Errors
+/// An unusable scenario is reported and returns [`code::INVALID`]; file, plotting and spawning
+/// errors of the driver itself are errors.
+pub fn scale(a: &ScaleArgs) -> Result<i32> {
+    let mut ns = a.agents.clone();
+    ns.sort_unstable();
+    ns.dedup();
+    if ns.is_empty() || ns.iter().any(|&n| n == 0 || n > msg::MAX_AGENTS) {
+        eprintln!("standoff: --agents {:?}: every N must be 1..={}", a.agents, msg::MAX_AGENTS);
+        return Ok(code::INVALID);
+    }
+    if a.steps == 0 || a.repeats == 0 || a.modes.is_empty() {
+        eprintln!("standoff: --steps, --repeats and --modes must be positive");
+        return Ok(code::INVALID);
+    }
+    let mut modes = a.modes.clone();
+    modes.sort_unstable();
+    modes.dedup();
+    let s = match crate::floor::floor_scenario(a.scenario.as_deref(), a.seed, 1, a.steps) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("standoff: {e:#}");
+            return Ok(code::INVALID);
+        }
+    };
+    let ts = s.ts;
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join("scale"));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let exe = std::env::current_exe().context("locating the standoff executable")?;
+    let machine = machine();
+    let tag = crate::run::fresh_run_id();
+    let mut results = Vec::new();
+    let total = a.repeats * ns.len() * modes.len();
+    // Repeats outermost, so that slow drifts of a shared machine spread over every N and mode.
+    for repeat in 0..a.repeats {
+        for &n in &ns {
+            for &mode in &modes {
+                let run = RunId::new(&format!("{tag}{}{n}r{repeat}", mode.tag()))?;
+                let dir = out.join(format!("{}-{n}-{repeat}", mode.name()));
+                let plan = Plan { exe: &exe, a, mode, n, repeat, dir, run, ts };
+                let r = measure(&plan);
+                if !a.quiet {
+                    let what = match (&r.error, r.steps_per_s()) {
+                        (Some(e), _) => format!("FAILED: {e}"),
+                        (None, Some(v)) => format!("{v:.0} steps/s, median {:.1} µs", median(&r.step_ns.iter().map(|&x| x as f64 / 1e3).collect::<Vec<_>>())),
+                        (None, None) => "no steps".into(),
+                    };
+                    eprintln!("standoff scale [{}/{total}] {} N={n} repeat {repeat}: {what}", results.len() + 1, mode.name());
+                }
+                results.push(r);
+            }
+        }
+    }
+    let failures: Vec<String> = results
+        .iter()
+        .filter_map(|r| r.error.as_ref().map(|e| format!("{} N={} repeat {}: {e}", r.mode.map_or("?", Mode::name), r.n, r.repeat)))
+        .collect();
+    let rows = rows(&results);
+    write_csv(&out.join("scale.csv"), &rows)?;
+    std::fs::write(out.join("scale.md"), markdown(&rows, a, &failures, &machine))
+        .with_context(|| format!("writing {}", out.join("scale.md").display()))?;
+    let files = plot(&out, &rows)?;
+    if !a.quiet {
+        eprintln!("standoff scale: wrote {}, {} and {} figures", out.join("scale.csv").display(), out.join("scale.md").display(), files.len());
+    }
+    if failures.is_empty() { Ok(code::OK) } else { Ok(code::ROLE_FAILED) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn traffic_counts_follow_the_design() {
+        let t = traffic(Mode::Swarm, 4);
+        assert_eq!(t.msgs, 17);
+        assert_eq!(t.notifications, 2 * 4 + 5);
+        let f = traffic(Mode::IpcFloor, 4);
+        assert_eq!(f.msgs, 14);
+        assert_eq!(f.bytes, 4 * (size_of::<Obs>() + size_of::<Info>() + size_of::<State>()) as u64 + 2 * size_of::<Tick>() as u64);
+        // All-to-all broadcast: deliveries grow with N^2.
+        assert!(traffic(Mode::Swarm, 64).deliveries > 60 * traffic(Mode::Swarm, 8).deliveries / 8 * 7);
+        assert_eq!(traffic(Mode::ComputeFloor, 64), Traffic::default());
+    }
+
+    #[test]
+    fn percentiles_are_nearest_rank() {
+        let v: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(percentile(&v, 0.5), 50.0);
+        assert_eq!(percentile(&v, 0.99), 99.0);
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+        assert!(median(&[]).is_nan());
+    }
+
+    #[test]
+    fn rows_group_and_skip_failures() {
+        let ok = |n, mode, ns: u64| RunResult { mode: Some(mode), n, step_ns: vec![ns; 10], ..RunResult::default() };
+        let mut bad = ok(4, Mode::Swarm, 1);
+        bad.error = Some("boom".into());
+        let rs = rows(&[ok(4, Mode::Swarm, 1000), bad, ok(4, Mode::IpcFloor, 500), ok(1, Mode::Swarm, 100)]);
+        assert_eq!(rs.len(), 3);
+        assert_eq!((rs[0].agents, rs[0].mode), (1, Mode::Swarm));
+        let sw4 = find(&rs, 4, Mode::Swarm).unwrap();
+        assert_eq!((sw4.runs_ok, sw4.runs), (1, 2));
+        assert!((sw4.steps_per_s - 1e6).abs() < 1e-6);
+        assert!((sw4.latency_median_us - 1.0).abs() < 1e-9);
+        let md = markdown(&rs, &test_args(), &[], "test");
+        assert!(md.contains("| 4 | 1.0 | 0.5 |"), "{md}");
+    }
+
+    fn test_args() -> ScaleArgs {
+        ScaleArgs {
+            scenario: None,
+            agents: vec![1, 4],
+            steps: 10,
+            repeats: 1,
+            modes: vec![Mode::Swarm],
+            out: None,
+            seed: None,
+            timeout_s: 10,
+            quiet: true,
+        }
+    }
+}

@@ -1,0 +1,590 @@
+//! Faults with real processes: planned kills, restarts, an estimator kill, an unplanned
+//! `kill -9` from outside, lossy links, and a rogue process sending bad messages.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use common::*;
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+use standoff_protocol::msg::{Info, Tick};
+use standoff_protocol::service::{self, Ipc, Qos, RunId, names, open_pubsub, spec};
+
+type Rows = Vec<BTreeMap<String, f64>>;
+
+/// Phase-gap RMS error (deg) of the alive agents at each step, over `[t0, t1]`, averaged.
+fn mean_gap_error(rows: &Rows, t0: f64, t1: f64) -> f64 {
+    let mut by: BTreeMap<i64, Vec<f64>> = BTreeMap::new();
+    for r in rows
+        .iter()
+        .filter(|r| r["alive"] == 1.0 && r["phase"].is_finite() && r["t"] >= t0 && r["t"] <= t1)
+    {
+        by.entry(r["step"] as i64).or_default().push(r["phase"]);
+    }
+    let errs: Vec<f64> = by
+        .values()
+        .map(|ph| {
+            let mut ph = ph.clone();
+            ph.sort_by(f64::total_cmp);
+            let n = ph.len();
+            let want = if n >= 3 {
+                std::f64::consts::TAU / n as f64
+            } else {
+                std::f64::consts::FRAC_PI_2
+            };
+            let gaps = (0..n).map(|i| (ph[(i + 1) % n] - ph[i]).rem_euclid(std::f64::consts::TAU));
+            (gaps.map(|g| (g - want).powi(2)).sum::<f64>() / n as f64)
+                .sqrt()
+                .to_degrees()
+        })
+        .collect();
+    errs.iter().sum::<f64>() / errs.len().max(1) as f64
+}
+
+/// RMS position error of the alive agents over `[t0, t1]`.
+fn rms_error(rows: &Rows, t0: f64, t1: f64) -> f64 {
+    let e: Vec<f64> = rows
+        .iter()
+        .filter(|r| r["alive"] == 1.0 && r["t"] >= t0 && r["t"] <= t1)
+        .map(|r| (r["est_x"] - r["target_x"]).powi(2) + (r["est_y"] - r["target_y"]).powi(2))
+        .collect();
+    (e.iter().sum::<f64>() / e.len().max(1) as f64).sqrt()
+}
+
+fn min_alive_separation(rows: &Rows) -> f64 {
+    rows.iter()
+        .filter(|r| r["alive"] == 1.0)
+        .map(|r| r["separation"])
+        .fold(f64::INFINITY, f64::min)
+}
+
+fn fate(summary: &serde_json::Value, id: usize) -> String {
+    summary["agents"][id]["fate"]
+        .as_str()
+        .unwrap_or("")
+        .to_owned()
+}
+
+#[test]
+fn killing_one_of_four_agents_leaves_a_working_three_agent_swarm() {
+    let tmp = tempdir();
+    let base3 = run_swarm(tmp.path(), "base3", &["--agents", "3", "--quiet"]);
+    let kill = run_swarm(
+        tmp.path(),
+        "kill4",
+        &["--agents", "4", "--fault", "120:kill:agent:2", "--quiet"],
+    );
+    base3.assert_ok();
+    kill.assert_ok();
+    let s = kill.summary();
+    assert_eq!(s["outcome"], "finished");
+    assert_eq!(fate(&s, 2), "lost");
+    assert!(
+        s["events"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|e| e["kind"] == "agent_lost" && e["t"] == 120.0)
+    );
+    let rows = kill.telemetry();
+    // Agent 2 answers no more after the kill.
+    assert!(
+        rows.iter()
+            .filter(|r| r["agent"] == 2.0 && r["t"] > 120.0)
+            .all(|r| r["alive"] == 0.0)
+    );
+    let after = mean_gap_error(&rows, 270.0, 300.0);
+    let three = mean_gap_error(&base3.telemetry(), 270.0, 300.0);
+    eprintln!("gap error 150 s after the kill {after:.1} deg; 3-agent run {three:.1} deg");
+    assert!(
+        after <= (1.5 * three).max(three + 10.0),
+        "survivors did not re-space: {after:.1} vs {three:.1} deg"
+    );
+    let pre = rms_error(&rows, 100.0, 119.0);
+    let post = rms_error(&rows, 121.0, 300.0);
+    eprintln!("rms position error before {pre:.1} m, after {post:.1} m");
+    assert!(
+        post < 2.0 * pre,
+        "estimate degraded too much: {post:.1} vs {pre:.1} m"
+    );
+    let sep = min_alive_separation(&rows);
+    assert!(sep > 250.0, "a robot came within {sep:.1} m of the target");
+}
+
+#[test]
+fn a_restarted_agent_rejoins_and_the_formation_recovers() {
+    let tmp = tempdir();
+    let base4 = run_swarm(
+        tmp.path(),
+        "base4",
+        &["--agents", "4", "--duration", "400", "--quiet"],
+    );
+    let rs = run_swarm(
+        tmp.path(),
+        "restart",
+        &[
+            "--agents",
+            "4",
+            "--duration",
+            "400",
+            "--fault",
+            "120:kill:agent:2",
+            "--fault",
+            "150:restart:agent:2",
+            "--quiet",
+        ],
+    );
+    base4.assert_ok();
+    rs.assert_ok();
+    let s = rs.summary();
+    assert_eq!(fate(&s, 2), "restarted", "{s}");
+    let rows = rs.telemetry();
+    assert!(
+        rows.iter()
+            .any(|r| r["agent"] == 2.0 && r["t"] > 150.0 && r["alive"] == 1.0)
+    );
+    // Within 200 s of the restart the four are back at the 4-agent gap-error level.
+    let after = mean_gap_error(&rows, 330.0, 350.0);
+    let four = mean_gap_error(&base4.telemetry(), 330.0, 350.0);
+    eprintln!(
+        "gap error 180-200 s after the restart {after:.1} deg; undisturbed 4-agent run {four:.1} deg"
+    );
+    assert!(
+        after <= (1.5 * four).max(four + 10.0),
+        "formation did not recover: {after:.1} vs {four:.1} deg"
+    );
+    // The rejoined agent took the track from its peers: its error is like theirs.
+    let e2 = rows
+        .iter()
+        .filter(|r| r["agent"] == 2.0 && r["t"] > 160.0 && r["alive"] == 1.0)
+        .map(|r| (r["est_x"] - r["target_x"]).hypot(r["est_y"] - r["target_y"]))
+        .fold(0.0_f64, f64::max);
+    assert!(e2 < 150.0, "rejoined agent's estimate is off by {e2:.1} m");
+    assert!(min_alive_separation(&rows) > 250.0);
+}
+
+#[test]
+fn killing_the_estimator_changes_nothing_for_the_agents() {
+    let tmp = tempdir();
+    let a = run_swarm(tmp.path(), "estA", &["--seed", "5", "--quiet"]);
+    let b = run_swarm(
+        tmp.path(),
+        "estB",
+        &["--seed", "5", "--fault", "50:kill:estimator", "--quiet"],
+    );
+    a.assert_ok();
+    b.assert_ok();
+    assert_eq!(
+        a.telemetry_bytes(),
+        b.telemetry_bytes(),
+        "the agents' telemetry changed when the estimator was killed"
+    );
+    let s = b.summary();
+    assert!(
+        s["events"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|e| e["kind"] == "estimator_lost")
+    );
+}
+
+fn pid_of(run: &str, name: &str) -> Option<u32> {
+    let cfg = RunId::new(run).ok()?.config().ok()?;
+    let mut pid = None;
+    let _ = Node::<Ipc>::list(&cfg, |s| {
+        if let NodeState::Alive(v) = &s
+            && let Some(d) = v.details().as_ref()
+            && d.name().to_string() == name
+        {
+            pid = Some(d.process_id().value() as u32);
+        }
+        CallbackProgression::Continue
+    });
+    pid
+}
+
+#[test]
+fn an_unplanned_kill_minus_9_is_noticed_and_the_run_goes_on() {
+    let tmp = tempdir();
+    let run = run_id("kill9");
+    let dir = tmp.path().join(&run);
+    let dir_s = dir.display().to_string();
+    let child = spawn(&[
+        "run",
+        "--run",
+        &run,
+        "--out",
+        &dir_s,
+        "--agents",
+        "4",
+        "--duration",
+        "4000",
+        "--quiet",
+        "--no-plots",
+    ]);
+    let t0 = Instant::now();
+    let mut victim = None;
+    while victim.is_none() && t0.elapsed() < Duration::from_secs(30) {
+        if pid_of(&run, "world").is_some() {
+            victim = pid_of(&run, "agent-1");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let victim = victim.expect("agent-1 appeared");
+    std::thread::sleep(Duration::from_millis(400));
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(victim as i32),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
+    let out = wait_with_watchdog(child, Duration::from_secs(120));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert_no_leftovers(&run);
+    let r = RunResult {
+        run,
+        dir,
+        status: out.status,
+        stderr: stderr.into_owned(),
+    };
+    let s = r.summary();
+    assert_eq!(s["outcome"], "finished");
+    assert_eq!(fate(&s, 1), "lost", "{s}");
+    let lost = s["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|e| e["kind"] == "agent_lost")
+        .expect("a loss event");
+    assert!(
+        lost["fault"].is_null(),
+        "an unplanned loss has no fault index"
+    );
+    for i in [0, 2, 3] {
+        assert_eq!(fate(&s, i), "ok");
+        assert!(s["agents"][i]["final_position_error"].as_f64().unwrap() < 100.0);
+    }
+}
+
+/// Average 2-dof position NEES per agent over settled steps, pooled over runs.
+fn position_nees(runs: &[RunResult]) -> BTreeMap<i64, f64> {
+    let mut acc: BTreeMap<i64, (f64, f64)> = BTreeMap::new();
+    for r in runs {
+        for row in r
+            .telemetry()
+            .iter()
+            .filter(|r| r["alive"] == 1.0 && r["t"] >= 100.0)
+        {
+            let (ex, ey) = (
+                row["est_x"] - row["target_x"],
+                row["est_y"] - row["target_y"],
+            );
+            let (a, b, c) = (row["p_xx"], row["p_xy"], row["p_yy"]);
+            let n = (c * ex * ex - 2.0 * b * ex * ey + a * ey * ey) / (a * c - b * b);
+            let e = acc.entry(row["agent"] as i64).or_default();
+            e.0 += n;
+            e.1 += 1.0;
+        }
+    }
+    acc.into_iter().map(|(k, (s, n))| (k, s / n)).collect()
+}
+
+#[test]
+fn lossy_links_keep_every_agent_consistent() {
+    let tmp = tempdir();
+    // Truth with the filter's own process noise, so NEES has its nominal mean of 2.
+    let text = String::from_utf8(standoff(&["scenario", "paper"], Duration::from_secs(10)).stdout)
+        .unwrap()
+        .replacen("q = 0.0 ", "q = 1.0 ", 1);
+    let path = tmp.path().join("q1.toml");
+    std::fs::write(&path, text).unwrap();
+    let p = path.display().to_string();
+    let mut runs = Vec::new();
+    for seed in 1..=5 {
+        let s = seed.to_string();
+        let r = run_swarm(
+            tmp.path(),
+            "drop",
+            &[
+                &p,
+                "--agents",
+                "4",
+                "--seed",
+                &s,
+                "--fault",
+                "100:drop:agent:1:0.2:100",
+                "--quiet",
+            ],
+        );
+        r.assert_ok();
+        runs.push(r);
+    }
+    let nees = position_nees(&runs);
+    eprintln!("average position NEES per agent with 20 % loss: {nees:?}");
+    for (a, n) in &nees {
+        // 2 dof; a filter that counted information twice would sit near 4.
+        assert!(
+            (1.4..=3.0).contains(n),
+            "agent {a}: NEES {n:.2} outside its band"
+        );
+    }
+    // The losses really happened: somebody was degraded.
+    assert!(runs.iter().any(|r| {
+        r.telemetry()
+            .iter()
+            .any(|row| row["degraded"] == 1.0 && row["t"] > 101.0)
+    }));
+}
+
+/// Runs a rogue publisher on the run's info service while `standoff run` runs.
+fn with_rogue<F: Fn(&Tick) -> Vec<Info>>(
+    run: &str,
+    n_agents: usize,
+    child: std::process::Child,
+    make: F,
+) -> std::process::Output {
+    let id = RunId::new(run).unwrap();
+    let t0 = Instant::now();
+    while pid_of(run, "world").is_none() && t0.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let node = service::create_node(&id, "rogue").unwrap();
+    let qos = Qos::for_swarm(n_agents);
+    let info = open_pubsub::<Info>(&node, &id, names::INFO, spec::info(&qos), &qos)
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
+    let ticks = open_pubsub::<Tick>(&node, &id, names::TICK, spec::tick(&qos), &qos)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let mut child = child;
+    let limit = Instant::now() + Duration::from_secs(120);
+    loop {
+        while let Ok(Some(t)) = ticks.receive() {
+            for m in make(&t) {
+                let _ = info.send_copy(m);
+            }
+        }
+        if let Ok(Some(_)) = child.try_wait() {
+            break;
+        }
+        assert!(
+            Instant::now() < limit,
+            "watchdog: run with rogue did not finish"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    drop(ticks);
+    drop(info);
+    drop(node);
+    child.wait_with_output().unwrap()
+}
+
+#[test]
+fn a_rogue_process_cannot_break_the_fusion() {
+    let tmp = tempdir();
+    let reference = run_swarm(
+        tmp.path(),
+        "clean",
+        &["--seed", "2", "--duration", "1000", "--quiet"],
+    );
+    reference.assert_ok();
+    let run = run_id("rogue");
+    let dir = tmp.path().join(&run);
+    let dir_s = dir.display().to_string();
+    let child = spawn(&[
+        "run",
+        "--run",
+        &run,
+        "--out",
+        &dir_s,
+        "--seed",
+        "2",
+        "--duration",
+        "1000",
+        "--quiet",
+        "--no-plots",
+    ]);
+    let good = [[1e-4, 0.0], [0.0, 1e-4]];
+    let out = with_rogue(&run, 2, child, |t| {
+        if t.kind != standoff_protocol::msg::tick_kind::MEASURE || t.step < 2 {
+            return Vec::new();
+        }
+        let k = t.step;
+        vec![
+            // NaN, non-symmetric and negative information for a *past* step of a real sender,
+            Info {
+                step: k - 1,
+                sender: 0,
+                valid: 1,
+                i: [f64::NAN, 0.0],
+                info: good,
+            },
+            Info {
+                step: k - 1,
+                sender: 1,
+                valid: 1,
+                i: [0.0, 0.0],
+                info: [[1.0, 0.5], [0.0, 1.0]],
+            },
+            Info {
+                step: k - 2,
+                sender: 0,
+                valid: 1,
+                i: [0.0, 0.0],
+                info: [[-1.0, 0.0], [0.0, 1.0]],
+            },
+            // a sender that does not exist, now and in the future.
+            Info {
+                step: k,
+                sender: 7,
+                valid: 1,
+                i: [1.0, 1.0],
+                info: good,
+            },
+            Info {
+                step: k + 3,
+                sender: 40,
+                valid: 1,
+                i: [1.0, 1.0],
+                info: good,
+            },
+        ]
+    });
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_no_leftovers(&run);
+    let r = RunResult {
+        run,
+        dir,
+        status: out.status,
+        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+    };
+    let s = r.summary();
+    let rejected = agent_values(&s, "rejected");
+    assert!(
+        rejected.iter().all(|&n| n > 100.0),
+        "rogue messages were not rejected: {rejected:?}"
+    );
+    assert!(
+        r.stderr.contains("rejected info from sender"),
+        "rejections are logged"
+    );
+    // Nothing the rogue sent reached a filter: the estimates equal the clean run's.
+    let (a, b) = (reference.telemetry(), r.telemetry());
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        for col in ["est_x", "est_y", "est_vx", "est_vy", "p_xx", "u1", "u2"] {
+            assert_eq!(
+                x[col].to_bits(),
+                y[col].to_bits(),
+                "{col} differs at t = {}",
+                x["t"]
+            );
+        }
+    }
+}
+
+#[test]
+fn duplicated_messages_are_counted_once() {
+    let tmp = tempdir();
+    let reference = run_swarm(
+        tmp.path(),
+        "nodup",
+        &[
+            "--seed",
+            "3",
+            "--agents",
+            "3",
+            "--duration",
+            "600",
+            "--quiet",
+        ],
+    );
+    reference.assert_ok();
+    let run = run_id("dup");
+    let dir = tmp.path().join(&run);
+    let dir_s = dir.display().to_string();
+    let child = spawn(&[
+        "run",
+        "--run",
+        &run,
+        "--out",
+        &dir_s,
+        "--seed",
+        "3",
+        "--agents",
+        "3",
+        "--duration",
+        "600",
+        "--quiet",
+        "--no-plots",
+    ]);
+    // Replay every genuine message once more, as a faulty radio relay would.
+    let id = RunId::new(&run).unwrap();
+    let t0 = Instant::now();
+    while pid_of(&run, "world").is_none() && t0.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let node = service::create_node(&id, "relay").unwrap();
+    let qos = Qos::for_swarm(3);
+    let svc = open_pubsub::<Info>(&node, &id, names::INFO, spec::info(&qos), &qos).unwrap();
+    let sub = svc.subscriber_builder().create().unwrap();
+    let publ = svc.publisher_builder().create().unwrap();
+    let mut child = child;
+    let mut relayed = 0u64;
+    // Our own subscriber sees our copies too: relay each (step, sender) once.
+    let mut done = std::collections::BTreeSet::new();
+    let limit = Instant::now() + Duration::from_secs(120);
+    loop {
+        while let Ok(Some(m)) = sub.receive() {
+            let m = *m;
+            if m.sender < 3 && done.insert((m.step, m.sender)) {
+                let _ = publ.send_copy(m);
+                relayed += 1;
+            }
+        }
+        if let Ok(Some(_)) = child.try_wait() {
+            break;
+        }
+        assert!(Instant::now() < limit, "watchdog");
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    drop((sub, publ, svc, node));
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(relayed > 100, "the relay saw only {relayed} messages");
+    let r = RunResult {
+        run,
+        dir,
+        status: out.status,
+        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+    };
+    // Known answer: the estimates are exactly those of the run without duplicates.
+    let (a, b) = (reference.telemetry(), r.telemetry());
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        for col in ["est_x", "est_y", "est_vx", "est_vy", "p_xx", "p_xy", "p_yy"] {
+            assert_eq!(
+                x[col].to_bits(),
+                y[col].to_bits(),
+                "{col} differs at t = {} (information counted twice?)",
+                x["t"]
+            );
+        }
+    }
+    assert!(agent_values(&r.summary(), "rejected").iter().sum::<f64>() > 0.0);
+}
