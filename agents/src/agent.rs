@@ -158,10 +158,11 @@ impl Agent {
         step: u64,
         alive_mask: u64,
         parts: &[Contribution],
+        raw: &[(Vector2<f64>, Measurement)],
         missed: bool,
     ) -> Decision {
         let fused = parts.len() as u32;
-        let post = self.filter.fuse(step, parts, missed).ok();
+        let post = self.filter.fuse(step, parts, raw, missed).ok();
         let degraded = self.filter.degraded(step + 1);
         let p = &self.params;
         let hold = |why: String, phase: f64, M: Matrix2<f64>| Decision {

@@ -48,6 +48,7 @@ pub fn filter_config(s: &Scenario) -> Result<FilterConfig, EstimationError> {
         FusionForm::TwoStep => Fusion::TwoStep(match s.estimator.crlb_at {
             CrlbAt::Predicted => CrlbPoint::Predicted,
             CrlbAt::OwnInverse => CrlbPoint::OwnInverse,
+            CrlbAt::Converted => CrlbPoint::Converted,
         }),
         FusionForm::Ekf => Fusion::Ekf,
     };

@@ -15,9 +15,7 @@
 //! counted twice. See `docs/fusion.md`.
 #![allow(non_snake_case)]
 
-use standoff_core::estimation::{
-    self, Contribution, CrlbPoint, CvModel, EstimationError, Gaussian,
-};
+use standoff_core::estimation::{self, Contribution, CrlbPoint, CvModel, EstimationError, Gaussian};
 use standoff_core::nalgebra::{Matrix2, Vector2};
 use standoff_core::sensor::{Measurement, SensorModel, SensorNoise};
 
@@ -127,11 +125,7 @@ impl TrackFilter {
     /// # Errors
     /// [`EstimationError`] from the prediction or the intersection (the node then has no prior
     /// for this step and contributes nothing).
-    pub fn begin_step(
-        &mut self,
-        step: u64,
-        peers: &[PeerTrack],
-    ) -> Result<BeginReport, EstimationError> {
+    pub fn begin_step(&mut self, step: u64, peers: &[PeerTrack]) -> Result<BeginReport, EstimationError> {
         let mut report = BeginReport::default();
         self.prior = None;
         if let Some((s, _)) = self.posterior
@@ -186,31 +180,21 @@ impl TrackFilter {
     /// # Errors
     /// [`EstimationError`] when the measurement cannot be turned into information (empty,
     /// coincident with the robot, non-finite).
-    pub fn contribution(
-        &self,
-        robot: Vector2<f64>,
-        z: &Measurement,
-    ) -> Result<Contribution, EstimationError> {
+    pub fn contribution(&self, robot: Vector2<f64>, z: &Measurement) -> Result<Contribution, EstimationError> {
         let at = self.prior.map(|g| g.position());
         match (self.cfg.fusion, at) {
             (Fusion::TwoStep(point), Some(x)) if z.range.is_some() && z.bearing.is_some() => {
                 estimation::contribution_two_step(&self.cfg.noise, robot, z, x, point)
             }
-            (Fusion::TwoStep(_), None) if z.range.is_some() && z.bearing.is_some() => {
+            // No prediction yet (first step, any fusion form): the robot's own inverted fix is the
+            // only linearisation point; `fuse` re-linearises at the fused fix (first_fix).
+            (_, None) if z.range.is_some() && z.bearing.is_some() => {
                 let fix = standoff_core::sensor::invert(robot, z).map_err(EstimationError::from)?;
-                estimation::contribution_two_step(
-                    &self.cfg.noise,
-                    robot,
-                    z,
-                    fix,
-                    CrlbPoint::OwnInverse,
-                )
+                estimation::contribution_two_step(&self.cfg.noise, robot, z, fix, CrlbPoint::OwnInverse)
             }
             // A bearing-only step of a range-bearing sensor (negative range dropped) or the
             // EKF form: linearise the raw measurement.
-            (_, Some(x)) => {
-                estimation::contribution_ekf(self.cfg.model, &self.cfg.noise, robot, z, x)
-            }
+            (_, Some(x)) => estimation::contribution_ekf(self.cfg.model, &self.cfg.noise, robot, z, x),
             (_, None) => Err(EstimationError::Unobservable {
                 what: "a single measurement without a prior",
             }),
@@ -224,10 +208,16 @@ impl TrackFilter {
     /// # Errors
     /// [`EstimationError`] when the update fails; the node then keeps its prediction as the
     /// posterior (no information is invented) and is marked degraded.
+    ///
+    /// `raw` holds the same contributors' raw measurements (robot position, measurement), in
+    /// the same order. A node without a prediction uses them to re-linearise every first
+    /// measurement at the fused fix ([`estimation::first_fix`]): a fix whose CRLBs were
+    /// evaluated at each robot's own noisy inversion is grossly over-confident (erratum 11).
     pub fn fuse(
         &mut self,
         step: u64,
         parts: &[Contribution],
+        raw: &[(Vector2<f64>, Measurement)],
         missed: bool,
     ) -> Result<Gaussian, EstimationError> {
         if missed {
@@ -237,7 +227,8 @@ impl TrackFilter {
         let post = match self.prior {
             Some(prior) if parts.is_empty() => Ok(prior),
             Some(prior) => estimation::information_update(&prior, &total),
-            None => estimation::fuse_fix(&total)
+            None => estimation::first_fix(self.cfg.model, &self.cfg.noise, raw)
+                .or_else(|_| estimation::fuse_fix(&total))
                 .and_then(|(p, P)| estimation::init_from_fix(p, &P, self.cfg.init_sigma_v)),
         };
         let post = match post {

@@ -10,6 +10,7 @@
 
 use standoff_core::estimation::{Contribution, Gaussian};
 use standoff_core::nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
+use standoff_core::sensor::Measurement;
 use standoff_protocol::msg::{self, Info, State};
 
 /// Why a peer message was refused.
@@ -77,12 +78,7 @@ impl RejectCounts {
 ///
 /// # Errors
 /// The [`Reject`] reason.
-pub fn accept_info(
-    m: &Info,
-    step: u64,
-    n_agents: u32,
-    seen: &mut u64,
-) -> Result<Option<Contribution>, Reject> {
+pub fn accept_info(m: &Info, step: u64, n_agents: u32, seen: &mut u64) -> Result<Option<Accepted>, Reject> {
     check_sender(m.sender, n_agents)?;
     check_step(m.step, step)?;
     let bit = 1u64 << m.sender;
@@ -97,10 +93,36 @@ pub fn accept_info(
     if !flat.iter().chain(m.i.iter()).all(|v| v.is_finite()) {
         return Err(Reject::NonFinite);
     }
-    let c = Contribution::new(Vector2::new(m.i[0], m.i[1]), Matrix2::from_row_slice(&flat))
-        .map_err(|_| Reject::NotPsd)?;
+    let c =
+        Contribution::new(Vector2::new(m.i[0], m.i[1]), Matrix2::from_row_slice(&flat)).map_err(|_| Reject::NotPsd)?;
+    let origin = Vector2::new(m.origin[0], m.origin[1]);
+    let z = Measurement {
+        range: (m.zflags & msg::obs_flags::RANGE != 0).then_some(m.z[0]),
+        bearing: (m.zflags & msg::obs_flags::BEARING != 0).then_some(m.z[1]),
+    };
+    let raw_ok = origin.iter().all(|v| v.is_finite())
+        && z.range.is_none_or(f64::is_finite)
+        && z.bearing.is_none_or(f64::is_finite);
+    if !raw_ok {
+        return Err(Reject::NonFinite);
+    }
     *seen |= bit;
-    Ok(Some(c))
+    Ok(Some(Accepted {
+        contribution: c,
+        origin,
+        z,
+    }))
+}
+
+/// An accepted peer contribution with the raw measurement behind it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Accepted {
+    /// The information.
+    pub contribution: Contribution,
+    /// Where the robot was.
+    pub origin: Vector2<f64>,
+    /// What it measured.
+    pub z: Measurement,
 }
 
 /// What a receiver keeps of a peer's `State`.
@@ -133,11 +155,8 @@ pub fn accept_state(m: &State, latest_step: u64, n_agents: u32) -> Result<PeerSt
     }
     let track = if m.flags & msg::state_flags::HAS_TRACK != 0 {
         Some(
-            Gaussian::new(
-                Vector4::from_row_slice(&m.mean),
-                Matrix4::from_row_slice(&cov),
-            )
-            .map_err(|_| Reject::NotPsd)?,
+            Gaussian::new(Vector4::from_row_slice(&m.mean), Matrix4::from_row_slice(&cov))
+                .map_err(|_| Reject::NotPsd)?,
         )
     } else {
         None
@@ -200,21 +219,11 @@ mod tests {
             Err(Reject::NonFinite)
         );
         assert_eq!(
-            accept_info(
-                &info(1, 5, [1.0, 2.0], [[1.0, 0.5], [0.0, 1.0]]),
-                5,
-                2,
-                &mut s
-            ),
+            accept_info(&info(1, 5, [1.0, 2.0], [[1.0, 0.5], [0.0, 1.0]]), 5, 2, &mut s),
             Err(Reject::NotPsd)
         );
         assert_eq!(
-            accept_info(
-                &info(1, 5, [1.0, 2.0], [[-1.0, 0.0], [0.0, 1.0]]),
-                5,
-                2,
-                &mut s
-            ),
+            accept_info(&info(1, 5, [1.0, 2.0], [[-1.0, 0.0], [0.0, 1.0]]), 5, 2, &mut s),
             Err(Reject::NotPsd)
         );
         assert_eq!(

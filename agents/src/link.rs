@@ -45,10 +45,7 @@ impl LinkModel {
                 NodeRef::Estimator => None,
             })
             .collect();
-        Self {
-            seed: s.seed,
-            windows,
-        }
+        Self { seed: s.seed, windows }
     }
 
     /// Whether the message of `sender` for `step` on `channel` is lost on its way to `receiver`.
@@ -84,8 +81,7 @@ mod tests {
     #[test]
     fn loses_about_the_share_and_only_inside_the_window() {
         let mut s = load(embedded("paper").unwrap()).unwrap();
-        s.faults
-            .push(parse_fault_spec("10:drop:agent:1:0.2:100").unwrap());
+        s.faults.push(parse_fault_spec("10:drop:agent:1:0.2:100").unwrap());
         let m = LinkModel::new(&s);
         assert!(!m.lost(1, 0, 5, Channel::Info));
         assert!(!m.lost(0, 1, 50, Channel::Info));
@@ -96,9 +92,6 @@ mod tests {
         let share = n as f64 / (100.0 * 38.0);
         assert!((share - 0.2).abs() < 0.03, "{share}");
         // Same question, same answer.
-        assert_eq!(
-            m.lost(1, 3, 42, Channel::State),
-            m.lost(1, 3, 42, Channel::State)
-        );
+        assert_eq!(m.lost(1, 3, 42, Channel::State), m.lost(1, 3, 42, Channel::State));
     }
 }

@@ -13,20 +13,18 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use standoff_core::estimation::{Contribution, Gaussian};
 use standoff_core::kinematics::Pose;
+use standoff_core::nalgebra::Vector2;
 use standoff_core::sensor::Measurement;
-use standoff_protocol::msg::{
-    self, Hello, Info, Obs, State, Tick, Track, obs_flags, role, state_flags, tick_kind,
-};
+use standoff_protocol::msg::{self, Hello, Info, Obs, State, Tick, Track, obs_flags, role, state_flags, tick_kind};
 use standoff_protocol::scenario::Scenario;
 use standoff_protocol::service::{
-    self, Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names, open_pubsub, open_pubsub_slice,
-    spec,
+    self, Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
 };
 
 use crate::agent::{Agent, Decision};
 use crate::config;
 use crate::filter::TrackFilter;
-use crate::inbox::{self, PeerState, Reject, RejectCounts};
+use crate::inbox::{self, Accepted, PeerState, Reject, RejectCounts};
 use crate::link::{Channel, LinkModel};
 
 /// Exit codes of agent and estimator processes.
@@ -89,8 +87,7 @@ pub fn fetch_scenario(
     let t0 = Instant::now();
     loop {
         if let Ok(Some(s)) = sub.receive() {
-            let sc = Scenario::from_blob(s.payload())
-                .map_err(|e| ShellError::Scenario(e.to_string()))?;
+            let sc = Scenario::from_blob(s.payload()).map_err(|e| ShellError::Scenario(e.to_string()))?;
             return Ok(Some(sc));
         }
         if t0.elapsed() > wait {
@@ -110,9 +107,7 @@ fn world_alive(run: &RunId) -> bool {
     let mut alive = false;
     let _ = Node::<Ipc>::list(&config, |s| {
         if let NodeState::Alive(v) = &s
-            && v.details()
-                .as_ref()
-                .is_some_and(|d| d.name().to_string() == "world")
+            && v.details().as_ref().is_some_and(|d| d.name().to_string() == "world")
         {
             alive = true;
             return CallbackProgression::Stop;
@@ -137,17 +132,13 @@ struct Common {
     rejects: RejectCounts,
     logged: u32,
     pending_info: Vec<Info>,
+    notes: u64,
     /// Newest step of any tick received: peer messages beyond it cannot be genuine.
     latest_tick: u64,
 }
 
 impl Common {
-    fn open(
-        run: &RunId,
-        name: &str,
-        id: u32,
-        wait: Duration,
-    ) -> Result<Option<(Self, Scenario)>, ShellError> {
+    fn open(run: &RunId, name: &str, id: u32, wait: Duration) -> Result<Option<(Self, Scenario)>, ShellError> {
         let node = service::create_node(run, name)?;
         let boot = Qos::for_swarm(msg::MAX_AGENTS);
         let inbox = Inbox::new(&node, run, names::EV_SWARM, boot.slots, &boot)?;
@@ -165,27 +156,16 @@ impl Common {
             n: s.agents.len() as u32,
             link: LinkModel::new(&s),
             wake_world: Waker::new(&node, run, names::EV_WORLD, boot.slots, &boot)?,
-            tick: tick
-                .subscriber_builder()
-                .create()
-                .map_err(port("tick subscriber"))?,
-            info: info
-                .subscriber_builder()
-                .create()
-                .map_err(port("info subscriber"))?,
-            state: state
-                .subscriber_builder()
-                .create()
-                .map_err(port("state subscriber"))?,
-            hello: hello
-                .publisher_builder()
-                .create()
-                .map_err(port("hello publisher"))?,
+            tick: tick.subscriber_builder().create().map_err(port("tick subscriber"))?,
+            info: info.subscriber_builder().create().map_err(port("info subscriber"))?,
+            state: state.subscriber_builder().create().map_err(port("state subscriber"))?,
+            hello: hello.publisher_builder().create().map_err(port("hello publisher"))?,
             node,
             inbox,
             rejects: RejectCounts::default(),
             logged: 0,
             pending_info: Vec::new(),
+            notes: 0,
             latest_tick: 0,
         };
         Ok(Some((c, s)))
@@ -202,16 +182,21 @@ impl Common {
         self.wake_world.wake();
     }
 
+    /// Logs a per-step problem: the first 10, then every 100th, so a persistent fault cannot
+    /// flood stderr.
+    fn note(&mut self, text: std::fmt::Arguments<'_>) {
+        self.notes += 1;
+        if self.notes <= 10 || self.notes % 100 == 0 {
+            eprintln!("{text} [{} so far]", self.notes);
+        }
+    }
+
     fn reject(&mut self, who: u32, what: &str, r: Reject) {
         self.rejects.add(r);
         // Log the first few of each process, then stay quiet: a rogue peer must not flood stderr.
         if self.logged < 20 {
             self.logged += 1;
-            eprintln!(
-                "node {}: rejected {what} from sender {who}: {}",
-                self.id,
-                r.name()
-            );
+            eprintln!("node {}: rejected {what} from sender {who}: {}", self.id, r.name());
         }
     }
 
@@ -228,8 +213,8 @@ impl Common {
         &mut self,
         k: u64,
         contributors: u64,
-        own: Option<(u32, Option<Contribution>)>,
-    ) -> (Vec<(u32, Contribution)>, bool) {
+        own: Option<(u32, Option<Accepted>)>,
+    ) -> (Vec<(u32, Accepted)>, bool) {
         self.drain_info();
         let mut seen = 0u64;
         let mut parts = Vec::new();
@@ -257,7 +242,7 @@ impl Common {
                 continue;
             }
             match inbox::accept_info(m, k, self.n, &mut seen) {
-                Ok(Some(c)) => parts.push((m.sender, c)),
+                Ok(Some(a)) => parts.push((m.sender, a)),
                 Ok(None) => {}
                 Err(r) => self.reject(m.sender, "info", r),
             }
@@ -377,24 +362,18 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
     let fcfg = config::filter_config(&s).map_err(|e| ShellError::Scenario(e.to_string()))?;
     let qos = Qos::for_swarm(s.agents.len());
     let obs_svc = open_pubsub::<Obs>(&c.node, run, &names::obs(id), spec::obs(&qos), &qos)?;
-    let obs_sub = obs_svc
-        .subscriber_builder()
-        .create()
-        .map_err(port("obs subscriber"))?;
+    let obs_sub = obs_svc.subscriber_builder().create().map_err(port("obs subscriber"))?;
     let state_svc = open_pubsub::<State>(&c.node, run, names::STATE, spec::state(&qos), &qos)?;
     let state_pub = state_svc
         .publisher_builder()
         .create()
         .map_err(port("state publisher"))?;
     let info_svc = open_pubsub::<Info>(&c.node, run, names::INFO, spec::info(&qos), &qos)?;
-    let info_pub = info_svc
-        .publisher_builder()
-        .create()
-        .map_err(port("info publisher"))?;
+    let info_pub = info_svc.publisher_builder().create().map_err(port("info publisher"))?;
     let mut agent = Agent::new(params, TrackFilter::new(fcfg));
     let idle = Duration::from_millis(s.timing.deadline_ms.max(500) * 2);
     let mut last_step: Option<u64> = None;
-    let mut own: Option<(u64, Option<Contribution>)> = None;
+    let mut own: Option<(u64, Option<Accepted>)> = None;
     let mut participating = false;
     let mut ticks = Vec::new();
     c.say_hello(role::AGENT, None);
@@ -428,22 +407,26 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
                     let contribution = match agent.measure(k, pose, &z) {
                         Ok((_, ctr)) => ctr,
                         Err(e) => {
-                            eprintln!("agent:{id}: step {k}: {e}");
+                            c.note(format_args!("agent:{id}: step {k}: {e}"));
                             None
                         }
                     };
-                    own = Some((k, contribution));
-                    send_info(&info_pub, &c, k, id, contribution);
+                    let mine = contribution.map(|contribution| Accepted {
+                        contribution,
+                        origin: pose.position(),
+                        z,
+                    });
+                    own = Some((k, mine));
+                    send_info(&info_pub, &c, k, id, mine);
                 }
                 tick_kind::FUSE if me => {
                     let mine = match own {
                         Some((s, ctr)) if s == k => ctr,
                         _ => None,
                     };
-                    let (parts, missed) =
-                        c.take_contributions(k, t.contributor_mask, Some((id, mine)));
-                    let parts: Vec<Contribution> = parts.into_iter().map(|(_, p)| p).collect();
-                    let d = agent.decide(k, t.alive_mask, &parts, missed);
+                    let (accepted, missed) = c.take_contributions(k, t.contributor_mask, Some((id, mine)));
+                    let (parts, raw) = split(&accepted);
+                    let d = agent.decide(k, t.alive_mask, &parts, &raw, missed);
                     send_state(&state_pub, &c, k, id, &d);
                     last_step = Some(k);
                 }
@@ -462,26 +445,34 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
     }
 }
 
-fn send_info(p: &Publisher<Ipc, Info, ()>, c: &Common, k: u64, id: u32, ctr: Option<Contribution>) {
-    let (valid, i, info) = match ctr {
-        Some(ctr) => {
-            let iv = ctr.i();
-            let im = ctr.I();
-            (
-                1,
-                [iv[0], iv[1]],
-                [[im[(0, 0)], im[(0, 1)]], [im[(1, 0)], im[(1, 1)]]],
-            )
-        }
-        None => (0, [0.0; 2], [[0.0; 2]; 2]),
-    };
-    if let Err(e) = p.send_copy(Info {
+/// Contributions and raw measurements of accepted messages, in sender order.
+fn split(accepted: &[(u32, Accepted)]) -> (Vec<Contribution>, Vec<(Vector2<f64>, Measurement)>) {
+    accepted.iter().map(|(_, a)| (a.contribution, (a.origin, a.z))).unzip()
+}
+
+fn send_info(p: &Publisher<Ipc, Info, ()>, c: &Common, k: u64, id: u32, mine: Option<Accepted>) {
+    let mut m = Info {
         step: k,
         sender: id,
-        valid,
-        i,
-        info,
-    }) {
+        valid: 0,
+        i: [0.0; 2],
+        info: [[0.0; 2]; 2],
+        origin: [f64::NAN; 2],
+        z: [f64::NAN; 2],
+        zflags: 0,
+        _pad: 0,
+    };
+    if let Some(a) = mine {
+        let iv = a.contribution.i();
+        let im = a.contribution.I();
+        m.valid = 1;
+        m.i = [iv[0], iv[1]];
+        m.info = [[im[(0, 0)], im[(0, 1)]], [im[(1, 0)], im[(1, 1)]]];
+        m.origin = [a.origin[0], a.origin[1]];
+        m.z = [a.z.range.unwrap_or(f64::NAN), a.z.bearing.unwrap_or(f64::NAN)];
+        m.zflags = a.z.range.map_or(0, |_| obs_flags::RANGE) | a.z.bearing.map_or(0, |_| obs_flags::BEARING);
+    }
+    if let Err(e) = p.send_copy(m) {
         eprintln!("agent:{id}: info for step {k} not sent: {e:?}");
     }
     c.wake_world.wake_as(id);
@@ -492,8 +483,7 @@ fn send_state(p: &Publisher<Ipc, State, ()>, c: &Common, k: u64, id: u32, d: &De
         .posterior
         .as_ref()
         .map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), gaussian_to_wire);
-    let flags = d.posterior.map_or(0, |_| state_flags::HAS_TRACK)
-        | if d.degraded { state_flags::DEGRADED } else { 0 };
+    let flags = d.posterior.map_or(0, |_| state_flags::HAS_TRACK) | if d.degraded { state_flags::DEGRADED } else { 0 };
     let st = State {
         step: k,
         sender: id,
@@ -571,14 +561,14 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
                         })
                         .collect();
                     if let Err(e) = filter.begin_step(k, &tracks) {
-                        eprintln!("estimator: step {k}: {e}");
+                        c.note(format_args!("estimator: step {k}: {e}"));
                     }
                 }
                 tick_kind::FUSE => {
-                    let (parts, missed) = c.take_contributions(k, t.contributor_mask, None);
-                    let n = parts.len() as u32;
-                    let parts: Vec<Contribution> = parts.into_iter().map(|(_, p)| p).collect();
-                    match filter.fuse(k, &parts, missed) {
+                    let (accepted, missed) = c.take_contributions(k, t.contributor_mask, None);
+                    let n = accepted.len() as u32;
+                    let (parts, raw) = split(&accepted);
+                    match filter.fuse(k, &parts, &raw, missed) {
                         Ok(g) => {
                             let (mean, cov) = gaussian_to_wire(&g);
                             let _ = track_pub.send_copy(Track {
@@ -590,7 +580,7 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
                             });
                             wake_recorder.wake();
                         }
-                        Err(e) => eprintln!("estimator: step {k}: {e}"),
+                        Err(e) => c.note(format_args!("estimator: step {k}: {e}")),
                     }
                 }
                 _ => {}

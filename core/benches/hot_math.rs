@@ -38,8 +38,7 @@ fn contribution(i: usize, n: usize, noise: &SensorNoise, target: Vector2<f64>) -
         range: Some(d.norm() + 15.0),
         bearing: Some(d.y.atan2(d.x) + 0.01),
     };
-    estimation::contribution_two_step(noise, robot, &z, target, CrlbPoint::Predicted)
-        .expect("a valid contribution")
+    estimation::contribution_two_step(noise, robot, &z, target, CrlbPoint::Predicted).expect("a valid contribution")
 }
 
 fn guidance(c: &mut Criterion) {
@@ -78,9 +77,7 @@ fn fusion(c: &mut Criterion) {
     let prior = posterior();
     let mut group = c.benchmark_group("fuse_contributions");
     for n in [1usize, 2, 8, 32, 64] {
-        let parts: Vec<Contribution> = (0..n)
-            .map(|i| contribution(i, n, &noise, prior.position()))
-            .collect();
+        let parts: Vec<Contribution> = (0..n).map(|i| contribution(i, n, &noise, prior.position())).collect();
         group.bench_with_input(BenchmarkId::from_parameter(n), &parts, |b, parts| {
             b.iter(|| {
                 let total = Contribution::sum(black_box(parts));
@@ -122,12 +119,5 @@ fn validation(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(
-    benches,
-    guidance,
-    fusion,
-    predict,
-    ellipse_from_covariance,
-    validation
-);
+criterion_group!(benches, guidance, fusion, predict, ellipse_from_covariance, validation);
 criterion_main!(benches);

@@ -163,11 +163,7 @@ fn check_offset(r_off: f64) -> Result<(), EllipseError> {
 /// [`EllipseError::NotPositiveSemidefinite`] for a bad covariance;
 /// [`EllipseError::InvalidParameter`] for `n_sigma <= 0` or `r_off < 0`;
 /// [`EllipseError::SingularTransform`] for a singular covariance with `r_off = 0`.
-pub fn loiter_transform(
-    P_pos: &Matrix2<f64>,
-    n_sigma: f64,
-    r_off: f64,
-) -> Result<Matrix2<f64>, EllipseError> {
+pub fn loiter_transform(P_pos: &Matrix2<f64>, n_sigma: f64, r_off: f64) -> Result<Matrix2<f64>, EllipseError> {
     let c = confidence(P_pos, n_sigma)?;
     check_offset(r_off)?;
     let (m1, m2) = (c.s1 + r_off, c.s2 + r_off);
@@ -314,9 +310,7 @@ pub fn min_boundary_distance(
 ) -> Result<f64, EllipseError> {
     let c = confidence(P_pos, n_sigma)?;
     if !M.iter().all(|x| x.is_finite()) {
-        return Err(EllipseError::NonFinite {
-            what: "transform M",
-        });
+        return Err(EllipseError::NonFinite { what: "transform M" });
     }
     if !(r_d.is_finite() && r_d >= 0.0) {
         return Err(EllipseError::InvalidParameter {
@@ -342,11 +336,7 @@ fn boundary_distance(c: &Confidence, M: &Matrix2<f64>, r_d: f64) -> f64 {
         let here = samples[k];
         best = best.min(here);
         if here <= prev && here <= next {
-            best = best.min(golden_min(
-                &d,
-                (k as f64 - 1.0) * step,
-                (k as f64 + 1.0) * step,
-            ));
+            best = best.min(golden_min(&d, (k as f64 - 1.0) * step, (k as f64 + 1.0) * step));
         }
     }
     best
@@ -390,11 +380,7 @@ fn golden_min(f: &impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
 ///
 /// # Errors
 /// As [`loiter_transform`].
-pub fn guaranteed_transform(
-    P_pos: &Matrix2<f64>,
-    n_sigma: f64,
-    r_off: f64,
-) -> Result<Matrix2<f64>, EllipseError> {
+pub fn guaranteed_transform(P_pos: &Matrix2<f64>, n_sigma: f64, r_off: f64) -> Result<Matrix2<f64>, EllipseError> {
     let c = confidence(P_pos, n_sigma)?;
     check_offset(r_off)?;
     let build = |off: f64| coaxial(c.theta, c.s1 + off, c.s2 + off);
@@ -504,10 +490,7 @@ mod tests {
         let rank1 = Matrix2::new(1.0, 1.0, 1.0, 1.0);
         let M = loiter_transform(&rank1, 3.0, 300.0).unwrap();
         assert!((semi_axes(&M, 1.0).minor - 300.0).abs() < 1e-9);
-        assert_eq!(
-            loiter_transform(&rank1, 3.0, 0.0),
-            Err(EllipseError::SingularTransform)
-        );
+        assert_eq!(loiter_transform(&rank1, 3.0, 0.0), Err(EllipseError::SingularTransform));
         assert_eq!(
             loiter_transform(&Matrix2::zeros(), 3.0, 0.0),
             Err(EllipseError::SingularTransform)
@@ -535,10 +518,7 @@ mod tests {
         // Centre of an ellipse: the minor semi-axis.
         assert!((point_ellipse_distance(5.0, 1.0, Vector2::zeros()) - 1.0).abs() < 1e-15);
         // Segment and point.
-        assert_eq!(
-            point_ellipse_distance(5.0, 0.0, Vector2::new(2.0, -3.0)),
-            3.0
-        );
+        assert_eq!(point_ellipse_distance(5.0, 0.0, Vector2::new(2.0, -3.0)), 3.0);
         assert!((point_ellipse_distance(0.0, 0.0, Vector2::new(3.0, 4.0)) - 5.0).abs() < 1e-15);
     }
 
@@ -571,10 +551,7 @@ mod tests {
         let d = min_boundary_distance(&P, 1.0, &M, 1.0).unwrap();
         assert!((d - 258.0).abs() < 1.0, "eq. (22) clearance {d}");
         let brute = brute_distance(400.0, 50.0, &(R.transpose() * M));
-        assert!(
-            d <= brute + 1e-9 && brute - d < 0.05,
-            "refined {d}, brute {brute}"
-        );
+        assert!(d <= brute + 1e-9 && brute - d < 0.05, "refined {d}, brute {brute}");
         let G = guaranteed_transform(&P, 1.0, 300.0).unwrap();
         let dg = min_boundary_distance(&P, 1.0, &G, 1.0).unwrap();
         eprintln!(

@@ -41,9 +41,7 @@ pub enum GuidanceError {
     SingularTransform,
     /// Eq. (17) has no unique positive root: the virtual target (target velocity minus wind)
     /// is at least as fast as the robot's commanded airspeed.
-    #[error(
-        "no positive root of eq. (17): virtual target speed {target_speed} m/s >= robot speed {speed} m/s"
-    )]
+    #[error("no positive root of eq. (17): virtual target speed {target_speed} m/s >= robot speed {speed} m/s")]
     NoPositiveRoot {
         /// `|T|`, m/s.
         target_speed: f64,
@@ -135,11 +133,7 @@ pub fn circle_field(x: Vector2<f64>, r_d: f64, v0: f64) -> Vector2<f64> {
 ///
 /// # Errors
 /// [`GuidanceError::AtCentre`] at `x = 0`, where the field is discontinuous.
-pub fn circle_field_jacobian(
-    x: Vector2<f64>,
-    r_d: f64,
-    v0: f64,
-) -> Result<Matrix2<f64>, GuidanceError> {
+pub fn circle_field_jacobian(x: Vector2<f64>, r_d: f64, v0: f64) -> Result<Matrix2<f64>, GuidanceError> {
     let r = x.norm();
     if r == 0.0 {
         return Err(GuidanceError::AtCentre);
@@ -168,12 +162,7 @@ pub fn circle_field_jacobian(
 ///
 /// # Errors
 /// [`GuidanceError::SingularTransform`] if `M` is singular or not finite.
-pub fn ellipse_field(
-    M: &Matrix2<f64>,
-    x_r: Vector2<f64>,
-    r_d: f64,
-    v0: f64,
-) -> Result<Vector2<f64>, GuidanceError> {
+pub fn ellipse_field(M: &Matrix2<f64>, x_r: Vector2<f64>, r_d: f64, v0: f64) -> Result<Vector2<f64>, GuidanceError> {
     let Minv = invert_or_err(M)?;
     Ok(M * circle_field(Minv * x_r, r_d, v0))
 }
@@ -211,13 +200,7 @@ pub fn lyapunov(M: &Matrix2<f64>, x_r: Vector2<f64>, r_d: f64) -> Result<f64, Gu
 ///
 /// # Errors
 /// [`GuidanceError::SingularTransform`] if `M` is singular or not finite.
-pub fn lyapunov_rate(
-    M: &Matrix2<f64>,
-    x_r: Vector2<f64>,
-    r_d: f64,
-    v0: f64,
-    alpha: f64,
-) -> Result<f64, GuidanceError> {
+pub fn lyapunov_rate(M: &Matrix2<f64>, x_r: Vector2<f64>, r_d: f64, v0: f64, alpha: f64) -> Result<f64, GuidanceError> {
     let xp = invert_or_err(M)? * x_r;
     let r2 = xp.norm_squared();
     let s = r2 + r_d * r_d;
@@ -520,13 +503,7 @@ mod tests {
 
     #[test]
     fn circle_field_has_magnitude_v0_and_loiters_ccw() {
-        for &(x, y) in &[
-            (3.0, 4.0),
-            (0.1, -0.2),
-            (1.0, 0.0),
-            (-1e6, 2e6),
-            (1e-9, 0.0),
-        ] {
+        for &(x, y) in &[(3.0, 4.0), (0.1, -0.2), (1.0, 0.0), (-1e6, 2e6), (1e-9, 0.0)] {
             let f = circle_field(Vector2::new(x, y), 1.0, 20.0);
             assert!((f.norm() - 20.0).abs() < 1e-9, "{f:?}");
         }
@@ -537,10 +514,7 @@ mod tests {
         let f = circle_field(Vector2::new(1e6, 0.0), 1.0, 20.0);
         assert!(f.x < -19.99);
         // The centre: documented finite value.
-        assert_eq!(
-            circle_field(Vector2::zeros(), 1.0, 20.0),
-            Vector2::new(20.0, 0.0)
-        );
+        assert_eq!(circle_field(Vector2::zeros(), 1.0, 20.0), Vector2::new(20.0, 0.0));
     }
 
     #[test]
@@ -565,8 +539,7 @@ mod tests {
             for k in 0..2 {
                 let mut e = Vector2::zeros();
                 e[k] = h;
-                let fd =
-                    (circle_field(x0 + e, 1.0, 20.0) - circle_field(x0 - e, 1.0, 20.0)) / (2.0 * h);
+                let fd = (circle_field(x0 + e, 1.0, 20.0) - circle_field(x0 - e, 1.0, 20.0)) / (2.0 * h);
                 assert!((J.column(k) - fd).norm() < 1e-6, "{J} vs {fd}");
             }
         }
@@ -629,11 +602,7 @@ mod tests {
             Err(GuidanceError::NonFinite { .. })
         ));
         // Static target, circle field of magnitude v0 = v: alpha = 1 exactly.
-        let a = speed_scale(
-            circle_field(Vector2::new(3.0, 1.0), 1.0, 20.0),
-            Vector2::zeros(),
-            20.0,
-        );
+        let a = speed_scale(circle_field(Vector2::new(3.0, 1.0), 1.0, 20.0), Vector2::zeros(), 20.0);
         assert!((a.unwrap() - 1.0).abs() < 1e-15);
     }
 
@@ -661,10 +630,7 @@ mod tests {
         let e1 = (heading_rate_numeric(&M, x_r, 1.0, 20.0, T, 20.0, 1e-2).unwrap() - exact).abs();
         let e2 = (heading_rate_numeric(&M, x_r, 1.0, 20.0, T, 20.0, 1e-3).unwrap() - exact).abs();
         // First order: ten times smaller step, about ten times smaller error.
-        assert!(
-            e2 < 0.2 * e1 && e2 < 1e-4 * exact.abs().max(1e-3),
-            "{e1} {e2} {exact}"
-        );
+        assert!(e2 < 0.2 * e1 && e2 < 1e-4 * exact.abs().max(1e-3), "{e1} {e2} {exact}");
     }
 
     #[test]
@@ -710,15 +676,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!(c, c2);
-        let d = desired_velocity(
-            &M,
-            pose.position() - tp,
-            1.0,
-            25.0,
-            Vector2::new(6.0, -2.0),
-            25.0,
-        )
-        .unwrap();
+        let d = desired_velocity(&M, pose.position() - tp, 1.0, 25.0, Vector2::new(6.0, -2.0), 25.0).unwrap();
         assert!((c.psi_d - d.psi_d).abs() < 1e-15 && (c.alpha - d.alpha).abs() < 1e-15);
         let fast_target = guidance(
             &pose,
@@ -731,10 +689,7 @@ mod tests {
             &p,
             1.0,
         );
-        assert!(matches!(
-            fast_target,
-            Err(GuidanceError::NoPositiveRoot { .. })
-        ));
+        assert!(matches!(fast_target, Err(GuidanceError::NoPositiveRoot { .. })));
         let numeric = GuidanceParams {
             feedforward: FeedForward::Numeric,
             ..p

@@ -61,10 +61,7 @@ impl Limits {
     /// instead of a crash. A NaN command stays NaN so the fault is visible downstream.
     pub fn clamp(&self, u1: f64, u2: f64) -> (f64, f64) {
         let w = self.omega_max.abs();
-        (
-            clamp_keep_nan(u1, self.v_min, self.v_max),
-            clamp_keep_nan(u2, -w, w),
-        )
+        (clamp_keep_nan(u1, self.v_min, self.v_max), clamp_keep_nan(u2, -w, w))
     }
 }
 
@@ -89,14 +86,7 @@ pub fn pose_rate(pose: &Pose, u1: f64, u2: f64, wind: Vector2<f64>) -> [f64; 3] 
 /// `[0, 2pi)` only on return. With constant commands the exact solution is a circular arc
 /// plus the wind drift; RK4's local error is `O(h^5)` in the position, so a handful of
 /// sub-steps per second reproduces it to far below a millimetre at the paper's speeds.
-pub fn integrate(
-    pose: &Pose,
-    u1: f64,
-    u2: f64,
-    wind: Vector2<f64>,
-    dt: f64,
-    substeps: u32,
-) -> Pose {
+pub fn integrate(pose: &Pose, u1: f64, u2: f64, wind: Vector2<f64>, dt: f64, substeps: u32) -> Pose {
     let n = substeps.max(1);
     let h = dt / f64::from(n);
     let mut p = *pose;
@@ -139,10 +129,7 @@ mod tests {
             (u1 * t * p0.psi.cos(), u1 * t * p0.psi.sin())
         } else {
             let r = u1 / u2;
-            (
-                r * (psi.sin() - p0.psi.sin()),
-                -r * (psi.cos() - p0.psi.cos()),
-            )
+            (r * (psi.sin() - p0.psi.sin()), -r * (psi.cos() - p0.psi.cos()))
         };
         Pose {
             x: p0.x + dx + w.x * t,

@@ -81,13 +81,7 @@ impl Default for PhaseParams {
 /// depend on how the phases happen to be represented modulo `2pi` and stays bounded by
 /// `k pi r_d`; the law then has its single unstable equilibrium opposite the goal. No speed
 /// limits are applied here (see [`phase_speed`]).
-pub fn two_robot_speeds(
-    theta1: f64,
-    theta2: f64,
-    theta_D: f64,
-    params: &PhaseParams,
-    v0: f64,
-) -> (f64, f64) {
+pub fn two_robot_speeds(theta1: f64, theta2: f64, theta_D: f64, params: &PhaseParams, v0: f64) -> (f64, f64) {
     let e = wrap_pi(theta2 - theta1 - theta_D);
     let du = params.k * e * params.r_d;
     (v0 + du, v0 - du)
@@ -127,13 +121,7 @@ pub fn ring_gaps(own_phase: f64, peer_phases: &[f64]) -> Option<(f64, f64)> {
 ///   gaps that balances every gap to `2pi/N` (the splay state).
 ///
 /// Independent of the order of `peer_phases`.
-pub fn phase_speed(
-    own_phase: f64,
-    peer_phases: &[f64],
-    params: &PhaseParams,
-    v0: f64,
-    limits: &Limits,
-) -> f64 {
+pub fn phase_speed(own_phase: f64, peer_phases: &[f64], params: &PhaseParams, v0: f64, limits: &Limits) -> f64 {
     let kr = params.k * params.r_d;
     let u = match ring_gaps(own_phase, peer_phases) {
         None => v0,
@@ -251,11 +239,7 @@ mod tests {
         let p = PhaseParams::default();
         let peers = [0.3, 4.0, 2.2, 5.5];
         let base = phase_speed(1.0, &peers, &p, 20.0, &limits());
-        let perms = [
-            [4.0, 0.3, 5.5, 2.2],
-            [5.5, 2.2, 4.0, 0.3],
-            [2.2, 5.5, 0.3, 4.0],
-        ];
+        let perms = [[4.0, 0.3, 5.5, 2.2], [5.5, 2.2, 4.0, 0.3], [2.2, 5.5, 0.3, 4.0]];
         for q in perms {
             assert_eq!(base, phase_speed(1.0, &q, &p, 20.0, &limits()));
         }

@@ -181,10 +181,7 @@ pub enum SensorError {
 }
 
 /// Line of sight from `robot` to `at`: the difference vector and its squared length, checked.
-fn line_of_sight(
-    robot: Vector2<f64>,
-    at: Vector2<f64>,
-) -> Result<(Vector2<f64>, f64), SensorError> {
+fn line_of_sight(robot: Vector2<f64>, at: Vector2<f64>) -> Result<(Vector2<f64>, f64), SensorError> {
     let d = at - robot;
     if !d.iter().all(|c| c.is_finite()) {
         return Err(SensorError::NonFinite {
@@ -240,9 +237,7 @@ pub fn simulate(
             NegativeRange::DropRange => (noisy >= 0.0).then_some(noisy),
         }
     });
-    let bearing = truth
-        .bearing
-        .map(|b| wrap_2pi(b + noise.sigma_bearing * draws[1]));
+    let bearing = truth.bearing.map(|b| wrap_2pi(b + noise.sigma_bearing * draws[1]));
     Measurement { range, bearing }
 }
 
@@ -252,10 +247,7 @@ pub fn simulate(
 /// # Errors
 /// [`SensorError::Coincident`] if `at == robot`; [`SensorError::NonFinite`] for non-finite
 /// inputs or an overflowing result.
-pub fn jacobian_range(
-    robot: Vector2<f64>,
-    at: Vector2<f64>,
-) -> Result<RowVector2<f64>, SensorError> {
+pub fn jacobian_range(robot: Vector2<f64>, at: Vector2<f64>) -> Result<RowVector2<f64>, SensorError> {
     let (d, r2) = line_of_sight(robot, at)?;
     let H = d.transpose() / r2.sqrt();
     finite_row(H)
@@ -268,10 +260,7 @@ pub fn jacobian_range(
 /// # Errors
 /// [`SensorError::Coincident`] if `at == robot`; [`SensorError::NonFinite`] for non-finite
 /// inputs or an overflowing result.
-pub fn jacobian_bearing(
-    robot: Vector2<f64>,
-    at: Vector2<f64>,
-) -> Result<RowVector2<f64>, SensorError> {
+pub fn jacobian_bearing(robot: Vector2<f64>, at: Vector2<f64>) -> Result<RowVector2<f64>, SensorError> {
     let (d, r2) = line_of_sight(robot, at)?;
     let H = RowVector2::new(-d.y, d.x) / r2;
     finite_row(H)
@@ -331,12 +320,8 @@ pub fn information(
 /// [`SensorError::MissingComponent`] unless both range and bearing are present;
 /// [`SensorError::NonFinite`] for non-finite inputs.
 pub fn invert(robot: Vector2<f64>, m: &Measurement) -> Result<Vector2<f64>, SensorError> {
-    let r = m
-        .range
-        .ok_or(SensorError::MissingComponent { what: "range" })?;
-    let b = m
-        .bearing
-        .ok_or(SensorError::MissingComponent { what: "bearing" })?;
+    let r = m.range.ok_or(SensorError::MissingComponent { what: "range" })?;
+    let b = m.bearing.ok_or(SensorError::MissingComponent { what: "bearing" })?;
     let p = robot + r * Vector2::new(b.cos(), b.sin());
     if p.iter().all(|c| c.is_finite()) {
         Ok(p)
@@ -374,8 +359,7 @@ pub fn crlb(
     let u = d / r;
     let n = Vector2::new(-u.y, u.x);
     let cross = r * noise.sigma_bearing;
-    let P = u * u.transpose() * (noise.sigma_range * noise.sigma_range)
-        + n * n.transpose() * (cross * cross);
+    let P = u * u.transpose() * (noise.sigma_range * noise.sigma_range) + n * n.transpose() * (cross * cross);
     if P.iter().all(|c| c.is_finite()) {
         Ok(P)
     } else {
@@ -404,11 +388,7 @@ mod tests {
         assert_eq!(m.range, Some(3.0));
         assert!((m.bearing.unwrap_or(f64::NAN) - PI / 2.0).abs() < 1e-15);
         // Bearings live in [0, 2pi): south-west is 5pi/4, not -3pi/4.
-        let m = h(
-            SensorModel::Bearing,
-            Vector2::zeros(),
-            Vector2::new(-1.0, -1.0),
-        );
+        let m = h(SensorModel::Bearing, Vector2::zeros(), Vector2::new(-1.0, -1.0));
         assert_eq!(m.range, None);
         assert!((m.bearing.unwrap_or(f64::NAN) - 1.25 * PI).abs() < 1e-15);
         let m = h(SensorModel::Range, Vector2::zeros(), Vector2::new(3.0, 4.0));
@@ -438,10 +418,8 @@ mod tests {
     fn crlb_is_inverse_of_information() {
         let robot = Vector2::new(10.0, -20.0);
         let at = Vector2::new(-250.0, 130.0);
-        let I = information(SensorModel::RangeBearing, &NOISE, robot, at)
-            .unwrap_or_else(|e| panic!("{e}"));
-        let P =
-            crlb(SensorModel::RangeBearing, &NOISE, robot, at).unwrap_or_else(|e| panic!("{e}"));
+        let I = information(SensorModel::RangeBearing, &NOISE, robot, at).unwrap_or_else(|e| panic!("{e}"));
+        let P = crlb(SensorModel::RangeBearing, &NOISE, robot, at).unwrap_or_else(|e| panic!("{e}"));
         assert!((I * P - Matrix2::identity()).abs().max() < 1e-12);
     }
 

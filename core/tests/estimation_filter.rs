@@ -10,9 +10,9 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use standoff_core::estimation::{
-    Contribution, CrlbPoint, CvModel, Gaussian, contribution_ekf, contribution_two_step,
-    covariance_intersection, fuse_fix, information_update, init_from_fix, kalman_update,
-    measurement_information, pcrlb_bound, pcrlb_init, pcrlb_step, predict,
+    Contribution, CrlbPoint, CvModel, Gaussian, contribution_ekf, contribution_two_step, covariance_intersection,
+    fuse_fix, information_update, init_from_fix, kalman_update, measurement_information, pcrlb_bound, pcrlb_init,
+    pcrlb_step, predict,
 };
 use standoff_core::sensor::{self, NegativeRange, SensorModel, SensorNoise};
 
@@ -47,12 +47,7 @@ fn vec4(scale: f64) -> impl Strategy<Value = Vector4<f64>> {
 }
 
 /// `|a - b|max <= tol * max(|a|max, floor)`.
-fn close<const R: usize, const C: usize>(
-    a: &SMatrix<f64, R, C>,
-    b: &SMatrix<f64, R, C>,
-    tol: f64,
-    floor: f64,
-) -> bool {
+fn close<const R: usize, const C: usize>(a: &SMatrix<f64, R, C>, b: &SMatrix<f64, R, C>, tol: f64, floor: f64) -> bool {
     (a - b).amax() <= tol * a.amax().max(floor)
 }
 
@@ -302,17 +297,12 @@ fn pcrlb_positive_definite_for_moving_target() {
         let I = measurement_information(SensorModel::RangeBearing, &noise, &robots, p).unwrap();
         J = pcrlb_step(&J, &model, &I).unwrap();
         let B = pcrlb_bound(&J).unwrap();
-        assert!(
-            min_eigenvalue4(&J) > 0.0 && min_eigenvalue4(&B) > 0.0,
-            "step {k}"
-        );
+        assert!(min_eigenvalue4(&J) > 0.0 && min_eigenvalue4(&B) > 0.0, "step {k}");
         assert_eq!(B, B.transpose());
     }
     let B = pcrlb_bound(&J).unwrap();
     let pos_rms = (B[(0, 0)] + B[(1, 1)]).sqrt();
     let vel_rms = (B[(2, 2)] + B[(3, 3)]).sqrt();
-    println!(
-        "steady PCRLB at 330 m, paper noise, q = 1: position {pos_rms:.1} m, velocity {vel_rms:.2} m/s"
-    );
+    println!("steady PCRLB at 330 m, paper noise, q = 1: position {pos_rms:.1} m, velocity {vel_rms:.2} m/s");
     assert!(pos_rms < 100.0 && vel_rms < 20.0);
 }

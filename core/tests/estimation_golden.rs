@@ -8,10 +8,7 @@ use nalgebra::{Matrix2, Vector2};
 use serde_json::Value;
 use standoff_core::sensor::{self, SensorModel, SensorNoise};
 
-const VECTORS: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../../shared/reference/vectors.json"
-);
+const VECTORS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/reference/vectors.json");
 
 fn load() -> Value {
     let text = std::fs::read_to_string(VECTORS).unwrap_or_else(|e| {
@@ -21,8 +18,7 @@ fn load() -> Value {
 }
 
 fn num(v: &Value, what: &str) -> f64 {
-    v.as_f64()
-        .unwrap_or_else(|| panic!("{what} is not a number: {v}"))
+    v.as_f64().unwrap_or_else(|| panic!("{what} is not a number: {v}"))
 }
 
 fn vec2(v: &Value, what: &str) -> Vector2<f64> {
@@ -34,9 +30,7 @@ fn range_bearing_information_matches_golden_vectors() {
     let all = load();
     let cases = all["range_bearing_information"]
         .as_array()
-        .unwrap_or_else(|| {
-            panic!("{VECTORS}: key range_bearing_information missing or not an array")
-        });
+        .unwrap_or_else(|| panic!("{VECTORS}: key range_bearing_information missing or not an array"));
     assert!(
         cases.len() >= 8,
         "expected at least 8 golden cases, got {}",
@@ -67,8 +61,8 @@ fn range_bearing_information_matches_golden_vectors() {
             "case {k}: relative error {err:e}\n got {got}\n expected {expected}"
         );
         // The CRLB of eq. (24) is its inverse.
-        let P = sensor::crlb(SensorModel::RangeBearing, &noise, robot, target)
-            .unwrap_or_else(|e| panic!("case {k}: {e}"));
+        let P =
+            sensor::crlb(SensorModel::RangeBearing, &noise, robot, target).unwrap_or_else(|e| panic!("case {k}: {e}"));
         assert!(
             (P * expected - Matrix2::identity()).amax() < 1e-9,
             "case {k}: crlb is not the inverse"

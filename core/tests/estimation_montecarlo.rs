@@ -12,8 +12,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use standoff_core::estimation::{
     Contribution, CrlbPoint, CvModel, DEFAULT_INIT_SIGMA_V, Gaussian, chi2_band, contribution_ekf,
-    contribution_two_step, first_fix, fuse_fix, information_update, init_from_fix,
-    measurement_information, nees, nees_position, pcrlb_bound, pcrlb_init, pcrlb_step, predict,
+    contribution_two_step, first_fix, fuse_fix, information_update, init_from_fix, measurement_information, nees,
+    nees_position, pcrlb_bound, pcrlb_init, pcrlb_step, predict,
 };
 use standoff_core::sensor::{self, Measurement, NegativeRange, SensorModel, SensorNoise};
 
@@ -108,22 +108,14 @@ fn simulate_runs(form: Form, runs: usize, steps: usize, q: f64, seed: u64) -> Ru
             robots(t)
                 .iter()
                 .map(|r| {
-                    let z = sensor::simulate(
-                        SensorModel::RangeBearing,
-                        &noise,
-                        NegativeRange::Keep,
-                        *r,
-                        p,
-                        n.pair(),
-                    );
+                    let z = sensor::simulate(SensorModel::RangeBearing, &noise, NegativeRange::Keep, *r, p, n.pair());
                     (*r, z)
                 })
                 .collect()
         };
         // Initialisation (erratum 9): the first fused fix, re-evaluated at the own-inverse
         // fix (first_fix), velocity zero with sigma_v.
-        let (p0, P0) =
-            first_fix(SensorModel::RangeBearing, &noise, &measure(&truth, &mut n)).unwrap();
+        let (p0, P0) = first_fix(SensorModel::RangeBearing, &noise, &measure(&truth, &mut n)).unwrap();
         let mut est = init_from_fix(p0, &P0, sigma_v).unwrap();
         let mut run_nees = Vec::new();
         let mut run_err = Vec::new();
@@ -134,9 +126,7 @@ fn simulate_runs(form: Form, runs: usize, steps: usize, q: f64, seed: u64) -> Ru
             let parts: Vec<Contribution> = measure(&truth, &mut n)
                 .iter()
                 .map(|(r, z)| match form {
-                    Form::Ekf => {
-                        contribution_ekf(SensorModel::RangeBearing, &noise, *r, z, x_pred).unwrap()
-                    }
+                    Form::Ekf => contribution_ekf(SensorModel::RangeBearing, &noise, *r, z, x_pred).unwrap(),
                     Form::TwoStepPredicted => {
                         contribution_two_step(&noise, *r, z, x_pred, CrlbPoint::Predicted).unwrap()
                     }
@@ -183,11 +173,7 @@ fn assert_consistent(form: Form, seed: u64) -> (f64, f64) {
     let overall = anees.iter().sum::<f64>() / STEPS as f64;
     println!(
         "form {}: time-averaged ANEES {overall:.3} (99 % band [{lo99:.3}, {hi99:.3}]), {:.1} % of steps inside [{lo95:.3}, {hi95:.3}]",
-        if form == Form::Ekf {
-            "EKF"
-        } else {
-            "two-step Predicted"
-        },
+        if form == Form::Ekf { "EKF" } else { "two-step Predicted" },
         inside * 100.0
     );
     assert!(
@@ -195,10 +181,7 @@ fn assert_consistent(form: Form, seed: u64) -> (f64, f64) {
         "only {:.1} % of steps inside the 95 % band",
         inside * 100.0
     );
-    assert!(
-        (lo99..=hi99).contains(&overall),
-        "time-averaged ANEES {overall}"
-    );
+    assert!((lo99..=hi99).contains(&overall), "time-averaged ANEES {overall}");
     (overall, inside)
 }
 
@@ -230,11 +213,9 @@ fn filter_error_matches_pcrlb() {
     let noise = far_noise();
     let model = CvModel::new(1.0, q).unwrap();
     let robots = OFFSETS.map(|o| Vector2::new(o[0], o[1]));
-    let I = measurement_information(SensorModel::RangeBearing, &noise, &robots, Vector2::zeros())
-        .unwrap();
+    let I = measurement_information(SensorModel::RangeBearing, &noise, &robots, Vector2::zeros()).unwrap();
     let mut P0 = Matrix4::zeros();
-    P0.fixed_view_mut::<2, 2>(0, 0)
-        .copy_from(&I.try_inverse().unwrap());
+    P0.fixed_view_mut::<2, 2>(0, 0).copy_from(&I.try_inverse().unwrap());
     P0[(2, 2)] = DEFAULT_INIT_SIGMA_V.powi(2);
     P0[(3, 3)] = DEFAULT_INIT_SIGMA_V.powi(2);
     let mut J = pcrlb_init(&P0).unwrap();
@@ -247,8 +228,7 @@ fn filter_error_matches_pcrlb() {
     let window = 50..STEPS;
     let mean_mse = window.clone().map(|k| mse[k]).sum::<f64>() / window.len() as f64;
     let mean_bound = window.clone().map(|k| bound[k]).sum::<f64>() / window.len() as f64;
-    let mean_filter =
-        window.clone().map(|k| stats.filter_pos_var[k]).sum::<f64>() / window.len() as f64;
+    let mean_filter = window.clone().map(|k| stats.filter_pos_var[k]).sum::<f64>() / window.len() as f64;
     println!(
         "position RMS error {:.4} m, PCRLB {:.4} m, filter's own {:.4} m",
         mean_mse.sqrt(),
@@ -282,10 +262,7 @@ fn two_step_predicted_is_consistent_own_inverse_is_overconfident() {
     const N: usize = 20_000;
     let noise = SensorNoise::from_degrees(200.0, 5.0);
     let target = Vector2::new(100.0, -50.0);
-    let robots = [
-        target + Vector2::new(330.0, 0.0),
-        target + Vector2::new(0.0, 330.0),
-    ];
+    let robots = [target + Vector2::new(330.0, 0.0), target + Vector2::new(0.0, 330.0)];
     let mut n = Normal::new(4004);
     let mut sums = [0.0_f64; 2];
     let mut outside = [0usize; 2];
@@ -305,10 +282,7 @@ fn two_step_predicted_is_consistent_own_inverse_is_overconfident() {
                 )
             })
             .collect();
-        for (k, at) in [CrlbPoint::Predicted, CrlbPoint::OwnInverse]
-            .into_iter()
-            .enumerate()
-        {
+        for (k, at) in [CrlbPoint::Predicted, CrlbPoint::OwnInverse].into_iter().enumerate() {
             let parts: Vec<Contribution> = robots
                 .iter()
                 .zip(&zs)
@@ -339,11 +313,7 @@ fn two_step_predicted_is_consistent_own_inverse_is_overconfident() {
         median[1],
         share[1] * 100.0
     );
-    assert!(
-        (1.5..=3.5).contains(&mean[0]),
-        "Predicted mean NEES {}",
-        mean[0]
-    );
+    assert!((1.5..=3.5).contains(&mean[0]), "Predicted mean NEES {}", mean[0]);
     assert!(
         mean[1] > 10.0 * mean[0],
         "OwnInverse mean NEES {} not over-confident",
@@ -429,14 +399,6 @@ fn two_step_own_inverse_makes_the_filter_overconfident() {
         results[0].0, results[0].1, results[1].0, results[1].1
     );
     assert!(results[0].0 < 6.0, "Predicted NEES {}", results[0].0);
-    assert!(
-        results[1].0 > 20.0 * results[0].0,
-        "OwnInverse NEES {}",
-        results[1].0
-    );
-    assert!(
-        results[1].1 > results[0].1,
-        "OwnInverse RMS {} not worse",
-        results[1].1
-    );
+    assert!(results[1].0 > 20.0 * results[0].0, "OwnInverse NEES {}", results[1].0);
+    assert!(results[1].1 > results[0].1, "OwnInverse RMS {} not worse", results[1].1);
 }

@@ -12,9 +12,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use standoff_core::angle::wrap_pi;
 use standoff_core::estimation::{Contribution, contribution_ekf};
-use standoff_core::sensor::{
-    self, Measurement, NegativeRange, SensorError, SensorModel, SensorNoise,
-};
+use standoff_core::sensor::{self, Measurement, NegativeRange, SensorError, SensorModel, SensorNoise};
 
 const PAPER: SensorNoise = SensorNoise {
     sigma_range: 200.0,
@@ -22,15 +20,11 @@ const PAPER: SensorNoise = SensorNoise {
 };
 
 fn range_of(robot: Vector2<f64>, p: Vector2<f64>) -> f64 {
-    sensor::h(SensorModel::Range, robot, p)
-        .range
-        .unwrap_or(f64::NAN)
+    sensor::h(SensorModel::Range, robot, p).range.unwrap_or(f64::NAN)
 }
 
 fn bearing_of(robot: Vector2<f64>, p: Vector2<f64>) -> f64 {
-    sensor::h(SensorModel::Bearing, robot, p)
-        .bearing
-        .unwrap_or(f64::NAN)
+    sensor::h(SensorModel::Bearing, robot, p).bearing.unwrap_or(f64::NAN)
 }
 
 proptest! {
@@ -109,10 +103,7 @@ fn crlb_is_unobservable_for_single_component_models() {
         sensor::information(SensorModel::RangeBearing, &PAPER, at, at),
         Err(SensorError::Coincident)
     );
-    assert_eq!(
-        sensor::jacobian_bearing(at, at),
-        Err(SensorError::Coincident)
-    );
+    assert_eq!(sensor::jacobian_bearing(at, at), Err(SensorError::Coincident));
 }
 
 /// Far from the target the inversion is nearly linear and the CRLB of eq. (24) is the actual
@@ -163,10 +154,7 @@ fn crlb_matches_monte_carlo_far_from_target() {
     let W = L_inv * S * L_inv.transpose();
     let dev = (W - Matrix2::identity()).amax();
     println!("whitened sample covariance {W}, max deviation {dev:.4}");
-    assert!(
-        dev < 0.05,
-        "sample covariance departs from the CRLB: W = {W}"
-    );
+    assert!(dev < 0.05, "sample covariance departs from the CRLB: W = {W}");
 
     // Eigenvalues (along and across the line of sight) within 5 %.
     let eig_P = P.symmetric_eigen();
@@ -186,10 +174,8 @@ fn crlb_matches_monte_carlo_far_from_target() {
 fn standard_normal_cdf_approx(x: f64) -> f64 {
     // Abramowitz & Stegun 26.2.17 (error < 7.5e-8), enough for expected values in tests.
     let t = 1.0 / (1.0 + 0.231_641_9 * x.abs());
-    let poly = t
-        * (0.319_381_530
-            + t * (-0.356_563_782
-                + t * (1.781_477_937 + t * (-1.821_255_978 + t * 1.330_274_429))));
+    let poly =
+        t * (0.319_381_530 + t * (-0.356_563_782 + t * (1.781_477_937 + t * (-1.821_255_978 + t * 1.330_274_429))));
     let tail = (-0.5 * x * x).exp() / (2.0 * PI).sqrt() * poly;
     if x >= 0.0 { 1.0 - tail } else { tail }
 }
@@ -201,15 +187,7 @@ fn simulated_ranges(negative: NegativeRange, n: usize, seed: u64) -> Vec<Option<
     (0..n)
         .map(|_| {
             let draws = [rng.sample(StandardNormal), rng.sample(StandardNormal)];
-            sensor::simulate(
-                SensorModel::RangeBearing,
-                &PAPER,
-                negative,
-                robot,
-                target,
-                draws,
-            )
-            .range
+            sensor::simulate(SensorModel::RangeBearing, &PAPER, negative, robot, target, draws).range
         })
         .collect()
 }
@@ -226,14 +204,9 @@ fn keep_reports_signed_unbiased_ranges() {
     let mean = ranges.iter().sum::<f64>() / N as f64;
     let negative = ranges.iter().filter(|r| **r < 0.0).count() as f64 / N as f64;
     let expected_negative = standard_normal_cdf_approx(-330.0 / 200.0);
-    println!(
-        "Keep: mean range {mean:.2} m, negative share {negative:.4} (expected {expected_negative:.4})"
-    );
+    println!("Keep: mean range {mean:.2} m, negative share {negative:.4} (expected {expected_negative:.4})");
     // 5 standard errors: 200/sqrt(N) = 0.63 m; sqrt(p(1-p)/N) = 6.9e-4.
-    assert!(
-        (mean - 330.0).abs() < 5.0 * 200.0 / (N as f64).sqrt(),
-        "mean {mean}"
-    );
+    assert!((mean - 330.0).abs() < 5.0 * 200.0 / (N as f64).sqrt(), "mean {mean}");
     let se = (expected_negative * (1.0 - expected_negative) / N as f64).sqrt();
     assert!(
         (negative - expected_negative).abs() < 5.0 * se,
@@ -268,16 +241,12 @@ fn clamp_reports_zero_and_biases_upwards() {
     let mean = ranges.iter().sum::<f64>() / N as f64;
     let (mu, sigma) = (330.0_f64, 200.0_f64);
     let a = mu / sigma;
-    let expected =
-        mu * standard_normal_cdf_approx(a) + sigma * (-0.5 * a * a).exp() / (2.0 * PI).sqrt();
+    let expected = mu * standard_normal_cdf_approx(a) + sigma * (-0.5 * a * a).exp() / (2.0 * PI).sqrt();
     println!(
         "Clamp: mean range {mean:.2} m (expected {expected:.2} m, bias {:.2} m)",
         expected - mu
     );
-    assert!(
-        (mean - expected).abs() < 5.0 * sigma / (N as f64).sqrt(),
-        "mean {mean}"
-    );
+    assert!((mean - expected).abs() < 5.0 * sigma / (N as f64).sqrt(), "mean {mean}");
     assert!(mean > mu + 2.0, "clamping must bias the range upwards");
     let z = sensor::simulate(
         SensorModel::RangeBearing,
@@ -319,8 +288,7 @@ fn drop_range_yields_bearing_only_measurement() {
     assert_eq!(kept.range, Some(130.0));
 
     let x_pred = Vector2::new(300.0, 20.0);
-    let from_dropped =
-        contribution_ekf(SensorModel::RangeBearing, &PAPER, robot, &z, x_pred).unwrap();
+    let from_dropped = contribution_ekf(SensorModel::RangeBearing, &PAPER, robot, &z, x_pred).unwrap();
     let bearing_only = contribution_ekf(SensorModel::Bearing, &PAPER, robot, &z, x_pred).unwrap();
     assert_eq!(from_dropped, bearing_only);
     assert!(from_dropped.I().determinant().abs() < 1e-12 * from_dropped.I().amax().powi(2));

@@ -19,8 +19,7 @@ use standoff_core::field::{GuidanceParams, guidance};
 use standoff_core::kinematics::{Limits, Pose, integrate};
 use standoff_core::nalgebra::{Matrix2, Vector2};
 use standoff_core::phase::{
-    PhaseParams, desired_spacing, phase_angle, phase_speed, ring_gaps, spacing_error,
-    two_robot_speeds,
+    PhaseParams, desired_spacing, phase_angle, phase_speed, ring_gaps, spacing_error, two_robot_speeds,
 };
 
 const R: f64 = 300.0;
@@ -84,10 +83,7 @@ fn guidance_ring_converges_to_desired_spacing_from_random_starts() {
             for i in 0..n {
                 let peers: Vec<f64> = (0..n).filter(|&j| j != i).map(|j| phases[j]).collect();
                 let u = phase_speed(phases[i], &peers, &params, V0, &limits());
-                assert!(
-                    (u - V0).abs() < 0.02,
-                    "N = {n}: speed {u} at the fixed point"
-                );
+                assert!((u - V0).abs() < 0.02, "N = {n}: speed {u} at the fixed point");
             }
         }
     }
@@ -164,19 +160,13 @@ fn closed_loop(M: Matrix2<f64>, lim: Limits, duration: f64) -> (f64, f64) {
     let steps = duration as usize;
     let mut worst_err_late: f64 = 0.0;
     for k in 0..steps {
-        let phases: Vec<f64> = poses
-            .iter()
-            .map(|p| phase_angle(&M, p.position()).unwrap())
-            .collect();
+        let phases: Vec<f64> = poses.iter().map(|p| phase_angle(&M, p.position()).unwrap()).collect();
         if k as f64 > duration - 300.0 {
             worst_err_late = worst_err_late.max(spacing_error(&phases));
         }
         let mut next = poses;
         for i in 0..poses.len() {
-            let peers: Vec<f64> = (0..poses.len())
-                .filter(|&j| j != i)
-                .map(|j| phases[j])
-                .collect();
+            let peers: Vec<f64> = (0..poses.len()).filter(|&j| j != i).map(|j| phases[j]).collect();
             let v = phase_speed(phases[i], &peers, &pp, V0, &lim);
             let c = guidance(&poses[i], zero, zero, zero, &M, v, &lim, &gp, 1.0).unwrap();
             assert!(c.u2.abs() <= lim.omega_max + 1e-12);
@@ -186,8 +176,7 @@ fn closed_loop(M: Matrix2<f64>, lim: Limits, duration: f64) -> (f64, f64) {
         poses = next;
         if k as f64 > duration - 300.0 {
             for p in &poses {
-                worst_dm_late =
-                    worst_dm_late.max(mahalanobis_dm(&M, p.position(), 1.0).unwrap().abs());
+                worst_dm_late = worst_dm_late.max(mahalanobis_dm(&M, p.position(), 1.0).unwrap().abs());
             }
         }
     }
@@ -218,9 +207,7 @@ fn guidance_ring_closed_loop_three_robots_on_the_fig3_ellipse() {
         ..limits()
     };
     let (err, dm) = closed_loop(M, lim, 2000.0);
-    eprintln!(
-        "closed loop, Fig. 3 ellipse: spacing error {err:.5} rad, worst |d_m| in last 300 s {dm:.5}"
-    );
+    eprintln!("closed loop, Fig. 3 ellipse: spacing error {err:.5} rad, worst |d_m| in last 300 s {dm:.5}");
     assert!(err < 0.25, "spacing error {err}");
     assert!(dm < 0.05, "d_m {dm}");
 }

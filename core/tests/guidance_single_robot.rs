@@ -68,9 +68,7 @@ fn simulate(feedforward: FeedForward, duration: f64) -> Trace {
         trace.u1.push(cmd.u1);
         for j in 0..SUBSTEPS {
             let tj = t + f64::from(j) * h;
-            trace
-                .dm
-                .push((tj, mahalanobis_dm(&M, pose.position(), 1.0).unwrap()));
+            trace.dm.push((tj, mahalanobis_dm(&M, pose.position(), 1.0).unwrap()));
             // Commands held over the control period (zero-order hold); one RK4 step per
             // sub-interval is the same scheme as integrate(.., TS, SUBSTEPS).
             pose = integrate(&pose, cmd.u1, cmd.u2, zero, h, 1);
@@ -113,23 +111,10 @@ fn guidance_single_robot_paper_example_with_analytic_feedforward() {
     );
     // Starts well outside the pattern (r' ~ 3.8).
     assert!(trace.dm[0].1 > 10.0);
-    assert!(
-        settle <= 100.0,
-        "not converged within 100 s (settled at {settle} s)"
-    );
-    assert!(
-        lo >= -0.05 && hi <= 0.05,
-        "d_m band after 150 s: [{lo}, {hi}]"
-    );
-    assert!(
-        trace.max_u2 <= 0.3 + 1e-12,
-        "|u2| exceeded omega_max: {}",
-        trace.max_u2
-    );
-    assert!(
-        trace.u1.iter().all(|&u| u == V0),
-        "speed must stay at v0 for one robot"
-    );
+    assert!(settle <= 100.0, "not converged within 100 s (settled at {settle} s)");
+    assert!(lo >= -0.05 && hi <= 0.05, "d_m band after 150 s: [{lo}, {hi}]");
+    assert!(trace.max_u2 <= 0.3 + 1e-12, "|u2| exceeded omega_max: {}", trace.max_u2);
+    assert!(trace.u1.iter().all(|&u| u == V0), "speed must stay at v0 for one robot");
 }
 
 #[test]
@@ -143,10 +128,7 @@ fn guidance_single_robot_paper_example_with_numeric_feedforward() {
         trace.max_u2
     );
     assert!(trace.max_u2 <= 0.3 + 1e-12);
-    assert!(
-        lo > -0.5 && hi < 0.5,
-        "numeric feed-forward diverged: [{lo}, {hi}]"
-    );
+    assert!(lo > -0.5 && hi < 0.5, "numeric feed-forward diverged: [{lo}, {hi}]");
 }
 
 #[test]

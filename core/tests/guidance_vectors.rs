@@ -12,20 +12,15 @@ use serde_json::Value;
 use standoff_core::angle::wrap_pi;
 use standoff_core::ellipse::{loiter_transform, mahalanobis_dm, min_boundary_distance, semi_axes};
 use standoff_core::field::{
-    desired_heading, desired_velocity, heading_rate_analytic, heading_rate_numeric, lyapunov,
-    lyapunov_rate,
+    desired_heading, desired_velocity, heading_rate_analytic, heading_rate_numeric, lyapunov, lyapunov_rate,
 };
 use standoff_core::nalgebra::{Matrix2, Vector2};
 
-const VECTORS: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../../shared/reference/vectors.json"
-);
+const VECTORS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/reference/vectors.json");
 
 fn load() -> Value {
-    let text = std::fs::read_to_string(VECTORS).unwrap_or_else(|e| {
-        panic!("golden vectors are required but {VECTORS} could not be read: {e}")
-    });
+    let text = std::fs::read_to_string(VECTORS)
+        .unwrap_or_else(|e| panic!("golden vectors are required but {VECTORS} could not be read: {e}"));
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{VECTORS} is not valid JSON: {e}"))
 }
 
@@ -77,8 +72,7 @@ fn guidance_field_golden_vectors() {
         }
         // v0 is arbitrary: alpha f' does not depend on it. Use two values to show that.
         for v0 in [1.0, v] {
-            let d = desired_velocity(&M, x_r, r_d, v0, T, v)
-                .unwrap_or_else(|e| panic!("case {i}: {e}"));
+            let d = desired_velocity(&M, x_r, r_d, v0, T, v).unwrap_or_else(|e| panic!("case {i}: {e}"));
             let rel = vec2(c, "relative_velocity");
             let air = vec2(c, "inertial_velocity");
             assert!(
@@ -86,15 +80,8 @@ fn guidance_field_golden_vectors() {
                 "case {i}: relative {} vs {rel}",
                 d.relative
             );
-            assert!(
-                close_vec(d.air, air, 1e-10),
-                "case {i}: inertial {} vs {air}",
-                d.air
-            );
-            assert!(
-                ((d.air).norm() - v).abs() < 1e-10 * v,
-                "case {i}: |alpha f' + T| != v"
-            );
+            assert!(close_vec(d.air, air, 1e-10), "case {i}: inertial {} vs {air}", d.air);
+            assert!(((d.air).norm() - v).abs() < 1e-10 * v, "case {i}: |alpha f' + T| != v");
             assert!(d.alpha > 0.0, "case {i}: alpha {}", d.alpha);
             // Headings compared modulo 2pi (the file uses (-pi, pi]).
             let psi = num(c, "psi_d");
@@ -123,9 +110,8 @@ fn guidance_field_golden_vectors() {
             let rate = lyapunov_rate(&M, x_r, r_d, v0, d.alpha).unwrap();
             assert!(rate <= 0.0);
             let h = 1e-6 * M.norm() / v;
-            let fd = (lyapunov(&M, x_r + rel * h, r_d).unwrap()
-                - lyapunov(&M, x_r - rel * h, r_d).unwrap())
-                / (2.0 * h);
+            let fd =
+                (lyapunov(&M, x_r + rel * h, r_d).unwrap() - lyapunov(&M, x_r - rel * h, r_d).unwrap()) / (2.0 * h);
             let dm = mahalanobis_dm(&M, x_r, r_d).unwrap() + r_d * r_d;
             let scale = 4.0 * d.alpha * v0 * dm.sqrt() * (dm + r_d * r_d);
             assert!(
@@ -135,10 +121,7 @@ fn guidance_field_golden_vectors() {
         }
     }
     // The set must exercise both orientations of the limit cycle.
-    assert!(
-        det_signs.0 > 0 && det_signs.1 > 0,
-        "det signs {det_signs:?}"
-    );
+    assert!(det_signs.0 > 0 && det_signs.1 > 0, "det signs {det_signs:?}");
 }
 
 #[test]
@@ -154,10 +137,7 @@ fn guidance_ellipse_from_covariance_golden_vectors() {
         let r_off = num(c, "r_off");
         let want = mat2(c, "M");
         let M = loiter_transform(&P, n_sigma, r_off).unwrap_or_else(|e| panic!("case {i}: {e}"));
-        assert!(
-            (M - want).norm() <= 1e-10 * want.norm(),
-            "case {i}: M {M} vs {want}"
-        );
+        assert!((M - want).norm() <= 1e-10 * want.norm(), "case {i}: M {M} vs {want}");
         let axes = c["semi_axes"].as_array().expect("semi_axes");
         let (major, minor) = (axes[0].as_f64().unwrap(), axes[1].as_f64().unwrap());
         let s = semi_axes(&M, 1.0);
@@ -173,9 +153,6 @@ fn guidance_ellipse_from_covariance_golden_vectors() {
         );
         // Eq. (22) never gives more than r_off of true clearance (erratum 12).
         let d = min_boundary_distance(&P, n_sigma, &M, 1.0).unwrap();
-        assert!(
-            d <= r_off + 1e-9 * major && d > 0.0,
-            "case {i}: clearance {d}"
-        );
+        assert!(d <= r_off + 1e-9 * major && d > 0.0, "case {i}: clearance {d}");
     }
 }

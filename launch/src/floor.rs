@@ -37,9 +37,11 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use standoff_agents::agent::{Agent, Decision};
 use standoff_agents::config;
 use standoff_agents::filter::{PeerTrack, TrackFilter};
-use standoff_agents::inbox::{self, PeerState};
+use standoff_agents::inbox::{self, Accepted, PeerState};
 use standoff_core::estimation::{Contribution, Gaussian};
 use standoff_core::kinematics::Pose;
+use standoff_core::nalgebra::Vector2;
+use standoff_core::sensor::Measurement;
 use standoff_protocol::msg::{self, Hello, Info, Obs, State, Tick, role, state_flags, tick_kind};
 use standoff_protocol::scenario::Scenario;
 use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, Wake, Waker, names, open_pubsub, spec};
@@ -421,7 +423,17 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                     // Peers' states of the previous step, then the own observation (as the agent).
                     while let Ok(Some(_)) = state_sub.receive() {}
                     while let Ok(Some(_)) = obs_sub.receive() {}
-                    let m = Info { step: k, sender: id, valid: 1, i: [0.0; 2], info: [[1.0, 0.0], [0.0, 1.0]] };
+                    let m = Info {
+                        step: k,
+                        sender: id,
+                        valid: 1,
+                        i: [0.0; 2],
+                        info: [[1.0, 0.0], [0.0, 1.0]],
+                        origin: [0.0; 2],
+                        z: [300.0, 0.0],
+                        zflags: msg::obs_flags::RANGE | msg::obs_flags::BEARING,
+                        _pad: 0,
+                    };
                     info_pub.send_copy(m).map_err(ipc("info send"))?;
                     wake_world.wake_as(id);
                 }
@@ -455,16 +467,34 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
 }
 
 /// The information an agent broadcasts, as `agents::shell` builds it.
-fn info_wire(step: u64, sender: u32, c: Option<Contribution>) -> Info {
-    let (valid, i, info) = match c {
-        Some(c) => {
-            let iv = c.i();
-            let im = c.I();
-            (1, [iv[0], iv[1]], [[im[(0, 0)], im[(0, 1)]], [im[(1, 0)], im[(1, 1)]]])
-        }
-        None => (0, [0.0; 2], [[0.0; 2]; 2]),
+fn info_wire(step: u64, sender: u32, a: Option<Accepted>) -> Info {
+    let mut m = Info {
+        step,
+        sender,
+        valid: 0,
+        i: [0.0; 2],
+        info: [[0.0; 2]; 2],
+        origin: [f64::NAN; 2],
+        z: [f64::NAN; 2],
+        zflags: 0,
+        _pad: 0,
     };
-    Info { step, sender, valid, i, info }
+    if let Some(a) = a {
+        let iv = a.contribution.i();
+        let im = a.contribution.I();
+        m.valid = 1;
+        m.i = [iv[0], iv[1]];
+        m.info = [[im[(0, 0)], im[(0, 1)]], [im[(1, 0)], im[(1, 1)]]];
+        m.origin = [a.origin[0], a.origin[1]];
+        m.z = [a.z.range.unwrap_or(f64::NAN), a.z.bearing.unwrap_or(f64::NAN)];
+        m.zflags = a.z.range.map_or(0, |_| msg::obs_flags::RANGE) | a.z.bearing.map_or(0, |_| msg::obs_flags::BEARING);
+    }
+    m
+}
+
+/// Contributions and raw measurements of accepted messages, in sender order.
+fn split(accepted: &[Accepted]) -> (Vec<Contribution>, Vec<(Vector2<f64>, Measurement)>) {
+    accepted.iter().map(|a| (a.contribution, (a.origin, a.z))).unzip()
 }
 
 fn gaussian_wire(g: &Gaussian) -> ([f64; 4], [[f64; 4]; 4]) {
@@ -535,7 +565,7 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<u64>> {
     let mask = all_mask(n);
     let mut states: Vec<Option<State>> = vec![None; n];
     let mut infos: Vec<Info> = Vec::with_capacity(n);
-    let mut own: Vec<Option<Contribution>> = vec![None; n];
+    let mut own: Vec<Option<Accepted>> = vec![None; n];
     let mut step_ns = Vec::with_capacity(steps as usize + 1);
     for k in 0..=steps {
         let t0 = Instant::now();
@@ -551,8 +581,8 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<u64>> {
             let r = world.robots()[i];
             let pose = Pose { x: r.x, y: r.y, psi: r.psi };
             let c = agent.measure(k, pose, &z[i]).ok().and_then(|(_, c)| c);
-            own[i] = c;
-            infos.push(info_wire(k, i as u32, c));
+            own[i] = c.map(|contribution| Accepted { contribution, origin: pose.position(), z: z[i] });
+            infos.push(info_wire(k, i as u32, own[i]));
         }
         for st in states.iter().flatten() {
             if let Ok(p) = inbox::accept_state(st, k, n32) {
@@ -568,27 +598,27 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<u64>> {
             .filter_map(|p| p.track.map(|t| PeerTrack { sender: p.sender, step: p.step, track: t, degraded: p.degraded }))
             .collect();
         let _ = estimator.begin_step(k, &tracks);
-        // FUSE: each agent validates its peers' information (sorted by sender), fuses, decides.
+        // FUSE: each agent validates its peers' information (in sender order), fuses, decides.
         for (i, agent) in agents.iter_mut().enumerate() {
             let mut seen = 1u64 << i;
-            let mut parts = Vec::with_capacity(n);
+            let mut accepted = Vec::with_capacity(n);
             for m in &infos {
                 if m.sender as usize == i {
-                    if let Some(c) = own[i] {
-                        parts.push(c);
-                    }
-                } else if let Ok(Some(c)) = inbox::accept_info(m, k, n32, &mut seen) {
-                    parts.push(c);
+                    accepted.extend(own[i]);
+                } else if let Ok(Some(a)) = inbox::accept_info(m, k, n32, &mut seen) {
+                    accepted.push(a);
                 }
             }
-            let d = agent.decide(k, mask, &parts, false);
+            let (parts, raw) = split(&accepted);
+            let d = agent.decide(k, mask, &parts, &raw, false);
             world.set_command(i, d.u1, d.u2);
             states[i] = Some(state_wire(k, i as u32, &d));
         }
         let mut seen = 0u64;
-        let parts: Vec<Contribution> =
+        let accepted: Vec<Accepted> =
             infos.iter().filter_map(|m| inbox::accept_info(m, k, n32, &mut seen).ok().flatten()).collect();
-        let _ = estimator.fuse(k, &parts, false);
+        let (parts, raw) = split(&accepted);
+        let _ = estimator.fuse(k, &parts, &raw, false);
         if k < steps {
             world.advance();
         }

@@ -333,18 +333,12 @@ fn step_information(cfg: &McConfig, s: &StepRows) -> Result<Matrix2<f64>, Estima
 }
 
 fn agent0(s: &StepRows) -> Option<&AgentRow> {
-    s.rows
-        .iter()
-        .find(|r| r.agent == 0 && r.alive && finite4(&r.est))
+    s.rows.iter().find(|r| r.agent == 0 && r.alive && finite4(&r.est))
 }
 
 /// Position and velocity traces of the bound `J^-1` along one run, one entry per step of the
 /// run (`None` before the recursion starts or after it failed), and what went wrong.
-fn bound_along(
-    cfg: &McConfig,
-    run: &RunData,
-    start: BoundStart,
-) -> (Vec<Option<(f64, f64)>>, Option<String>) {
+fn bound_along(cfg: &McConfig, run: &RunData, start: BoundStart) -> (Vec<Option<(f64, f64)>>, Option<String>) {
     let mut out = vec![None; run.steps.len()];
     let mut J: Option<(u64, Matrix4<f64>)> = None;
     for (i, s) in run.steps.iter().enumerate() {
@@ -388,10 +382,7 @@ fn bound_along(
                 };
                 return (
                     out,
-                    Some(format!(
-                        "seed {}: {what} stopped at step {}: {e}",
-                        run.seed, s.step
-                    )),
+                    Some(format!("seed {}: {what} stopped at step {}: {e}", run.seed, s.step)),
                 );
             }
         }
@@ -599,11 +590,7 @@ pub fn statistics(cfg: &McConfig, runs: &[RunData]) -> McStats {
             runs_inside: ratio(runs_in as f64, n),
             runs_inside_settled: ratio(runs_in_settled as f64, n),
             time_inside: ratio(rows_in as f64, rows_total),
-            worst_separation: if worst.0.is_finite() {
-                worst.0
-            } else {
-                f64::NAN
-            },
+            worst_separation: if worst.0.is_finite() { worst.0 } else { f64::NAN },
             worst_seed: worst.1,
             mean_min_separation: ratio(min_sep_sum, min_sep_n),
         },
@@ -651,8 +638,7 @@ const COLUMNS: &[&str] = &[
 /// A missing file or column, an unparsable field or a duplicate (step, agent) row, each
 /// naming the file and line.
 pub fn read_telemetry(path: &Path, seed: u64) -> Result<RunData> {
-    let mut rdr =
-        csv::Reader::from_path(path).with_context(|| format!("opening {}", path.display()))?;
+    let mut rdr = csv::Reader::from_path(path).with_context(|| format!("opening {}", path.display()))?;
     let headers = rdr.headers()?.clone();
     let mut idx = [0usize; COLUMNS.len()];
     for (slot, name) in idx.iter_mut().zip(COLUMNS) {
@@ -667,14 +653,9 @@ pub fn read_telemetry(path: &Path, seed: u64) -> Result<RunData> {
         let mut v = [0.0f64; COLUMNS.len()];
         for (j, (slot, &i)) in v.iter_mut().zip(&idx).enumerate() {
             let field = rec.get(i).unwrap_or("");
-            *slot = field.parse().with_context(|| {
-                format!(
-                    "{}: line {}: {} = {field:?}",
-                    path.display(),
-                    line + 2,
-                    COLUMNS[j]
-                )
-            })?;
+            *slot = field
+                .parse()
+                .with_context(|| format!("{}: line {}: {} = {field:?}", path.display(), line + 2, COLUMNS[j]))?;
         }
         let [
             t,
@@ -770,8 +751,7 @@ pub const MC_HEADER: &[&str] = &[
 /// # Errors
 /// File errors.
 pub fn write_csv(path: &Path, stats: &McStats) -> Result<()> {
-    let mut w =
-        csv::Writer::from_path(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut w = csv::Writer::from_path(path).with_context(|| format!("creating {}", path.display()))?;
     w.write_record(MC_HEADER)?;
     for s in &stats.steps {
         let f = |v: f64| v.to_string();
@@ -829,11 +809,7 @@ pub struct ReportInfo {
 }
 
 fn fmt3(v: f64) -> String {
-    if v.is_finite() {
-        format!("{v:.3}")
-    } else {
-        "n/a".into()
-    }
+    if v.is_finite() { format!("{v:.3}") } else { "n/a".into() }
 }
 
 fn pct(v: f64) -> String {
@@ -879,16 +855,10 @@ pub fn report_markdown(info: &ReportInfo, st: &McStats) -> String {
         &format!("RMSE position, agent 0 (t >= {settle} s)"),
         format!("{} m", fmt3(s.rmse_pos)),
     );
-    row(
-        "RMSE position, all alive agents",
-        format!("{} m", fmt3(s.rmse_pos_all)),
-    );
+    row("RMSE position, all alive agents", format!("{} m", fmt3(s.rmse_pos_all)));
     row("PCRLB position", format!("{} m", fmt3(s.pcrlb_pos)));
     row("RMSE / PCRLB position", fmt3(s.rmse_pos / s.pcrlb_pos));
-    row(
-        "RMSE velocity, agent 0",
-        format!("{} m/s", fmt3(s.rmse_vel)),
-    );
+    row("RMSE velocity, agent 0", format!("{} m/s", fmt3(s.rmse_vel)));
     row(
         "RMSE velocity, all alive agents",
         format!("{} m/s", fmt3(s.rmse_vel_all)),
@@ -897,11 +867,7 @@ pub fn report_markdown(info: &ReportInfo, st: &McStats) -> String {
     row("RMSE / PCRLB velocity", fmt3(s.rmse_vel / s.pcrlb_vel));
     row(
         "PCRLB pos / vel, J0 from first posterior",
-        format!(
-            "{} m / {} m/s",
-            fmt3(s.pcrlb_pos_post),
-            fmt3(s.pcrlb_vel_post)
-        ),
+        format!("{} m / {} m/s", fmt3(s.pcrlb_pos_post), fmt3(s.pcrlb_vel_post)),
     );
     let inside = s.nees >= s.nees_lo && s.nees <= s.nees_hi;
     row(
@@ -916,25 +882,15 @@ pub fn report_markdown(info: &ReportInfo, st: &McStats) -> String {
             if inside { "inside" } else { "OUTSIDE" }
         ),
     );
-    row(
-        "settled steps with NEES inside band",
-        pct(s.nees_share_inside),
-    );
+    row("settled steps with NEES inside band", pct(s.nees_share_inside));
     row(
         "average NEES at step 0 / before settling",
         format!("{} / {}", fmt3(s.nees_first), fmt3(s.nees_early)),
     );
     let so = &st.standoff;
     row(
-        &format!(
-            "runs with a robot inside r_off = {} m",
-            info.s.guidance.standoff
-        ),
-        format!(
-            "{} (settled: {})",
-            pct(so.runs_inside),
-            pct(so.runs_inside_settled)
-        ),
+        &format!("runs with a robot inside r_off = {} m", info.s.guidance.standoff),
+        format!("{} (settled: {})", pct(so.runs_inside), pct(so.runs_inside_settled)),
     );
     row("robot time inside r_off", pct(so.time_inside));
     row(
@@ -994,9 +950,7 @@ pub fn report_markdown(info: &ReportInfo, st: &McStats) -> String {
 /// # Errors
 /// Drawing and file errors.
 pub fn plot(out: &Path, st: &McStats) -> Result<Vec<PathBuf>> {
-    let pick = |f: &dyn Fn(&StepStats) -> f64| -> Vec<(f64, f64)> {
-        st.steps.iter().map(|s| (s.t, f(s))).collect()
-    };
+    let pick = |f: &dyn Fn(&StepStats) -> f64| -> Vec<(f64, f64)> { st.steps.iter().map(|s| (s.t, f(s))).collect() };
     let mut files = crate::plot::line_chart(
         &out.join("mc_position"),
         &format!("Position RMSE vs PCRLB ({} runs)", st.runs),
@@ -1066,10 +1020,7 @@ fn exit_text(st: &ExitStatus) -> String {
 
 fn last_line(path: &Path) -> Option<String> {
     let text = std::fs::read_to_string(path).ok()?;
-    text.lines()
-        .rev()
-        .find(|l| !l.trim().is_empty())
-        .map(str::to_owned)
+    text.lines().rev().find(|l| !l.trim().is_empty()).map(str::to_owned)
 }
 
 /// The `standoff run` arguments that reproduce the scenario choice of `a`, seed aside.
@@ -1098,8 +1049,7 @@ fn run_one(exe: &Path, base: &[String], runs_dir: &Path, seed: u64) -> Result<()
     let dir = runs_dir.join(format!("seed-{seed}"));
     std::fs::create_dir_all(&dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
     let log = dir.join("stderr.log");
-    let err =
-        std::fs::File::create(&log).map_err(|e| format!("creating {}: {e}", log.display()))?;
+    let err = std::fs::File::create(&log).map_err(|e| format!("creating {}: {e}", log.display()))?;
     let status = Command::new(exe)
         .arg("run")
         .args(base)
@@ -1122,14 +1072,7 @@ fn run_one(exe: &Path, base: &[String], runs_dir: &Path, seed: u64) -> Result<()
 }
 
 /// Runs every seed, `jobs` at a time; returns the failures (unsorted).
-fn run_all(
-    exe: &Path,
-    base: &[String],
-    runs_dir: &Path,
-    seeds: &[u64],
-    jobs: usize,
-    pb: &ProgressBar,
-) -> Vec<Failure> {
+fn run_all(exe: &Path, base: &[String], runs_dir: &Path, seeds: &[u64], jobs: usize, pb: &ProgressBar) -> Vec<Failure> {
     let next = AtomicUsize::new(0);
     let failures = Mutex::new(Vec::new());
     std::thread::scope(|scope| {
@@ -1148,9 +1091,7 @@ fn run_all(
             });
         }
     });
-    failures
-        .into_inner()
-        .unwrap_or_else(PoisonError::into_inner)
+    failures.into_inner().unwrap_or_else(PoisonError::into_inner)
 }
 
 /// `standoff mc`: runs the seeds, writes `mc.csv`, `report.md` and the figures into the output
@@ -1191,16 +1132,11 @@ pub fn mc(a: &McArgs) -> Result<i32> {
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(format!("mc-{}", s.name)));
     let runs_dir = out.join("runs");
-    std::fs::create_dir_all(&runs_dir)
-        .with_context(|| format!("creating {}", runs_dir.display()))?;
+    std::fs::create_dir_all(&runs_dir).with_context(|| format!("creating {}", runs_dir.display()))?;
     let exe = std::env::current_exe().context("locating the standoff executable")?;
     let seeds: Vec<u64> = (a.seed0..=last_seed).collect();
     let base = scenario_passthrough(&a.scenario);
-    let label = a
-        .scenario
-        .scenario
-        .clone()
-        .unwrap_or_else(|| "paper".into());
+    let label = a.scenario.scenario.clone().unwrap_or_else(|| "paper".into());
     if !a.quiet {
         eprintln!(
             "standoff mc: {} runs of {label}, {} at a time -> {}",
@@ -1217,9 +1153,7 @@ pub fn mc(a: &McArgs) -> Result<i32> {
         ProgressDrawTarget::hidden()
     };
     let pb = ProgressBar::with_draw_target(Some(a.runs as u64), target);
-    if let Ok(style) =
-        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} runs, eta {eta}")
-    {
+    if let Ok(style) = ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} runs, eta {eta}") {
         pb.set_style(style.progress_chars("=> "));
     }
     let t_runs = Instant::now();
@@ -1284,11 +1218,8 @@ pub fn mc(a: &McArgs) -> Result<i32> {
     };
     let md = report_markdown(&info, &stats);
     let report_path = out.join("report.md");
-    std::fs::write(
-        &report_path,
-        format!("# Monte Carlo: {}\n\n{md}", info.s.name),
-    )
-    .with_context(|| format!("writing {}", report_path.display()))?;
+    std::fs::write(&report_path, format!("# Monte Carlo: {}\n\n{md}", info.s.name))
+        .with_context(|| format!("writing {}", report_path.display()))?;
     if !a.quiet {
         eprint!("{md}");
     }
@@ -1323,13 +1254,7 @@ mod tests {
         }
     }
 
-    fn row(
-        agent: u32,
-        robot: [f64; 2],
-        target: Vector4<f64>,
-        est: Vector4<f64>,
-        cov: Matrix4<f64>,
-    ) -> AgentRow {
+    fn row(agent: u32, robot: [f64; 2], target: Vector4<f64>, est: Vector4<f64>, cov: Matrix4<f64>) -> AgentRow {
         AgentRow {
             agent,
             alive: true,
@@ -1356,10 +1281,7 @@ mod tests {
                 StepRows {
                     step: k,
                     t,
-                    rows: vec![
-                        row(0, r0, target, target + e, cov),
-                        row(1, r1, target, target - e, cov),
-                    ],
+                    rows: vec![row(0, r0, target, target + e, cov), row(1, r1, target, target - e, cov)],
                 }
             })
             .collect();
@@ -1383,8 +1305,9 @@ mod tests {
             let (lo, hi) = estimation::chi2_band(4, 2, 0.95).unwrap();
             assert_eq!((s.nees_lo, s.nees_hi), (lo, hi));
         }
-        // Order of the input does not matter, bit for bit.
-        assert_eq!(st, statistics(&cfg(1.0), &[b, a]));
+        // Order of the input does not matter, bit for bit (Debug text: NaN != NaN, and the
+        // settled window of this short run is empty).
+        assert_eq!(format!("{st:?}"), format!("{:?}", statistics(&cfg(1.0), &[b, a])));
     }
 
     #[test]

@@ -14,9 +14,7 @@ use standoff_protocol::msg::{
     self, Hello, Progress, TelemetryRow, Tick, Track, WorldEvent, role, stop_reason, tick_kind,
 };
 use standoff_protocol::scenario::Scenario;
-use standoff_protocol::service::{
-    self, Inbox, Qos, RunId, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
-};
+use standoff_protocol::service::{self, Inbox, Qos, RunId, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec};
 
 use crate::report::{self, Accumulator};
 
@@ -158,17 +156,11 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
         return Ok(4);
     };
     let qos = Qos::for_swarm(s.agents.len());
-    let tele = open_pubsub_slice::<TelemetryRow>(
-        &node,
-        run,
-        names::TELEMETRY,
-        spec::telemetry(&qos),
-        &qos,
-    )?
-    .subscriber_builder()
-    .buffer_size(qos.telemetry_buffer())
-    .create()
-    .map_err(|e| anyhow::anyhow!("telemetry subscriber: {e:?}"))?;
+    let tele = open_pubsub_slice::<TelemetryRow>(&node, run, names::TELEMETRY, spec::telemetry(&qos), &qos)?
+        .subscriber_builder()
+        .buffer_size(qos.telemetry_buffer())
+        .create()
+        .map_err(|e| anyhow::anyhow!("telemetry subscriber: {e:?}"))?;
     let track = open_pubsub::<Track>(&node, run, names::TRACK, spec::track(&qos), &qos)?
         .subscriber_builder()
         .buffer_size(qos.telemetry_buffer())
@@ -183,11 +175,10 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("tick subscriber: {e:?}"))?;
-    let progress =
-        open_pubsub::<Progress>(&node, run, names::PROGRESS, spec::progress(&qos), &qos)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("progress publisher: {e:?}"))?;
+    let progress = open_pubsub::<Progress>(&node, run, names::PROGRESS, spec::progress(&qos), &qos)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("progress publisher: {e:?}"))?;
     let hello = open_pubsub::<Hello>(&node, run, names::HELLO, spec::hello(&qos), &qos)?
         .publisher_builder()
         .create()
@@ -333,9 +324,7 @@ fn world_is_alive(run: &RunId) -> bool {
     let mut alive = false;
     let _ = Node::<service::Ipc>::list(&config, |st| {
         if let NodeState::Alive(v) = &st
-            && v.details()
-                .as_ref()
-                .is_some_and(|d| d.name().to_string() == "world")
+            && v.details().as_ref().is_some_and(|d| d.name().to_string() == "world")
         {
             alive = true;
         }
@@ -364,8 +353,7 @@ pub fn write_summary(out: &Path, s: &report::Summary) -> Result<PathBuf> {
 pub fn read_summary(dir: &Path) -> Result<report::Summary> {
     let p = dir.join("summary.json");
     let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
-    let s: report::Summary =
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+    let s: report::Summary = serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
     Ok(s)
 }
 

@@ -261,11 +261,7 @@ impl Accumulator {
     /// The summary.
     pub fn finish(&self, run: &str, outcome: &str, s: &Scenario) -> Summary {
         let rms = |se: f64, n: u64| {
-            if n > 0 {
-                (se / n as f64).sqrt()
-            } else {
-                f64::NAN
-            }
+            if n > 0 { (se / n as f64).sqrt() } else { f64::NAN }
         };
         let mut agents: Vec<AgentSummary> = self
             .agents
@@ -279,11 +275,7 @@ impl Accumulator {
                 final_position_error: a.final_err,
                 rms_position_error: rms(a.se_pos, a.n_settled),
                 rms_velocity_error: rms(a.se_vel, a.n_settled),
-                mean_dm: if a.n_dm > 0 {
-                    a.dm_sum / a.n_dm as f64
-                } else {
-                    f64::NAN
-                },
+                mean_dm: if a.n_dm > 0 { a.dm_sum / a.n_dm as f64 } else { f64::NAN },
                 max_abs_u2: a.max_u2,
                 rejected: a.rejected,
                 steps_alive: a.steps_alive,
@@ -314,19 +306,11 @@ impl Accumulator {
                 _ => {}
             }
         }
-        let worst = |f: fn(&AgentSummary) -> f64| {
-            agents
-                .iter()
-                .map(f)
-                .filter(|v| v.is_finite())
-                .fold(f64::NAN, f64::max)
-        };
+        let worst =
+            |f: fn(&AgentSummary) -> f64| agents.iter().map(f).filter(|v| v.is_finite()).fold(f64::NAN, f64::max);
         let position_rms = worst(|a| a.rms_position_error);
         let velocity_rms = worst(|a| a.rms_velocity_error);
-        let min_separation = agents
-            .iter()
-            .map(|a| a.min_separation)
-            .fold(f64::INFINITY, f64::min);
+        let min_separation = agents.iter().map(|a| a.min_separation).fold(f64::INFINITY, f64::min);
         Summary {
             format: SUMMARY_FORMAT,
             run: run.into(),
@@ -417,14 +401,8 @@ pub fn table(s: &Summary, wall_s: f64) -> String {
         s.final_spacing_error_deg, s.mean_spacing_error_deg, s.estimator_rms_position_error
     );
     for e in &s.events {
-        let planned = e
-            .fault
-            .map_or(String::from("unplanned"), |f| format!("fault #{f}"));
-        let _ = writeln!(
-            out,
-            "  t = {:>7.1} s  {:<20} {:<10} ({planned})",
-            e.t, e.kind, e.node
-        );
+        let planned = e.fault.map_or(String::from("unplanned"), |f| format!("fault #{f}"));
+        let _ = writeln!(out, "  t = {:>7.1} s  {:<20} {:<10} ({planned})", e.t, e.kind, e.node);
     }
     out
 }

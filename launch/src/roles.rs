@@ -42,10 +42,7 @@ pub fn main() -> Result<i32> {
             }
             None => {
                 let names: Vec<&str> = scenario::EMBEDDED.iter().map(|(n, _)| *n).collect();
-                eprintln!(
-                    "standoff: no embedded scenario {name:?}; known: {}",
-                    names.join(", ")
-                );
+                eprintln!("standoff: no embedded scenario {name:?}; known: {}", names.join(", "));
                 Ok(code::INVALID)
             }
         },

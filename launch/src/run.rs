@@ -29,33 +29,23 @@ pub fn load_scenario(a: &ScenarioArgs) -> Result<Scenario, Vec<String>> {
             "paper".to_owned(),
             scenario::embedded("paper").unwrap_or_default().to_owned(),
         ),
-        Some(name) if scenario::embedded(name).is_some() && !Path::new(name).exists() => (
-            name.to_owned(),
-            scenario::embedded(name).unwrap_or_default().to_owned(),
-        ),
+        Some(name) if scenario::embedded(name).is_some() && !Path::new(name).exists() => {
+            (name.to_owned(), scenario::embedded(name).unwrap_or_default().to_owned())
+        }
         Some("-") => {
             let mut s = String::new();
-            std::io::Read::read_to_string(&mut std::io::stdin(), &mut s)
-                .map_err(|e| vec![format!("<stdin>: {e}")])?;
+            std::io::Read::read_to_string(&mut std::io::stdin(), &mut s).map_err(|e| vec![format!("<stdin>: {e}")])?;
             ("<stdin>".to_owned(), s)
         }
         Some(path) => match std::fs::read_to_string(path) {
             Ok(t) => (path.to_owned(), t),
             Err(e) => {
                 let names: Vec<&str> = scenario::EMBEDDED.iter().map(|(n, _)| *n).collect();
-                return Err(vec![format!(
-                    "{path}: {e} (embedded scenarios: {})",
-                    names.join(", ")
-                )]);
+                return Err(vec![format!("{path}: {e} (embedded scenarios: {})", names.join(", "))]);
             }
         },
     };
-    let fmt = |e: scenario::ScenarioError| {
-        e.issues
-            .iter()
-            .map(|i| format!("{origin}: {i}"))
-            .collect::<Vec<_>>()
-    };
+    let fmt = |e: scenario::ScenarioError| e.issues.iter().map(|i| format!("{origin}: {i}")).collect::<Vec<_>>();
     let mut s = scenario::parse(&text).map_err(fmt)?;
     if let Some(seed) = a.seed {
         s.seed = seed;
@@ -65,10 +55,7 @@ pub fn load_scenario(a: &ScenarioArgs) -> Result<Scenario, Vec<String>> {
     }
     if let Some(n) = a.agents {
         if n == 0 || n > msg::MAX_AGENTS {
-            return Err(vec![format!(
-                "--agents {n}: must be 1..={}",
-                msg::MAX_AGENTS
-            )]);
+            return Err(vec![format!("--agents {n}: must be 1..={}", msg::MAX_AGENTS)]);
         }
         s = s.with_agent_count(n);
     }
@@ -143,11 +130,7 @@ impl Supervisor {
     }
 
     fn status_of(&self, name: &str) -> Option<ExitStatus> {
-        self.roles
-            .iter()
-            .rev()
-            .find(|r| r.name == name)
-            .and_then(|r| r.status)
+        self.roles.iter().rev().find(|r| r.name == name).and_then(|r| r.status)
     }
 
     fn all_done(&self) -> bool {
@@ -236,16 +219,10 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let qos = Qos::for_swarm(s.agents.len());
     let inbox = Inbox::new(&node, &run, names::EV_LAUNCHER, boot.slots, &boot)?;
-    let sup = open_pubsub::<SupervisorRequest>(
-        &node,
-        &run,
-        names::SUPERVISOR,
-        spec::supervisor(&qos),
-        &qos,
-    )?
-    .subscriber_builder()
-    .create()
-    .map_err(|e| anyhow::anyhow!("supervisor subscriber: {e:?}"))?;
+    let sup = open_pubsub::<SupervisorRequest>(&node, &run, names::SUPERVISOR, spec::supervisor(&qos), &qos)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("supervisor subscriber: {e:?}"))?;
     let events = open_pubsub::<WorldEvent>(&node, &run, names::EVENTS, spec::events(&qos), &qos)?
         .subscriber_builder()
         .create()
@@ -265,18 +242,9 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     let out_s = out.display().to_string();
     sv.spawn(
         "recorder",
-        &[
-            "record".into(),
-            "--run".into(),
-            rid.clone(),
-            "--out".into(),
-            out_s,
-        ],
+        &["record".into(), "--run".into(), rid.clone(), "--out".into(), out_s],
     )?;
-    sv.spawn(
-        "estimator",
-        &["estimator".into(), "--run".into(), rid.clone()],
-    )?;
+    sv.spawn("estimator", &["estimator".into(), "--run".into(), rid.clone()])?;
     let agent_args = |i: usize| {
         vec![
             "agent".to_string(),
@@ -324,11 +292,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
         if (wake == Wake::Terminate || service::termination_requested(&node)) && !interrupted {
             interrupted = true;
             eprintln!("standoff: interrupted; stopping the swarm");
-            if let Some(w) = sv
-                .roles
-                .iter()
-                .find(|r| r.name == "world" && r.status.is_none())
-            {
+            if let Some(w) = sv.roles.iter().find(|r| r.name == "world" && r.status.is_none()) {
                 let _ = kill(Pid::from_raw(w.child.id() as i32), Signal::SIGTERM);
             }
         }
@@ -336,10 +300,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
             if r.action == 1 {
                 let i = r.agent as usize;
                 match sv.spawn(&format!("agent:{i}"), &agent_args(i)) {
-                    Ok(pid) if !a.quiet => eprintln!(
-                        "standoff: restarted agent:{i} as pid {pid} (step {})",
-                        r.step
-                    ),
+                    Ok(pid) if !a.quiet => eprintln!("standoff: restarted agent:{i} as pid {pid} (step {})", r.step),
                     Ok(_) => {}
                     Err(e) => eprintln!("standoff: restart of agent:{i} failed: {e:#}"),
                 }
@@ -414,10 +375,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
                 eprint!("{}", report::table(sum, wall));
             }
         }
-        Err(e) => eprintln!(
-            "standoff: no summary: {e:#} (recorder {})",
-            exit_text(recorder)
-        ),
+        Err(e) => eprintln!("standoff: no summary: {e:#} (recorder {})", exit_text(recorder)),
     }
     let code = match world.and_then(|w| w.code()) {
         _ if interrupted => code::INTERRUPTED,

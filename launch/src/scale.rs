@@ -506,7 +506,7 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
                     "--agents".into(),
                     n.clone(),
                 ];
-                agents.push((format!("floor-agent:{i}"), spawn(p.exe, &args, &log)?));
+                agents.push(("floor-agent".to_owned(), spawn(p.exe, &args, &log)?));
             }
             let args: Vec<String> = vec![
                 "floor-world".into(),
@@ -586,12 +586,16 @@ fn measure_into(p: &Plan, r: &mut RunResult) -> Result<()> {
     let interval = Duration::from_millis((p.n as u64 + 4).clamp(10, 60));
     let mut lead_status: Option<ExitStatus> = None;
     let mut pids = own.clone();
+    let mut n_samples = 0u64;
     if let Some(w) = watch.as_mut()
         && w.await_first_tick(limit, &rx)
     {
         r.startup_s = Some(t0.elapsed().as_secs_f64());
+        // At once, so that even a run shorter than one sampling interval has its memory figures.
+        pids = run_pids(p.mode, lead, &own);
+        w.sample(t0.elapsed(), &pids, true);
+        n_samples += 1;
     }
-    let mut n_samples = 0u64;
     while lead_status.is_none() {
         match rx.recv_timeout(interval) {
             Ok((0, st)) => lead_status = Some(st),

@@ -28,12 +28,7 @@ const INVALID: i32 = 2;
 
 #[test]
 fn every_embedded_scenario_prints_and_checks() {
-    for name in [
-        "paper",
-        "single-robot",
-        "four-robots-wind",
-        "turning-target",
-    ] {
+    for name in ["paper", "single-robot", "four-robots-wind", "turning-target"] {
         let out = standoff(&["scenario", name], None);
         assert!(out.status.success(), "scenario {name}");
         let text = String::from_utf8(out.stdout).unwrap();
@@ -126,10 +121,7 @@ fn all_errors_of_a_file_come_at_once() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(INVALID));
     for key in ["bogus", "duration", "sensor.colour"] {
-        assert!(
-            err.contains(&format!(": {key}: ")),
-            "{key} missing in:\n{err}"
-        );
+        assert!(err.contains(&format!(": {key}: ")), "{key} missing in:\n{err}");
     }
 }
 

@@ -96,7 +96,7 @@ pub mod obs_flags {
 /// form, so contributions of several robots add), broadcast to peers and the estimator.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("standoff::Info/v1")]
+#[type_name("standoff::Info/v2")]
 pub struct Info {
     /// Step of the measurement.
     pub step: u64,
@@ -108,6 +108,16 @@ pub struct Info {
     pub i: [f64; 2],
     /// Information matrix `I = H^T R^-1 H`, row-major.
     pub info: [[f64; 2]; 2],
+    /// The robot's position when it measured, m.
+    pub origin: [f64; 2],
+    /// The raw measurement `[range, bearing]` (m, rad), components present per `zflags`
+    /// ([`obs_flags`]). Used only by nodes without a prediction yet, to re-linearise every
+    /// robot's first measurement at the fused fix (see `estimation::first_fix`).
+    pub z: [f64; 2],
+    /// Which components of `z` are present.
+    pub zflags: u32,
+    /// Padding.
+    pub _pad: u32,
 }
 
 /// An agent's answer for step k: its command (to the world), its phase and ellipse (to peers

@@ -106,6 +106,8 @@ pub enum CrlbAt {
     Predicted,
     /// At the robot's own inverted estimate (the paper's literal reading; over-confident).
     OwnInverse,
+    /// At the predicted position with the fix's exact second-order covariance (not in the paper).
+    Converted,
 }
 
 /// Heading feed-forward of eq (4).
@@ -391,10 +393,7 @@ impl Scenario {
             bad("duration", "more than 10^7 steps".into());
         }
         if self.substeps == 0 || self.substeps > 1000 {
-            bad(
-                "substeps",
-                format!("must be in 1..=1000, got {}", self.substeps),
-            );
+            bad("substeps", format!("must be in 1..=1000, got {}", self.substeps));
         }
         let finite2 = |x: &[f64; 2]| x.iter().all(|v| v.is_finite());
         if !finite2(&self.target.position) {
@@ -420,27 +419,20 @@ impl Scenario {
                 format!("must be > 0 m, got {}", self.sensor.sigma_range),
             );
         }
-        if uses_bearing
-            && !(self.sensor.sigma_bearing_deg.is_finite() && self.sensor.sigma_bearing_deg > 0.0)
-        {
+        if uses_bearing && !(self.sensor.sigma_bearing_deg.is_finite() && self.sensor.sigma_bearing_deg > 0.0) {
             bad(
                 "sensor.sigma_bearing_deg",
                 format!("must be > 0 deg, got {}", self.sensor.sigma_bearing_deg),
             );
         }
-        if self.estimator.fusion == FusionForm::TwoStep
-            && self.sensor.model != SensorKind::RangeBearing
-        {
+        if self.estimator.fusion == FusionForm::TwoStep && self.sensor.model != SensorKind::RangeBearing {
             bad(
                 "estimator.fusion",
                 "\"two_step\" needs sensor.model = \"range_bearing\" (a single bearing or range cannot be inverted); use \"ekf\"".into(),
             );
         }
         if !(self.estimator.q.is_finite() && self.estimator.q >= 0.0) {
-            bad(
-                "estimator.q",
-                format!("must be >= 0, got {}", self.estimator.q),
-            );
+            bad("estimator.q", format!("must be >= 0, got {}", self.estimator.q));
         }
         if !(self.estimator.n_sigma.is_finite() && self.estimator.n_sigma > 0.0) {
             bad(
@@ -473,10 +465,7 @@ impl Scenario {
             );
         }
         if !(self.guidance.k.is_finite() && self.guidance.k >= 0.0) {
-            bad(
-                "guidance.k",
-                format!("must be >= 0, got {}", self.guidance.k),
-            );
+            bad("guidance.k", format!("must be >= 0, got {}", self.guidance.k));
         }
         if self.agents.is_empty() {
             bad(
@@ -502,31 +491,19 @@ impl Scenario {
                 bad(&p("heading_deg"), "must be finite".into());
             }
             if !(a.v_min.is_finite() && a.v_min > 0.0) {
-                bad(
-                    &p("v_min"),
-                    format!("must be > 0 m/s (eq 2), got {}", a.v_min),
-                );
+                bad(&p("v_min"), format!("must be > 0 m/s (eq 2), got {}", a.v_min));
             }
             if !(a.v_max.is_finite() && a.v_max >= a.v_min) {
-                bad(
-                    &p("v_max"),
-                    format!("must be >= v_min = {}, got {}", a.v_min, a.v_max),
-                );
+                bad(&p("v_max"), format!("must be >= v_min = {}, got {}", a.v_min, a.v_max));
             }
             if !(a.v0.is_finite() && a.v0 >= a.v_min && a.v0 <= a.v_max) {
                 bad(
                     &p("v0"),
-                    format!(
-                        "must lie in [v_min, v_max] = [{}, {}], got {}",
-                        a.v_min, a.v_max, a.v0
-                    ),
+                    format!("must lie in [v_min, v_max] = [{}, {}], got {}", a.v_min, a.v_max, a.v0),
                 );
             }
             if !(a.omega_max.is_finite() && a.omega_max > 0.0) {
-                bad(
-                    &p("omega_max"),
-                    format!("must be > 0 rad/s, got {}", a.omega_max),
-                );
+                bad(&p("omega_max"), format!("must be > 0 rad/s, got {}", a.omega_max));
             }
             if a.v_min.is_finite() && a.v_min <= virtual_speed {
                 bad(
@@ -544,25 +521,17 @@ impl Scenario {
             if !(f.at.is_finite() && f.at >= 0.0) {
                 bad(&p("at"), format!("must be >= 0 s, got {}", f.at));
             } else if f.at > self.duration {
-                bad(
-                    &p("at"),
-                    format!("is after the end of the run ({} s)", self.duration),
-                );
+                bad(&p("at"), format!("is after the end of the run ({} s)", self.duration));
             }
             if let NodeRef::Agent(a) = f.node
                 && a >= n
             {
                 bad(
                     &p("node"),
-                    format!(
-                        "agent:{a} does not exist (agents are 0..={})",
-                        n.saturating_sub(1)
-                    ),
+                    format!("agent:{a} does not exist (agents are 0..={})", n.saturating_sub(1)),
                 );
             }
-            if f.node == NodeRef::Estimator
-                && matches!(f.action, FaultAction::Restart | FaultAction::Drop)
-            {
+            if f.node == NodeRef::Estimator && matches!(f.action, FaultAction::Restart | FaultAction::Drop) {
                 bad(
                     &p("action"),
                     "the estimator can be killed, stopped and continued only".into(),
@@ -610,9 +579,7 @@ impl Scenario {
     /// [`BlobError`] for an unknown version or malformed content.
     pub fn from_blob(bytes: &[u8]) -> Result<Self, BlobError> {
         if bytes.len() < 4 {
-            return Err(BlobError::Malformed(
-                "shorter than its version header".into(),
-            ));
+            return Err(BlobError::Malformed("shorter than its version header".into()));
         }
         let found = u32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]);
         if found != BLOB_VERSION {
@@ -641,18 +608,9 @@ fn default_agent() -> AgentSpec {
 /// Embedded scenarios: (name, TOML text).
 pub const EMBEDDED: &[(&str, &str)] = &[
     ("paper", include_str!("../scenarios/paper.toml")),
-    (
-        "single-robot",
-        include_str!("../scenarios/single-robot.toml"),
-    ),
-    (
-        "four-robots-wind",
-        include_str!("../scenarios/four-robots-wind.toml"),
-    ),
-    (
-        "turning-target",
-        include_str!("../scenarios/turning-target.toml"),
-    ),
+    ("single-robot", include_str!("../scenarios/single-robot.toml")),
+    ("four-robots-wind", include_str!("../scenarios/four-robots-wind.toml")),
+    ("turning-target", include_str!("../scenarios/turning-target.toml")),
 ];
 
 /// The TOML text of an embedded scenario.
@@ -678,12 +636,7 @@ pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
     let doc: toml::Table = match text.parse() {
         Ok(d) => d,
         Err(e) => {
-            let msg = e
-                .to_string()
-                .lines()
-                .next()
-                .unwrap_or("invalid TOML")
-                .to_owned();
+            let msg = e.to_string().lines().next().unwrap_or("invalid TOML").to_owned();
             return Err(ScenarioError {
                 issues: vec![Issue {
                     path: "<file>".into(),
@@ -743,12 +696,7 @@ pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
     r.unknown(
         s,
         "sensor",
-        &[
-            "model",
-            "sigma_range",
-            "sigma_bearing_deg",
-            "negative_range",
-        ],
+        &["model", "sigma_range", "sigma_bearing_deg", "negative_range"],
     );
     let e = r.table(root, "", "estimator", &empty);
     let default_fusion = if sensor.model == SensorKind::RangeBearing {
@@ -774,6 +722,7 @@ pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
             &[
                 ("predicted", CrlbAt::Predicted),
                 ("own_inverse", CrlbAt::OwnInverse),
+                ("converted", CrlbAt::Converted),
             ],
         ),
         init_sigma_v: r.float(e, "estimator", "init_sigma_v", 20.0),
@@ -816,17 +765,10 @@ pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
             "guidance",
             "pattern",
             PatternKind::Paper,
-            &[
-                ("paper", PatternKind::Paper),
-                ("guaranteed", PatternKind::Guaranteed),
-            ],
+            &[("paper", PatternKind::Paper), ("guaranteed", PatternKind::Guaranteed)],
         ),
     };
-    r.unknown(
-        g,
-        "guidance",
-        &["standoff", "lambda", "k", "feedforward", "pattern"],
-    );
+    r.unknown(g, "guidance", &["standoff", "lambda", "k", "feedforward", "pattern"]);
     let tm = r.table(root, "", "timing", &empty);
     let timing = Timing {
         mode: r.choice(
@@ -834,20 +776,13 @@ pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
             "timing",
             "mode",
             TimeMode::Lockstep,
-            &[
-                ("lockstep", TimeMode::Lockstep),
-                ("realtime", TimeMode::Realtime),
-            ],
+            &[("lockstep", TimeMode::Lockstep), ("realtime", TimeMode::Realtime)],
         ),
         realtime_factor: r.float(tm, "timing", "realtime_factor", 1.0),
         deadline_ms: r.uint(tm, "timing", "deadline_ms", 2000),
         startup_ms: r.uint(tm, "timing", "startup_ms", 20000),
     };
-    r.unknown(
-        tm,
-        "timing",
-        &["mode", "realtime_factor", "deadline_ms", "startup_ms"],
-    );
+    r.unknown(tm, "timing", &["mode", "realtime_factor", "deadline_ms", "startup_ms"]);
     let mut agents = Vec::new();
     for (i, a) in r.array_of_tables(root, "agents").into_iter().enumerate() {
         let p = format!("agents[{i}]");
@@ -860,18 +795,7 @@ pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
             v_max: r.float(a, &p, "v_max", d.v_max),
             omega_max: r.float(a, &p, "omega_max", d.omega_max),
         });
-        r.unknown(
-            a,
-            &p,
-            &[
-                "position",
-                "heading_deg",
-                "v0",
-                "v_min",
-                "v_max",
-                "omega_max",
-            ],
-        );
+        r.unknown(a, &p, &["position", "heading_deg", "v0", "v_min", "v_max", "omega_max"]);
     }
     let mut faults = Vec::new();
     for (i, f) in r.array_of_tables(root, "faults").into_iter().enumerate() {
@@ -947,9 +871,7 @@ pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
 pub fn parse_fault_spec(spec: &str) -> Result<Fault, String> {
     let parts: Vec<&str> = spec.split(':').collect();
     if parts.len() < 3 {
-        return Err(format!(
-            "--fault {spec:?}: expected AT:ACTION:NODE[:SHARE:DURATION]"
-        ));
+        return Err(format!("--fault {spec:?}: expected AT:ACTION:NODE[:SHARE:DURATION]"));
     }
     let at: f64 = parts[0]
         .parse()
@@ -971,9 +893,7 @@ pub fn parse_fault_spec(spec: &str) -> Result<Fault, String> {
     } else {
         (parts[2].to_owned(), &parts[3..])
     };
-    let node: NodeRef = node_text
-        .parse()
-        .map_err(|e| format!("--fault {spec:?}: {e}"))?;
+    let node: NodeRef = node_text.parse().map_err(|e| format!("--fault {spec:?}: {e}"))?;
     let num = |i: usize, d: f64| -> Result<f64, String> {
         rest.get(i).map_or(Ok(d), |s| {
             s.parse()
@@ -1032,10 +952,7 @@ impl Reader {
         match t.get(key) {
             None => default,
             Some(v) => Self::as_f64(v).unwrap_or_else(|| {
-                self.bad(
-                    join(prefix, key),
-                    format!("expected a number, found {}", type_name(v)),
-                );
+                self.bad(join(prefix, key), format!("expected a number, found {}", type_name(v)));
                 default
             }),
         }
@@ -1083,10 +1000,7 @@ impl Reader {
             None => default.to_owned(),
             Some(toml::Value::String(s)) => s.clone(),
             Some(v) => {
-                self.bad(
-                    join(prefix, key),
-                    format!("expected a string, found {}", type_name(v)),
-                );
+                self.bad(join(prefix, key), format!("expected a string, found {}", type_name(v)));
                 default.to_owned()
             }
         }
@@ -1095,15 +1009,13 @@ impl Reader {
     fn vec2(&mut self, t: &toml::Table, prefix: &str, key: &str, default: [f64; 2]) -> [f64; 2] {
         match t.get(key) {
             None => default,
-            Some(toml::Value::Array(a)) if a.len() == 2 => {
-                match (Self::as_f64(&a[0]), Self::as_f64(&a[1])) {
-                    (Some(x), Some(y)) => [x, y],
-                    _ => {
-                        self.bad(join(prefix, key), "expected two numbers [x, y]".into());
-                        default
-                    }
+            Some(toml::Value::Array(a)) if a.len() == 2 => match (Self::as_f64(&a[0]), Self::as_f64(&a[1])) {
+                (Some(x), Some(y)) => [x, y],
+                _ => {
+                    self.bad(join(prefix, key), "expected two numbers [x, y]".into());
+                    default
                 }
-            }
+            },
             Some(v) => {
                 self.bad(
                     join(prefix, key),
@@ -1114,14 +1026,7 @@ impl Reader {
         }
     }
 
-    fn choice<T: Copy>(
-        &mut self,
-        t: &toml::Table,
-        prefix: &str,
-        key: &str,
-        default: T,
-        options: &[(&str, T)],
-    ) -> T {
+    fn choice<T: Copy>(&mut self, t: &toml::Table, prefix: &str, key: &str, default: T, options: &[(&str, T)]) -> T {
         let names: Vec<String> = options.iter().map(|(n, _)| format!("\"{n}\"")).collect();
         match t.get(key) {
             None => default,
@@ -1130,10 +1035,7 @@ impl Reader {
                 None => {
                     self.bad(
                         join(prefix, key),
-                        format!(
-                            "unknown value \"{s}\", expected one of {}",
-                            names.join(", ")
-                        ),
+                        format!("unknown value \"{s}\", expected one of {}", names.join(", ")),
                     );
                     default
                 }
@@ -1141,11 +1043,7 @@ impl Reader {
             Some(v) => {
                 self.bad(
                     join(prefix, key),
-                    format!(
-                        "expected one of {}, found {}",
-                        names.join(", "),
-                        type_name(v)
-                    ),
+                    format!("expected one of {}, found {}", names.join(", "), type_name(v)),
                 );
                 default
             }
@@ -1155,10 +1053,7 @@ impl Reader {
     fn node(&mut self, t: &toml::Table, prefix: &str, key: &str) -> NodeRef {
         match t.get(key) {
             None => {
-                self.bad(
-                    join(prefix, key),
-                    "is required (\"agent:I\" or \"estimator\")".into(),
-                );
+                self.bad(join(prefix, key), "is required (\"agent:I\" or \"estimator\")".into());
                 NodeRef::Estimator
             }
             Some(toml::Value::String(s)) => s.parse().unwrap_or_else(|e: String| {
@@ -1175,13 +1070,7 @@ impl Reader {
         }
     }
 
-    fn table<'a>(
-        &mut self,
-        t: &'a toml::Table,
-        prefix: &str,
-        key: &str,
-        empty: &'a toml::Table,
-    ) -> &'a toml::Table {
+    fn table<'a>(&mut self, t: &'a toml::Table, prefix: &str, key: &str, empty: &'a toml::Table) -> &'a toml::Table {
         match t.get(key) {
             None => empty,
             Some(toml::Value::Table(tt)) => tt,
@@ -1324,25 +1213,17 @@ mod tests {
     #[test]
     fn fault_specs_parse() {
         let f = parse_fault_spec("120:kill:agent:2").unwrap();
-        assert_eq!(
-            (f.at, f.action, f.node),
-            (120.0, FaultAction::Kill, NodeRef::Agent(2))
-        );
+        assert_eq!((f.at, f.action, f.node), (120.0, FaultAction::Kill, NodeRef::Agent(2)));
         let f = parse_fault_spec("60:drop:agent:1:0.3:50").unwrap();
         assert_eq!((f.share, f.duration), (0.3, 50.0));
-        assert_eq!(
-            parse_fault_spec("50:kill:estimator").unwrap().node,
-            NodeRef::Estimator
-        );
+        assert_eq!(parse_fault_spec("50:kill:estimator").unwrap().node, NodeRef::Estimator);
         assert!(parse_fault_spec("x:kill:agent:1").is_err());
         assert!(parse_fault_spec("1:explode:agent:1").is_err());
     }
 
     #[test]
     fn agent_count_override_places_robots_on_a_ring() {
-        let s = load(embedded("paper").unwrap())
-            .unwrap()
-            .with_agent_count(5);
+        let s = load(embedded("paper").unwrap()).unwrap().with_agent_count(5);
         assert_eq!(s.agents.len(), 5);
         s.validate().unwrap();
         let r0 = (s.agents[0].position[0].powi(2) + s.agents[0].position[1].powi(2)).sqrt();

@@ -79,11 +79,8 @@ impl RunId {
     /// # Errors
     /// [`ServiceError::BadRunId`] unless it is 1 to 40 characters of `[A-Za-z0-9_-]`.
     pub fn new(id: &str) -> Result<Self, ServiceError> {
-        let ok = !id.is_empty()
-            && id.len() <= 40
-            && id
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+        let ok =
+            !id.is_empty() && id.len() <= 40 && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
         if ok {
             Ok(Self(id.to_owned()))
         } else {
@@ -108,8 +105,8 @@ impl RunId {
     /// [`ServiceError::BadRunId`] if the prefix is not a valid file name.
     pub fn config(&self) -> Result<Config, ServiceError> {
         let mut c = Config::default();
-        c.global.prefix = FileName::new(self.prefix().as_bytes())
-            .map_err(|_| ServiceError::BadRunId(self.0.clone()))?;
+        c.global.prefix =
+            FileName::new(self.prefix().as_bytes()).map_err(|_| ServiceError::BadRunId(self.0.clone()))?;
         Ok(c)
     }
 }
@@ -449,21 +446,12 @@ impl Waker {
     ///
     /// # Errors
     /// [`ServiceError`] when the service or port cannot be opened.
-    pub fn new(
-        node: &Node<Ipc>,
-        run: &RunId,
-        name: &str,
-        listeners: usize,
-        qos: &Qos,
-    ) -> Result<Self, ServiceError> {
+    pub fn new(node: &Node<Ipc>, run: &RunId, name: &str, listeners: usize, qos: &Qos) -> Result<Self, ServiceError> {
         let f = open_event(node, run, name, listeners, qos)?;
-        let notifier = f
-            .notifier_builder()
-            .create()
-            .map_err(|e| ServiceError::Port {
-                service: name.to_owned(),
-                reason: format!("{e:?}"),
-            })?;
+        let notifier = f.notifier_builder().create().map_err(|e| ServiceError::Port {
+            service: name.to_owned(),
+            reason: format!("{e:?}"),
+        })?;
         Ok(Self { notifier })
     }
 
@@ -506,21 +494,12 @@ impl Inbox {
     ///
     /// # Errors
     /// [`ServiceError`] when the service or port cannot be opened.
-    pub fn new(
-        node: &Node<Ipc>,
-        run: &RunId,
-        name: &str,
-        listeners: usize,
-        qos: &Qos,
-    ) -> Result<Self, ServiceError> {
+    pub fn new(node: &Node<Ipc>, run: &RunId, name: &str, listeners: usize, qos: &Qos) -> Result<Self, ServiceError> {
         let f = open_event(node, run, name, listeners, qos)?;
-        let listener = f
-            .listener_builder()
-            .create()
-            .map_err(|e| ServiceError::Port {
-                service: name.to_owned(),
-                reason: format!("{e:?}"),
-            })?;
+        let listener = f.listener_builder().create().map_err(|e| ServiceError::Port {
+            service: name.to_owned(),
+            reason: format!("{e:?}"),
+        })?;
         Ok(Self { listener })
     }
 
@@ -562,10 +541,7 @@ impl Inbox {
 
 /// True once SIGINT or SIGTERM reached this process (iceoryx2's handler records it).
 pub fn termination_requested(node: &Node<Ipc>) -> bool {
-    matches!(
-        node.wait(Duration::ZERO),
-        Err(NodeWaitFailure::TerminationRequest)
-    )
+    matches!(node.wait(Duration::ZERO), Err(NodeWaitFailure::TerminationRequest))
 }
 
 /// Counts the iceoryx2 nodes of a run, as (alive, dead).

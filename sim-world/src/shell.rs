@@ -16,13 +16,12 @@ use iceoryx2::prelude::*;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use standoff_protocol::msg::{
-    self, Hello, Info, Obs, Progress, State, SupervisorRequest, TelemetryRow, Tick, Track,
-    WorldEvent, event_kind, obs_flags, role, stop_reason, tick_kind,
+    self, Hello, Info, Obs, Progress, State, SupervisorRequest, TelemetryRow, Tick, Track, WorldEvent, event_kind,
+    obs_flags, role, stop_reason, tick_kind,
 };
 use standoff_protocol::scenario::{FaultAction, NodeRef, Scenario, TimeMode};
 use standoff_protocol::service::{
-    self, Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names, open_pubsub, open_pubsub_slice,
-    spec,
+    self, Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
 };
 
 use crate::world::World;
@@ -129,8 +128,7 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let qos = Qos::for_swarm(n);
     // The scenario goes out first (history 1) so that roles started by hand need only the run id.
-    let scen_svc =
-        open_pubsub_slice::<u8>(&node, run, names::SCENARIO, spec::scenario(&boot), &boot)?;
+    let scen_svc = open_pubsub_slice::<u8>(&node, run, names::SCENARIO, spec::scenario(&boot), &boot)?;
     let blob = scenario.to_blob();
     let scen_pub = scen_svc
         .publisher_builder()
@@ -143,39 +141,19 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
     let mut obs = Vec::with_capacity(n);
     for i in 0..n as u32 {
         let svc = open_pubsub::<Obs>(&node, run, &names::obs(i), spec::obs(&qos), &qos)?;
-        obs.push(
-            svc.publisher_builder()
-                .create()
-                .map_err(port("obs publisher"))?,
-        );
+        obs.push(svc.publisher_builder().create().map_err(port("obs publisher"))?);
     }
     let info_svc = open_pubsub::<Info>(&node, run, names::INFO, spec::info(&qos), &qos)?;
     let state_svc = open_pubsub::<State>(&node, run, names::STATE, spec::state(&qos), &qos)?;
     let hello_svc = open_pubsub::<Hello>(&node, run, names::HELLO, spec::hello(&qos), &qos)?;
-    let tele_svc = open_pubsub_slice::<TelemetryRow>(
-        &node,
-        run,
-        names::TELEMETRY,
-        spec::telemetry(&qos),
-        &qos,
-    )?;
+    let tele_svc = open_pubsub_slice::<TelemetryRow>(&node, run, names::TELEMETRY, spec::telemetry(&qos), &qos)?;
     let ev_svc = open_pubsub::<WorldEvent>(&node, run, names::EVENTS, spec::events(&qos), &qos)?;
-    let sup_svc = open_pubsub::<SupervisorRequest>(
-        &node,
-        run,
-        names::SUPERVISOR,
-        spec::supervisor(&qos),
-        &qos,
-    )?;
-    let prog_svc =
-        open_pubsub::<Progress>(&node, run, names::PROGRESS, spec::progress(&qos), &qos)?;
+    let sup_svc = open_pubsub::<SupervisorRequest>(&node, run, names::SUPERVISOR, spec::supervisor(&qos), &qos)?;
+    let prog_svc = open_pubsub::<Progress>(&node, run, names::PROGRESS, spec::progress(&qos), &qos)?;
     let track_svc = open_pubsub::<Track>(&node, run, names::TRACK, spec::track(&qos), &qos)?;
     let p = Ports {
         scenario: scen_pub,
-        tick: tick_svc
-            .publisher_builder()
-            .create()
-            .map_err(port("tick publisher"))?,
+        tick: tick_svc.publisher_builder().create().map_err(port("tick publisher"))?,
         obs,
         info: info_svc
             .subscriber_builder()
@@ -194,10 +172,7 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
             .initial_max_slice_len(n)
             .create()
             .map_err(port("telemetry publisher"))?,
-        events: ev_svc
-            .publisher_builder()
-            .create()
-            .map_err(port("events publisher"))?,
+        events: ev_svc.publisher_builder().create().map_err(port("events publisher"))?,
         supervisor: sup_svc
             .publisher_builder()
             .create()
@@ -437,18 +412,8 @@ impl Shell {
                     if Self::signal(pid, Signal::SIGKILL) {
                         let _ = pid.map(|p| self.await_death(p));
                         self.estimator_live = false;
-                        self.event(
-                            event_kind::FAULT_EXECUTED,
-                            msg::ESTIMATOR_ID,
-                            fi,
-                            pid.unwrap_or(0),
-                        );
-                        self.event(
-                            event_kind::ESTIMATOR_LOST,
-                            msg::ESTIMATOR_ID,
-                            fi,
-                            pid.unwrap_or(0),
-                        );
+                        self.event(event_kind::FAULT_EXECUTED, msg::ESTIMATOR_ID, fi, pid.unwrap_or(0));
+                        self.event(event_kind::ESTIMATOR_LOST, msg::ESTIMATOR_ID, fi, pid.unwrap_or(0));
                     } else {
                         self.event(event_kind::FAULT_FAILED, msg::ESTIMATOR_ID, fi, 0);
                     }
@@ -461,8 +426,7 @@ impl Shell {
                         self.event(event_kind::FAULT_FAILED, a, fi, 0);
                     }
                 }
-                (FaultAction::Stop, NodeRef::Estimator)
-                | (FaultAction::Continue, NodeRef::Estimator) => {
+                (FaultAction::Stop, NodeRef::Estimator) | (FaultAction::Continue, NodeRef::Estimator) => {
                     let sig = if action == FaultAction::Stop {
                         Signal::SIGSTOP
                     } else {
@@ -500,9 +464,7 @@ impl Shell {
                 (FaultAction::Restart, NodeRef::Agent(a)) => {
                     let slot = &self.agents[a as usize];
                     if slot.status != Status::Lost {
-                        eprintln!(
-                            "world: restart of agent:{a} at step {k} ignored: it is not dead"
-                        );
+                        eprintln!("world: restart of agent:{a} at step {k} ignored: it is not dead");
                         self.event(event_kind::FAULT_FAILED, a, fi, 1);
                         continue;
                     }
@@ -517,9 +479,7 @@ impl Shell {
                     let delivered = self.p.supervisor.send_copy(req).unwrap_or(0);
                     self.p.wake_launcher.wake();
                     if delivered == 0 {
-                        eprintln!(
-                            "world: restart of agent:{a} needs the launcher (`standoff run`); none is listening"
-                        );
+                        eprintln!("world: restart of agent:{a} needs the launcher (`standoff run`); none is listening");
                         self.event(event_kind::FAULT_FAILED, a, fi, 2);
                         continue;
                     }
@@ -834,8 +794,7 @@ impl Shell {
                 }
                 let pose = self.world.robots()[i];
                 let m = z[i];
-                let flags = m.range.map_or(0, |_| obs_flags::RANGE)
-                    | m.bearing.map_or(0, |_| obs_flags::BEARING);
+                let flags = m.range.map_or(0, |_| obs_flags::RANGE) | m.bearing.map_or(0, |_| obs_flags::BEARING);
                 let msg = Obs {
                     step: k,
                     agent: i as u32,
@@ -896,9 +855,7 @@ impl Shell {
         if self.expect.recorder {
             let last = self.world.step();
             let t0 = Instant::now();
-            while self.recorder_step.is_none_or(|s| s < last)
-                && t0.elapsed() < Duration::from_secs(5)
-            {
+            while self.recorder_step.is_none_or(|s| s < last) && t0.elapsed() < Duration::from_secs(5) {
                 if self.p.inbox.wait(Duration::from_millis(100)) == Wake::Terminate {
                     break;
                 }

@@ -165,12 +165,7 @@ impl World {
         for (p, (u1, u2)) in self.robots.iter_mut().zip(&self.commands) {
             *p = kinematics::integrate(p, *u1, *u2, self.wind, self.ts, self.substeps);
         }
-        let (x, y, vx, vy) = (
-            self.target[0],
-            self.target[1],
-            self.target[2],
-            self.target[3],
-        );
+        let (x, y, vx, vy) = (self.target[0], self.target[1], self.target[2], self.target[3]);
         let w = self.turn_rate;
         let dt = self.ts;
         let (nx, ny, nvx, nvy) = if w.abs() < 1e-12 {

@@ -61,10 +61,7 @@ fn min_alive_separation(rows: &Rows) -> f64 {
 }
 
 fn fate(summary: &serde_json::Value, id: usize) -> String {
-    summary["agents"][id]["fate"]
-        .as_str()
-        .unwrap_or("")
-        .to_owned()
+    summary["agents"][id]["fate"].as_str().unwrap_or("").to_owned()
 }
 
 #[test]
@@ -105,10 +102,7 @@ fn killing_one_of_four_agents_leaves_a_working_three_agent_swarm() {
     let pre = rms_error(&rows, 100.0, 119.0);
     let post = rms_error(&rows, 121.0, 300.0);
     eprintln!("rms position error before {pre:.1} m, after {post:.1} m");
-    assert!(
-        post < 2.0 * pre,
-        "estimate degraded too much: {post:.1} vs {pre:.1} m"
-    );
+    assert!(post < 2.0 * pre, "estimate degraded too much: {post:.1} vs {pre:.1} m");
     let sep = min_alive_separation(&rows);
     assert!(sep > 250.0, "a robot came within {sep:.1} m of the target");
 }
@@ -116,11 +110,7 @@ fn killing_one_of_four_agents_leaves_a_working_three_agent_swarm() {
 #[test]
 fn a_restarted_agent_rejoins_and_the_formation_recovers() {
     let tmp = tempdir();
-    let base4 = run_swarm(
-        tmp.path(),
-        "base4",
-        &["--agents", "4", "--duration", "400", "--quiet"],
-    );
+    let base4 = run_swarm(tmp.path(), "base4", &["--agents", "4", "--duration", "400", "--quiet"]);
     let rs = run_swarm(
         tmp.path(),
         "restart",
@@ -148,9 +138,7 @@ fn a_restarted_agent_rejoins_and_the_formation_recovers() {
     // Within 200 s of the restart the four are back at the 4-agent gap-error level.
     let after = mean_gap_error(&rows, 330.0, 350.0);
     let four = mean_gap_error(&base4.telemetry(), 330.0, 350.0);
-    eprintln!(
-        "gap error 180-200 s after the restart {after:.1} deg; undisturbed 4-agent run {four:.1} deg"
-    );
+    eprintln!("gap error 180-200 s after the restart {after:.1} deg; undisturbed 4-agent run {four:.1} deg");
     assert!(
         after <= (1.5 * four).max(four + 10.0),
         "formation did not recover: {after:.1} vs {four:.1} deg"
@@ -259,10 +247,7 @@ fn an_unplanned_kill_minus_9_is_noticed_and_the_run_goes_on() {
         .iter()
         .find(|e| e["kind"] == "agent_lost")
         .expect("a loss event");
-    assert!(
-        lost["fault"].is_null(),
-        "an unplanned loss has no fault index"
-    );
+    assert!(lost["fault"].is_null(), "an unplanned loss has no fault index");
     for i in [0, 2, 3] {
         assert_eq!(fate(&s, i), "ok");
         assert!(s["agents"][i]["final_position_error"].as_f64().unwrap() < 100.0);
@@ -273,15 +258,8 @@ fn an_unplanned_kill_minus_9_is_noticed_and_the_run_goes_on() {
 fn position_nees(runs: &[RunResult]) -> BTreeMap<i64, f64> {
     let mut acc: BTreeMap<i64, (f64, f64)> = BTreeMap::new();
     for r in runs {
-        for row in r
-            .telemetry()
-            .iter()
-            .filter(|r| r["alive"] == 1.0 && r["t"] >= 100.0)
-        {
-            let (ex, ey) = (
-                row["est_x"] - row["target_x"],
-                row["est_y"] - row["target_y"],
-            );
+        for row in r.telemetry().iter().filter(|r| r["alive"] == 1.0 && r["t"] >= 100.0) {
+            let (ex, ey) = (row["est_x"] - row["target_x"], row["est_y"] - row["target_y"]);
             let (a, b, c) = (row["p_xx"], row["p_xy"], row["p_yy"]);
             let n = (c * ex * ex - 2.0 * b * ex * ey + a * ey * ey) / (a * c - b * b);
             let e = acc.entry(row["agent"] as i64).or_default();
@@ -326,10 +304,7 @@ fn lossy_links_keep_every_agent_consistent() {
     eprintln!("average position NEES per agent with 20 % loss: {nees:?}");
     for (a, n) in &nees {
         // 2 dof; a filter that counted information twice would sit near 4.
-        assert!(
-            (1.4..=3.0).contains(n),
-            "agent {a}: NEES {n:.2} outside its band"
-        );
+        assert!((1.4..=3.0).contains(n), "agent {a}: NEES {n:.2} outside its band");
     }
     // The losses really happened: somebody was degraded.
     assert!(runs.iter().any(|r| {
@@ -374,10 +349,7 @@ fn with_rogue<F: Fn(&Tick) -> Vec<Info>>(
         if let Ok(Some(_)) = child.try_wait() {
             break;
         }
-        assert!(
-            Instant::now() < limit,
-            "watchdog: run with rogue did not finish"
-        );
+        assert!(Instant::now() < limit, "watchdog: run with rogue did not finish");
         std::thread::sleep(Duration::from_millis(1));
     }
     drop(ticks);
@@ -389,11 +361,7 @@ fn with_rogue<F: Fn(&Tick) -> Vec<Info>>(
 #[test]
 fn a_rogue_process_cannot_break_the_fusion() {
     let tmp = tempdir();
-    let reference = run_swarm(
-        tmp.path(),
-        "clean",
-        &["--seed", "2", "--duration", "1000", "--quiet"],
-    );
+    let reference = run_swarm(tmp.path(), "clean", &["--seed", "2", "--duration", "1000", "--quiet"]);
     reference.assert_ok();
     let run = run_id("rogue");
     let dir = tmp.path().join(&run);
@@ -457,11 +425,7 @@ fn a_rogue_process_cannot_break_the_fusion() {
             },
         ]
     });
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_no_leftovers(&run);
     let r = RunResult {
         run,
@@ -475,21 +439,13 @@ fn a_rogue_process_cannot_break_the_fusion() {
         rejected.iter().all(|&n| n > 100.0),
         "rogue messages were not rejected: {rejected:?}"
     );
-    assert!(
-        r.stderr.contains("rejected info from sender"),
-        "rejections are logged"
-    );
+    assert!(r.stderr.contains("rejected info from sender"), "rejections are logged");
     // Nothing the rogue sent reached a filter: the estimates equal the clean run's.
     let (a, b) = (reference.telemetry(), r.telemetry());
     assert_eq!(a.len(), b.len());
     for (x, y) in a.iter().zip(&b) {
         for col in ["est_x", "est_y", "est_vx", "est_vy", "p_xx", "u1", "u2"] {
-            assert_eq!(
-                x[col].to_bits(),
-                y[col].to_bits(),
-                "{col} differs at t = {}",
-                x["t"]
-            );
+            assert_eq!(x[col].to_bits(), y[col].to_bits(), "{col} differs at t = {}", x["t"]);
         }
     }
 }
@@ -500,15 +456,7 @@ fn duplicated_messages_are_counted_once() {
     let reference = run_swarm(
         tmp.path(),
         "nodup",
-        &[
-            "--seed",
-            "3",
-            "--agents",
-            "3",
-            "--duration",
-            "600",
-            "--quiet",
-        ],
+        &["--seed", "3", "--agents", "3", "--duration", "600", "--quiet"],
     );
     reference.assert_ok();
     let run = run_id("dup");
@@ -561,11 +509,7 @@ fn duplicated_messages_are_counted_once() {
     }
     drop((sub, publ, svc, node));
     let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(relayed > 100, "the relay saw only {relayed} messages");
     let r = RunResult {
         run,

@@ -97,16 +97,9 @@ fn every_role_is_its_own_process_and_nothing_remains() {
     let mut seen = BTreeMap::new();
     while t0.elapsed() < Duration::from_secs(30) {
         let nodes = alive_nodes(&run);
-        if [
-            "world",
-            "agent-0",
-            "agent-1",
-            "estimator",
-            "recorder",
-            "launcher",
-        ]
-        .iter()
-        .all(|n| nodes.contains_key(*n))
+        if ["world", "agent-0", "agent-1", "estimator", "recorder", "launcher"]
+            .iter()
+            .all(|n| nodes.contains_key(*n))
         {
             seen = nodes;
             break;
@@ -114,11 +107,7 @@ fn every_role_is_its_own_process_and_nothing_remains() {
         std::thread::sleep(Duration::from_millis(10));
     }
     let out = wait_with_watchdog(child, Duration::from_secs(120));
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(seen.len(), 6, "did not see every role alive: {seen:?}");
     let mut pids: Vec<u32> = seen.values().copied().collect();
     pids.sort_unstable();
@@ -160,24 +149,12 @@ fn two_runs_at_once_are_isolated_and_match_their_solo_runs() {
     ]);
     let oa = wait_with_watchdog(a, Duration::from_secs(120));
     let ob = wait_with_watchdog(b, Duration::from_secs(120));
-    assert!(
-        oa.status.success(),
-        "{}",
-        String::from_utf8_lossy(&oa.stderr)
-    );
-    assert!(
-        ob.status.success(),
-        "{}",
-        String::from_utf8_lossy(&ob.stderr)
-    );
+    assert!(oa.status.success(), "{}", String::from_utf8_lossy(&oa.stderr));
+    assert!(ob.status.success(), "{}", String::from_utf8_lossy(&ob.stderr));
     assert_no_leftovers(&ra);
     assert_no_leftovers(&rb);
     let solo_a = run_swarm(tmp.path(), "soloA", &["--seed", "3", "--quiet"]);
-    let solo_b = run_swarm(
-        tmp.path(),
-        "soloB",
-        &["four-robots-wind", "--seed", "4", "--quiet"],
-    );
+    let solo_b = run_swarm(tmp.path(), "soloB", &["four-robots-wind", "--seed", "4", "--quiet"]);
     assert_eq!(
         std::fs::read(da.join("telemetry.csv")).unwrap(),
         solo_a.telemetry_bytes()

@@ -30,9 +30,7 @@ pub fn nees(est: &Gaussian, truth: Vector4<f64>) -> Result<f64, EstimationError>
 /// [`EstimationError::NonFinite`] for a non-finite truth.
 pub fn nees_position(est: &Gaussian, truth_pos: Vector2<f64>) -> Result<f64, EstimationError> {
     if !all_finite(&truth_pos) {
-        return Err(EstimationError::NonFinite {
-            what: "true position",
-        });
+        return Err(EstimationError::NonFinite { what: "true position" });
     }
     let e = truth_pos - est.position();
     let chol = cholesky(&est.position_cov(), "position covariance")?;

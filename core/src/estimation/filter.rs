@@ -6,8 +6,8 @@
 use nalgebra::{Matrix2, Matrix4, Matrix4x2, Vector2, Vector4};
 
 use super::{
-    Contribution, EstimationError, Gaussian, all_finite, check_symmetric, cholesky, embed_matrix,
-    embed_vector, spd_inverse, symmetrize,
+    Contribution, EstimationError, Gaussian, all_finite, check_symmetric, cholesky, embed_matrix, embed_vector,
+    spd_inverse, symmetrize,
 };
 
 /// The discrete constant-velocity target model of eq. (5), reordered to the state
@@ -34,16 +34,10 @@ impl CvModel {
     /// and non-negative.
     pub fn new(ts: f64, q: f64) -> Result<Self, EstimationError> {
         if !(ts.is_finite() && ts > 0.0) {
-            return Err(EstimationError::InvalidParameter {
-                name: "ts",
-                value: ts,
-            });
+            return Err(EstimationError::InvalidParameter { name: "ts", value: ts });
         }
         if !(q.is_finite() && q >= 0.0) {
-            return Err(EstimationError::InvalidParameter {
-                name: "q",
-                value: q,
-            });
+            return Err(EstimationError::InvalidParameter { name: "q", value: q });
         }
         #[rustfmt::skip]
         let F = Matrix4::new(
@@ -121,11 +115,7 @@ pub fn predict(prior: &Gaussian, model: &CvModel) -> Result<Gaussian, Estimation
 /// [`EstimationError::NonFinite`] for a non-finite `z` or `R`; [`EstimationError::NotSymmetric`]
 /// or [`EstimationError::NotPositiveDefinite`] for `R` or `S`; errors of [`Gaussian::new`] for
 /// the result.
-pub fn kalman_update(
-    prior: &Gaussian,
-    z: Vector2<f64>,
-    R: &Matrix2<f64>,
-) -> Result<Gaussian, EstimationError> {
+pub fn kalman_update(prior: &Gaussian, z: Vector2<f64>, R: &Matrix2<f64>) -> Result<Gaussian, EstimationError> {
     if !all_finite(&z) {
         return Err(EstimationError::NonFinite {
             what: "position measurement",
@@ -167,10 +157,7 @@ pub fn kalman_update(
 /// # Errors
 /// [`EstimationError::NotPositiveDefinite`] / [`EstimationError::Singular`] if P or Y cannot be
 /// factored or inverted; [`EstimationError::NonFinite`] on overflow.
-pub fn information_update(
-    prior: &Gaussian,
-    total: &Contribution,
-) -> Result<Gaussian, EstimationError> {
+pub fn information_update(prior: &Gaussian, total: &Contribution) -> Result<Gaussian, EstimationError> {
     let Y_prior = spd_inverse(&prior.cov(), "prior covariance")?;
     let I = embed_matrix(&total.I());
     let Y = symmetrize(&(Y_prior + I));

@@ -5,8 +5,7 @@
 use nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
 
 use super::{
-    Contribution, EstimationError, Gaussian, all_finite, check_symmetric, cholesky, eig2_sym,
-    spd_inverse, symmetrize,
+    Contribution, EstimationError, Gaussian, all_finite, check_symmetric, cholesky, eig2_sym, spd_inverse, symmetrize,
 };
 use crate::angle::wrap_pi;
 use crate::sensor::{self, Measurement, SensorModel, SensorNoise};
@@ -34,6 +33,10 @@ pub enum CrlbPoint {
     /// about `r_true * bearing noise`: a short noisy range claims far too much confidence.
     /// Kept for comparison and for the first fix, when no prediction exists.
     OwnInverse,
+    /// At the predicted position, with the exact second-order covariance of the inverted fix
+    /// (converted measurements): cross-range variance `(r^2 + sigma_r^2) sigma_theta^2`. Not in
+    /// the paper; consistent where the CRLB weight is over-confident (large sigma_r / r).
+    Converted,
 }
 
 /// One raw measurement as an EKF contribution, linearised at the predicted target position
@@ -101,12 +104,35 @@ pub fn contribution_two_step(
     at: CrlbPoint,
 ) -> Result<Contribution, EstimationError> {
     let p_hat = sensor::invert(robot, z)?;
-    let point = match at {
-        CrlbPoint::Predicted => x_pred,
-        CrlbPoint::OwnInverse => p_hat,
+    let I = match at {
+        CrlbPoint::Predicted => sensor::information(SensorModel::RangeBearing, noise, robot, x_pred)?,
+        CrlbPoint::OwnInverse => sensor::information(SensorModel::RangeBearing, noise, robot, p_hat)?,
+        CrlbPoint::Converted => converted_information(noise, robot, x_pred)?,
     };
-    let I = sensor::information(SensorModel::RangeBearing, noise, robot, point)?;
     Contribution::new(I * p_hat, I)
+}
+
+/// Information of an inverted range-bearing fix with its exact second-order covariance
+/// (converted measurements): the fix `robot + r_m [cos b_m, sin b_m]` has cross-range error
+/// `r_m e_b`, whose variance is `(r^2 + sigma_r^2) sigma_b^2`, not the CRLB's `r^2 sigma_b^2`.
+/// With sigma_r = 200 m at r = 300 m the CRLB understates it by 44 %, which makes the paper's
+/// two-step filter over-confident (position NEES about 4 instead of 2 when the filter's Q
+/// matches the truth). Evaluated at the predicted position like [`CrlbPoint::Predicted`].
+fn converted_information(
+    noise: &SensorNoise,
+    robot: Vector2<f64>,
+    at: Vector2<f64>,
+) -> Result<Matrix2<f64>, EstimationError> {
+    let d = at - robot;
+    let r2 = d.norm_squared();
+    if !(r2 > 0.0) || !r2.is_finite() {
+        return Err(EstimationError::Sensor(sensor::SensorError::Coincident));
+    }
+    let u = d / r2.sqrt();
+    let n = Vector2::new(-u.y, u.x);
+    let (sr, sb) = (noise.sigma_range, noise.sigma_bearing);
+    let cross = (r2 + sr * sr) * sb * sb;
+    Ok(u * u.transpose() / (sr * sr) + n * n.transpose() / cross)
 }
 
 /// The instantaneous position fix of eqs. (25)-(26) from the summed contributions:
@@ -163,13 +189,7 @@ pub fn first_fix(
     for (robot, z) in observations {
         if z.range.is_some() && z.bearing.is_some() {
             // OwnInverse ignores the prediction argument; the robot stands in for it.
-            pass1.push(contribution_two_step(
-                noise,
-                *robot,
-                z,
-                *robot,
-                CrlbPoint::OwnInverse,
-            )?);
+            pass1.push(contribution_two_step(noise, *robot, z, *robot, CrlbPoint::OwnInverse)?);
         }
     }
     if pass1.is_empty() {
@@ -198,11 +218,7 @@ pub fn first_fix(
 /// # Errors
 /// [`EstimationError::InvalidParameter`] unless `sigma_v` is finite and positive; the errors of
 /// [`Gaussian::new`] for a non-finite, asymmetric or indefinite `P_p`.
-pub fn init_from_fix(
-    p: Vector2<f64>,
-    P_p: &Matrix2<f64>,
-    sigma_v: f64,
-) -> Result<Gaussian, EstimationError> {
+pub fn init_from_fix(p: Vector2<f64>, P_p: &Matrix2<f64>, sigma_v: f64) -> Result<Gaussian, EstimationError> {
     if !(sigma_v.is_finite() && sigma_v > 0.0) {
         return Err(EstimationError::InvalidParameter {
             name: "sigma_v",
@@ -239,10 +255,7 @@ const CI_ITERATIONS: usize = 80;
 /// # Errors
 /// [`EstimationError::NotPositiveDefinite`] / [`EstimationError::Singular`] if a covariance
 /// cannot be inverted; errors of [`Gaussian::new`] for the result.
-pub fn covariance_intersection(
-    a: &Gaussian,
-    b: &Gaussian,
-) -> Result<(Gaussian, f64), EstimationError> {
+pub fn covariance_intersection(a: &Gaussian, b: &Gaussian) -> Result<(Gaussian, f64), EstimationError> {
     if a == b {
         return Ok((*a, 0.5));
     }
@@ -252,13 +265,7 @@ pub fn covariance_intersection(
     // definite matrices is positive definite, so the factorisation only fails on overflow.
     let cost = |w: f64| -> Result<f64, EstimationError> {
         let chol = cholesky(&(Ya * w + Yb * (1.0 - w)), "intersection information")?;
-        Ok(-2.0
-            * chol
-                .l_dirty()
-                .diagonal()
-                .iter()
-                .map(|d| d.ln())
-                .sum::<f64>())
+        Ok(-2.0 * chol.l_dirty().diagonal().iter().map(|d| d.ln()).sum::<f64>())
     };
     let inv_phi = (5.0_f64.sqrt() - 1.0) / 2.0;
     let (mut lo, mut hi) = (0.0_f64, 1.0_f64);
@@ -301,6 +308,55 @@ pub fn covariance_intersection(
 mod tests {
     use super::*;
     use std::f64::consts::PI;
+
+    /// The converted covariance is the fix's real spread at short noisy ranges, where the CRLB
+    /// is not: sample covariance of many inverted fixes (a deterministic low-discrepancy noise
+    /// sequence through the exact inverse) against both.
+    #[test]
+    fn converted_covariance_matches_the_spread_of_inverted_fixes() {
+        let noise = SensorNoise {
+            sigma_range: 200.0,
+            sigma_bearing: 5.0 * PI / 180.0,
+        };
+        let robot = Vector2::new(0.0, 0.0);
+        let target = Vector2::new(300.0, 0.0);
+        // Box-Muller over a 2-D Halton grid: deterministic, no RNG in the library's tests.
+        let halton = |i: u64, b: u64| {
+            let (mut f, mut r, mut i) = (1.0, 0.0, i);
+            while i > 0 {
+                f /= b as f64;
+                r += f * (i % b) as f64;
+                i /= b;
+            }
+            r
+        };
+        let n = 20_000u64;
+        let mut cross = 0.0;
+        for k in 1..=n {
+            let (u1, u2) = (halton(k, 2), halton(k, 3));
+            let g = (-2.0 * u1.ln()).sqrt();
+            let (er, eb) = (g * (2.0 * PI * u2).cos(), g * (2.0 * PI * u2).sin());
+            let z = Measurement {
+                range: Some(300.0 + noise.sigma_range * er),
+                bearing: Some(noise.sigma_bearing * eb),
+            };
+            let p = sensor::invert(robot, &z).unwrap();
+            cross += (p.y - target.y).powi(2);
+        }
+        let cross = cross / n as f64;
+        let crlb = (300.0 * noise.sigma_bearing).powi(2);
+        let conv = (300.0f64.powi(2) + 200.0f64.powi(2)) * noise.sigma_bearing.powi(2);
+        assert!(
+            (cross / conv - 1.0).abs() < 0.05,
+            "sample {cross:.1} vs converted {conv:.1}"
+        );
+        assert!(
+            cross / crlb > 1.35,
+            "the CRLB understates the spread: {cross:.1} vs {crlb:.1}"
+        );
+        let i = converted_information(&noise, robot, target).unwrap();
+        assert!((i[(1, 1)] * conv - 1.0).abs() < 1e-12 && (i[(0, 0)] * 200.0f64.powi(2) - 1.0).abs() < 1e-12);
+    }
 
     const NOISE: SensorNoise = SensorNoise {
         sigma_range: 20.0,
@@ -354,10 +410,7 @@ mod tests {
         let H = sensor::jacobian_bearing(robot, x_pred).unwrap();
         let w = 1.0 / (NOISE.sigma_bearing * NOISE.sigma_bearing);
         let expected_residual = (c.i() - c.I() * x_pred).norm() / (H.norm() * w);
-        assert!(
-            (expected_residual - 0.002).abs() < 1e-6,
-            "{expected_residual}"
-        );
+        assert!((expected_residual - 0.002).abs() < 1e-6, "{expected_residual}");
     }
 
     #[test]

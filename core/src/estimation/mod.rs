@@ -130,10 +130,7 @@ fn symmetrize<const N: usize>(m: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
 }
 
 /// Checks finiteness and symmetry (relative to the largest entry) of a square matrix.
-fn check_symmetric<const N: usize>(
-    m: &SMatrix<f64, N, N>,
-    what: &'static str,
-) -> Result<(), EstimationError> {
+fn check_symmetric<const N: usize>(m: &SMatrix<f64, N, N>, what: &'static str) -> Result<(), EstimationError> {
     if !all_finite(m) {
         return Err(EstimationError::NonFinite { what });
     }

@@ -15,9 +15,7 @@
 
 use nalgebra::{Matrix2, Matrix4, Vector2};
 
-use super::{
-    Contribution, CvModel, EstimationError, check_symmetric, embed_matrix, spd_inverse, symmetrize,
-};
+use super::{Contribution, CvModel, EstimationError, check_symmetric, embed_matrix, spd_inverse, symmetrize};
 use crate::sensor::{self, SensorModel, SensorNoise};
 
 /// Initial Fisher information `J0 = P0^-1` of the prior.
@@ -38,11 +36,7 @@ pub fn pcrlb_init(P0: &Matrix4<f64>) -> Result<Matrix4<f64>, EstimationError> {
 /// [`EstimationError::NotPositiveDefinite`] / [`EstimationError::Singular`] if J or the
 /// predicted covariance cannot be inverted; [`EstimationError::NotPositiveSemidefinite`],
 /// [`EstimationError::NotSymmetric`] or [`EstimationError::NonFinite`] for `I_meas`.
-pub fn pcrlb_step(
-    J: &Matrix4<f64>,
-    model: &CvModel,
-    I_meas: &Matrix2<f64>,
-) -> Result<Matrix4<f64>, EstimationError> {
+pub fn pcrlb_step(J: &Matrix4<f64>, model: &CvModel, I_meas: &Matrix2<f64>) -> Result<Matrix4<f64>, EstimationError> {
     // Reuse the contribution checks (finite, symmetric, PSD) for the measurement information.
     let I_meas = Contribution::new(Vector2::zeros(), *I_meas)?.I();
     check_symmetric(J, "Fisher information")?;

@@ -168,12 +168,10 @@ impl Contribution {
     /// overflow to infinity (impossible for physical magnitudes) is caught by the filter's
     /// update.
     pub fn sum(parts: &[Contribution]) -> Contribution {
-        parts
-            .iter()
-            .fold(Contribution::zero(), |acc, c| Contribution {
-                i: acc.i + c.i,
-                I: acc.I + c.I,
-            })
+        parts.iter().fold(Contribution::zero(), |acc, c| Contribution {
+            i: acc.i + c.i,
+            I: acc.I + c.I,
+        })
     }
 }
 

@@ -42,13 +42,7 @@ pub(crate) struct Line {
 }
 
 impl Line {
-    pub fn new(
-        label: Option<String>,
-        color: RGBAColor,
-        stroke: Stroke,
-        width: u32,
-        points: Vec<(f64, f64)>,
-    ) -> Self {
+    pub fn new(label: Option<String>, color: RGBAColor, stroke: Stroke, width: u32, points: Vec<(f64, f64)>) -> Self {
         Self {
             label,
             color,
@@ -301,6 +295,9 @@ fn padded(lo: f64, hi: f64, pad: f64) -> (f64, f64) {
         return (0.0, 1.0);
     }
     let w = hi - lo;
+    if !w.is_finite() {
+        return (0.0, 1.0);
+    }
     if w <= f64::EPSILON * hi.abs().max(lo.abs()).max(1.0) {
         let d = (lo.abs() * 0.05).max(1e-3);
         return (lo - d, hi + d);
@@ -358,10 +355,7 @@ fn tick_label(v: f64, span: f64) -> String {
     }
     let s = format!("{v:.decimals$}");
     // "-0" and "-0.00" are zero.
-    if s.trim_start_matches('-')
-        .chars()
-        .all(|c| c == '0' || c == '.')
-    {
+    if s.trim_start_matches('-').chars().all(|c| c == '0' || c == '.') {
         s.trim_start_matches('-').to_string()
     } else {
         s
@@ -477,40 +471,14 @@ fn legend_corner(p: &Panel, b: Bounds, (pw, ph): (u32, u32)) -> SeriesLabelPosit
         .iter()
         .filter_map(|r| r.label.as_ref())
         .chain(p.lines.iter().filter_map(|l| l.label.as_ref()));
-    let (n, chars) = labels.fold((0usize, 0usize), |(n, c), l| {
-        (n + 1, c.max(l.chars().count()))
-    });
+    let (n, chars) = labels.fold((0usize, 0usize), |(n, c), l| (n + 1, c.max(l.chars().count())));
     let w = ((chars as f64 * 7.0 + 50.0) / f64::from(pw.max(1))).min(1.0) * (b.x1 - b.x0);
     let h = ((n as f64 * 17.0 + 14.0) / f64::from(ph.max(1))).min(1.0) * (b.y1 - b.y0);
     let corners = [
-        (
-            SeriesLabelPosition::UpperRight,
-            b.x1 - w,
-            b.x1,
-            b.y1 - h,
-            b.y1,
-        ),
-        (
-            SeriesLabelPosition::UpperLeft,
-            b.x0,
-            b.x0 + w,
-            b.y1 - h,
-            b.y1,
-        ),
-        (
-            SeriesLabelPosition::LowerRight,
-            b.x1 - w,
-            b.x1,
-            b.y0,
-            b.y0 + h,
-        ),
-        (
-            SeriesLabelPosition::LowerLeft,
-            b.x0,
-            b.x0 + w,
-            b.y0,
-            b.y0 + h,
-        ),
+        (SeriesLabelPosition::UpperRight, b.x1 - w, b.x1, b.y1 - h, b.y1),
+        (SeriesLabelPosition::UpperLeft, b.x0, b.x0 + w, b.y1 - h, b.y1),
+        (SeriesLabelPosition::LowerRight, b.x1 - w, b.x1, b.y0, b.y0 + h),
+        (SeriesLabelPosition::LowerLeft, b.x0, b.x0 + w, b.y0, b.y0 + h),
     ];
     let points = p
         .lines
@@ -539,11 +507,8 @@ fn legend_corner(p: &Panel, b: Bounds, (pw, ph): (u32, u32)) -> SeriesLabelPosit
     }
 }
 
-type Chart<'a, DB> = ChartContext<
-    'a,
-    DB,
-    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
->;
+type Chart<'a, DB> =
+    ChartContext<'a, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>;
 
 /// Draws one line; returns whether it put an entry in the legend.
 fn draw_line<DB: DrawingBackend>(chart: &mut Chart<'_, DB>, l: &Line, legend: bool) -> Result<bool>
@@ -572,19 +537,16 @@ where
             };
             match l.stroke {
                 Stroke::Solid => {
-                    anno.label(text).legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 24, y)], legend_style)
-                    });
+                    anno.label(text)
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], legend_style));
                 }
                 Stroke::Dashed => {
-                    anno.label(text).legend(move |(x, y)| {
-                        DashedPathElement::new(vec![(x, y), (x + 24, y)], 7, 4, legend_style)
-                    });
+                    anno.label(text)
+                        .legend(move |(x, y)| DashedPathElement::new(vec![(x, y), (x + 24, y)], 7, 4, legend_style));
                 }
                 Stroke::Dotted => {
-                    anno.label(text).legend(move |(x, y)| {
-                        DashedPathElement::new(vec![(x, y), (x + 24, y)], 2, 3, legend_style)
-                    });
+                    anno.label(text)
+                        .legend(move |(x, y)| DashedPathElement::new(vec![(x, y), (x + 24, y)], 2, 3, legend_style));
                 }
             }
         }
@@ -613,16 +575,10 @@ where
     let font = TextStyle::from((FONT, 13.0)).color(&m.color);
     let base = EmptyElement::at(m.at) + Text::new(text, (8, -16), font);
     match m.shape {
-        Shape::Circle => {
-            chart.draw_series(std::iter::once(base + Circle::new((0, 0), 4, filled)))?
-        }
+        Shape::Circle => chart.draw_series(std::iter::once(base + Circle::new((0, 0), 4, filled)))?,
         Shape::Cross => chart.draw_series(std::iter::once(base + Cross::new((0, 0), 5, stroke)))?,
-        Shape::Square => chart.draw_series(std::iter::once(
-            base + Rectangle::new([(-4, -4), (4, 4)], filled),
-        ))?,
-        Shape::Triangle => chart.draw_series(std::iter::once(
-            base + TriangleMarker::new((0, 0), 7, filled),
-        ))?,
+        Shape::Square => chart.draw_series(std::iter::once(base + Rectangle::new([(-4, -4), (4, 4)], filled)))?,
+        Shape::Triangle => chart.draw_series(std::iter::once(base + TriangleMarker::new((0, 0), 7, filled)))?,
     };
     Ok(())
 }
@@ -684,12 +640,7 @@ pub fn line_chart(
     for (i, (label, y)) in hlines.iter().enumerate() {
         let label = (!label.is_empty()).then(|| label.clone());
         let grey = [0u8, 90, 150][i % 3];
-        panel.hline(
-            label,
-            *y,
-            RGBColor(grey, grey, grey).to_rgba(),
-            Stroke::Dashed,
-        );
+        panel.hline(label, *y, RGBColor(grey, grey, grey).to_rgba(), Stroke::Dashed);
     }
     let fig = Figure {
         title: title.into(),
@@ -706,24 +657,13 @@ mod tests {
 
     #[test]
     fn segments_break_at_nan() {
-        let pts = [
-            (0.0, 1.0),
-            (1.0, f64::NAN),
-            (2.0, 2.0),
-            (3.0, 3.0),
-            (f64::NAN, 0.0),
-        ];
-        assert_eq!(
-            segments(&pts),
-            vec![vec![(0.0, 1.0)], vec![(2.0, 2.0), (3.0, 3.0)]]
-        );
+        let pts = [(0.0, 1.0), (1.0, f64::NAN), (2.0, 2.0), (3.0, 3.0), (f64::NAN, 0.0)];
+        assert_eq!(segments(&pts), vec![vec![(0.0, 1.0)], vec![(2.0, 2.0), (3.0, 3.0)]]);
     }
 
     #[test]
     fn decimation_keeps_extremes_and_ends() {
-        let seg: Vec<(f64, f64)> = (0..10_000)
-            .map(|i| (i as f64, ((i * 7919) % 1000) as f64))
-            .collect();
+        let seg: Vec<(f64, f64)> = (0..10_000).map(|i| (i as f64, ((i * 7919) % 1000) as f64)).collect();
         let d = decimate(seg.clone(), 400);
         assert!(d.len() <= 400);
         assert_eq!(d[0], seg[0]);

@@ -113,14 +113,8 @@ pub(crate) fn read(path: &Path, r_d: f64) -> Result<Telemetry> {
         };
         let int = |i: usize| -> Result<u64> {
             let s = idx[i].and_then(|j| rec.get(j)).unwrap_or("").trim();
-            s.parse::<u64>().with_context(|| {
-                format!(
-                    "{}: record {}: {} = {s:?}",
-                    path.display(),
-                    line + 1,
-                    COLUMNS[i]
-                )
-            })
+            s.parse::<u64>()
+                .with_context(|| format!("{}: record {}: {} = {s:?}", path.display(), line + 1, COLUMNS[i]))
         };
         let step = int(1)?;
         let agent = u32::try_from(int(2)?).context("agent id out of range")?;
@@ -149,8 +143,7 @@ pub(crate) fn read(path: &Path, r_d: f64) -> Result<Telemetry> {
         }
         if idx[25].is_none() {
             let x_r = Vector2::new(row.x - row.est[0], row.y - row.est[1]);
-            row.d_m = standoff_core::ellipse::mahalanobis_dm(&row.m_matrix(), x_r, r_d)
-                .unwrap_or(f64::NAN);
+            row.d_m = standoff_core::ellipse::mahalanobis_dm(&row.m_matrix(), x_r, r_d).unwrap_or(f64::NAN);
         }
         agents.entry(agent).or_default().push(row);
     }

@@ -16,7 +16,7 @@ use super::chart::{Figure, LegendAt, Line, Marker, Panel, Shape, Stroke, series_
 use super::data::{Row, Telemetry};
 use crate::report::Summary;
 
-/// The ellipses of Fig. 1 are drawn at this many instants, evenly spread over the run.
+/// The paths figure draws the loiter patterns at this many instants, evenly spread over the run.
 const ELLIPSE_INSTANTS: usize = 5;
 /// Points on each drawn ellipse.
 const ELLIPSE_POINTS: usize = 121;
@@ -102,9 +102,7 @@ fn add_events(panel: &mut Panel, s: &Summary) {
     // (t bits for ordering, node) -> kinds; t is finite and >= 0, so its bits sort like t.
     let mut groups: BTreeMap<(u64, String), Vec<&str>> = BTreeMap::new();
     for e in s.events.iter().filter(|e| e.t.is_finite()) {
-        let kinds = groups
-            .entry((e.t.max(0.0).to_bits(), e.node.clone()))
-            .or_default();
+        let kinds = groups.entry((e.t.max(0.0).to_bits(), e.node.clone())).or_default();
         let k = short_kind(&e.kind);
         if !kinds.contains(&k) {
             kinds.push(k);
@@ -115,11 +113,7 @@ fn add_events(panel: &mut Panel, s: &Summary) {
             .strip_prefix("agent:")
             .and_then(|i| i.parse::<u32>().ok())
             .map_or(grey(90), agent_color);
-        panel.vline(
-            f64::from_bits(t),
-            color,
-            Some(format!("{node} {}", kinds.join(", "))),
-        );
+        panel.vline(f64::from_bits(t), color, Some(format!("{node} {}", kinds.join(", "))));
     }
 }
 
@@ -154,9 +148,7 @@ fn paths(tel: &Telemetry, s: &Summary) -> Figure {
     let mut truth: BTreeMap<u64, (f64, f64, f64)> = BTreeMap::new();
     for rows in tel.agents.values() {
         for r in rows {
-            truth
-                .entry(r.step)
-                .or_insert((r.t, r.target[0], r.target[1]));
+            truth.entry(r.step).or_insert((r.t, r.target[0], r.target[1]));
         }
     }
     let mut target_pts = Vec::with_capacity(truth.len());
@@ -220,11 +212,7 @@ fn paths(tel: &Telemetry, s: &Summary) -> Figure {
     if !steps.is_empty() {
         let k = ELLIPSE_INSTANTS.min(steps.len());
         for i in 0..k {
-            let j = if k == 1 {
-                0
-            } else {
-                i * (steps.len() - 1) / (k - 1)
-            };
+            let j = if k == 1 { 0 } else { i * (steps.len() - 1) / (k - 1) };
             if instants.last() != Some(&steps[j]) {
                 instants.push(steps[j]);
             }
@@ -303,12 +291,7 @@ const PATHS_WIDTH: u32 = 1400;
 
 /// The extent of everything finite in `panel`: `(x0, x1, y0, y1)`.
 fn extent(panel: &Panel) -> Option<(f64, f64, f64, f64)> {
-    let (mut x0, mut x1, mut y0, mut y1) = (
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-    );
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
     let pts = panel
         .lines
         .iter()
@@ -341,11 +324,7 @@ fn thin_time_labels(panel: &mut Panel) {
     };
     let min_dist = 0.06 * (x1 - x0).max(y1 - y0);
     let mut last: Option<(f64, f64)> = None;
-    for m in panel
-        .markers
-        .iter_mut()
-        .filter(|m| m.shape == Shape::Square)
-    {
+    for m in panel.markers.iter_mut().filter(|m| m.shape == Shape::Square) {
         if last.is_some_and(|(lx, ly)| (m.at.0 - lx).hypot(m.at.1 - ly) < min_dist) {
             m.text = None;
         } else {
@@ -363,19 +342,10 @@ fn standoff(tel: &Telemetry, s: &Summary) -> Figure {
         "time (s)",
         "d_m",
     );
-    let mut b = Panel::new(
-        "(b) Separation robot - true target",
-        "time (s)",
-        "separation (m)",
-    );
+    let mut b = Panel::new("(b) Separation robot - true target", "time (s)", "separation (m)");
     a.legend = legend_for(n, LegendAt::Auto);
     b.legend = legend_for(n, LegendAt::Auto);
-    a.hline(
-        Some("on the pattern (d_m = 0)".into()),
-        0.0,
-        grey(0),
-        Stroke::Dashed,
-    );
+    a.hline(Some("on the pattern (d_m = 0)".into()), 0.0, grey(0), Stroke::Dashed);
     let r_off = s.scenario.guidance.standoff;
     b.hline(
         Some(format!("standoff r_off = {r_off} m")),
@@ -412,13 +382,7 @@ fn standoff(tel: &Telemetry, s: &Summary) -> Figure {
 
 /// The distinct values of `f` over the scenario's agents, sorted.
 fn distinct(s: &Summary, f: impl Fn(&standoff_protocol::scenario::AgentSpec) -> f64) -> Vec<f64> {
-    let mut v: Vec<f64> = s
-        .scenario
-        .agents
-        .iter()
-        .map(f)
-        .filter(|x| x.is_finite())
-        .collect();
+    let mut v: Vec<f64> = s.scenario.agents.iter().map(f).filter(|x| x.is_finite()).collect();
     v.sort_by(f64::total_cmp);
     v.dedup();
     v
@@ -433,12 +397,7 @@ fn commands(tel: &Telemetry, s: &Summary) -> Figure {
     a.legend = legend_for(n, LegendAt::Auto);
     b.legend = legend_for(n, LegendAt::Auto);
     for w in distinct(s, |a| a.omega_max) {
-        a.hline(
-            Some(format!("±ω_max = {w} rad/s")),
-            w,
-            grey(0),
-            Stroke::Dashed,
-        );
+        a.hline(Some(format!("±ω_max = {w} rad/s")), w, grey(0), Stroke::Dashed);
         a.hline(None, -w, grey(0), Stroke::Dashed);
     }
     for v in distinct(s, |a| a.v_max) {
@@ -486,8 +445,7 @@ fn covers(a: &[Row], b: &[Row]) -> bool {
             ra.alive
                 && ra.est == rb.est
                 && ra.target == rb.target
-                && [ra.p_xx, ra.p_yy, ra.p_vxvx, ra.p_vyvy]
-                    == [rb.p_xx, rb.p_yy, rb.p_vxvx, rb.p_vyvy]
+                && [ra.p_xx, ra.p_yy, ra.p_vxvx, ra.p_vyvy] == [rb.p_xx, rb.p_yy, rb.p_vxvx, rb.p_vyvy]
         })
     })
 }
@@ -615,8 +573,7 @@ fn phase(tel: &Telemetry, s: &Summary) -> Figure {
             "phase gap (deg)",
         );
         p.y_range = Some((0.0, 360.0));
-        let mut gaps: BTreeMap<u32, Vec<(f64, f64)>> =
-            tel.agents.keys().map(|&id| (id, Vec::new())).collect();
+        let mut gaps: BTreeMap<u32, Vec<(f64, f64)>> = tel.agents.keys().map(|&id| (id, Vec::new())).collect();
         let mut desired = Vec::with_capacity(by_step.len());
         let mut complement = Vec::with_capacity(by_step.len());
         let mut prev_k: Option<usize> = None;
@@ -643,11 +600,7 @@ fn phase(tel: &Telemetry, s: &Summary) -> Figure {
                 let own = live.iter().find(|(a, _)| *a == id).map(|&(_, ph)| ph);
                 let g = match own {
                     Some(own) if k >= 2 => {
-                        let peers: Vec<f64> = live
-                            .iter()
-                            .filter(|(a, _)| *a != id)
-                            .map(|&(_, ph)| ph)
-                            .collect();
+                        let peers: Vec<f64> = live.iter().filter(|(a, _)| *a != id).map(|&(_, ph)| ph).collect();
                         ring_gaps(own, &peers).map_or(f64::NAN, |(ahead, _)| ahead.to_degrees())
                     }
                     _ => f64::NAN,
@@ -655,19 +608,12 @@ fn phase(tel: &Telemetry, s: &Summary) -> Figure {
                 pts.push((*t, g));
             }
         }
-        let mut ks: Vec<usize> = by_step
-            .values()
-            .map(|(_, v)| v.len())
-            .filter(|&k| k >= 2)
-            .collect();
+        let mut ks: Vec<usize> = by_step.values().map(|(_, v)| v.len()).filter(|&k| k >= 2).collect();
         ks.sort_unstable();
         ks.dedup();
         let k_text = match ks.as_slice() {
             [2] => "desired 90 deg".to_string(),
-            [k] => format!(
-                "desired 360/{k} = {:.0} deg",
-                desired_spacing(*k).to_degrees()
-            ),
+            [k] => format!("desired 360/{k} = {:.0} deg", desired_spacing(*k).to_degrees()),
             _ => "desired: 90 deg for 2 alive, 360/N for N ≥ 3".to_string(),
         };
         p.lines.push(Line::new(
@@ -753,22 +699,16 @@ mod tests {
         ];
         let pts = series(&rows, |r| r.u1);
         let segs = super::super::chart::segments(&pts);
-        assert_eq!(
-            segs,
-            vec![vec![(0.0, 20.0)], vec![(2.0, 20.0)], vec![(5.0, 20.0)]]
-        );
+        assert_eq!(segs, vec![vec![(0.0, 20.0)], vec![(2.0, 20.0)], vec![(5.0, 20.0)]]);
     }
 
     #[test]
     fn identical_estimates_are_drawn_once() {
         let mut tel = Telemetry::default();
-        tel.agents
-            .insert(0, vec![row(0, true, 1.0), row(1, true, 2.0)]);
+        tel.agents.insert(0, vec![row(0, true, 1.0), row(1, true, 2.0)]);
         // Agent 1 holds the same track while alive (it dies at step 1).
-        tel.agents
-            .insert(1, vec![row(0, true, 1.0), row(1, false, 9.0)]);
-        tel.agents
-            .insert(2, vec![row(0, true, 1.0), row(1, true, 3.0)]);
+        tel.agents.insert(1, vec![row(0, true, 1.0), row(1, false, 9.0)]);
+        tel.agents.insert(2, vec![row(0, true, 1.0), row(1, true, 3.0)]);
         assert_eq!(estimate_groups(&tel), vec![(0, vec![0, 1]), (2, vec![2])]);
         assert_eq!(group_label(&[0, 1]), "agents 0, 1 (same estimate)");
     }

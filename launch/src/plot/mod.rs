@@ -47,9 +47,8 @@ static FONT: OnceLock<Result<(), String>> = OnceLock::new();
 pub fn register_font() {
     FONT.get_or_init(|| {
         for family in ["sans-serif", "serif", "monospace"] {
-            plotters::style::register_font(family, FontStyle::Normal, FONT_BYTES).map_err(
-                |_| format!("the embedded font is not a valid TrueType font (family {family})"),
-            )?;
+            plotters::style::register_font(family, FontStyle::Normal, FONT_BYTES)
+                .map_err(|_| format!("the embedded font is not a valid TrueType font (family {family})"))?;
         }
         Ok(())
     });
@@ -77,8 +76,7 @@ pub fn plot_run(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let tel = data::read(&dir.join("telemetry.csv"), summary.r_d)?;
     let mut out = Vec::new();
     for (stem, fig) in figures::all(&tel, &summary) {
-        let files =
-            chart::render(&dir.join(stem), &fig).with_context(|| format!("drawing {stem}"))?;
+        let files = chart::render(&dir.join(stem), &fig).with_context(|| format!("drawing {stem}"))?;
         out.extend(files);
     }
     Ok(out)
@@ -92,10 +90,7 @@ mod tests {
     /// A small synthetic run: two agents circling a target moving along x, agent 1 dead for a
     /// few steps, a NaN in agent 0's d_m.
     fn write_run(dir: &Path) {
-        let s = standoff_protocol::scenario::load(
-            standoff_protocol::scenario::embedded("paper").unwrap(),
-        )
-        .unwrap();
+        let s = standoff_protocol::scenario::load(standoff_protocol::scenario::embedded("paper").unwrap()).unwrap();
         let summary = crate::report::Accumulator::new(&s).finish("t", "finished", &s);
         crate::recorder::write_summary(dir, &summary).unwrap();
         let mut csv = crate::recorder::TELEMETRY_HEADER.join(",");
@@ -159,13 +154,7 @@ mod tests {
                 assert_eq!(vals.len(), crate::recorder::TELEMETRY_HEADER.len());
                 let fields: Vec<String> = vals
                     .iter()
-                    .map(|v| {
-                        if v.is_nan() {
-                            "NaN".to_string()
-                        } else {
-                            v.to_string()
-                        }
-                    })
+                    .map(|v| if v.is_nan() { "NaN".to_string() } else { v.to_string() })
                     .collect();
                 writeln!(csv, "{}", fields.join(",")).unwrap();
             }

@@ -46,10 +46,7 @@ pub fn wait_with_watchdog(mut child: Child, limit: Duration) -> Output {
             Ok(None) if t0.elapsed() > limit => {
                 // Kill the launcher's whole process group (its children) and the launcher.
                 let pid = child.id() as i32;
-                let _ = nix::sys::signal::kill(
-                    nix::unistd::Pid::from_raw(pid),
-                    nix::sys::signal::Signal::SIGKILL,
-                );
+                let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), nix::sys::signal::Signal::SIGKILL);
                 let out = child.wait_with_output().expect("collect output");
                 panic!(
                     "watchdog: standoff did not finish within {limit:?}; stderr:\n{}",
@@ -94,8 +91,8 @@ impl RunResult {
     /// summary.json.
     pub fn summary(&self) -> serde_json::Value {
         let p = self.dir.join("summary.json");
-        let text = std::fs::read_to_string(&p)
-            .unwrap_or_else(|e| panic!("{}: {e}\nstderr:\n{}", p.display(), self.stderr));
+        let text =
+            std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}\nstderr:\n{}", p.display(), self.stderr));
         serde_json::from_str(&text).expect("summary.json parses")
     }
 
@@ -107,12 +104,7 @@ impl RunResult {
     /// telemetry.csv rows as maps from column to value.
     pub fn telemetry(&self) -> Vec<std::collections::BTreeMap<String, f64>> {
         let mut r = csv::Reader::from_path(self.dir.join("telemetry.csv")).expect("telemetry.csv");
-        let headers: Vec<String> = r
-            .headers()
-            .expect("header")
-            .iter()
-            .map(str::to_owned)
-            .collect();
+        let headers: Vec<String> = r.headers().expect("header").iter().map(str::to_owned).collect();
         r.records()
             .map(|rec| {
                 let rec = rec.expect("row");
@@ -166,10 +158,7 @@ pub fn assert_no_leftovers(run: &str) {
         "run {run} left iceoryx2 nodes behind (alive, dead)"
     );
     let procs = processes_of(run);
-    assert!(
-        procs.is_empty(),
-        "run {run} left processes behind: {procs:?}"
-    );
+    assert!(procs.is_empty(), "run {run} left processes behind: {procs:?}");
 }
 
 /// Pids of processes whose command line mentions `run` (excluding this test process).

@@ -1,0 +1,188 @@
+//! Smoke test of `standoff scale`: a tiny experiment (N = 1 and 4, 50 steps, one repeat) runs
+//! every mode as real processes and writes a consistent table, report and plots. It checks
+//! shapes and consistency only, never a time (benchmarks measure time, tests do not).
+
+use std::collections::BTreeMap;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// The `standoff` binary: `$STANDOFF_BIN`, or `standoff` in the directory above this test's
+/// executable (tests run from `target/<profile>/deps/`).
+fn standoff_bin() -> PathBuf {
+    let bin = match std::env::var_os("STANDOFF_BIN") {
+        Some(p) => PathBuf::from(p),
+        None => {
+            let exe = std::env::current_exe().expect("the test executable's path");
+            exe.parent()
+                .and_then(Path::parent)
+                .expect("a target directory above deps/")
+                .join("standoff")
+        }
+    };
+    assert!(
+        bin.exists(),
+        "the standoff binary {} does not exist: build it first (`cargo build --release -p standoff`) or set STANDOFF_BIN",
+        bin.display()
+    );
+    bin
+}
+
+/// Runs `standoff ARGS` in its own process group; kills the group after `limit`.
+fn run_with_watchdog(args: &[&str], limit: Duration) -> Output {
+    let mut child = Command::new(standoff_bin())
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .process_group(0)
+        .spawn()
+        .expect("spawn standoff");
+    let t0 = Instant::now();
+    loop {
+        match child.try_wait().expect("wait for standoff") {
+            Some(_) => return child.wait_with_output().expect("collect output"),
+            None if t0.elapsed() > limit => {
+                let group = nix::unistd::Pid::from_raw(child.id() as i32);
+                let _ = nix::sys::signal::killpg(group, nix::sys::signal::Signal::SIGKILL);
+                let out = child.wait_with_output().expect("collect output");
+                panic!(
+                    "watchdog: `standoff {}` still running after {limit:?}; stderr:\n{}",
+                    args.join(" "),
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            }
+            None => std::thread::sleep(Duration::from_millis(50)),
+        }
+    }
+}
+
+fn non_empty(p: &Path) {
+    let len = std::fs::metadata(p)
+        .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+        .len();
+    assert!(len > 0, "{} is empty", p.display());
+}
+
+#[test]
+fn scale_runs_every_mode_and_writes_consistent_outputs() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let out = tmp.path().join("scale");
+    let out_s = out.display().to_string();
+    let res = run_with_watchdog(
+        &[
+            "scale",
+            "--agents",
+            "1,4",
+            "--steps",
+            "50",
+            "--repeats",
+            "1",
+            "--out",
+            &out_s,
+        ],
+        Duration::from_secs(120),
+    );
+    let stderr = String::from_utf8_lossy(&res.stderr);
+    assert!(
+        res.status.success(),
+        "standoff scale failed ({}):\n{stderr}",
+        res.status
+    );
+
+    // scale.csv: one row per N and mode, every required column, finite positive throughput.
+    let mut rd = csv::Reader::from_path(out.join("scale.csv")).expect("scale.csv");
+    let header: Vec<String> = rd.headers().expect("header").iter().map(str::to_owned).collect();
+    for col in [
+        "agents",
+        "mode",
+        "steps_per_s",
+        "latency_median_us",
+        "latency_p99_us",
+        "rss_peak_kb",
+        "cpu_us_per_agent_step",
+        "shm_bytes",
+        "msgs_per_step",
+        "bytes_per_step",
+        "startup_s",
+    ] {
+        assert!(
+            header.iter().any(|h| h == col),
+            "scale.csv lacks column {col}: {header:?}"
+        );
+    }
+    let mut rows: BTreeMap<(u64, String), BTreeMap<String, String>> = BTreeMap::new();
+    for rec in rd.records() {
+        let rec = rec.expect("a csv record");
+        let row: BTreeMap<String, String> = header.iter().cloned().zip(rec.iter().map(str::to_owned)).collect();
+        let key = (
+            row["agents"].parse::<u64>().expect("agents is an integer"),
+            row["mode"].clone(),
+        );
+        assert!(rows.insert(key.clone(), row).is_none(), "duplicate row {key:?}");
+    }
+    let num = |row: &BTreeMap<String, String>, col: &str| -> f64 {
+        row[col]
+            .parse::<f64>()
+            .unwrap_or_else(|_| panic!("{col} = {:?} is not a number", row[col]))
+    };
+    for n in [1u64, 4] {
+        for mode in ["swarm", "ipc_floor", "compute_floor"] {
+            let row = rows
+                .get(&(n, mode.to_owned()))
+                .unwrap_or_else(|| panic!("no row for N={n} {mode}"));
+            assert_eq!(row["runs_ok"], "1", "N={n} {mode} failed:\n{stderr}");
+            let sps = num(row, "steps_per_s");
+            assert!(sps.is_finite() && sps > 0.0, "N={n} {mode}: steps_per_s {sps}");
+            let (med, p99) = (num(row, "latency_median_us"), num(row, "latency_p99_us"));
+            assert!(med > 0.0 && p99 >= med, "N={n} {mode}: median {med} µs, p99 {p99} µs");
+            assert!(num(row, "rss_peak_kb") > 0.0, "N={n} {mode}: no RSS");
+            let msgs = num(row, "msgs_per_step") as u64;
+            let want = match mode {
+                "swarm" => 3 * n + 5,
+                "ipc_floor" => 3 * n + 2,
+                _ => 0,
+            };
+            assert_eq!(msgs, want, "N={n} {mode}: messages per step");
+            if mode != "compute_floor" {
+                assert!(num(row, "shm_bytes") > 0.0, "N={n} {mode}: no shared memory seen");
+                assert!(num(row, "startup_s") > 0.0, "N={n} {mode}: no start-up time");
+            }
+            // The run's own timing file: step 0 plus the 50 steady steps.
+            let timing = out.join(format!("{mode}-{n}-0")).join("timing.csv");
+            let lines = std::fs::read_to_string(&timing)
+                .unwrap_or_else(|e| panic!("{}: {e}", timing.display()))
+                .lines()
+                .count();
+            assert_eq!(lines, 1 + 51, "{}", timing.display());
+        }
+    }
+    assert_eq!(
+        rows.len(),
+        6,
+        "exactly 2 N x 3 modes: {:?}",
+        rows.keys().collect::<Vec<_>>()
+    );
+
+    // scale.md: the ratio table with a row per N; the plots, as PNG and SVG.
+    let md = std::fs::read_to_string(out.join("scale.md")).expect("scale.md");
+    assert!(
+        md.contains("swarm / ipc_floor") && md.contains("swarm / compute_floor"),
+        "{md}"
+    );
+    for n in [1, 4] {
+        assert!(
+            md.lines().any(|l| l.starts_with(&format!("| {n} | "))),
+            "scale.md has no row for N={n}:\n{md}"
+        );
+    }
+    for stem in ["scale_steps", "scale_latency"] {
+        let png = out.join(format!("{stem}.png"));
+        non_empty(&png);
+        let bytes = std::fs::read(&png).expect("png");
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{} is not a PNG", png.display());
+        let svg = std::fs::read_to_string(out.join(format!("{stem}.svg"))).expect("svg");
+        assert!(svg.contains("<svg"), "{stem}.svg is not an SVG");
+    }
+}
