@@ -9,6 +9,13 @@
 //!   the swarm; every agent drains its peers' `Info`, answers with a `State` (also broadcast)
 //!   and wakes the world; the world waits for all N states. What the swarm costs beyond this is
 //!   what its shells and extra roles (estimator, recorder, telemetry) add.
+//! - **IPC relay** (`--relay`, mode `ipc_relay` of `standoff scale`): a prototype of another
+//!   lockstep pattern, for comparison only. Agents send `Info` and `State` to the world alone;
+//!   the world, which waits for all of them anyway, republishes each kind as one slice sample
+//!   (sorted by sender) with the next tick. Every agent then receives one sample per kind
+//!   instead of N-1, so the per-step deliveries grow as N instead of N^2 and no subscriber
+//!   scans N publisher connections per sample (iceoryx2's `receive` looks for data from the
+//!   first connection on, every call).
 //! - **Compute floor** ([`floor_compute`]): the agents' and the estimator's step functions and
 //!   the world's truth in one process with no IPC: per step the world observes, every agent
 //!   validates its peers' previous states (`inbox::accept_state`), predicts and turns its
@@ -44,7 +51,9 @@ use standoff_core::nalgebra::Vector2;
 use standoff_core::sensor::Measurement;
 use standoff_protocol::msg::{self, Hello, Info, Obs, State, Tick, role, state_flags, tick_kind};
 use standoff_protocol::scenario::Scenario;
-use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, Wake, Waker, names, open_pubsub, spec};
+use standoff_protocol::service::{
+    self, Inbox, Ipc, PubSubSpec, Qos, RunId, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
+};
 use standoff_world::world::World;
 
 /// Exit code of a floor process whose peers fell silent past the deadline.
@@ -72,6 +81,9 @@ pub struct FloorWorldArgs {
     /// How long one half-step may wait for the last answer before the floor fails, ms.
     #[arg(long, default_value_t = 10_000)]
     pub deadline_ms: u64,
+    /// Relay peer messages through the world (see the module documentation).
+    #[arg(long)]
+    pub relay: bool,
 }
 
 /// `standoff floor-agent` (hidden): one IPC floor agent.
@@ -89,6 +101,9 @@ pub struct FloorAgentArgs {
     /// How long to wait without a tick before giving up, ms.
     #[arg(long, default_value_t = 60_000)]
     pub wait_ms: u64,
+    /// Relay peer messages through the world (see the module documentation).
+    #[arg(long)]
+    pub relay: bool,
 }
 
 /// `standoff floor-compute` (hidden): the compute floor.
@@ -109,6 +124,16 @@ pub struct FloorComputeArgs {
     /// (same stem, `.json`).
     #[arg(long)]
     pub timing_out: Option<PathBuf>,
+}
+
+/// Service of the relay prototype carrying every agent's `Info` of a step as one slice.
+const INFO_BATCH: &str = "standoff/floor/info_batch";
+/// Service of the relay prototype carrying every agent's `State` of a step as one slice.
+const STATE_BATCH: &str = "standoff/floor/state_batch";
+
+/// Shape of a relay batch service: the world publishes, every agent reads.
+fn batch_spec(q: &Qos) -> PubSubSpec {
+    PubSubSpec { publishers: 2, subscribers: q.slots, buffer: 4, history: 0 }
 }
 
 fn ipc<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> anyhow::Error {
@@ -169,6 +194,10 @@ struct FloorWorld {
     info: Subscriber<Ipc, Info, ()>,
     state: Subscriber<Ipc, State, ()>,
     hello: Subscriber<Ipc, Hello, ()>,
+    /// Relay prototype: the batch publishers.
+    batches: Option<(Publisher<Ipc, [Info], ()>, Publisher<Ipc, [State], ()>)>,
+    infos: Vec<Info>,
+    states: Vec<State>,
     deadline: Duration,
     stats: WakeStats,
     /// Peer `Info`s the agents reported finding at FUSE (sum of `State::fused`).
@@ -221,6 +250,22 @@ impl FloorWorld {
         }
     }
 
+    /// Relay prototype: republishes the collected `Info`s (or `State`s) as one slice, in sender
+    /// order, before the tick that makes the agents read it.
+    fn relay(&mut self, states: bool) -> Result<()> {
+        let Some((info_pub, state_pub)) = &self.batches else { return Ok(()) };
+        if states {
+            self.states.sort_by_key(|m| m.sender);
+            let s = state_pub.loan_slice_uninit(self.states.len()).map_err(ipc("state batch loan"))?;
+            s.write_from_slice(&self.states).send().map_err(ipc("state batch send"))?;
+        } else {
+            self.infos.sort_by_key(|m| m.sender);
+            let s = info_pub.loan_slice_uninit(self.infos.len()).map_err(ipc("info batch loan"))?;
+            s.write_from_slice(&self.infos).send().map_err(ipc("info batch send"))?;
+        }
+        Ok(())
+    }
+
     /// Waits until every agent's answer for step `k` is here and its notification arrived.
     fn collect(&mut self, k: u64, states: bool) -> Result<u64> {
         let want = all_mask(self.n);
@@ -230,15 +275,17 @@ impl FloorWorld {
         loop {
             if states {
                 while let Ok(Some(m)) = self.state.receive() {
-                    if m.step == k && (m.sender as usize) < self.n {
+                    if m.step == k && (m.sender as usize) < self.n && seen & (1 << m.sender) == 0 {
                         seen |= 1 << m.sender;
                         self.peer_infos_seen += u64::from(m.fused);
+                        self.states.push(*m);
                     }
                 }
             } else {
                 while let Ok(Some(m)) = self.info.receive() {
-                    if m.step == k && (m.sender as usize) < self.n {
+                    if m.step == k && (m.sender as usize) < self.n && seen & (1 << m.sender) == 0 {
                         seen |= 1 << m.sender;
+                        self.infos.push(*m);
                     }
                 }
             }
@@ -297,6 +344,21 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         .subscriber_builder()
         .create()
         .map_err(ipc("hello subscriber"))?;
+    let batches = if a.relay {
+        let ip = open_pubsub_slice::<Info>(&node, &run, INFO_BATCH, batch_spec(&qos), &qos)?
+            .publisher_builder()
+            .initial_max_slice_len(n)
+            .create()
+            .map_err(ipc("info batch publisher"))?;
+        let sp = open_pubsub_slice::<State>(&node, &run, STATE_BATCH, batch_spec(&qos), &qos)?
+            .publisher_builder()
+            .initial_max_slice_len(n)
+            .create()
+            .map_err(ipc("state batch publisher"))?;
+        Some((ip, sp))
+    } else {
+        None
+    };
     let mut w = FloorWorld {
         n,
         inbox,
@@ -306,6 +368,9 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         info,
         state,
         hello,
+        batches,
+        infos: Vec::with_capacity(n),
+        states: Vec::with_capacity(n),
         deadline: Duration::from_millis(a.deadline_ms),
         stats: WakeStats::default(),
         peer_infos_seen: 0,
@@ -325,8 +390,13 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
             };
             o.send_copy(m).map_err(ipc("obs send"))?;
         }
+        // Relay: the states of step k-1 go out with the MEASURE tick of k.
+        w.relay(true)?;
+        w.states.clear();
         w.tick(k, tick_kind::MEASURE, 0)?;
+        w.infos.clear();
         let contributors = w.collect(k, false)?;
+        w.relay(false)?;
         w.tick(k, tick_kind::FUSE, contributors)?;
         w.collect(k, true)?;
         step_ns.push(t0.elapsed().as_nanos() as u64);
@@ -335,7 +405,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
     if let Some(p) = &a.timing_out {
         let steps = a.steps + 1;
         let counters = serde_json::json!({
-            "mode": "ipc_floor",
+            "mode": if a.relay { "ipc_relay" } else { "ipc_floor" },
             "agents": n,
             "steps": steps,
             "world_wakeups": w.stats.wakeups,
@@ -346,6 +416,42 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         write_timing(p, &step_ns, &counters)?;
     }
     Ok(0)
+}
+
+/// How a floor agent receives its peers' messages.
+enum Peers {
+    /// One subscriber per kind with a connection to every peer's publisher.
+    Broadcast(Subscriber<Ipc, Info, ()>, Subscriber<Ipc, State, ()>),
+    /// The world's batches (relay prototype).
+    Relay(Subscriber<Ipc, [Info], ()>, Subscriber<Ipc, [State], ()>),
+}
+
+impl Peers {
+    fn drain_states(&self) {
+        match self {
+            Peers::Broadcast(_, s) => while let Ok(Some(_)) = s.receive() {},
+            Peers::Relay(_, s) => while let Ok(Some(_)) = s.receive() {},
+        }
+    }
+
+    /// Peers' `Info`s of step `k` that the FUSE tick lists.
+    fn count_infos(&self, k: u64, me: u32, contributors: u64) -> u32 {
+        let ok = |m: &Info| m.step == k && m.sender != me && m.sender < 64 && contributors & (1 << m.sender) != 0;
+        let mut n = 0;
+        match self {
+            Peers::Broadcast(i, _) => {
+                while let Ok(Some(m)) = i.receive() {
+                    n += u32::from(ok(&m));
+                }
+            }
+            Peers::Relay(i, _) => {
+                while let Ok(Some(batch)) = i.receive() {
+                    n += batch.payload().iter().filter(|m| ok(m)).count() as u32;
+                }
+            }
+        }
+        n
+    }
 }
 
 /// Runs one IPC floor agent until the floor world's STOP. Returns the process exit code.
@@ -369,9 +475,21 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
         .create()
         .map_err(ipc("tick subscriber"))?;
     let info_svc = open_pubsub::<Info>(&node, &run, names::INFO, spec::info(&qos), &qos)?;
-    let info_sub = info_svc.subscriber_builder().create().map_err(ipc("info subscriber"))?;
     let state_svc = open_pubsub::<State>(&node, &run, names::STATE, spec::state(&qos), &qos)?;
-    let state_sub = state_svc.subscriber_builder().create().map_err(ipc("state subscriber"))?;
+    // Broadcast: every agent subscribes to every peer; relay: to the world's two batches only.
+    let peers = if a.relay {
+        let ib = open_pubsub_slice::<Info>(&node, &run, INFO_BATCH, batch_spec(&qos), &qos)?;
+        let sb = open_pubsub_slice::<State>(&node, &run, STATE_BATCH, batch_spec(&qos), &qos)?;
+        Peers::Relay(
+            ib.subscriber_builder().create().map_err(ipc("info batch subscriber"))?,
+            sb.subscriber_builder().create().map_err(ipc("state batch subscriber"))?,
+        )
+    } else {
+        Peers::Broadcast(
+            info_svc.subscriber_builder().create().map_err(ipc("info subscriber"))?,
+            state_svc.subscriber_builder().create().map_err(ipc("state subscriber"))?,
+        )
+    };
     let hello = open_pubsub::<Hello>(&node, &run, names::HELLO, spec::hello(&qos), &qos)?
         .publisher_builder()
         .create()
@@ -421,7 +539,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                 tick_kind::STOP => return Ok(0),
                 tick_kind::MEASURE if t.alive_mask & me != 0 => {
                     // Peers' states of the previous step, then the own observation (as the agent).
-                    while let Ok(Some(_)) = state_sub.receive() {}
+                    peers.drain_states();
                     while let Ok(Some(_)) = obs_sub.receive() {}
                     let m = Info {
                         step: k,
@@ -438,12 +556,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                     wake_world.wake_as(id);
                 }
                 tick_kind::FUSE if t.alive_mask & me != 0 => {
-                    let mut fused = 0u32;
-                    while let Ok(Some(m)) = info_sub.receive() {
-                        if m.step == k && m.sender != id && t.contributor_mask & (1 << m.sender) != 0 {
-                            fused += 1;
-                        }
-                    }
+                    let fused = peers.count_infos(k, id, t.contributor_mask);
                     let s = State {
                         step: k,
                         sender: id,

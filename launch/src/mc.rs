@@ -31,7 +31,7 @@ use standoff_core::estimation::{self, CvModel, EstimationError, Gaussian};
 use standoff_core::nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
 use standoff_core::phase;
 use standoff_core::sensor::{SensorModel, SensorNoise};
-use standoff_protocol::scenario::Scenario;
+use standoff_protocol::scenario::{FusionForm, Scenario};
 
 use crate::cli::{ScenarioArgs, code};
 use crate::{recorder, report, run};
@@ -850,6 +850,11 @@ pub fn report_markdown(info: &ReportInfo, st: &McStats) -> String {
         "filter q / truth q",
         format!("{} / {} (m/s^2)^2", info.s.estimator.q, info.s.target.q),
     );
+    let fusion = match info.s.estimator.fusion {
+        FusionForm::TwoStep => format!("two-step, CRLB at {:?}", info.s.estimator.crlb_at).to_lowercase(),
+        FusionForm::Ekf => "EKF".to_owned(),
+    };
+    row("fusion", fusion);
     let settle = report::SETTLE_T;
     row(
         &format!("RMSE position, agent 0 (t >= {settle} s)"),

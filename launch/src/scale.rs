@@ -6,6 +6,7 @@
 //! | `swarm`         | `standoff run --agents N --timing`: world, N agents, estimator, recorder     |
 //! | `ipc_floor`     | `floor-world` + N `floor-agent`s: the same services and wake-ups, no math    |
 //! | `compute_floor` | `floor-compute`: every agent's step functions in one process, no IPC         |
+//! | `ipc_relay`     | the IPC floor with the world relaying peer messages (prototype, on request)  |
 //!
 //! For every N, mode and repeat it spawns the run as a child of this executable, watches it
 //! from outside and reads what it wrote:
@@ -60,6 +61,10 @@ pub enum Mode {
     /// The step functions in one process, no IPC.
     #[value(name = "compute_floor")]
     ComputeFloor,
+    /// The IPC floor with the world relaying peer messages as batches (a prototype of another
+    /// pattern; not run unless asked for).
+    #[value(name = "ipc_relay")]
+    IpcRelay,
 }
 
 impl Mode {
@@ -69,6 +74,7 @@ impl Mode {
             Mode::Swarm => "swarm",
             Mode::IpcFloor => "ipc_floor",
             Mode::ComputeFloor => "compute_floor",
+            Mode::IpcRelay => "ipc_relay",
         }
     }
 
@@ -77,6 +83,7 @@ impl Mode {
             Mode::Swarm => "sw",
             Mode::IpcFloor => "ip",
             Mode::ComputeFloor => "cp",
+            Mode::IpcRelay => "ir",
         }
     }
 }
@@ -140,6 +147,8 @@ pub struct Traffic {
 ///   notifies the swarm twice (N agents + estimator listen) and the recorder once, every agent
 ///   notifies the world twice, the estimator the recorder once and the recorder the world once.
 /// - `ipc_floor`: the same without estimator, recorder, launcher and telemetry: 3N + 2 samples.
+/// - `ipc_relay`: agents send `Info` and `State` to the world only; the world republishes each
+///   kind as one slice of N that every agent reads: 3N + 4 samples, 7N deliveries.
 /// - `compute_floor`: nothing crosses a process boundary.
 pub fn traffic(mode: Mode, n: u64) -> Traffic {
     let sz = |s: usize| s as u64;
@@ -175,6 +184,14 @@ pub fn traffic(mode: Mode, n: u64) -> Traffic {
                 wakeups: 2 * n + 2 * n,
             }
         }
+        Mode::IpcRelay => Traffic {
+            msgs: 3 * n + 4,
+            bytes: n * obs + 2 * tick + 2 * n * info + 2 * n * state,
+            deliveries: n + 2 * n + 4 * n,
+            delivered_bytes: n * obs + 2 * n * tick + 2 * n * (info + state) + n * n * (info + state),
+            notifications: 2 + 2 * n,
+            wakeups: 2 * n + 2 * n,
+        },
         Mode::ComputeFloor => Traffic::default(),
     }
 }
@@ -493,11 +510,12 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
             ]);
             children.push(("launcher".to_owned(), spawn(p.exe, &args, &log)?));
         }
-        Mode::IpcFloor => {
+        Mode::IpcFloor | Mode::IpcRelay => {
+            let relay: Vec<String> = if p.mode == Mode::IpcRelay { vec!["--relay".into()] } else { Vec::new() };
             // Agents first, the world last, as the launcher does; the world leads the list.
             let mut agents = Vec::with_capacity(p.n);
             for i in 0..p.n {
-                let args: Vec<String> = vec![
+                let mut args: Vec<String> = vec![
                     "floor-agent".into(),
                     "--run".into(),
                     rid.clone(),
@@ -506,9 +524,10 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
                     "--agents".into(),
                     n.clone(),
                 ];
+                args.extend(relay.iter().cloned());
                 agents.push(("floor-agent".to_owned(), spawn(p.exe, &args, &log)?));
             }
-            let args: Vec<String> = vec![
+            let mut args: Vec<String> = vec![
                 "floor-world".into(),
                 "--run".into(),
                 rid,
@@ -519,6 +538,7 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
                 "--timing-out".into(),
                 timing,
             ];
+            args.extend(relay);
             children.push(("floor-world".to_owned(), spawn(p.exe, &args, &log)?));
             children.extend(agents);
         }
@@ -1004,18 +1024,21 @@ fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> 
         a.steps, a.repeats
     );
     let _ = writeln!(s, "## Time per step and the floors\n");
+    let relay = rows.iter().any(|r| r.mode == Mode::IpcRelay);
     let _ = writeln!(
         s,
-        "| N | swarm µs/step | ipc_floor µs/step | compute_floor µs/step | swarm / ipc_floor | swarm / compute_floor | swarm steps/s | swarm p99 µs |"
+        "| N | swarm µs/step | ipc_floor µs/step | compute_floor µs/step | swarm / ipc_floor | swarm / compute_floor | swarm steps/s | swarm p99 µs |{}",
+        if relay { " ipc_relay µs/step |" } else { "" }
     );
-    let _ = writeln!(s, "|---:|---:|---:|---:|---:|---:|---:|---:|");
+    let _ = writeln!(s, "|---:|---:|---:|---:|---:|---:|---:|---:|{}", if relay { "---:|" } else { "" });
     let tps = |r: Option<&Row>| r.map_or(f64::NAN, |r| 1e6 / r.steps_per_s);
     for &n in &ns {
         let (sw, ip, cp) = (find(rows, n, Mode::Swarm), find(rows, n, Mode::IpcFloor), find(rows, n, Mode::ComputeFloor));
         let (t_sw, t_ip, t_cp) = (tps(sw), tps(ip), tps(cp));
+        let extra = if relay { format!(" {} |", cell(tps(find(rows, n, Mode::IpcRelay)), 1)) } else { String::new() };
         let _ = writeln!(
             s,
-            "| {n} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {n} | {} | {} | {} | {} | {} | {} | {} |{extra}",
             cell(t_sw, 1),
             cell(t_ip, 1),
             cell(t_cp, 1),
@@ -1076,7 +1099,7 @@ fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> 
 
 /// Draws steps/s and latency against N.
 fn plot(out: &Path, rows: &[Row]) -> Result<Vec<PathBuf>> {
-    let modes = [Mode::Swarm, Mode::IpcFloor, Mode::ComputeFloor];
+    let modes = [Mode::Swarm, Mode::IpcFloor, Mode::IpcRelay, Mode::ComputeFloor];
     let by_mode = |f: &dyn Fn(&Row) -> f64| -> Vec<(Mode, Vec<(f64, f64)>)> {
         modes
             .iter()
