@@ -109,10 +109,10 @@ impl Agent {
         if s.sender == self.params.id {
             return;
         }
-        if let Some(slot) = self.peers.get_mut(s.sender as usize) {
-            if slot.is_none_or(|old| old.step < s.step) {
-                *slot = Some(s);
-            }
+        if let Some(slot) = self.peers.get_mut(s.sender as usize)
+            && slot.is_none_or(|old| old.step < s.step)
+        {
+            *slot = Some(s);
         }
     }
 

@@ -197,6 +197,10 @@ mod tests {
             valid: 1,
             i,
             info: m,
+            origin: [0.0; 2],
+            z: [300.0, 1.0],
+            zflags: 3,
+            _pad: 0,
         }
     }
 
@@ -242,6 +246,9 @@ mod tests {
             accept_info(&info(64, 5, [1.0, 2.0], good), 5, 80, &mut s),
             Err(Reject::UnknownSender)
         );
+        let mut bad_raw = info(1, 5, [1.0, 2.0], good);
+        bad_raw.z = [f64::INFINITY, 1.0];
+        assert_eq!(accept_info(&bad_raw, 5, 2, &mut s), Err(Reject::NonFinite));
         assert_eq!(s, 0, "nothing bad was marked as seen");
     }
 }

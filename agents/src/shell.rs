@@ -7,7 +7,6 @@
 
 use std::time::{Duration, Instant};
 
-use iceoryx2::node::NodeView;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -99,24 +98,6 @@ pub fn fetch_scenario(
     }
 }
 
-/// Whether an iceoryx2 node named "world" is alive in this run.
-fn world_alive(run: &RunId) -> bool {
-    let Ok(config) = run.config() else {
-        return false;
-    };
-    let mut alive = false;
-    let _ = Node::<Ipc>::list(&config, |s| {
-        if let NodeState::Alive(v) = &s
-            && v.details().as_ref().is_some_and(|d| d.name().to_string() == "world")
-        {
-            alive = true;
-            return CallbackProgression::Stop;
-        }
-        CallbackProgression::Continue
-    });
-    alive
-}
-
 struct Common {
     run: RunId,
     id: u32,
@@ -186,7 +167,7 @@ impl Common {
     /// flood stderr.
     fn note(&mut self, text: std::fmt::Arguments<'_>) {
         self.notes += 1;
-        if self.notes <= 10 || self.notes % 100 == 0 {
+        if self.notes <= 10 || self.notes.is_multiple_of(100) {
             eprintln!("{text} [{} so far]", self.notes);
         }
     }
@@ -306,7 +287,7 @@ impl Common {
                     if service::termination_requested(&self.node) {
                         return Err(exit::TERMINATED);
                     }
-                    if t0.elapsed() >= idle && !world_alive(&self.run) {
+                    if t0.elapsed() >= idle && !service::node_alive(&self.run, "world") {
                         eprintln!("node {}: the world is gone; exiting", self.id);
                         return Err(exit::WORLD_LOST);
                     }

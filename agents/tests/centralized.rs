@@ -18,8 +18,9 @@ fn every_agent_holds_the_centralised_estimate() {
     let s = load(embedded("paper").unwrap()).unwrap().with_agent_count(4);
     let n = s.agents.len();
     let fcfg = filter_config(&s).unwrap();
-    let mut agents: Vec<Agent> =
-        (0..n as u32).map(|i| Agent::new(agent_params(&s, i).unwrap(), TrackFilter::new(fcfg))).collect();
+    let mut agents: Vec<Agent> = (0..n as u32)
+        .map(|i| Agent::new(agent_params(&s, i).unwrap(), TrackFilter::new(fcfg)))
+        .collect();
     let mut world = World::new(&s);
     let cv = CvModel::new(s.ts, s.estimator.q).unwrap();
     let noise = fcfg.noise;
@@ -58,13 +59,22 @@ fn every_agent_holds_the_centralised_estimate() {
         let mut states = Vec::new();
         for (i, a) in agents.iter_mut().enumerate() {
             let d = a.decide(k, mask, &parts, &raw, false);
-            states.push(PeerState { sender: i as u32, step: k, phase: d.phase, track: d.posterior, degraded: d.degraded });
+            states.push(PeerState {
+                sender: i as u32,
+                step: k,
+                phase: d.phase,
+                track: d.posterior,
+                degraded: d.degraded,
+            });
             let g = d.posterior.unwrap();
             let scale = c.cov().amax().max(1.0);
             let dm = (g.mean() - c.mean()).amax() / c.mean().amax().max(1.0);
             let dc = (g.cov() - c.cov()).amax() / scale;
             worst = worst.max(dm).max(dc);
-            assert!(dm < 1e-9 && dc < 1e-9, "agent {i} step {k}: mean rel {dm:e}, cov rel {dc:e}");
+            assert!(
+                dm < 1e-9 && dc < 1e-9,
+                "agent {i} step {k}: mean rel {dm:e}, cov rel {dc:e}"
+            );
             world.set_command(i, d.u1, d.u2);
         }
         // Peers' states arrive as in the swarm (tracks of fresh, "degraded" agents included, so

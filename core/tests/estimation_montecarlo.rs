@@ -376,7 +376,7 @@ fn two_step_own_inverse_makes_the_filter_overconfident() {
                         // mean NEES of this test is about 68, with q = 1 as well), the literal
                         // reading from the own-inverse fix itself.
                         let (p, P): (Vector2<f64>, Matrix2<f64>) = match at {
-                            CrlbPoint::Predicted => {
+                            CrlbPoint::Predicted | CrlbPoint::Converted => {
                                 let obs: Vec<(Vector2<f64>, Measurement)> =
                                     robots.iter().copied().zip(zs.iter().copied()).collect();
                                 first_fix(SensorModel::RangeBearing, &noise, &obs).unwrap()

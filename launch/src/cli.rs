@@ -85,6 +85,8 @@ pub enum Command {
         #[arg(long, default_value_t = 60_000)]
         wait_ms: u64,
     },
+    /// Monte Carlo over seeds: statistics vs the PCRLB and NEES consistency.
+    Mc(crate::mc::McArgs),
     /// Draw the figures of a recorded run again.
     Plot {
         /// Run directory (with telemetry.csv).

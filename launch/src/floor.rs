@@ -133,7 +133,12 @@ const STATE_BATCH: &str = "standoff/floor/state_batch";
 
 /// Shape of a relay batch service: the world publishes, every agent reads.
 fn batch_spec(q: &Qos) -> PubSubSpec {
-    PubSubSpec { publishers: 2, subscribers: q.slots, buffer: 4, history: 0 }
+    PubSubSpec {
+        publishers: 2,
+        subscribers: q.slots,
+        buffer: 4,
+        history: 0,
+    }
 }
 
 fn ipc<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> anyhow::Error {
@@ -185,6 +190,9 @@ impl WakeStats {
     }
 }
 
+/// The relay prototype's publishers of the `Info` and the `State` batches.
+type Batches = (Publisher<Ipc, [Info], ()>, Publisher<Ipc, [State], ()>);
+
 struct FloorWorld {
     n: usize,
     inbox: Inbox,
@@ -195,7 +203,7 @@ struct FloorWorld {
     state: Subscriber<Ipc, State, ()>,
     hello: Subscriber<Ipc, Hello, ()>,
     /// Relay prototype: the batch publishers.
-    batches: Option<(Publisher<Ipc, [Info], ()>, Publisher<Ipc, [State], ()>)>,
+    batches: Option<Batches>,
     infos: Vec<Info>,
     states: Vec<State>,
     deadline: Duration,
@@ -241,7 +249,12 @@ impl FloorWorld {
                 return Ok(());
             }
             if t0.elapsed() > limit {
-                bail!("floor world: {} of {} agents said hello within {} ms", seen.count_ones(), self.n, limit.as_millis());
+                bail!(
+                    "floor world: {} of {} agents said hello within {} ms",
+                    seen.count_ones(),
+                    self.n,
+                    limit.as_millis()
+                );
             }
             let mut ignored = 0;
             if self.inbox.wait_ids(Duration::from_millis(100), &mut ignored) == Wake::Terminate {
@@ -253,14 +266,22 @@ impl FloorWorld {
     /// Relay prototype: republishes the collected `Info`s (or `State`s) as one slice, in sender
     /// order, before the tick that makes the agents read it.
     fn relay(&mut self, states: bool) -> Result<()> {
-        let Some((info_pub, state_pub)) = &self.batches else { return Ok(()) };
+        let Some((info_pub, state_pub)) = &self.batches else {
+            return Ok(());
+        };
         if states {
             self.states.sort_by_key(|m| m.sender);
-            let s = state_pub.loan_slice_uninit(self.states.len()).map_err(ipc("state batch loan"))?;
-            s.write_from_slice(&self.states).send().map_err(ipc("state batch send"))?;
+            let s = state_pub
+                .loan_slice_uninit(self.states.len())
+                .map_err(ipc("state batch loan"))?;
+            s.write_from_slice(&self.states)
+                .send()
+                .map_err(ipc("state batch send"))?;
         } else {
             self.infos.sort_by_key(|m| m.sender);
-            let s = info_pub.loan_slice_uninit(self.infos.len()).map_err(ipc("info batch loan"))?;
+            let s = info_pub
+                .loan_slice_uninit(self.infos.len())
+                .map_err(ipc("info batch loan"))?;
             s.write_from_slice(&self.infos).send().map_err(ipc("info batch send"))?;
         }
         Ok(())
@@ -482,12 +503,17 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
         let sb = open_pubsub_slice::<State>(&node, &run, STATE_BATCH, batch_spec(&qos), &qos)?;
         Peers::Relay(
             ib.subscriber_builder().create().map_err(ipc("info batch subscriber"))?,
-            sb.subscriber_builder().create().map_err(ipc("state batch subscriber"))?,
+            sb.subscriber_builder()
+                .create()
+                .map_err(ipc("state batch subscriber"))?,
         )
     } else {
         Peers::Broadcast(
             info_svc.subscriber_builder().create().map_err(ipc("info subscriber"))?,
-            state_svc.subscriber_builder().create().map_err(ipc("state subscriber"))?,
+            state_svc
+                .subscriber_builder()
+                .create()
+                .map_err(ipc("state subscriber"))?,
         )
     };
     let hello = open_pubsub::<Hello>(&node, &run, names::HELLO, spec::hello(&qos), &qos)?
@@ -502,7 +528,12 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
     let state_pub = state_svc.publisher_builder().create().map_err(ipc("state publisher"))?;
     let info_pub = info_svc.publisher_builder().create().map_err(ipc("info publisher"))?;
     let say_hello = || {
-        let h = Hello { role: role::AGENT, sender: id, pid: std::process::id(), last_step: u64::MAX };
+        let h = Hello {
+            role: role::AGENT,
+            sender: id,
+            pid: std::process::id(),
+            last_step: u64::MAX,
+        };
         let _ = hello.send_copy(h);
         wake_world.wake();
     };
@@ -624,7 +655,10 @@ fn gaussian_wire(g: &Gaussian) -> ([f64; 4], [[f64; 4]; 4]) {
 
 /// The answer an agent publishes, as `agents::shell` builds it.
 fn state_wire(step: u64, sender: u32, d: &Decision) -> State {
-    let (mean, cov) = d.posterior.as_ref().map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), gaussian_wire);
+    let (mean, cov) = d
+        .posterior
+        .as_ref()
+        .map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), gaussian_wire);
     let flags = d.posterior.map_or(0, |_| state_flags::HAS_TRACK) | if d.degraded { state_flags::DEGRADED } else { 0 };
     State {
         step,
@@ -646,7 +680,11 @@ fn state_wire(step: u64, sender: u32, d: &Decision) -> State {
 /// # Errors
 /// One line per scenario problem.
 pub fn floor_scenario(scenario: Option<&str>, seed: Option<u64>, agents: usize, steps: u64) -> Result<Scenario> {
-    let base = crate::cli::ScenarioArgs { scenario: scenario.map(str::to_owned), seed, ..Default::default() };
+    let base = crate::cli::ScenarioArgs {
+        scenario: scenario.map(str::to_owned),
+        seed,
+        ..Default::default()
+    };
     let s = crate::run::load_scenario(&base).map_err(|lines| anyhow!("{}", lines.join("; ")))?;
     let args = crate::cli::ScenarioArgs {
         scenario: scenario.map(str::to_owned),
@@ -692,9 +730,17 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<u64>> {
                 }
             }
             let r = world.robots()[i];
-            let pose = Pose { x: r.x, y: r.y, psi: r.psi };
+            let pose = Pose {
+                x: r.x,
+                y: r.y,
+                psi: r.psi,
+            };
             let c = agent.measure(k, pose, &z[i]).ok().and_then(|(_, c)| c);
-            own[i] = c.map(|contribution| Accepted { contribution, origin: pose.position(), z: z[i] });
+            own[i] = c.map(|contribution| Accepted {
+                contribution,
+                origin: pose.position(),
+                z: z[i],
+            });
             infos.push(info_wire(k, i as u32, own[i]));
         }
         for st in states.iter().flatten() {
@@ -708,7 +754,14 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<u64>> {
         let tracks: Vec<PeerTrack> = est_peers
             .iter()
             .flatten()
-            .filter_map(|p| p.track.map(|t| PeerTrack { sender: p.sender, step: p.step, track: t, degraded: p.degraded }))
+            .filter_map(|p| {
+                p.track.map(|t| PeerTrack {
+                    sender: p.sender,
+                    step: p.step,
+                    track: t,
+                    degraded: p.degraded,
+                })
+            })
             .collect();
         let _ = estimator.begin_step(k, &tracks);
         // FUSE: each agent validates its peers' information (in sender order), fuses, decides.
@@ -728,8 +781,10 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<u64>> {
             states[i] = Some(state_wire(k, i as u32, &d));
         }
         let mut seen = 0u64;
-        let accepted: Vec<Accepted> =
-            infos.iter().filter_map(|m| inbox::accept_info(m, k, n32, &mut seen).ok().flatten()).collect();
+        let accepted: Vec<Accepted> = infos
+            .iter()
+            .filter_map(|m| inbox::accept_info(m, k, n32, &mut seen).ok().flatten())
+            .collect();
         let (parts, raw) = split(&accepted);
         let _ = estimator.fuse(k, &parts, &raw, false);
         if k < steps {

@@ -8,7 +8,6 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use iceoryx2::prelude::*;
 use standoff_agents::shell::fetch_scenario;
 use standoff_protocol::msg::{
     self, Hello, Progress, TelemetryRow, Tick, Track, WorldEvent, role, stop_reason, tick_kind,
@@ -306,7 +305,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
             last_heard = Instant::now();
         } else if !started {
             say_hello();
-        } else if last_heard.elapsed() > idle && !world_is_alive(run) {
+        } else if last_heard.elapsed() > idle && !service::node_alive(run, "world") {
             eprintln!("recorder: the world is gone; writing what was received");
             break;
         }
@@ -314,23 +313,6 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
     files.flush()?;
     write_summary(out, &acc.finish(run.as_str(), outcome, &s))?;
     Ok(0)
-}
-
-fn world_is_alive(run: &RunId) -> bool {
-    use iceoryx2::node::NodeView;
-    let Ok(config) = run.config() else {
-        return false;
-    };
-    let mut alive = false;
-    let _ = Node::<service::Ipc>::list(&config, |st| {
-        if let NodeState::Alive(v) = &st
-            && v.details().as_ref().is_some_and(|d| d.name().to_string() == "world")
-        {
-            alive = true;
-        }
-        CallbackProgression::Continue
-    });
-    alive
 }
 
 /// Writes `summary.json` atomically (temp file, then rename).

@@ -147,6 +147,7 @@ pub fn main() -> Result<i32> {
             };
             recorder::run(&run, &out, Duration::from_millis(wait_ms))
         }
+        Some(Command::Mc(a)) => crate::mc::mc(&a),
         Some(Command::Plot { dir }) => {
             for p in crate::plot::plot_run(&dir)? {
                 println!("{}", p.display());

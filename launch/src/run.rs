@@ -80,7 +80,7 @@ pub fn fresh_run_id() -> String {
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.subsec_nanos());
-    format!("r{}x{:x}", std::process::id(), nanos & 0xffff_ff)
+    format!("r{}x{:x}", std::process::id(), nanos & 0x00ff_ffff)
 }
 
 struct Role {
@@ -352,10 +352,11 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     let _ = service::cleanup_dead_nodes(&run);
 
     let summary = recorder::read_summary(&out);
-    if summary.is_ok() && !a.no_plots {
-        if let Err(e) = crate::plot::plot_run(&out) {
-            eprintln!("standoff: figures not drawn: {e:#}");
-        }
+    if summary.is_ok()
+        && !a.no_plots
+        && let Err(e) = crate::plot::plot_run(&out)
+    {
+        eprintln!("standoff: figures not drawn: {e:#}");
     }
     let wall = t0.elapsed().as_secs_f64();
     if a.timing {

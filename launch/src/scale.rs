@@ -152,11 +152,19 @@ pub struct Traffic {
 /// - `compute_floor`: nothing crosses a process boundary.
 pub fn traffic(mode: Mode, n: u64) -> Traffic {
     let sz = |s: usize| s as u64;
-    let (obs, tick, info, state) =
-        (sz(size_of::<Obs>()), sz(size_of::<Tick>()), sz(size_of::<Info>()), sz(size_of::<State>()));
+    let (obs, tick, info, state) = (
+        sz(size_of::<Obs>()),
+        sz(size_of::<Tick>()),
+        sz(size_of::<Info>()),
+        sz(size_of::<State>()),
+    );
     match mode {
         Mode::Swarm => {
-            let (row, track, prog) = (sz(size_of::<TelemetryRow>()), sz(size_of::<Track>()), sz(size_of::<Progress>()));
+            let (row, track, prog) = (
+                sz(size_of::<TelemetryRow>()),
+                sz(size_of::<Track>()),
+                sz(size_of::<Progress>()),
+            );
             let tick_subs = n + 3;
             let peer_subs = n + 2;
             Traffic {
@@ -214,7 +222,11 @@ fn read_counters(pid: u32) -> Option<ProcCounters> {
     let cpu_ns = sched.split_whitespace().next()?.parse().ok()?;
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
     let find = |name: &str| -> Option<u64> {
-        status.lines().find(|l| l.starts_with(name)).and_then(|l| l.split_whitespace().nth(1)).and_then(|v| v.parse().ok())
+        status
+            .lines()
+            .find(|l| l.starts_with(name))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|v| v.parse().ok())
     };
     // A zombie (exited, not yet reaped) has no memory lines: it is gone for the sampler.
     find("VmHWM:")?;
@@ -246,7 +258,11 @@ fn children_of(pid: u32) -> Vec<u32> {
 fn role_of(pid: u32) -> String {
     std::fs::read(format!("/proc/{pid}/cmdline"))
         .ok()
-        .and_then(|b| b.split(|c| *c == 0).nth(1).map(|s| String::from_utf8_lossy(s).into_owned()))
+        .and_then(|b| {
+            b.split(|c| *c == 0)
+                .nth(1)
+                .map(|s| String::from_utf8_lossy(s).into_owned())
+        })
         .unwrap_or_default()
 }
 
@@ -378,7 +394,10 @@ impl Watch {
         let step = self.step.unwrap_or(0);
         for (pid, role) in pids {
             let Some(c) = read_counters(*pid) else { continue };
-            let t = self.procs.entry(*pid).or_insert_with(|| ProcTrack { role: role.clone(), ..ProcTrack::default() });
+            let t = self.procs.entry(*pid).or_insert_with(|| ProcTrack {
+                role: role.clone(),
+                ..ProcTrack::default()
+            });
             t.latest = Some(c);
             if stepping {
                 if t.first.is_none() {
@@ -511,7 +530,11 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
             children.push(("launcher".to_owned(), spawn(p.exe, &args, &log)?));
         }
         Mode::IpcFloor | Mode::IpcRelay => {
-            let relay: Vec<String> = if p.mode == Mode::IpcRelay { vec!["--relay".into()] } else { Vec::new() };
+            let relay: Vec<String> = if p.mode == Mode::IpcRelay {
+                vec!["--relay".into()]
+            } else {
+                Vec::new()
+            };
             // Agents first, the world last, as the launcher does; the world leads the list.
             let mut agents = Vec::with_capacity(p.n);
             for i in 0..p.n {
@@ -548,7 +571,14 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
             if let Some(seed) = p.a.seed {
                 args.extend(["--seed".into(), seed.to_string()]);
             }
-            args.extend(["--agents".into(), n, "--steps".into(), steps, "--timing-out".into(), timing]);
+            args.extend([
+                "--agents".into(),
+                n,
+                "--steps".into(),
+                steps,
+                "--timing-out".into(),
+                timing,
+            ]);
             children.push(("floor-compute".to_owned(), spawn(p.exe, &args, &log)?));
         }
     }
@@ -575,7 +605,12 @@ fn kill_all(pids: &[(u32, String)], sig: Signal) {
 
 /// Runs one plan and measures it.
 fn measure(p: &Plan) -> RunResult {
-    let mut r = RunResult { mode: Some(p.mode), n: p.n, repeat: p.repeat, ..RunResult::default() };
+    let mut r = RunResult {
+        mode: Some(p.mode),
+        n: p.n,
+        repeat: p.repeat,
+        ..RunResult::default()
+    };
     if let Err(e) = measure_into(p, &mut r) {
         r.error = Some(format!("{e:#}"));
     }
@@ -628,11 +663,16 @@ fn measure_into(p: &Plan, r: &mut RunResult) -> Result<()> {
                     kill_all(&run_pids(p.mode, lead, &own), Signal::SIGKILL);
                     kill_all(&pids, Signal::SIGKILL);
                     let _ = reaper.join();
-                    bail!("{} N={} did not finish within {} s; killed", p.mode.name(), p.n, p.a.timeout_s);
+                    bail!(
+                        "{} N={} did not finish within {} s; killed",
+                        p.mode.name(),
+                        p.n,
+                        p.a.timeout_s
+                    );
                 }
                 if let Some(w) = watch.as_mut() {
                     pids = run_pids(p.mode, lead, &own);
-                    w.sample(t0.elapsed(), &pids, n_samples % 4 == 0);
+                    w.sample(t0.elapsed(), &pids, n_samples.is_multiple_of(4));
                     n_samples += 1;
                 }
             }
@@ -654,12 +694,17 @@ fn measure_into(p: &Plan, r: &mut RunResult) -> Result<()> {
     let _ = reaper.join();
     let status = lead_status.ok_or_else(|| anyhow!("the {} process vanished", own[0].1))?;
     if !status.success() {
-        bail!("{} exited with {status}: {}", own[0].1, log_tail(&p.dir.join("stderr.log"), 4));
+        bail!(
+            "{} exited with {status}: {}",
+            own[0].1,
+            log_tail(&p.dir.join("stderr.log"), 4)
+        );
     }
     r.step_ns = read_timing(&p.dir.join("timing.csv"))?;
     if p.mode == Mode::Swarm {
-        let j: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(p.dir.join("launcher.json")).context("reading launcher.json")?)?;
+        let j: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(p.dir.join("launcher.json")).context("reading launcher.json")?,
+        )?;
         r.startup_launcher_s = j.get("startup_s").and_then(serde_json::Value::as_f64);
     } else if let Ok(text) = std::fs::read_to_string(p.dir.join("timing.json")) {
         r.counters = serde_json::from_str(&text).ok();
@@ -757,7 +802,8 @@ fn write_proc_report(path: &Path, w: &Watch) -> Result<()> {
         "shm": {"bytes": w.shm.0, "allocated": w.shm.1, "objects": w.shm.2},
         "procs": procs,
     });
-    std::fs::write(path, serde_json::to_string_pretty(&j)? + "\n").with_context(|| format!("writing {}", path.display()))?;
+    std::fs::write(path, serde_json::to_string_pretty(&j)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 
@@ -778,7 +824,11 @@ pub fn median(values: &[f64]) -> f64 {
     }
     v.sort_by(f64::total_cmp);
     let m = v.len() / 2;
-    if v.len() % 2 == 1 { v[m] } else { 0.5 * (v[m - 1] + v[m]) }
+    if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        0.5 * (v[m - 1] + v[m])
+    }
 }
 
 /// One row of `scale.csv`: the statistics of one (N, mode) over its repeats.
@@ -851,7 +901,10 @@ fn rows(results: &[RunResult]) -> Vec<Row> {
         .into_iter()
         .map(|((n, mode), all)| {
             let ok: Vec<&RunResult> = all.iter().copied().filter(|r| r.error.is_none()).collect();
-            let mut pooled: Vec<f64> = ok.iter().flat_map(|r| r.step_ns.iter().map(|&ns| ns as f64 / 1e3)).collect();
+            let mut pooled: Vec<f64> = ok
+                .iter()
+                .flat_map(|r| r.step_ns.iter().map(|&ns| ns as f64 / 1e3))
+                .collect();
             pooled.sort_by(f64::total_cmp);
             Row {
                 agents: n,
@@ -975,7 +1028,11 @@ fn find(rows: &[Row], n: usize, mode: Mode) -> Option<&Row> {
 
 /// A cell: the value with `digits` decimals, or an em dash.
 fn cell(v: f64, digits: usize) -> String {
-    if v.is_finite() { format!("{v:.digits$}") } else { "—".to_owned() }
+    if v.is_finite() {
+        format!("{v:.digits$}")
+    } else {
+        "—".to_owned()
+    }
 }
 
 /// The targets of issue 5, checked against the rows that exist.
@@ -995,7 +1052,11 @@ fn targets(rows: &[Row]) -> Vec<(String, String, String)> {
     for r in rows.iter().filter(|r| r.mode == Mode::Swarm && r.agents >= 8) {
         if let Some(f) = find(rows, r.agents, Mode::IpcFloor) {
             let ratio = f.steps_per_s / r.steps_per_s;
-            out.push((format!("N={}: swarm within 1.5x of the IPC floor", r.agents), format!("{ratio:.2}x"), verdict(ratio <= 1.5)));
+            out.push((
+                format!("N={}: swarm within 1.5x of the IPC floor", r.agents),
+                format!("{ratio:.2}x"),
+                verdict(ratio <= 1.5),
+            ));
         }
     }
     if let Some(r) = sw(64) {
@@ -1004,7 +1065,11 @@ fn targets(rows: &[Row]) -> Vec<(String, String, String)> {
             format!("{:.1} MB", r.rss_peak_kb / 1024.0),
             verdict(r.rss_peak_kb <= 16.0 * 1024.0),
         ));
-        out.push(("N=64: stepping within 3 s of launch".to_owned(), format!("{:.2} s", r.startup_s), verdict(r.startup_s <= 3.0)));
+        out.push((
+            "N=64: stepping within 3 s of launch".to_owned(),
+            format!("{:.2} s", r.startup_s),
+            verdict(r.startup_s <= 3.0),
+        ));
     }
     out
 }
@@ -1030,12 +1095,24 @@ fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> 
         "| N | swarm µs/step | ipc_floor µs/step | compute_floor µs/step | swarm / ipc_floor | swarm / compute_floor | swarm steps/s | swarm p99 µs |{}",
         if relay { " ipc_relay µs/step |" } else { "" }
     );
-    let _ = writeln!(s, "|---:|---:|---:|---:|---:|---:|---:|---:|{}", if relay { "---:|" } else { "" });
+    let _ = writeln!(
+        s,
+        "|---:|---:|---:|---:|---:|---:|---:|---:|{}",
+        if relay { "---:|" } else { "" }
+    );
     let tps = |r: Option<&Row>| r.map_or(f64::NAN, |r| 1e6 / r.steps_per_s);
     for &n in &ns {
-        let (sw, ip, cp) = (find(rows, n, Mode::Swarm), find(rows, n, Mode::IpcFloor), find(rows, n, Mode::ComputeFloor));
+        let (sw, ip, cp) = (
+            find(rows, n, Mode::Swarm),
+            find(rows, n, Mode::IpcFloor),
+            find(rows, n, Mode::ComputeFloor),
+        );
         let (t_sw, t_ip, t_cp) = (tps(sw), tps(ip), tps(cp));
-        let extra = if relay { format!(" {} |", cell(tps(find(rows, n, Mode::IpcRelay)), 1)) } else { String::new() };
+        let extra = if relay {
+            format!(" {} |", cell(tps(find(rows, n, Mode::IpcRelay)), 1))
+        } else {
+            String::new()
+        };
         let _ = writeln!(
             s,
             "| {n} | {} | {} | {} | {} | {} | {} | {} |{extra}",
@@ -1060,7 +1137,10 @@ fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> 
         s,
         "| N | mode | runs | steps/s | wall steps/s | median µs | p99 µs | CPU µs/agent-step | CPU µs/step (all) | world CPU µs/step | ctx sw/agent-step | agent RSS MB | agent anon MB | shm KB | msgs/step | bytes/step | deliveries/step | wake-ups/step | start-up s |"
     );
-    let _ = writeln!(s, "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    let _ = writeln!(
+        s,
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+    );
     for r in rows {
         let _ = writeln!(
             s,
@@ -1093,7 +1173,10 @@ fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> 
             let _ = writeln!(s, "- {f}");
         }
     }
-    let _ = writeln!(s, "\nColumns and method: `docs/performance.md`. Plots: `scale_steps.png`, `scale_latency.png` (and `.svg`).");
+    let _ = writeln!(
+        s,
+        "\nColumns and method: `docs/performance.md`. Plots: `scale_steps.png`, `scale_latency.png` (and `.svg`)."
+    );
     s
 }
 
@@ -1103,13 +1186,23 @@ fn plot(out: &Path, rows: &[Row]) -> Result<Vec<PathBuf>> {
     let by_mode = |f: &dyn Fn(&Row) -> f64| -> Vec<(Mode, Vec<(f64, f64)>)> {
         modes
             .iter()
-            .map(|&m| (m, rows.iter().filter(|r| r.mode == m).map(|r| (r.agents as f64, f(r))).collect::<Vec<_>>()))
+            .map(|&m| {
+                (
+                    m,
+                    rows.iter()
+                        .filter(|r| r.mode == m)
+                        .map(|r| (r.agents as f64, f(r)))
+                        .collect::<Vec<_>>(),
+                )
+            })
             .filter(|(_, pts)| !pts.is_empty())
             .collect()
     };
     let mut files = Vec::new();
-    let steps: Vec<(String, Vec<(f64, f64)>)> =
-        by_mode(&|r| r.steps_per_s).into_iter().map(|(m, p)| (m.name().to_owned(), p)).collect();
+    let steps: Vec<(String, Vec<(f64, f64)>)> = by_mode(&|r| r.steps_per_s)
+        .into_iter()
+        .map(|(m, p)| (m.name().to_owned(), p))
+        .collect();
     let mut hl = Vec::new();
     if rows.iter().any(|r| r.agents >= 32) {
         hl.push(("target N=32: 1000 steps/s".to_owned(), 1000.0));
@@ -1147,7 +1240,8 @@ fn machine() -> String {
         .ok()
         .and_then(|l| l.split_whitespace().next().map(str::to_owned))
         .unwrap_or_else(|| "?".into());
-    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").map_or_else(|_| "?".into(), |s| s.trim().to_owned());
+    let kernel =
+        std::fs::read_to_string("/proc/sys/kernel/osrelease").map_or_else(|_| "?".into(), |s| s.trim().to_owned());
     format!("{cores} cores, Linux {kernel}, load average {load} at the start")
 }
 
@@ -1161,7 +1255,11 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
     ns.sort_unstable();
     ns.dedup();
     if ns.is_empty() || ns.iter().any(|&n| n == 0 || n > msg::MAX_AGENTS) {
-        eprintln!("standoff: --agents {:?}: every N must be 1..={}", a.agents, msg::MAX_AGENTS);
+        eprintln!(
+            "standoff: --agents {:?}: every N must be 1..={}",
+            a.agents,
+            msg::MAX_AGENTS
+        );
         return Ok(code::INVALID);
     }
     if a.steps == 0 || a.repeats == 0 || a.modes.is_empty() {
@@ -1192,15 +1290,31 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
             for &mode in &modes {
                 let run = RunId::new(&format!("{tag}{}{n}r{repeat}", mode.tag()))?;
                 let dir = out.join(format!("{}-{n}-{repeat}", mode.name()));
-                let plan = Plan { exe: &exe, a, mode, n, repeat, dir, run, ts };
+                let plan = Plan {
+                    exe: &exe,
+                    a,
+                    mode,
+                    n,
+                    repeat,
+                    dir,
+                    run,
+                    ts,
+                };
                 let r = measure(&plan);
                 if !a.quiet {
                     let what = match (&r.error, r.steps_per_s()) {
                         (Some(e), _) => format!("FAILED: {e}"),
-                        (None, Some(v)) => format!("{v:.0} steps/s, median {:.1} µs", median(&r.step_ns.iter().map(|&x| x as f64 / 1e3).collect::<Vec<_>>())),
+                        (None, Some(v)) => format!(
+                            "{v:.0} steps/s, median {:.1} µs",
+                            median(&r.step_ns.iter().map(|&x| x as f64 / 1e3).collect::<Vec<_>>())
+                        ),
                         (None, None) => "no steps".into(),
                     };
-                    eprintln!("standoff scale [{}/{total}] {} N={n} repeat {repeat}: {what}", results.len() + 1, mode.name());
+                    eprintln!(
+                        "standoff scale [{}/{total}] {} N={n} repeat {repeat}: {what}",
+                        results.len() + 1,
+                        mode.name()
+                    );
                 }
                 results.push(r);
             }
@@ -1208,7 +1322,11 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
     }
     let failures: Vec<String> = results
         .iter()
-        .filter_map(|r| r.error.as_ref().map(|e| format!("{} N={} repeat {}: {e}", r.mode.map_or("?", Mode::name), r.n, r.repeat)))
+        .filter_map(|r| {
+            r.error
+                .as_ref()
+                .map(|e| format!("{} N={} repeat {}: {e}", r.mode.map_or("?", Mode::name), r.n, r.repeat))
+        })
         .collect();
     let rows = rows(&results);
     write_csv(&out.join("scale.csv"), &rows)?;
@@ -1216,9 +1334,18 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
         .with_context(|| format!("writing {}", out.join("scale.md").display()))?;
     let files = plot(&out, &rows)?;
     if !a.quiet {
-        eprintln!("standoff scale: wrote {}, {} and {} figures", out.join("scale.csv").display(), out.join("scale.md").display(), files.len());
+        eprintln!(
+            "standoff scale: wrote {}, {} and {} figures",
+            out.join("scale.csv").display(),
+            out.join("scale.md").display(),
+            files.len()
+        );
     }
-    if failures.is_empty() { Ok(code::OK) } else { Ok(code::ROLE_FAILED) }
+    if failures.is_empty() {
+        Ok(code::OK)
+    } else {
+        Ok(code::ROLE_FAILED)
+    }
 }
 
 #[cfg(test)]
@@ -1232,7 +1359,10 @@ mod tests {
         assert_eq!(t.notifications, 2 * 4 + 5);
         let f = traffic(Mode::IpcFloor, 4);
         assert_eq!(f.msgs, 14);
-        assert_eq!(f.bytes, 4 * (size_of::<Obs>() + size_of::<Info>() + size_of::<State>()) as u64 + 2 * size_of::<Tick>() as u64);
+        assert_eq!(
+            f.bytes,
+            4 * (size_of::<Obs>() + size_of::<Info>() + size_of::<State>()) as u64 + 2 * size_of::<Tick>() as u64
+        );
         // All-to-all broadcast: deliveries grow with N^2.
         assert!(traffic(Mode::Swarm, 64).deliveries > 60 * traffic(Mode::Swarm, 8).deliveries / 8 * 7);
         assert_eq!(traffic(Mode::ComputeFloor, 64), Traffic::default());
@@ -1250,10 +1380,20 @@ mod tests {
 
     #[test]
     fn rows_group_and_skip_failures() {
-        let ok = |n, mode, ns: u64| RunResult { mode: Some(mode), n, step_ns: vec![ns; 10], ..RunResult::default() };
+        let ok = |n, mode, ns: u64| RunResult {
+            mode: Some(mode),
+            n,
+            step_ns: vec![ns; 10],
+            ..RunResult::default()
+        };
         let mut bad = ok(4, Mode::Swarm, 1);
         bad.error = Some("boom".into());
-        let rs = rows(&[ok(4, Mode::Swarm, 1000), bad, ok(4, Mode::IpcFloor, 500), ok(1, Mode::Swarm, 100)]);
+        let rs = rows(&[
+            ok(4, Mode::Swarm, 1000),
+            bad,
+            ok(4, Mode::IpcFloor, 500),
+            ok(1, Mode::Swarm, 100),
+        ]);
         assert_eq!(rs.len(), 3);
         assert_eq!((rs[0].agents, rs[0].mode), (1, Mode::Swarm));
         let sw4 = find(&rs, 4, Mode::Swarm).unwrap();

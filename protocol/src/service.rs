@@ -615,3 +615,20 @@ pub fn pid_has_dead_node(run: &RunId, pid: u32) -> Result<bool, ServiceError> {
     })?;
     Ok(dead)
 }
+
+/// Whether an iceoryx2 node called `name` is alive in this run (e.g. `"world"`: the roles exit
+/// when the world is gone).
+pub fn node_alive(run: &RunId, name: &str) -> bool {
+    let Ok(config) = run.config() else { return false };
+    let mut alive = false;
+    let _ = Node::<Ipc>::list(&config, |s| {
+        if let NodeState::Alive(v) = &s
+            && v.details().as_ref().is_some_and(|d| d.name().as_str() == name)
+        {
+            alive = true;
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    });
+    alive
+}

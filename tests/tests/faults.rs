@@ -185,7 +185,7 @@ fn pid_of(run: &str, name: &str) -> Option<u32> {
     let _ = Node::<Ipc>::list(&cfg, |s| {
         if let NodeState::Alive(v) = &s
             && let Some(d) = v.details().as_ref()
-            && d.name().to_string() == name
+            && d.name().as_str() == name
         {
             pid = Some(d.process_id().value() as u32);
         }
@@ -314,6 +314,21 @@ fn lossy_links_keep_every_agent_consistent() {
     }));
 }
 
+/// An information message as a rogue would forge it (plausible raw-measurement fields).
+fn rogue_info(step: u64, sender: u32, i: [f64; 2], info: [[f64; 2]; 2]) -> Info {
+    Info {
+        step,
+        sender,
+        valid: 1,
+        i,
+        info,
+        origin: [0.0, 0.0],
+        z: [300.0, 1.0],
+        zflags: 3,
+        _pad: 0,
+    }
+}
+
 /// Runs a rogue publisher on the run's info service while `standoff run` runs.
 fn with_rogue<F: Fn(&Tick) -> Vec<Info>>(
     run: &str,
@@ -387,42 +402,12 @@ fn a_rogue_process_cannot_break_the_fusion() {
         let k = t.step;
         vec![
             // NaN, non-symmetric and negative information for a *past* step of a real sender,
-            Info {
-                step: k - 1,
-                sender: 0,
-                valid: 1,
-                i: [f64::NAN, 0.0],
-                info: good,
-            },
-            Info {
-                step: k - 1,
-                sender: 1,
-                valid: 1,
-                i: [0.0, 0.0],
-                info: [[1.0, 0.5], [0.0, 1.0]],
-            },
-            Info {
-                step: k - 2,
-                sender: 0,
-                valid: 1,
-                i: [0.0, 0.0],
-                info: [[-1.0, 0.0], [0.0, 1.0]],
-            },
+            rogue_info(k - 1, 0, [f64::NAN, 0.0], good),
+            rogue_info(k - 1, 1, [0.0, 0.0], [[1.0, 0.5], [0.0, 1.0]]),
+            rogue_info(k - 2, 0, [0.0, 0.0], [[-1.0, 0.0], [0.0, 1.0]]),
             // a sender that does not exist, now and in the future.
-            Info {
-                step: k,
-                sender: 7,
-                valid: 1,
-                i: [1.0, 1.0],
-                info: good,
-            },
-            Info {
-                step: k + 3,
-                sender: 40,
-                valid: 1,
-                i: [1.0, 1.0],
-                info: good,
-            },
+            rogue_info(k, 7, [1.0, 1.0], good),
+            rogue_info(k + 3, 40, [1.0, 1.0], good),
         ]
     });
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

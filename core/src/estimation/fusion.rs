@@ -125,7 +125,7 @@ fn converted_information(
 ) -> Result<Matrix2<f64>, EstimationError> {
     let d = at - robot;
     let r2 = d.norm_squared();
-    if !(r2 > 0.0) || !r2.is_finite() {
+    if r2 <= 0.0 || !r2.is_finite() {
         return Err(EstimationError::Sensor(sensor::SensorError::Coincident));
     }
     let u = d / r2.sqrt();
