@@ -3,6 +3,7 @@
 
 pub mod cli;
 pub mod mc;
+pub mod mcap_log;
 pub mod plot;
 pub mod recorder;
 pub mod report;

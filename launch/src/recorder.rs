@@ -185,6 +185,8 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
     let wake_world = Waker::new(&node, run, names::EV_WORLD, boot.slots, &boot)?;
 
     let mut files = Files::create(out)?;
+    let mut mcap = crate::mcap_log::McapLog::create(out)?;
+    mcap.write("/scenario", 0.0, &s)?;
     let mut acc = Accumulator::new(&s);
     // Truth per step, for scoring the estimator's track (which may arrive before its row).
     let mut truth: Vec<[f64; 3]> = Vec::new();
@@ -215,6 +217,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
             let rows: &[TelemetryRow] = sample.payload();
             for r in rows {
                 files.telemetry.write_record(telemetry_fields(r))?;
+                mcap.write("/telemetry", r.t, r)?;
             }
             if let Some(r) = rows.first() {
                 let k = r.step as usize;
@@ -233,6 +236,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
         }
         while let Ok(Some(t)) = track.receive() {
             any = true;
+            mcap.write("/track", t.step as f64 * s.ts, &*t)?;
             pending_tracks.push(*t);
         }
         pending_tracks.retain(|t| {
@@ -268,11 +272,13 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
                 },
                 e.detail.to_string(),
             ])?;
+            mcap.write("/events", e.t, &*e)?;
             acc.add_event(*e);
         }
         while let Ok(Some(t)) = tick.receive() {
             any = true;
             started = true;
+            mcap.write("/tick", t.t, &*t)?;
             if t.kind == tick_kind::STOP {
                 outcome = match t.reason {
                     stop_reason::FINISHED => "finished",
@@ -284,6 +290,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
                     let rows: &[TelemetryRow] = sample.payload();
                     for r in rows {
                         files.telemetry.write_record(telemetry_fields(r))?;
+                        mcap.write("/telemetry", r.t, r)?;
                     }
                     if let Some(r) = rows.first() {
                         acc.add_step(rows);
@@ -295,6 +302,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
                     }
                 }
                 while let Ok(Some(e)) = events.receive() {
+                    mcap.write("/events", e.t, &*e)?;
                     acc.add_event(*e);
                 }
                 wake_world.wake();
@@ -311,6 +319,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
         }
     }
     files.flush()?;
+    mcap.finish()?;
     write_summary(out, &acc.finish(run.as_str(), outcome, &s))?;
     Ok(0)
 }

@@ -32,7 +32,7 @@ pub mod tick_kind {
 }
 
 /// The world's clock, broadcast to every role.
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, serde::Serialize)]
 #[repr(C)]
 #[type_name("standoff::Tick/v1")]
 pub struct Tick {
@@ -160,7 +160,7 @@ pub mod state_flags {
 }
 
 /// The estimator's track, for the recorder.
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, serde::Serialize)]
 #[repr(C)]
 #[type_name("standoff::Track/v1")]
 pub struct Track {
@@ -208,7 +208,7 @@ pub struct Hello {
 
 /// One agent's row of the telemetry for one step, assembled by the world (which alone knows the
 /// truth) from the agent's [`State`]; the recorder writes it as a `telemetry.csv` row.
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, serde::Serialize)]
 #[repr(C)]
 #[type_name("standoff::TelemetryRow/v1")]
 pub struct TelemetryRow {
@@ -245,7 +245,7 @@ pub struct TelemetryRow {
 }
 
 /// Something the world noticed or did, for the recorder's summary and the launcher's report.
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, serde::Serialize)]
 #[repr(C)]
 #[type_name("standoff::WorldEvent/v1")]
 pub struct WorldEvent {
