@@ -313,7 +313,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
             last_heard = Instant::now();
         } else if !started {
             say_hello();
-        } else if last_heard.elapsed() > idle && !service::node_alive(run, "world") {
+        } else if (wake != Wake::Notified || last_heard.elapsed() > idle) && !service::node_alive(run, "world") {
             eprintln!("recorder: the world is gone; writing what was received");
             break;
         }

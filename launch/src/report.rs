@@ -373,8 +373,16 @@ pub fn table(s: &Summary, wall_s: f64) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "run {} ({}): {} after {} steps, wall time {:.2} s",
-        s.run, s.scenario.name, s.outcome, s.steps, wall_s
+        "run {} ({}): {} after {} steps{}",
+        s.run,
+        s.scenario.name,
+        s.outcome,
+        s.steps,
+        if wall_s.is_finite() {
+            format!(", wall time {wall_s:.2} s")
+        } else {
+            String::new()
+        }
     );
     let _ = writeln!(
         out,

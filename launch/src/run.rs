@@ -284,14 +284,23 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     }
 
     let steps = s.steps();
-    let show_progress = !a.quiet && std::io::IsTerminal::is_terminal(&std::io::stderr());
+    // A progress bar only on a terminal (indicatif hides itself otherwise) and never with --quiet.
+    let bar = if a.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::with_draw_target(Some(steps + 1), indicatif::ProgressDrawTarget::stderr())
+    };
+    if let Ok(style) = indicatif::ProgressStyle::with_template("standoff: {bar:40} step {pos}/{len} ({elapsed})") {
+        bar.set_style(style);
+    }
+    let say = |text: String| bar.suspend(|| eprintln!("{text}"));
     let mut interrupted = false;
     let mut last_step = 0u64;
     loop {
         let wake = inbox.wait(Duration::from_millis(200));
         if (wake == Wake::Terminate || service::termination_requested(&node)) && !interrupted {
             interrupted = true;
-            eprintln!("standoff: interrupted; stopping the swarm");
+            say("standoff: interrupted; stopping the swarm".into());
             if let Some(w) = sv.roles.iter().find(|r| r.name == "world" && r.status.is_none()) {
                 let _ = kill(Pid::from_raw(w.child.id() as i32), Signal::SIGTERM);
             }
@@ -300,9 +309,9 @@ pub fn run(a: &RunArgs) -> Result<i32> {
             if r.action == 1 {
                 let i = r.agent as usize;
                 match sv.spawn(&format!("agent:{i}"), &agent_args(i)) {
-                    Ok(pid) if !a.quiet => eprintln!("standoff: restarted agent:{i} as pid {pid} (step {})", r.step),
+                    Ok(pid) if !a.quiet => say(format!("standoff: restarted agent:{i} as pid {pid} (step {})", r.step)),
                     Ok(_) => {}
-                    Err(e) => eprintln!("standoff: restart of agent:{i} failed: {e:#}"),
+                    Err(e) => say(format!("standoff: restart of agent:{i} failed: {e:#}")),
                 }
             }
         }
@@ -313,12 +322,12 @@ pub fn run(a: &RunArgs) -> Result<i32> {
                 } else {
                     format!("fault #{}", e.fault)
                 };
-                eprintln!(
+                say(format!(
                     "standoff: t = {:.1} s: {} {} ({planned})",
                     e.t,
                     report::event_name(e.kind),
                     report::node_name(e.node)
-                );
+                ));
             }
         }
         while let Ok(Some(t)) = ticks.receive() {
@@ -327,9 +336,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
                 last_step = t.step;
             }
         }
-        if show_progress {
-            eprint!("\rstandoff: step {last_step}/{steps}   ");
-        }
+        bar.set_position(last_step + 1);
         sv.reap();
         if sv.status_of("world").is_some() {
             break;
@@ -338,9 +345,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
             break;
         }
     }
-    if show_progress {
-        eprintln!();
-    }
+    bar.finish_and_clear();
     sv.shutdown(&inbox);
     let world = sv.status_of("world");
     let recorder = sv.status_of("recorder");

@@ -20,6 +20,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use iceoryx2_bb_posix::signal::SignalHandler;
 
 use crate::msg::MAX_AGENTS;
 
@@ -525,7 +526,11 @@ impl Inbox {
         };
         match self.listener.timed_wait(|a| on(a.id.as_value()), timeout) {
             Ok(_) => {}
-            Err(_) => return Wake::Terminate,
+            // Any signal interrupts the wait, and on Linux so does being stopped and continued
+            // (SIGSTOP/SIGCONT: a `stop` fault), without any handler. Only SIGINT/SIGTERM, which
+            // iceoryx2's handler records, mean "terminate"; anything else is a spurious wake-up.
+            Err(_) if SignalHandler::termination_requested() => return Wake::Terminate,
+            Err(_) => return Wake::Timeout,
         }
         // Consume what else is already pending so the next wait blocks.
         let _ = self.listener.try_wait(|a| on(a.id.as_value()));
@@ -541,7 +546,8 @@ impl Inbox {
 
 /// True once SIGINT or SIGTERM reached this process (iceoryx2's handler records it).
 pub fn termination_requested(node: &Node<Ipc>) -> bool {
-    matches!(node.wait(Duration::ZERO), Err(NodeWaitFailure::TerminationRequest))
+    SignalHandler::termination_requested()
+        || matches!(node.wait(Duration::ZERO), Err(NodeWaitFailure::TerminationRequest))
 }
 
 /// Counts the iceoryx2 nodes of a run, as (alive, dead).

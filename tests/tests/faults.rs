@@ -517,3 +517,85 @@ fn duplicated_messages_are_counted_once() {
     }
     assert!(agent_values(&r.summary(), "rejected").iter().sum::<f64>() > 0.0);
 }
+
+#[test]
+fn a_stopped_agent_is_excluded_and_rejoins_when_continued() {
+    let tmp = tempdir();
+    let r = run_swarm(
+        tmp.path(),
+        "stopcont",
+        &[
+            "--agents",
+            "3",
+            "--fault",
+            "100:stop:agent:1",
+            "--fault",
+            "130:continue:agent:1",
+            "--quiet",
+        ],
+    );
+    r.assert_ok();
+    let s = r.summary();
+    assert_eq!(fate(&s, 1), "rejoined", "{}", r.stderr);
+    let rows = r.telemetry();
+    let alive = |t: f64| {
+        rows.iter()
+            .find(|x| x["agent"] == 1.0 && x["t"] == t)
+            .map(|x| x["alive"])
+    };
+    assert_eq!(alive(99.0), Some(1.0));
+    assert_eq!(alive(115.0), Some(0.0), "a stopped agent takes no part");
+    assert_eq!(alive(131.0), Some(1.0), "the continued agent is back");
+    // It re-synchronised with its peers' track: its error is like theirs at the end.
+    let err = |a: f64| {
+        let x = rows.iter().rfind(|x| x["agent"] == a).unwrap();
+        (x["est_x"] - x["target_x"]).hypot(x["est_y"] - x["target_y"])
+    };
+    assert!(
+        (err(1.0) - err(0.0)).abs() < 5.0,
+        "agent 1 {:.1} m vs agent 0 {:.1} m",
+        err(1.0),
+        err(0.0)
+    );
+    assert!(min_alive_separation(&rows) > 250.0);
+}
+
+#[test]
+fn killing_the_world_ends_the_run_cleanly() {
+    let tmp = tempdir();
+    let run = run_id("noworld");
+    let dir = tmp.path().join(&run);
+    let dir_s = dir.display().to_string();
+    let child = spawn(&[
+        "run",
+        "--run",
+        &run,
+        "--out",
+        &dir_s,
+        "--duration",
+        "100000",
+        "--quiet",
+        "--no-plots",
+    ]);
+    let t0 = Instant::now();
+    let mut world = None;
+    while world.is_none() && t0.elapsed() < Duration::from_secs(30) {
+        world = pid_of(&run, "world");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(world.expect("world appeared") as i32),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
+    let out = wait_with_watchdog(child, Duration::from_secs(120));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(7), "launcher exit code: {stderr}");
+    assert!(stderr.contains("the world ended with signal 9"), "{stderr}");
+    assert_no_leftovers(&run);
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["outcome"], "world_lost");
+    assert!(s["steps"].as_u64().unwrap() > 10, "the recorder kept what it had");
+}
