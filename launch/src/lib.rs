@@ -2,6 +2,7 @@
 #![forbid(unsafe_code)]
 
 pub mod cli;
+pub mod floor;
 pub mod mc;
 pub mod mcap_log;
 pub mod plot;
@@ -9,3 +10,4 @@ pub mod recorder;
 pub mod report;
 pub mod roles;
 pub mod run;
+pub mod scale;

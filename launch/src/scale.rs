@@ -844,6 +844,10 @@ pub struct Row {
     pub runs: usize,
     /// Median over repeats of K / (sum of steady step times).
     pub steps_per_s: f64,
+    /// Slowest repeat's steps/s.
+    pub steps_per_s_min: f64,
+    /// Fastest repeat's steps/s.
+    pub steps_per_s_max: f64,
     /// Median over repeats of the steps dated by the observer per wall second.
     pub wall_steps_per_s: f64,
     /// Median steady step time over every repeat, µs.
@@ -912,6 +916,8 @@ fn rows(results: &[RunResult]) -> Vec<Row> {
                 runs_ok: ok.len(),
                 runs: all.len(),
                 steps_per_s: med_of(&ok, RunResult::steps_per_s),
+                steps_per_s_min: ok.iter().filter_map(|r| r.steps_per_s()).fold(f64::NAN, f64::min),
+                steps_per_s_max: max_of(&ok, RunResult::steps_per_s),
                 wall_steps_per_s: med_of(&ok, |r| r.wall_steps_per_s),
                 latency_median_us: percentile(&pooled, 0.5),
                 latency_p99_us: percentile(&pooled, 0.99),
@@ -941,6 +947,8 @@ pub const CSV_HEADER: &[&str] = &[
     "runs_ok",
     "runs",
     "steps_per_s",
+    "steps_per_s_min",
+    "steps_per_s_max",
     "wall_steps_per_s",
     "us_per_step",
     "latency_median_us",
@@ -992,6 +1000,8 @@ fn write_csv(path: &Path, rows: &[Row]) -> Result<()> {
             r.runs_ok.to_string(),
             r.runs.to_string(),
             num(r.steps_per_s),
+            num(r.steps_per_s_min),
+            num(r.steps_per_s_max),
             num(r.wall_steps_per_s),
             num(1e6 / r.steps_per_s),
             num(r.latency_median_us),
@@ -1135,21 +1145,23 @@ fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> 
     let _ = writeln!(s, "\n## Every mode\n");
     let _ = writeln!(
         s,
-        "| N | mode | runs | steps/s | wall steps/s | median µs | p99 µs | CPU µs/agent-step | CPU µs/step (all) | world CPU µs/step | ctx sw/agent-step | agent RSS MB | agent anon MB | shm KB | msgs/step | bytes/step | deliveries/step | wake-ups/step | start-up s |"
+        "| N | mode | runs | steps/s | repeats' range | wall steps/s | median µs | p99 µs | CPU µs/agent-step | CPU µs/step (all) | world CPU µs/step | ctx sw/agent-step | agent RSS MB | agent anon MB | shm KB | msgs/step | bytes/step | deliveries/step | wake-ups/step | start-up s |"
     );
     let _ = writeln!(
         s,
-        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
     );
     for r in rows {
         let _ = writeln!(
             s,
-            "| {} | {} | {}/{} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {}/{} | {} | {}–{} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             r.agents,
             r.mode.name(),
             r.runs_ok,
             r.runs,
             cell(r.steps_per_s, 0),
+            cell(r.steps_per_s_min, 0),
+            cell(r.steps_per_s_max, 0),
             cell(r.wall_steps_per_s, 0),
             cell(r.latency_median_us, 1),
             cell(r.latency_p99_us, 1),
