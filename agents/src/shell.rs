@@ -560,6 +560,8 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
                                 cov,
                             });
                             wake_recorder.wake();
+                            // The world keeps the estimator within a few steps: tell it.
+                            c.wake_world.wake();
                         }
                         Err(e) => c.note(format_args!("estimator: step {k}: {e}")),
                     }

@@ -87,6 +87,17 @@ pub enum Command {
     },
     /// Monte Carlo over seeds: statistics vs the PCRLB and NEES consistency.
     Mc(crate::mc::McArgs),
+    /// Scaling experiment over N: the swarm against its IPC and compute floors.
+    Scale(crate::scale::ScaleArgs),
+    /// The IPC floor's world (spawned by `standoff scale`).
+    #[command(hide = true, name = "floor-world")]
+    FloorWorld(crate::floor::FloorWorldArgs),
+    /// One IPC floor agent (spawned by `standoff scale`).
+    #[command(hide = true, name = "floor-agent")]
+    FloorAgent(crate::floor::FloorAgentArgs),
+    /// The compute floor (spawned by `standoff scale`).
+    #[command(hide = true, name = "floor-compute")]
+    FloorCompute(crate::floor::FloorComputeArgs),
     /// Draw the figures of a recorded run again.
     Plot {
         /// Run directory (with telemetry.csv).

@@ -148,6 +148,10 @@ pub fn main() -> Result<i32> {
             recorder::run(&run, &out, Duration::from_millis(wait_ms))
         }
         Some(Command::Mc(a)) => crate::mc::mc(&a),
+        Some(Command::Scale(a)) => crate::scale::scale(&a),
+        Some(Command::FloorWorld(a)) => crate::floor::floor_world(&a),
+        Some(Command::FloorAgent(a)) => crate::floor::floor_agent(&a),
+        Some(Command::FloorCompute(a)) => crate::floor::floor_compute(&a),
         Some(Command::Plot { dir }) => {
             for p in crate::plot::plot_run(&dir)? {
                 println!("{}", p.display());

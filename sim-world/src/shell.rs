@@ -587,8 +587,11 @@ impl Shell {
                 return (done, true);
             }
             seen |= drain(self);
-            if wake != Wake::Notified && (seen & notified) & expect != expect {
-                // Silence or a cleaned-up dead notifier: is a silent agent dead?
+            // Real silence (a whole slice without news) or a cleaned-up dead notifier: is a
+            // silent agent dead? An early empty wake-up (a coalesced notification whose bit an
+            // earlier drain consumed) is not silence, and listing the run's nodes is costly.
+            let silent = wake == Wake::PeerDied || (wake == Wake::Timeout && t0.elapsed() >= elapsed + slice);
+            if silent && (seen & notified) & expect != expect {
                 for i in 0..self.agents.len() {
                     if expect & !(seen & notified) & (1 << i) != 0 {
                         self.lose_or_exclude(i, false);
@@ -676,10 +679,12 @@ impl Shell {
                 self.estimator_live = false;
                 return true;
             }
+            let before = Instant::now();
             match self.p.inbox.wait(Duration::from_millis(100)) {
                 Wake::Terminate => return false,
                 Wake::Notified => {}
-                _ => {
+                // Only real silence (or a cleaned-up dead notifier) is worth a node listing.
+                w if w == Wake::PeerDied || before.elapsed() >= Duration::from_millis(100) => {
                     if let Some(pid) = self.estimator_pid
                         && service::pid_has_dead_node(&self.run, pid).unwrap_or(false)
                     {
@@ -689,6 +694,7 @@ impl Shell {
                         return true;
                     }
                 }
+                _ => {}
             }
         }
     }
@@ -705,11 +711,15 @@ impl Shell {
         let k = self.world.step();
         self.drain_progress();
         while self.recorder_step.map_or(k, |s| k.saturating_sub(s)) >= window {
-            match self.p.inbox.wait(Duration::from_millis(100)) {
-                Wake::Terminate => return false,
-                _ => self.drain_progress(),
+            let before = Instant::now();
+            let wake = self.p.inbox.wait(Duration::from_millis(100));
+            if wake == Wake::Terminate || service::termination_requested(&self.node) {
+                return false;
             }
-            if let Some(pid) = self.recorder_pid
+            self.drain_progress();
+            let silent = wake == Wake::PeerDied || before.elapsed() >= Duration::from_millis(100);
+            if silent
+                && let Some(pid) = self.recorder_pid
                 && service::pid_has_dead_node(&self.run, pid).unwrap_or(false)
             {
                 eprintln!("world: the recorder (pid {pid}) died; going on without it");
