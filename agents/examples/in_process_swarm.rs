@@ -20,8 +20,10 @@ fn main() {
         Err(e) => return eprintln!("{e:?}"),
     };
     let Ok(fcfg) = filter_config(&s) else { return };
-    let mut agents: Vec<Agent> =
-        (0..n as u32).filter_map(|i| agent_params(&s, i)).map(|p| Agent::new(p, TrackFilter::new(fcfg))).collect();
+    let mut agents: Vec<Agent> = (0..n as u32)
+        .filter_map(|i| agent_params(&s, i))
+        .map(|p| Agent::new(p, TrackFilter::new(fcfg)))
+        .collect();
     let mut world = World::new(&s);
     let mask = (1u64 << n) - 1;
     for k in 0..=s.steps() {
@@ -41,10 +43,19 @@ fn main() {
             let d = a.decide(k, mask, &parts, &raw, false);
             if let Some(g) = d.posterior {
                 let t = world.target();
-                line.push(format!("{:6.1}", (g.position()[0] - t[0]).hypot(g.position()[1] - t[1])));
+                line.push(format!(
+                    "{:6.1}",
+                    (g.position()[0] - t[0]).hypot(g.position()[1] - t[1])
+                ));
             }
             world.set_command(i, d.u1, d.u2);
-            states.push(PeerState { sender: i as u32, step: k, phase: d.phase, track: d.posterior, degraded: d.degraded });
+            states.push(PeerState {
+                sender: i as u32,
+                step: k,
+                phase: d.phase,
+                track: d.posterior,
+                degraded: d.degraded,
+            });
         }
         for a in agents.iter_mut() {
             states.iter().for_each(|st| a.observe_peer(*st));
@@ -52,7 +63,11 @@ fn main() {
         if k % 50 == 0 {
             let phases: Vec<f64> = states.iter().map(|s| s.phase).filter(|p| p.is_finite()).collect();
             let gap = phase::spacing_error(&phases).to_degrees();
-            println!("t = {:5.0} s  errors [m] {}  gap error {gap:5.1} deg", world.time(), line.join(" "));
+            println!(
+                "t = {:5.0} s  errors [m] {}  gap error {gap:5.1} deg",
+                world.time(),
+                line.join(" ")
+            );
         }
         world.advance();
     }

@@ -11,10 +11,18 @@ use standoff_core::nalgebra::{Matrix2, Vector2};
 
 fn main() {
     let M = Matrix2::new(212.13, -106.07, 212.13, 106.07);
-    let limits = Limits { v_min: 15.0, v_max: 25.0, omega_max: 0.3 };
+    let limits = Limits {
+        v_min: 15.0,
+        v_max: 25.0,
+        omega_max: 0.3,
+    };
     let params = GuidanceParams::default();
     let (target, still) = (Vector2::zeros(), Vector2::zeros());
-    let mut pose = Pose { x: 800.0, y: 800.0, psi: 0.0 };
+    let mut pose = Pose {
+        x: 800.0,
+        y: 800.0,
+        psi: 0.0,
+    };
     println!("{:>6} {:>10} {:>8}", "t [s]", "d_m", "u2");
     for k in 0..=300 {
         let c = match field::guidance(&pose, target, still, still, &M, 20.0, &limits, &params, 1.0) {

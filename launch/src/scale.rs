@@ -44,6 +44,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
+use plotters::coord::Shift;
+use plotters::prelude::*;
 use standoff_protocol::msg::{self, Info, Obs, Progress, State, TelemetryRow, Tick, Track, tick_kind};
 use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, names, open_pubsub, spec};
 
@@ -117,6 +119,9 @@ pub struct ScaleArgs {
     /// Do not print progress.
     #[arg(long)]
     pub quiet: bool,
+    /// Run nothing: draw the figures again from `OUT/scale.csv`.
+    #[arg(long)]
+    pub replot: bool,
 }
 
 /// Messages of one lockstep step, from the design (not counted at run time).
@@ -419,6 +424,10 @@ impl Watch {
     }
 }
 
+/// Every how many samples `/dev/shm` is scanned: its objects are preallocated at start-up, and
+/// one scan stats every object of the run (about 9000 at N=64), so a scan now and then suffices.
+const SHM_EVERY: u64 = 16;
+
 /// What one run measured.
 #[derive(Debug, Clone, Default)]
 struct RunResult {
@@ -586,10 +595,16 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
 }
 
 /// The pids (and roles) a run consists of right now.
-fn run_pids(mode: Mode, lead: u32, own: &[(u32, String)]) -> Vec<(u32, String)> {
+/// The roles of the pids seen so far (a pid's command line is read once).
+type Roles = BTreeMap<u32, String>;
+
+fn run_pids(mode: Mode, lead: u32, own: &[(u32, String)], roles: &mut Roles) -> Vec<(u32, String)> {
     match mode {
         Mode::Swarm => {
-            let mut v: Vec<(u32, String)> = children_of(lead).into_iter().map(|p| (p, role_of(p))).collect();
+            let mut v: Vec<(u32, String)> = children_of(lead)
+                .into_iter()
+                .map(|p| (p, roles.entry(p).or_insert_with(|| role_of(p)).clone()))
+                .collect();
             v.push((lead, "launcher".into()));
             v
         }
@@ -638,16 +653,18 @@ fn measure_into(p: &Plan, r: &mut RunResult) -> Result<()> {
         }
     });
     let limit = t0 + Duration::from_secs(p.a.timeout_s);
-    let interval = Duration::from_millis((p.n as u64 + 4).clamp(10, 60));
+    // Sampling costs about 40 µs of the driver's CPU per process: keep it near 2 % of a core.
+    let interval = Duration::from_millis((2 * p.n as u64).clamp(10, 100));
     let mut lead_status: Option<ExitStatus> = None;
     let mut pids = own.clone();
     let mut n_samples = 0u64;
+    let mut roles = Roles::new();
     if let Some(w) = watch.as_mut()
         && w.await_first_tick(limit, &rx)
     {
         r.startup_s = Some(t0.elapsed().as_secs_f64());
         // At once, so that even a run shorter than one sampling interval has its memory figures.
-        pids = run_pids(p.mode, lead, &own);
+        pids = run_pids(p.mode, lead, &own, &mut roles);
         w.sample(t0.elapsed(), &pids, true);
         n_samples += 1;
     }
@@ -660,7 +677,7 @@ fn measure_into(p: &Plan, r: &mut RunResult) -> Result<()> {
                 if Instant::now() > limit {
                     kill_all(&pids, Signal::SIGTERM);
                     std::thread::sleep(Duration::from_secs(3));
-                    kill_all(&run_pids(p.mode, lead, &own), Signal::SIGKILL);
+                    kill_all(&run_pids(p.mode, lead, &own, &mut roles), Signal::SIGKILL);
                     kill_all(&pids, Signal::SIGKILL);
                     let _ = reaper.join();
                     bail!(
@@ -671,8 +688,8 @@ fn measure_into(p: &Plan, r: &mut RunResult) -> Result<()> {
                     );
                 }
                 if let Some(w) = watch.as_mut() {
-                    pids = run_pids(p.mode, lead, &own);
-                    w.sample(t0.elapsed(), &pids, n_samples.is_multiple_of(4));
+                    pids = run_pids(p.mode, lead, &own, &mut roles);
+                    w.sample(t0.elapsed(), &pids, n_samples.is_multiple_of(SHM_EVERY));
                     n_samples += 1;
                 }
             }
@@ -1032,6 +1049,64 @@ fn write_csv(path: &Path, rows: &[Row]) -> Result<()> {
     Ok(())
 }
 
+/// Reads the plotted columns of a `scale.csv` back (for `--replot`); other fields are NaN.
+fn read_csv(path: &Path) -> Result<Vec<Row>> {
+    let mut rd = csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
+    let header = rd.headers()?.clone();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| h == name)
+            .ok_or_else(|| anyhow!("{}: no column {name}", path.display()))
+    };
+    let (ia, im, is, imed, ip99) = (
+        col("agents")?,
+        col("mode")?,
+        col("steps_per_s")?,
+        col("latency_median_us")?,
+        col("latency_p99_us")?,
+    );
+    let mut rows = Vec::new();
+    for rec in rd.records() {
+        let rec = rec?;
+        let f = |i: usize| rec.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(f64::NAN);
+        let mode = <Mode as clap::ValueEnum>::from_str(rec.get(im).unwrap_or(""), false)
+            .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        let agents: usize = rec
+            .get(ia)
+            .unwrap_or("")
+            .parse()
+            .with_context(|| format!("{}: agents", path.display()))?;
+        rows.push(Row {
+            agents,
+            mode,
+            runs_ok: 0,
+            runs: 0,
+            steps_per_s: f(is),
+            steps_per_s_min: f64::NAN,
+            steps_per_s_max: f64::NAN,
+            wall_steps_per_s: f64::NAN,
+            latency_median_us: f(imed),
+            latency_p99_us: f(ip99),
+            rss_peak_kb: f64::NAN,
+            rss_anon_kb: f64::NAN,
+            rss_world_kb: f64::NAN,
+            rss_total_kb: f64::NAN,
+            cpu_us_per_agent_step: f64::NAN,
+            cpu_us_per_step: f64::NAN,
+            world_cpu_us_per_step: f64::NAN,
+            ctxsw_per_agent_step: f64::NAN,
+            shm_bytes: f64::NAN,
+            shm_alloc_bytes: f64::NAN,
+            shm_objects: f64::NAN,
+            traffic: traffic(mode, agents as u64),
+            startup_s: f64::NAN,
+            startup_launcher_s: f64::NAN,
+        });
+    }
+    Ok(rows)
+}
+
 fn find(rows: &[Row], n: usize, mode: Mode) -> Option<&Row> {
     rows.iter().find(|r| r.agents == n && r.mode == mode)
 }
@@ -1192,54 +1267,172 @@ fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> 
     s
 }
 
-/// Draws steps/s and latency against N.
+/// One log-log chart: `series` as lines with markers, `hlines` as dashed horizontal lines.
+/// `crate::plot::line_chart` draws linear axes only; steps/s and latency span three to five
+/// decades over N = 1..64, so these two charts are drawn here on log axes (same font, same
+/// palette).
+fn log_chart<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    y_label: &str,
+    series: &[Series],
+    hlines: &[(String, f64)],
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let pts = series
+        .iter()
+        .flat_map(|s| s.points.iter())
+        .filter(|(x, y)| *x > 0.0 && *y > 0.0 && y.is_finite());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, 0.0f64, f64::INFINITY, 0.0f64);
+    for &(x, y) in pts {
+        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+    }
+    for (_, y) in hlines {
+        (y0, y1) = (y0.min(*y), y1.max(*y));
+    }
+    if !(x0.is_finite() && y0.is_finite()) {
+        bail!("{title}: nothing to draw");
+    }
+    let (x0, x1) = (x0 / 1.15, x1 * 1.15);
+    let (y0, y1) = (y0 / 1.5, y1 * 1.5);
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, ("sans-serif", 24))
+        .margin(20)
+        .x_label_area_size(50)
+        .y_label_area_size(80)
+        .build_cartesian_2d((x0..x1).log_scale(), (y0..y1).log_scale())?;
+    chart
+        .configure_mesh()
+        .x_desc("agents N (log scale)")
+        .y_desc(y_label)
+        .light_line_style(RGBColor(240, 240, 240))
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .y_label_formatter(&|v| {
+            if *v >= 10.0 {
+                format!("{v:.0}")
+            } else {
+                format!("{v:.1}")
+            }
+        })
+        .label_style(("sans-serif", 15))
+        .draw()?;
+    for sr in series {
+        let color = crate::plot::series_color(sr.color);
+        let style = color.stroke_width(2);
+        let p: Vec<(f64, f64)> = sr
+            .points
+            .iter()
+            .copied()
+            .filter(|(x, y)| *x > 0.0 && *y > 0.0 && y.is_finite())
+            .collect();
+        let drawn = if sr.dashed {
+            chart.draw_series(DashedLineSeries::new(p.clone(), 10, 6, style))?
+        } else {
+            chart.draw_series(LineSeries::new(p.clone(), style))?
+        };
+        drawn
+            .label(sr.label.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+        chart.draw_series(p.iter().map(|&q| Circle::new(q, 4, color.filled())))?;
+    }
+    for (i, (label, y)) in hlines.iter().enumerate() {
+        let grey = [0u8, 110][i % 2];
+        let style = RGBColor(grey, grey, grey).stroke_width(1);
+        chart
+            .draw_series(DashedLineSeries::new(vec![(x0, *y), (x1, *y)], 8, 6, style))?
+            .label(label.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .draw()?;
+    Ok(())
+}
+
+/// One line of a [`log_chart`].
+struct Series {
+    label: String,
+    /// Index into the project palette (`crate::plot::series_color`).
+    color: usize,
+    dashed: bool,
+    points: Vec<(f64, f64)>,
+}
+
+/// Draws [`log_chart`] to `stem.png` and `stem.svg`; returns both paths.
+fn log_chart_files(
+    stem: &Path,
+    title: &str,
+    y_label: &str,
+    series: &[Series],
+    hlines: &[(String, f64)],
+) -> Result<Vec<PathBuf>> {
+    crate::plot::register_font();
+    let png = stem.with_extension("png");
+    let svg = stem.with_extension("svg");
+    let size = (1200, 700);
+    {
+        let root = BitMapBackend::new(&png, size).into_drawing_area();
+        log_chart(&root, title, y_label, series, hlines)?;
+        root.present().with_context(|| format!("writing {}", png.display()))?;
+    }
+    {
+        let root = SVGBackend::new(&svg, size).into_drawing_area();
+        log_chart(&root, title, y_label, series, hlines)?;
+        root.present().with_context(|| format!("writing {}", svg.display()))?;
+    }
+    Ok(vec![png, svg])
+}
+
+/// Draws steps/s and latency against N (log-log); a mode has one colour in both charts.
 fn plot(out: &Path, rows: &[Row]) -> Result<Vec<PathBuf>> {
     let modes = [Mode::Swarm, Mode::IpcFloor, Mode::IpcRelay, Mode::ComputeFloor];
-    let by_mode = |f: &dyn Fn(&Row) -> f64| -> Vec<(Mode, Vec<(f64, f64)>)> {
-        modes
+    let line = |m: Mode, label: String, dashed: bool, f: &dyn Fn(&Row) -> f64| -> Option<Series> {
+        let points: Vec<(f64, f64)> = rows
             .iter()
-            .map(|&m| {
-                (
-                    m,
-                    rows.iter()
-                        .filter(|r| r.mode == m)
-                        .map(|r| (r.agents as f64, f(r)))
-                        .collect::<Vec<_>>(),
-                )
-            })
-            .filter(|(_, pts)| !pts.is_empty())
-            .collect()
+            .filter(|r| r.mode == m)
+            .map(|r| (r.agents as f64, f(r)))
+            .collect();
+        let color = modes.iter().position(|&x| x == m).unwrap_or(0);
+        (!points.is_empty()).then_some(Series {
+            label,
+            color,
+            dashed,
+            points,
+        })
     };
     let mut files = Vec::new();
-    let steps: Vec<(String, Vec<(f64, f64)>)> = by_mode(&|r| r.steps_per_s)
-        .into_iter()
-        .map(|(m, p)| (m.name().to_owned(), p))
+    let steps: Vec<Series> = modes
+        .iter()
+        .filter_map(|&m| line(m, m.name().to_owned(), false, &|r| r.steps_per_s))
         .collect();
     let mut hl = Vec::new();
     if rows.iter().any(|r| r.agents >= 32) {
         hl.push(("target N=32: 1000 steps/s".to_owned(), 1000.0));
         hl.push(("target N=64: 400 steps/s".to_owned(), 400.0));
     }
-    files.extend(crate::plot::line_chart(
+    files.extend(log_chart_files(
         &out.join("scale_steps"),
         "Lockstep steps per second against the number of agents",
-        "agents N",
-        "steps / s",
+        "steps / s (log scale)",
         &steps,
         &hl,
     )?);
-    let mut lat: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
-    for (m, p) in by_mode(&|r| r.latency_median_us) {
-        lat.push((format!("{} median", m.name()), p));
+    let mut lat = Vec::new();
+    for &m in &modes {
+        lat.extend(line(m, format!("{} median", m.name()), false, &|r| r.latency_median_us));
+        lat.extend(line(m, format!("{} p99", m.name()), true, &|r| r.latency_p99_us));
     }
-    for (m, p) in by_mode(&|r| r.latency_p99_us) {
-        lat.push((format!("{} p99", m.name()), p));
-    }
-    files.extend(crate::plot::line_chart(
+    files.extend(log_chart_files(
         &out.join("scale_latency"),
-        "Step latency against the number of agents",
-        "agents N",
-        "µs per step",
+        "Step latency against the number of agents (solid: median, dashed: 99th percentile)",
+        "µs per step (log scale)",
         &lat,
         &[],
     )?);
@@ -1263,6 +1456,14 @@ fn machine() -> String {
 /// An unusable scenario is reported and returns [`code::INVALID`]; file, plotting and spawning
 /// errors of the driver itself are errors.
 pub fn scale(a: &ScaleArgs) -> Result<i32> {
+    if a.replot {
+        let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join("scale"));
+        let rows = read_csv(&out.join("scale.csv"))?;
+        for f in plot(&out, &rows)? {
+            println!("{}", f.display());
+        }
+        return Ok(code::OK);
+    }
     let mut ns = a.agents.clone();
     ns.sort_unstable();
     ns.dedup();
@@ -1375,8 +1576,13 @@ mod tests {
             f.bytes,
             4 * (size_of::<Obs>() + size_of::<Info>() + size_of::<State>()) as u64 + 2 * size_of::<Tick>() as u64
         );
-        // All-to-all broadcast: deliveries grow with N^2.
-        assert!(traffic(Mode::Swarm, 64).deliveries > 60 * traffic(Mode::Swarm, 8).deliveries / 8 * 7);
+        // All-to-all broadcast: deliveries grow with N^2 (8x the agents, > 32x the deliveries);
+        // the relay grows with N.
+        assert!(traffic(Mode::Swarm, 64).deliveries > 32 * traffic(Mode::Swarm, 8).deliveries);
+        assert_eq!(
+            traffic(Mode::IpcRelay, 64).deliveries,
+            8 * traffic(Mode::IpcRelay, 8).deliveries
+        );
         assert_eq!(traffic(Mode::ComputeFloor, 64), Traffic::default());
     }
 
@@ -1427,6 +1633,7 @@ mod tests {
             seed: None,
             timeout_s: 10,
             quiet: true,
+            replot: false,
         }
     }
 }
