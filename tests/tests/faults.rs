@@ -7,10 +7,8 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use common::*;
-use iceoryx2::node::NodeView;
-use iceoryx2::prelude::*;
 use standoff_protocol::msg::{Info, Tick};
-use standoff_protocol::service::{self, Ipc, Qos, RunId, names, open_pubsub, spec};
+use standoff_protocol::service::{self, Qos, RunId, names, open_pubsub, spec};
 
 type Rows = Vec<BTreeMap<String, f64>>;
 
@@ -179,21 +177,6 @@ fn killing_the_estimator_changes_nothing_for_the_agents() {
     );
 }
 
-fn pid_of(run: &str, name: &str) -> Option<u32> {
-    let cfg = RunId::new(run).ok()?.config().ok()?;
-    let mut pid = None;
-    let _ = Node::<Ipc>::list(&cfg, |s| {
-        if let NodeState::Alive(v) = &s
-            && let Some(d) = v.details().as_ref()
-            && d.name().as_str() == name
-        {
-            pid = Some(d.process_id().value() as u32);
-        }
-        CallbackProgression::Continue
-    });
-    pid
-}
-
 #[test]
 fn an_unplanned_kill_minus_9_is_noticed_and_the_run_goes_on() {
     let tmp = tempdir();
@@ -337,10 +320,7 @@ fn with_rogue<F: Fn(&Tick) -> Vec<Info>>(
     make: F,
 ) -> std::process::Output {
     let id = RunId::new(run).unwrap();
-    let t0 = Instant::now();
-    while pid_of(run, "world").is_none() && t0.elapsed() < Duration::from_secs(30) {
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    wait_for_node(run, "world");
     let node = service::create_node(&id, "rogue").unwrap();
     let qos = Qos::for_swarm(n_agents);
     let info = open_pubsub::<Info>(&node, &id, names::INFO, spec::info(&qos), &qos)
@@ -464,10 +444,7 @@ fn duplicated_messages_are_counted_once() {
     ]);
     // Replay every genuine message once more, as a faulty radio relay would.
     let id = RunId::new(&run).unwrap();
-    let t0 = Instant::now();
-    while pid_of(&run, "world").is_none() && t0.elapsed() < Duration::from_secs(30) {
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    wait_for_node(&run, "world");
     let node = service::create_node(&id, "relay").unwrap();
     let qos = Qos::for_swarm(3);
     let svc = open_pubsub::<Info>(&node, &id, names::INFO, spec::info(&qos), &qos).unwrap();
@@ -577,15 +554,10 @@ fn killing_the_world_ends_the_run_cleanly() {
         "--quiet",
         "--no-plots",
     ]);
-    let t0 = Instant::now();
-    let mut world = None;
-    while world.is_none() && t0.elapsed() < Duration::from_secs(30) {
-        world = pid_of(&run, "world");
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    let world = wait_for_node(&run, "world");
     std::thread::sleep(Duration::from_millis(500));
     nix::sys::signal::kill(
-        nix::unistd::Pid::from_raw(world.expect("world appeared") as i32),
+        nix::unistd::Pid::from_raw(world as i32),
         nix::sys::signal::Signal::SIGKILL,
     )
     .unwrap();

@@ -7,9 +7,6 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use common::*;
-use iceoryx2::node::NodeView;
-use iceoryx2::prelude::*;
-use standoff_protocol::service::{Ipc, RunId};
 
 #[test]
 fn paper_scenario_over_20_seeds_meets_the_bounds() {
@@ -58,21 +55,6 @@ fn same_seed_gives_byte_identical_telemetry() {
         c.telemetry_bytes(),
         "another seed must give other telemetry"
     );
-}
-
-/// Alive nodes of a run as (name, pid).
-fn alive_nodes(run: &str) -> BTreeMap<String, u32> {
-    let cfg = RunId::new(run).unwrap().config().unwrap();
-    let mut out = BTreeMap::new();
-    let _ = Node::<Ipc>::list(&cfg, |s| {
-        if let NodeState::Alive(v) = &s
-            && let Some(d) = v.details().as_ref()
-        {
-            out.insert(d.name().to_string(), d.process_id().value() as u32);
-        }
-        CallbackProgression::Continue
-    });
-    out
 }
 
 #[test]
@@ -182,10 +164,7 @@ fn ctrl_c_stops_the_swarm_and_leaves_nothing() {
         "--quiet",
         "--no-plots",
     ]);
-    let t0 = Instant::now();
-    while !alive_nodes(&run).contains_key("world") && t0.elapsed() < Duration::from_secs(30) {
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    wait_for_node(&run, "world");
     std::thread::sleep(Duration::from_millis(1000));
     nix::sys::signal::kill(
         nix::unistd::Pid::from_raw(child.id() as i32),

@@ -7,7 +7,11 @@ use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
-use standoff_protocol::service::{self, RunId};
+use std::collections::BTreeMap;
+
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+use standoff_protocol::service::{self, Ipc, RunId};
 
 /// The `standoff` binary: `$STANDOFF_BIN`, or the one cargo built beside this test.
 pub fn standoff_bin() -> PathBuf {
@@ -203,4 +207,39 @@ pub fn agent_values(summary: &serde_json::Value, key: &str) -> Vec<f64> {
         .iter()
         .map(|a| a[key].as_f64().unwrap_or(f64::NAN))
         .collect()
+}
+
+/// Alive iceoryx2 nodes of a run as (name, pid).
+pub fn alive_nodes(run: &str) -> BTreeMap<String, u32> {
+    let cfg = RunId::new(run).expect("run id").config().expect("config");
+    let mut out = BTreeMap::new();
+    let _ = Node::<Ipc>::list(&cfg, |s| {
+        if let NodeState::Alive(v) = &s
+            && let Some(d) = v.details().as_ref()
+        {
+            out.insert(d.name().to_string(), d.process_id().value() as u32);
+        }
+        CallbackProgression::Continue
+    });
+    out
+}
+
+/// The pid of the run's alive node `name`, if any.
+pub fn pid_of(run: &str, name: &str) -> Option<u32> {
+    alive_nodes(run).get(name).copied()
+}
+
+/// Waits (up to 30 s, polling the node list: test-side only) until the run's node `name` is alive.
+pub fn wait_for_node(run: &str, name: &str) -> u32 {
+    let t0 = Instant::now();
+    loop {
+        if let Some(pid) = pid_of(run, name) {
+            return pid;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "node {name} of run {run} did not appear"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
 }
