@@ -21,12 +21,16 @@
 //!   sampler runs) dates the steps, so `wall_steps_per_s` includes what the world does between
 //!   its timed windows (flow control, telemetry, termination checks).
 //! - **CPU, context switches, memory**: `/proc/<pid>/schedstat` (ns on the CPU), `status`
-//!   (`VmHWM`, `RssAnon`, context switches) of every process of the run, sampled every few tens
-//!   of ms while it steps; CPU and switches per agent-step are differences between the first and
-//!   the last sample taken while stepping, so start-up and teardown are excluded.
+//!   (`VmHWM`, `RssAnon`, context switches) of every process of the run, sampled every 2N ms
+//!   (10..100 ms) while it steps; CPU and switches per agent-step are differences between the
+//!   first and the last sample taken while stepping, so start-up and teardown are excluded.
+//!   (Sampling is a clock of the instrument, not a wait of the system under test.)
 //! - **shared memory**: the apparent and allocated sizes of the `/dev/shm` objects under the
-//!   run's prefix `so_<run id>_`, the maximum over the samples.
+//!   run's prefix `so_<run id>_`, the maximum over the scans.
 //! - **messages and bytes per step** follow from the design ([`traffic`]), not from counting.
+//!
+//! Outputs: `scale.csv`, `scale.md`, `scale_steps.{png,svg}`, `scale_latency.{png,svg}` (log-log;
+//! `--replot` draws them again from `scale.csv`) and every run's own directory `MODE-N-R/`.
 //!
 //! Invariants: the tables are a pure function of the measured runs (sorted by N, mode, repeat);
 //! a failed run is reported with its reason and left out of the statistics, and makes the
