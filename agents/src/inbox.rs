@@ -186,6 +186,46 @@ fn check_step(got: u64, want: u64) -> Result<(), Reject> {
     }
 }
 
+/// The `Info` message an agent broadcasts for step `step` (the inverse of [`accept_info`]);
+/// `None` says "no measurement this step".
+pub fn info_message(step: u64, sender: u32, mine: Option<Accepted>) -> Info {
+    let mut m = Info {
+        step,
+        sender,
+        valid: 0,
+        i: [0.0; 2],
+        info: [[0.0; 2]; 2],
+        origin: [f64::NAN; 2],
+        z: [f64::NAN; 2],
+        zflags: 0,
+        _pad: 0,
+    };
+    if let Some(a) = mine {
+        let iv = a.contribution.i();
+        let im = a.contribution.I();
+        m.valid = 1;
+        m.i = [iv[0], iv[1]];
+        m.info = [[im[(0, 0)], im[(0, 1)]], [im[(1, 0)], im[(1, 1)]]];
+        m.origin = [a.origin[0], a.origin[1]];
+        m.z = [a.z.range.unwrap_or(f64::NAN), a.z.bearing.unwrap_or(f64::NAN)];
+        m.zflags = a.z.range.map_or(0, |_| msg::obs_flags::RANGE) | a.z.bearing.map_or(0, |_| msg::obs_flags::BEARING);
+    }
+    m
+}
+
+/// A track as the wire's plain arrays `(mean, row-major covariance)`.
+pub fn gaussian_to_wire(g: &Gaussian) -> ([f64; 4], [[f64; 4]; 4]) {
+    let m = g.mean();
+    let c = g.cov();
+    let mut cov = [[0.0; 4]; 4];
+    for (r, row) in cov.iter_mut().enumerate() {
+        for (col, v) in row.iter_mut().enumerate() {
+            *v = c[(r, col)];
+        }
+    }
+    ([m[0], m[1], m[2], m[3]], cov)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -202,6 +242,23 @@ mod tests {
             zflags: 3,
             _pad: 0,
         }
+    }
+
+    #[test]
+    fn info_message_round_trips_through_accept_info() {
+        let c = Contribution::new(Vector2::new(1e-3, 2e-3), Matrix2::new(1e-4, 1e-5, 1e-5, 2e-4)).unwrap();
+        let a = Accepted {
+            contribution: c,
+            origin: Vector2::new(10.0, -5.0),
+            z: Measurement {
+                range: Some(300.0),
+                bearing: Some(0.5),
+            },
+        };
+        let mut seen = 0;
+        let back = accept_info(&info_message(7, 1, Some(a)), 7, 2, &mut seen).unwrap();
+        assert_eq!(back, Some(a));
+        assert_eq!(accept_info(&info_message(7, 0, None), 7, 2, &mut seen), Ok(None));
     }
 
     #[test]

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use standoff_core::estimation::{Contribution, Gaussian};
+use standoff_core::estimation::Contribution;
 use standoff_core::kinematics::Pose;
 use standoff_core::nalgebra::Vector2;
 use standoff_core::sensor::Measurement;
@@ -297,18 +297,6 @@ impl Common {
     }
 }
 
-fn gaussian_to_wire(g: &Gaussian) -> ([f64; 4], [[f64; 4]; 4]) {
-    let m = g.mean();
-    let c = g.cov();
-    let mut cov = [[0.0; 4]; 4];
-    for (r, row) in cov.iter_mut().enumerate() {
-        for (col, v) in row.iter_mut().enumerate() {
-            *v = c[(r, col)];
-        }
-    }
-    ([m[0], m[1], m[2], m[3]], cov)
-}
-
 fn obs_to_measurement(o: &Obs) -> (Pose, Measurement) {
     let pose = Pose {
         x: o.pose[0],
@@ -432,27 +420,7 @@ fn split(accepted: &[(u32, Accepted)]) -> (Vec<Contribution>, Vec<(Vector2<f64>,
 }
 
 fn send_info(p: &Publisher<Ipc, Info, ()>, c: &Common, k: u64, id: u32, mine: Option<Accepted>) {
-    let mut m = Info {
-        step: k,
-        sender: id,
-        valid: 0,
-        i: [0.0; 2],
-        info: [[0.0; 2]; 2],
-        origin: [f64::NAN; 2],
-        z: [f64::NAN; 2],
-        zflags: 0,
-        _pad: 0,
-    };
-    if let Some(a) = mine {
-        let iv = a.contribution.i();
-        let im = a.contribution.I();
-        m.valid = 1;
-        m.i = [iv[0], iv[1]];
-        m.info = [[im[(0, 0)], im[(0, 1)]], [im[(1, 0)], im[(1, 1)]]];
-        m.origin = [a.origin[0], a.origin[1]];
-        m.z = [a.z.range.unwrap_or(f64::NAN), a.z.bearing.unwrap_or(f64::NAN)];
-        m.zflags = a.z.range.map_or(0, |_| obs_flags::RANGE) | a.z.bearing.map_or(0, |_| obs_flags::BEARING);
-    }
+    let m = inbox::info_message(k, id, mine);
     if let Err(e) = p.send_copy(m) {
         eprintln!("agent:{id}: info for step {k} not sent: {e:?}");
     }
@@ -463,7 +431,7 @@ fn send_state(p: &Publisher<Ipc, State, ()>, c: &Common, k: u64, id: u32, d: &De
     let (mean, cov) = d
         .posterior
         .as_ref()
-        .map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), gaussian_to_wire);
+        .map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), inbox::gaussian_to_wire);
     let flags = d.posterior.map_or(0, |_| state_flags::HAS_TRACK) | if d.degraded { state_flags::DEGRADED } else { 0 };
     let st = State {
         step: k,
@@ -551,7 +519,7 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
                     let (parts, raw) = split(&accepted);
                     match filter.fuse(k, &parts, &raw, missed) {
                         Ok(g) => {
-                            let (mean, cov) = gaussian_to_wire(&g);
+                            let (mean, cov) = inbox::gaussian_to_wire(&g);
                             let _ = track_pub.send_copy(Track {
                                 step: k,
                                 sender: msg::ESTIMATOR_ID,

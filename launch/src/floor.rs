@@ -45,7 +45,7 @@ use standoff_agents::agent::{Agent, Decision};
 use standoff_agents::config;
 use standoff_agents::filter::{PeerTrack, TrackFilter};
 use standoff_agents::inbox::{self, Accepted, PeerState};
-use standoff_core::estimation::{Contribution, Gaussian};
+use standoff_core::estimation::Contribution;
 use standoff_core::kinematics::Pose;
 use standoff_core::nalgebra::Vector2;
 use standoff_core::sensor::Measurement;
@@ -610,55 +610,17 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
     }
 }
 
-/// The information an agent broadcasts, as `agents::shell` builds it.
-fn info_wire(step: u64, sender: u32, a: Option<Accepted>) -> Info {
-    let mut m = Info {
-        step,
-        sender,
-        valid: 0,
-        i: [0.0; 2],
-        info: [[0.0; 2]; 2],
-        origin: [f64::NAN; 2],
-        z: [f64::NAN; 2],
-        zflags: 0,
-        _pad: 0,
-    };
-    if let Some(a) = a {
-        let iv = a.contribution.i();
-        let im = a.contribution.I();
-        m.valid = 1;
-        m.i = [iv[0], iv[1]];
-        m.info = [[im[(0, 0)], im[(0, 1)]], [im[(1, 0)], im[(1, 1)]]];
-        m.origin = [a.origin[0], a.origin[1]];
-        m.z = [a.z.range.unwrap_or(f64::NAN), a.z.bearing.unwrap_or(f64::NAN)];
-        m.zflags = a.z.range.map_or(0, |_| msg::obs_flags::RANGE) | a.z.bearing.map_or(0, |_| msg::obs_flags::BEARING);
-    }
-    m
-}
-
 /// Contributions and raw measurements of accepted messages, in sender order.
 fn split(accepted: &[Accepted]) -> (Vec<Contribution>, Vec<(Vector2<f64>, Measurement)>) {
     accepted.iter().map(|a| (a.contribution, (a.origin, a.z))).unzip()
 }
 
-fn gaussian_wire(g: &Gaussian) -> ([f64; 4], [[f64; 4]; 4]) {
-    let m = g.mean();
-    let c = g.cov();
-    let mut cov = [[0.0; 4]; 4];
-    for (r, row) in cov.iter_mut().enumerate() {
-        for (col, v) in row.iter_mut().enumerate() {
-            *v = c[(r, col)];
-        }
-    }
-    ([m[0], m[1], m[2], m[3]], cov)
-}
-
 /// The answer an agent publishes, as `agents::shell` builds it.
 fn state_wire(step: u64, sender: u32, d: &Decision) -> State {
-    let (mean, cov) = d
-        .posterior
-        .as_ref()
-        .map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), gaussian_wire);
+    let (mean, cov) = d.posterior.as_ref().map_or(
+        ([f64::NAN; 4], [[f64::NAN; 4]; 4]),
+        standoff_agents::inbox::gaussian_to_wire,
+    );
     let flags = d.posterior.map_or(0, |_| state_flags::HAS_TRACK) | if d.degraded { state_flags::DEGRADED } else { 0 };
     State {
         step,
@@ -741,7 +703,7 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<u64>> {
                 origin: pose.position(),
                 z: z[i],
             });
-            infos.push(info_wire(k, i as u32, own[i]));
+            infos.push(standoff_agents::inbox::info_message(k, i as u32, own[i]));
         }
         for st in states.iter().flatten() {
             if let Ok(p) = inbox::accept_state(st, k, n32) {
