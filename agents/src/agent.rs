@@ -5,6 +5,13 @@
 //! peer contribution the world's FUSE tick lists, builds its loiter ellipse from its own
 //! covariance (eqs 20-22), and chooses its speed from the phases of its live peers (eq 18 and
 //! the N-robot ring) and its heading from the elliptical field (eqs 10, 16, 17, 4).
+//!
+//! The steady-state step does not allocate: the peer tracks handed to the filter and the peer
+//! phases handed to the phase law are gathered into scratch buffers owned by the agent, sized
+//! for [`MAX_AGENTS`] at construction and refilled every step. Only the first fix (the filter's
+//! initialisation) and the fallback paths that explain a failure in a `String` allocate. The
+//! peers actually heard from are kept as a bit mask, so a step visits those peers only, never
+//! all `MAX_AGENTS` slots: its work is linear in the messages received.
 #![allow(non_snake_case)]
 
 use standoff_core::ellipse;
@@ -74,13 +81,33 @@ pub struct Decision {
     pub guidance_error: Option<String>,
 }
 
+// `known` and `alive_mask` are `u64` bit masks over agent ids.
+const _: () = assert!(MAX_AGENTS <= 64);
+
+/// The set bits of `mask`, lowest first: agent ids in increasing order.
+fn ids(mut mask: u64) -> impl Iterator<Item = usize> {
+    std::iter::from_fn(move || {
+        (mask != 0).then(|| {
+            let j = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            j
+        })
+    })
+}
+
 /// The state of one agent.
 #[derive(Debug, Clone)]
 pub struct Agent {
     params: AgentParams,
     filter: TrackFilter,
     peers: Vec<Option<PeerState>>,
+    /// Bit `j` set when `peers[j]` holds a state.
+    known: u64,
     pose: Option<Pose>,
+    /// Scratch for [`Agent::measure`]: the peer tracks of this step, in id order.
+    tracks: Vec<PeerTrack>,
+    /// Scratch for [`Agent::decide`]: the live peers' phases of this step, in id order.
+    peer_phases: Vec<f64>,
 }
 
 impl Agent {
@@ -90,7 +117,10 @@ impl Agent {
             params,
             filter,
             peers: vec![None; MAX_AGENTS],
+            known: 0,
             pose: None,
+            tracks: Vec::with_capacity(MAX_AGENTS),
+            peer_phases: Vec::with_capacity(MAX_AGENTS),
         }
     }
 
@@ -113,6 +143,7 @@ impl Agent {
             && slot.is_none_or(|old| old.step < s.step)
         {
             *slot = Some(s);
+            self.known |= 1u64 << s.sender;
         }
     }
 
@@ -128,20 +159,17 @@ impl Agent {
         z: &Measurement,
     ) -> Result<(BeginReport, Option<Contribution>), EstimationError> {
         self.pose = Some(pose);
-        let tracks: Vec<PeerTrack> = self
-            .peers
-            .iter()
-            .flatten()
-            .filter_map(|p| {
-                p.track.map(|t| PeerTrack {
-                    sender: p.sender,
-                    step: p.step,
-                    track: t,
-                    degraded: p.degraded,
-                })
+        self.tracks.clear();
+        self.tracks.extend(ids(self.known).filter_map(|j| {
+            let p = self.peers[j]?;
+            p.track.map(|t| PeerTrack {
+                sender: p.sender,
+                step: p.step,
+                track: t,
+                degraded: p.degraded,
             })
-            .collect();
-        let report = self.filter.begin_step(step, &tracks)?;
+        }));
+        let report = self.filter.begin_step(step, &self.tracks)?;
         let c = if z.is_empty() {
             None
         } else {
@@ -192,16 +220,15 @@ impl Agent {
             Ok(a) => a,
             Err(e) => return hold(format!("phase: {e}"), f64::NAN, M),
         };
-        // Live peers' latest phases, in id order (the ring itself is ordered by phase).
-        let peer_phases: Vec<f64> = self
-            .peers
-            .iter()
-            .enumerate()
-            .filter(|(j, _)| *j as u32 != p.id && alive_mask & (1u64 << *j) != 0)
-            .filter_map(|(_, s)| s.map(|s| s.phase))
-            .filter(|a| a.is_finite())
-            .collect();
-        let v = phase::phase_speed(own_phase, &peer_phases, &p.phase, p.v0, &p.limits);
+        // Live peers' latest phases, in id order (the ring itself is ordered by phase). The own
+        // slot is never filled (`observe_peer`), so `known` already excludes this agent.
+        self.peer_phases.clear();
+        self.peer_phases.extend(
+            ids(self.known & alive_mask)
+                .filter_map(|j| self.peers[j].map(|s| s.phase))
+                .filter(|a| a.is_finite()),
+        );
+        let v = phase::phase_speed(own_phase, &self.peer_phases, &p.phase, p.v0, &p.limits);
         match field::guidance(
             &pose,
             g.position(),

@@ -13,6 +13,13 @@
 //! for [`DEGRADED_STEPS`] steps and pulls itself back towards its peers' tracks by covariance
 //! intersection; it never adds a peer's *track* in information form, so no measurement is
 //! counted twice. See `docs/fusion.md`.
+//!
+//! Once the node has a track, a step allocates nothing: the filter works on fixed-size
+//! nalgebra types and on the caller's slices, and its errors carry no strings. Only the first
+//! fix ([`estimation::first_fix`], called while there is no prediction) allocates, once per
+//! initialisation. [`TrackFilter::begin_step`] is linear in the peer tracks it is given and
+//! [`TrackFilter::fuse`] in the contributions (`agents/tests/no_alloc.rs` checks both claims
+//! about allocation).
 #![allow(non_snake_case)]
 
 use standoff_core::estimation::{self, Contribution, CrlbPoint, CvModel, EstimationError, Gaussian};

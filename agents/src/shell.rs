@@ -59,6 +59,10 @@ pub enum ShellError {
     Scenario(String),
 }
 
+/// How many steps beyond the newest tick a relayed message may be kept for later (the world
+/// keeps the estimator within 3 steps); a message further ahead cannot be genuine.
+const AHEAD: u64 = 8;
+
 fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ShellError {
     move |e| ShellError::Port {
         what,
@@ -107,12 +111,25 @@ struct Common {
     inbox: Inbox,
     wake_world: Waker,
     tick: Subscriber<Ipc, Tick, ()>,
-    info: Subscriber<Ipc, Info, ()>,
-    state: Subscriber<Ipc, State, ()>,
+    /// The world's relay of every `Info` of a step (one slice per step).
+    info: Subscriber<Ipc, [Info], ()>,
+    /// The world's relay of every `State` of a step.
+    state: Subscriber<Ipc, [State], ()>,
     hello: Publisher<Ipc, Hello, ()>,
     rejects: RejectCounts,
     logged: u32,
+    /// Relayed `Info`s not fused yet (their step has not come, or they are being sorted).
     pending_info: Vec<Info>,
+    /// Relayed `State`s of steps not processed yet (an estimator that lags behind the world).
+    pending_states: Vec<State>,
+    /// Most messages of one kind kept pending: [`AHEAD`] steps of full relays.
+    pending_cap: usize,
+    // Scratch buffers, reused every step so the hot path does not allocate.
+    info_scratch: Vec<Info>,
+    state_scratch: Vec<State>,
+    parts: Vec<(u32, Accepted)>,
+    contributions: Vec<Contribution>,
+    raw: Vec<(Vector2<f64>, Measurement)>,
     notes: u64,
     /// Newest step of any tick received: peer messages beyond it cannot be genuine.
     latest_tick: u64,
@@ -128,9 +145,11 @@ impl Common {
         };
         let qos = Qos::for_swarm(s.agents.len());
         let tick = open_pubsub::<Tick>(&node, run, names::TICK, spec::tick(&qos), &qos)?;
-        let info = open_pubsub::<Info>(&node, run, names::INFO, spec::info(&qos), &qos)?;
-        let state = open_pubsub::<State>(&node, run, names::STATE, spec::state(&qos), &qos)?;
+        let info = open_pubsub_slice::<Info>(&node, run, names::INFO_RELAY, spec::relay(&qos), &qos)?;
+        let state = open_pubsub_slice::<State>(&node, run, names::STATE_RELAY, spec::relay(&qos), &qos)?;
         let hello = open_pubsub::<Hello>(&node, run, names::HELLO, spec::hello(&qos), &qos)?;
+        let cap = qos.relay_capacity();
+        let pending_cap = cap * (AHEAD as usize + 1);
         let c = Common {
             run: run.clone(),
             id,
@@ -138,14 +157,27 @@ impl Common {
             link: LinkModel::new(&s),
             wake_world: Waker::new(&node, run, names::EV_WORLD, boot.slots, &boot)?,
             tick: tick.subscriber_builder().create().map_err(port("tick subscriber"))?,
-            info: info.subscriber_builder().create().map_err(port("info subscriber"))?,
-            state: state.subscriber_builder().create().map_err(port("state subscriber"))?,
+            info: info
+                .subscriber_builder()
+                .create()
+                .map_err(port("info relay subscriber"))?,
+            state: state
+                .subscriber_builder()
+                .create()
+                .map_err(port("state relay subscriber"))?,
             hello: hello.publisher_builder().create().map_err(port("hello publisher"))?,
             node,
             inbox,
             rejects: RejectCounts::default(),
             logged: 0,
-            pending_info: Vec::new(),
+            pending_info: Vec::with_capacity(pending_cap),
+            pending_states: Vec::with_capacity(pending_cap),
+            pending_cap,
+            info_scratch: Vec::with_capacity(pending_cap),
+            state_scratch: Vec::with_capacity(pending_cap),
+            parts: Vec::with_capacity(cap),
+            contributions: Vec::with_capacity(cap),
+            raw: Vec::with_capacity(cap),
             notes: 0,
             latest_tick: 0,
         };
@@ -181,39 +213,44 @@ impl Common {
         }
     }
 
-    /// Drains the info subscriber into the pending list (they are fused at FUSE time).
+    /// Drains the info relay into the pending list (they are fused at FUSE time).
     fn drain_info(&mut self) {
-        while let Ok(Some(m)) = self.info.receive() {
-            self.pending_info.push(*m);
+        while let Ok(Some(batch)) = self.info.receive() {
+            for m in batch.payload() {
+                if self.pending_info.len() < self.pending_cap {
+                    self.pending_info.push(*m);
+                } else {
+                    self.rejects.add(Reject::Future);
+                }
+            }
         }
     }
 
-    /// Accepted contributions of step k from the listed contributors, sorted by sender id.
-    /// Returns them and whether a listed contributor's message is missing here.
-    fn take_contributions(
-        &mut self,
-        k: u64,
-        contributors: u64,
-        own: Option<(u32, Option<Accepted>)>,
-    ) -> (Vec<(u32, Accepted)>, bool) {
+    /// Accepted contributions of step k from the listed contributors, sorted by sender id, into
+    /// `self.parts`, `self.contributions` and `self.raw`. Returns whether a listed contributor's
+    /// message is missing here.
+    fn take_contributions(&mut self, k: u64, contributors: u64, own: Option<(u32, Option<Accepted>)>) -> bool {
         self.drain_info();
+        let horizon = self.latest_tick + AHEAD;
         let mut seen = 0u64;
-        let mut parts = Vec::new();
-        let mut pending = std::mem::take(&mut self.pending_info);
+        self.parts.clear();
+        // The pending list becomes this step's work list; what stays pending is pushed back.
+        std::mem::swap(&mut self.pending_info, &mut self.info_scratch);
         // Sort first, so a duplicate is always the later copy of the same content.
-        pending.sort_by_key(|m| (m.step, m.sender));
+        self.info_scratch.sort_by_key(|m| (m.step, m.sender));
         if let Some((me, c)) = own {
             seen |= 1 << me;
             if let Some(c) = c {
-                parts.push((me, c));
+                self.parts.push((me, c));
             }
         }
-        for m in pending.iter() {
+        for idx in 0..self.info_scratch.len() {
+            let m = self.info_scratch[idx];
             if own.is_some_and(|(me, _)| m.sender == me && m.step == k) {
                 continue; // our own broadcast
             }
-            if m.step > k {
-                self.pending_info.push(*m);
+            if m.step > k && m.step <= horizon {
+                self.pending_info.push(m);
                 continue;
             }
             if m.step == k && m.sender < self.n && contributors & (1 << m.sender) == 0 {
@@ -222,37 +259,56 @@ impl Common {
             if m.sender < self.n && self.link.lost(m.sender, self.id, m.step, Channel::Info) {
                 continue;
             }
-            match inbox::accept_info(m, k, self.n, &mut seen) {
-                Ok(Some(a)) => parts.push((m.sender, a)),
+            match inbox::accept_info(&m, k, self.n, &mut seen) {
+                Ok(Some(a)) => self.parts.push((m.sender, a)),
                 Ok(None) => {}
                 Err(r) => self.reject(m.sender, "info", r),
             }
         }
-        parts.sort_by_key(|(s, _)| *s);
-        let missed = contributors & !seen != 0;
-        (parts, missed)
+        self.info_scratch.clear();
+        self.parts.sort_by_key(|(s, _)| *s);
+        self.contributions.clear();
+        self.raw.clear();
+        for (_, a) in &self.parts {
+            self.contributions.push(a.contribution);
+            self.raw.push((a.origin, a.z));
+        }
+        contributors & !seen != 0
     }
 
-    /// Drains peer states into `sink`, applying the link model and validation.
-    fn drain_states<F: FnMut(PeerState)>(&mut self, mut sink: F) {
-        let latest = self.latest_tick;
-        let mut got = Vec::new();
-        while let Ok(Some(m)) = self.state.receive() {
-            got.push(*m);
+    /// Drains the state relay and hands every accepted peer state of a step before `before` to
+    /// `sink`, in (step, sender) order, applying the link model and validation. States of
+    /// later steps (a lagging estimator sees the world's next relays early) wait for a later
+    /// call, up to [`AHEAD`] steps beyond the newest tick; beyond that they cannot be genuine.
+    fn drain_states<F: FnMut(PeerState)>(&mut self, before: u64, mut sink: F) {
+        let horizon = self.latest_tick + AHEAD;
+        std::mem::swap(&mut self.pending_states, &mut self.state_scratch);
+        while let Ok(Some(batch)) = self.state.receive() {
+            self.state_scratch.extend_from_slice(batch.payload());
         }
-        got.sort_by_key(|m| (m.step, m.sender));
-        for m in got {
+        self.state_scratch.sort_by_key(|m| (m.step, m.sender));
+        for idx in 0..self.state_scratch.len() {
+            let m = self.state_scratch[idx];
             if m.sender == self.id {
+                continue;
+            }
+            if m.step >= before {
+                if m.step <= horizon && self.pending_states.len() < self.pending_cap {
+                    self.pending_states.push(m);
+                } else {
+                    self.reject(m.sender, "state", Reject::Future);
+                }
                 continue;
             }
             if m.sender < self.n && self.link.lost(m.sender, self.id, m.step, Channel::State) {
                 continue;
             }
-            match inbox::accept_state(&m, latest, self.n) {
+            match inbox::accept_state(&m, before - 1, self.n) {
                 Ok(s) => sink(s),
                 Err(r) => self.reject(m.sender, "state", r),
             }
         }
+        self.state_scratch.clear();
     }
 
     /// Waits for the next batch of ticks; `None` when the process should exit (with a code).
@@ -359,7 +415,7 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
                 tick_kind::STOP => return Ok(exit::OK),
                 tick_kind::MEASURE if me => {
                     participating = true;
-                    c.drain_states(|p| agent.observe_peer(p));
+                    c.drain_states(k, |p| agent.observe_peer(p));
                     let mut latest: Option<Obs> = None;
                     while let Ok(Some(o)) = obs_sub.receive() {
                         if o.step == k {
@@ -393,9 +449,8 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
                         Some((s, ctr)) if s == k => ctr,
                         _ => None,
                     };
-                    let (accepted, missed) = c.take_contributions(k, t.contributor_mask, Some((id, mine)));
-                    let (parts, raw) = split(&accepted);
-                    let d = agent.decide(k, t.alive_mask, &parts, &raw, missed);
+                    let missed = c.take_contributions(k, t.contributor_mask, Some((id, mine)));
+                    let d = agent.decide(k, t.alive_mask, &c.contributions, &c.raw, missed);
                     send_state(&state_pub, &c, k, id, &d);
                     last_step = Some(k);
                 }
@@ -412,11 +467,6 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
             }
         }
     }
-}
-
-/// Contributions and raw measurements of accepted messages, in sender order.
-fn split(accepted: &[(u32, Accepted)]) -> (Vec<Contribution>, Vec<(Vector2<f64>, Measurement)>) {
-    accepted.iter().map(|(_, a)| (a.contribution, (a.origin, a.z))).unzip()
 }
 
 fn send_info(p: &Publisher<Ipc, Info, ()>, c: &Common, k: u64, id: u32, mine: Option<Accepted>) {
@@ -475,6 +525,7 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
     let wake_recorder = Waker::new(&c.node, run, names::EV_RECORDER, boot.slots, &boot)?;
     let mut filter = TrackFilter::new(fcfg);
     let mut peers: Vec<Option<PeerState>> = vec![None; msg::MAX_AGENTS];
+    let mut tracks = Vec::with_capacity(msg::MAX_AGENTS);
     let idle = Duration::from_millis(s.timing.deadline_ms.max(500) * 2);
     let mut ticks = Vec::new();
     c.say_hello(role::ESTIMATOR, None);
@@ -491,33 +542,29 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
             match t.kind {
                 tick_kind::STOP => return Ok(exit::OK),
                 tick_kind::MEASURE => {
-                    c.drain_states(|p| {
+                    c.drain_states(k, |p| {
                         let slot = &mut peers[p.sender as usize];
                         if slot.is_none_or(|o| o.step < p.step) {
                             *slot = Some(p);
                         }
                     });
-                    let tracks: Vec<_> = peers
-                        .iter()
-                        .flatten()
-                        .filter_map(|p| {
-                            p.track.map(|tr| crate::filter::PeerTrack {
-                                sender: p.sender,
-                                step: p.step,
-                                track: tr,
-                                degraded: p.degraded,
-                            })
+                    tracks.clear();
+                    tracks.extend(peers.iter().flatten().filter_map(|p| {
+                        p.track.map(|tr| crate::filter::PeerTrack {
+                            sender: p.sender,
+                            step: p.step,
+                            track: tr,
+                            degraded: p.degraded,
                         })
-                        .collect();
+                    }));
                     if let Err(e) = filter.begin_step(k, &tracks) {
                         c.note(format_args!("estimator: step {k}: {e}"));
                     }
                 }
                 tick_kind::FUSE => {
-                    let (accepted, missed) = c.take_contributions(k, t.contributor_mask, None);
-                    let n = accepted.len() as u32;
-                    let (parts, raw) = split(&accepted);
-                    match filter.fuse(k, &parts, &raw, missed) {
+                    let missed = c.take_contributions(k, t.contributor_mask, None);
+                    let n = c.parts.len() as u32;
+                    match filter.fuse(k, &c.contributions, &c.raw, missed) {
                         Ok(g) => {
                             let (mean, cov) = inbox::gaussian_to_wire(&g);
                             let _ = track_pub.send_copy(Track {

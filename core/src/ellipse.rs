@@ -328,7 +328,11 @@ fn boundary_distance(c: &Confidence, M: &Matrix2<f64>, r_d: f64) -> f64 {
     let d = |t: f64| point_ellipse_distance(c.s1, c.s2, A * Vector2::new(t.cos(), t.sin()));
     let n = BOUNDARY_SAMPLES;
     let step = std::f64::consts::PI / n as f64;
-    let samples: Vec<f64> = (0..n).map(|k| d(k as f64 * step)).collect();
+    // On the stack: this runs many times per step (the guaranteed pattern's bisection).
+    let mut samples = [0.0; BOUNDARY_SAMPLES];
+    for (k, v) in samples.iter_mut().enumerate() {
+        *v = d(k as f64 * step);
+    }
     let mut best = f64::INFINITY;
     for k in 0..n {
         let prev = samples[(k + n - 1) % n];

@@ -120,7 +120,8 @@ pub fn ring_gaps(own_phase: f64, peer_phases: &[f64]) -> Option<(f64, f64)> {
 /// - N >= 3: `v0 + k r_d (gap_ahead - gap_behind) / 2`, a discrete-Laplacian consensus on the
 ///   gaps that balances every gap to `2pi/N` (the splay state).
 ///
-/// Independent of the order of `peer_phases`.
+/// Independent of the order of `peer_phases`. Allocation-free and linear in the number of
+/// peers: two passes of `min` over the slice, no sorting (the agents call it every step).
 pub fn phase_speed(own_phase: f64, peer_phases: &[f64], params: &PhaseParams, v0: f64, limits: &Limits) -> f64 {
     let kr = params.k * params.r_d;
     let u = match ring_gaps(own_phase, peer_phases) {
@@ -143,7 +144,8 @@ pub fn phase_speed(own_phase: f64, peer_phases: &[f64], params: &PhaseParams, v0
 /// - `n = 2`: `|min gap - pi/2|` (the smaller of the two gaps is the one the controller steers);
 /// - `n <= 1`: `0`.
 ///
-/// Independent of the order of `phases`; zero exactly at the desired spacing.
+/// Independent of the order of `phases`; zero exactly at the desired spacing. Allocates and
+/// sorts a copy of `phases`: it is a telemetry metric, not on an agent's step.
 pub fn spacing_error(phases: &[f64]) -> f64 {
     let n = phases.len();
     if n <= 1 {

@@ -2,20 +2,21 @@
 //!
 //! - **IPC floor** ([`floor_world`], [`floor_agent`]): real processes exchanging the swarm's
 //!   lockstep pattern over the same iceoryx2 services, QoS and event wake-ups as the roles
-//!   (`standoff_protocol::service`), with no math: per step the world sends N observations and a
-//!   MEASURE tick and wakes the swarm; every agent answers with an `Info` on the broadcast
-//!   service (so every peer receives it) and wakes the world with its own event id; the world
-//!   waits for all N (sample *and* notification, as the real world does), sends FUSE and wakes
-//!   the swarm; every agent drains its peers' `Info`, answers with a `State` (also broadcast)
-//!   and wakes the world; the world waits for all N states. What the swarm costs beyond this is
-//!   what its shells and extra roles (estimator, recorder, telemetry) add.
-//! - **IPC relay** (`--relay`, mode `ipc_relay` of `standoff scale`): a prototype of another
-//!   lockstep pattern, for comparison only. Agents send `Info` and `State` to the world alone;
-//!   the world, which waits for all of them anyway, republishes each kind as one slice sample
-//!   (sorted by sender) with the next tick. Every agent then receives one sample per kind
-//!   instead of N-1, so the per-step deliveries grow as N instead of N^2 and no subscriber
-//!   scans N publisher connections per sample (iceoryx2's `receive` looks for data from the
-//!   first connection on, every call).
+//!   (`standoff_protocol::service`), with no math: per step the world relays the previous
+//!   step's `State`s as one slice, sends N observations and a MEASURE tick and wakes the swarm;
+//!   every agent drains the state relay and its observation, answers with an `Info` on the
+//!   uplink and wakes the world with its own event id; the world waits for all N samples,
+//!   relays them as one slice, sends FUSE and wakes the swarm; every agent drains the info
+//!   relay, answers with a `State` and wakes the world; the world waits for all N states. What
+//!   the swarm costs beyond this is what its shells and extra roles (estimator, recorder,
+//!   telemetry) add.
+//! - **IPC broadcast** (`--broadcast`, mode `ipc_broadcast` of `standoff scale`): the swarm's
+//!   former pattern, for comparison. Every agent subscribes to every peer's `Info` and `State`
+//!   directly; the world waits for every sample *and* the sender's notification (sent after
+//!   `send()` returned, so the sample is in every peer's queue). Every agent then receives N-1
+//!   samples per kind instead of one slice, so deliveries grow as N^2, and every subscriber
+//!   scans N publisher connections per `receive` (iceoryx2 looks for data from the first
+//!   connection on, every call).
 //! - **Compute floor** ([`floor_compute`]): the agents' and the estimator's step functions and
 //!   the world's truth in one process with no IPC: per step the world observes, every agent
 //!   validates its peers' previous states (`inbox::accept_state`), predicts and turns its
@@ -81,9 +82,9 @@ pub struct FloorWorldArgs {
     /// How long one half-step may wait for the last answer before the floor fails, ms.
     #[arg(long, default_value_t = 10_000)]
     pub deadline_ms: u64,
-    /// Relay peer messages through the world (see the module documentation).
+    /// All-to-all peer messages instead of the world's relay (see the module documentation).
     #[arg(long)]
-    pub relay: bool,
+    pub broadcast: bool,
 }
 
 /// `standoff floor-agent` (hidden): one IPC floor agent.
@@ -101,9 +102,9 @@ pub struct FloorAgentArgs {
     /// How long to wait without a tick before giving up, ms.
     #[arg(long, default_value_t = 60_000)]
     pub wait_ms: u64,
-    /// Relay peer messages through the world (see the module documentation).
+    /// All-to-all peer messages instead of the world's relay (see the module documentation).
     #[arg(long)]
-    pub relay: bool,
+    pub broadcast: bool,
 }
 
 /// `standoff floor-compute` (hidden): the compute floor.
@@ -126,18 +127,16 @@ pub struct FloorComputeArgs {
     pub timing_out: Option<PathBuf>,
 }
 
-/// Service of the relay prototype carrying every agent's `Info` of a step as one slice.
-const INFO_BATCH: &str = "standoff/floor/info_batch";
-/// Service of the relay prototype carrying every agent's `State` of a step as one slice.
-const STATE_BATCH: &str = "standoff/floor/state_batch";
-
-/// Shape of a relay batch service: the world publishes, every agent reads.
-fn batch_spec(q: &Qos) -> PubSubSpec {
-    PubSubSpec {
-        publishers: 2,
-        subscribers: q.slots,
-        buffer: 4,
-        history: 0,
+/// Shape of the `Info` and `State` services: the swarm's uplink (the world alone reads), or with
+/// `broadcast` one every agent reads too.
+fn peer_spec(q: &Qos, broadcast: bool) -> PubSubSpec {
+    if broadcast {
+        PubSubSpec {
+            subscribers: q.slots,
+            ..spec::info(q)
+        }
+    } else {
+        spec::info(q)
     }
 }
 
@@ -190,7 +189,7 @@ impl WakeStats {
     }
 }
 
-/// The relay prototype's publishers of the `Info` and the `State` batches.
+/// The world's relay publishers of the `Info` and the `State` slices.
 type Batches = (Publisher<Ipc, [Info], ()>, Publisher<Ipc, [State], ()>);
 
 struct FloorWorld {
@@ -202,7 +201,7 @@ struct FloorWorld {
     info: Subscriber<Ipc, Info, ()>,
     state: Subscriber<Ipc, State, ()>,
     hello: Subscriber<Ipc, Hello, ()>,
-    /// Relay prototype: the batch publishers.
+    /// The relay publishers (`None` in the broadcast pattern).
     batches: Option<Batches>,
     infos: Vec<Info>,
     states: Vec<State>,
@@ -263,8 +262,8 @@ impl FloorWorld {
         }
     }
 
-    /// Relay prototype: republishes the collected `Info`s (or `State`s) as one slice, in sender
-    /// order, before the tick that makes the agents read it.
+    /// Republishes the collected `Info`s (or `State`s) as one slice, in sender order, before the
+    /// tick that makes the agents read it (as the real world does).
     fn relay(&mut self, states: bool) -> Result<()> {
         let Some((info_pub, state_pub)) = &self.batches else {
             return Ok(());
@@ -310,7 +309,10 @@ impl FloorWorld {
                     }
                 }
             }
-            if seen & notified & want == want {
+            // The relay needs only the samples (the world itself relays them); the broadcast
+            // pattern also needs each sender's notification (its sample is then in every queue).
+            let done = if self.batches.is_some() { seen } else { seen & notified };
+            if done & want == want {
                 return Ok(seen);
             }
             let elapsed = t0.elapsed();
@@ -318,7 +320,7 @@ impl FloorWorld {
                 bail!(
                     "floor world: step {k}: no {} from agents {:#x} within {} ms",
                     if states { "state" } else { "info" },
-                    want & !(seen & notified),
+                    want & !done,
                     self.deadline.as_millis()
                 );
             }
@@ -353,11 +355,11 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         let svc = open_pubsub::<Obs>(&node, &run, &names::obs(i), spec::obs(&qos), &qos)?;
         obs.push(svc.publisher_builder().create().map_err(ipc("obs publisher"))?);
     }
-    let info = open_pubsub::<Info>(&node, &run, names::INFO, spec::info(&qos), &qos)?
+    let info = open_pubsub::<Info>(&node, &run, names::INFO, peer_spec(&qos, a.broadcast), &qos)?
         .subscriber_builder()
         .create()
         .map_err(ipc("info subscriber"))?;
-    let state = open_pubsub::<State>(&node, &run, names::STATE, spec::state(&qos), &qos)?
+    let state = open_pubsub::<State>(&node, &run, names::STATE, peer_spec(&qos, a.broadcast), &qos)?
         .subscriber_builder()
         .create()
         .map_err(ipc("state subscriber"))?;
@@ -365,20 +367,20 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         .subscriber_builder()
         .create()
         .map_err(ipc("hello subscriber"))?;
-    let batches = if a.relay {
-        let ip = open_pubsub_slice::<Info>(&node, &run, INFO_BATCH, batch_spec(&qos), &qos)?
-            .publisher_builder()
-            .initial_max_slice_len(n)
-            .create()
-            .map_err(ipc("info batch publisher"))?;
-        let sp = open_pubsub_slice::<State>(&node, &run, STATE_BATCH, batch_spec(&qos), &qos)?
-            .publisher_builder()
-            .initial_max_slice_len(n)
-            .create()
-            .map_err(ipc("state batch publisher"))?;
-        Some((ip, sp))
-    } else {
+    let batches = if a.broadcast {
         None
+    } else {
+        let ip = open_pubsub_slice::<Info>(&node, &run, names::INFO_RELAY, spec::relay(&qos), &qos)?
+            .publisher_builder()
+            .initial_max_slice_len(qos.relay_capacity())
+            .create()
+            .map_err(ipc("info relay publisher"))?;
+        let sp = open_pubsub_slice::<State>(&node, &run, names::STATE_RELAY, spec::relay(&qos), &qos)?
+            .publisher_builder()
+            .initial_max_slice_len(qos.relay_capacity())
+            .create()
+            .map_err(ipc("state relay publisher"))?;
+        Some((ip, sp))
     };
     let mut w = FloorWorld {
         n,
@@ -426,7 +428,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
     if let Some(p) = &a.timing_out {
         let steps = a.steps + 1;
         let counters = serde_json::json!({
-            "mode": if a.relay { "ipc_relay" } else { "ipc_floor" },
+            "mode": if a.broadcast { "ipc_broadcast" } else { "ipc_floor" },
             "agents": n,
             "steps": steps,
             "world_wakeups": w.stats.wakeups,
@@ -443,7 +445,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
 enum Peers {
     /// One subscriber per kind with a connection to every peer's publisher.
     Broadcast(Subscriber<Ipc, Info, ()>, Subscriber<Ipc, State, ()>),
-    /// The world's batches (relay prototype).
+    /// The world's relays.
     Relay(Subscriber<Ipc, [Info], ()>, Subscriber<Ipc, [State], ()>),
 }
 
@@ -495,25 +497,25 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
         .subscriber_builder()
         .create()
         .map_err(ipc("tick subscriber"))?;
-    let info_svc = open_pubsub::<Info>(&node, &run, names::INFO, spec::info(&qos), &qos)?;
-    let state_svc = open_pubsub::<State>(&node, &run, names::STATE, spec::state(&qos), &qos)?;
-    // Broadcast: every agent subscribes to every peer; relay: to the world's two batches only.
-    let peers = if a.relay {
-        let ib = open_pubsub_slice::<Info>(&node, &run, INFO_BATCH, batch_spec(&qos), &qos)?;
-        let sb = open_pubsub_slice::<State>(&node, &run, STATE_BATCH, batch_spec(&qos), &qos)?;
-        Peers::Relay(
-            ib.subscriber_builder().create().map_err(ipc("info batch subscriber"))?,
-            sb.subscriber_builder()
-                .create()
-                .map_err(ipc("state batch subscriber"))?,
-        )
-    } else {
+    let info_svc = open_pubsub::<Info>(&node, &run, names::INFO, peer_spec(&qos, a.broadcast), &qos)?;
+    let state_svc = open_pubsub::<State>(&node, &run, names::STATE, peer_spec(&qos, a.broadcast), &qos)?;
+    // Relay: every agent subscribes to the world's two relays only; broadcast: to every peer.
+    let peers = if a.broadcast {
         Peers::Broadcast(
             info_svc.subscriber_builder().create().map_err(ipc("info subscriber"))?,
             state_svc
                 .subscriber_builder()
                 .create()
                 .map_err(ipc("state subscriber"))?,
+        )
+    } else {
+        let ib = open_pubsub_slice::<Info>(&node, &run, names::INFO_RELAY, spec::relay(&qos), &qos)?;
+        let sb = open_pubsub_slice::<State>(&node, &run, names::STATE_RELAY, spec::relay(&qos), &qos)?;
+        Peers::Relay(
+            ib.subscriber_builder().create().map_err(ipc("info relay subscriber"))?,
+            sb.subscriber_builder()
+                .create()
+                .map_err(ipc("state relay subscriber"))?,
         )
     };
     let hello = open_pubsub::<Hello>(&node, &run, names::HELLO, spec::hello(&qos), &qos)?

@@ -6,7 +6,8 @@
 //! | `swarm`         | `standoff run --agents N --timing`: world, N agents, estimator, recorder     |
 //! | `ipc_floor`     | `floor-world` + N `floor-agent`s: the same services and wake-ups, no math    |
 //! | `compute_floor` | `floor-compute`: every agent's step functions in one process, no IPC         |
-//! | `ipc_relay`     | the IPC floor with the world relaying peer messages (prototype, on request)  |
+//! | `ipc_broadcast` | the IPC floor with all-to-all peer messages instead of the world's relay (the |
+//! |                 | swarm's former pattern, for comparison, on request)                          |
 //!
 //! For every N, mode and repeat it spawns the run as a child of this executable, watches it
 //! from outside and reads what it wrote:
@@ -67,10 +68,10 @@ pub enum Mode {
     /// The step functions in one process, no IPC.
     #[value(name = "compute_floor")]
     ComputeFloor,
-    /// The IPC floor with the world relaying peer messages as batches (a prototype of another
-    /// pattern; not run unless asked for).
-    #[value(name = "ipc_relay")]
-    IpcRelay,
+    /// The IPC floor with every agent broadcasting to every peer instead of the world's relay
+    /// (the swarm's former pattern, for comparison; not run unless asked for).
+    #[value(name = "ipc_broadcast")]
+    IpcBroadcast,
 }
 
 impl Mode {
@@ -80,7 +81,7 @@ impl Mode {
             Mode::Swarm => "swarm",
             Mode::IpcFloor => "ipc_floor",
             Mode::ComputeFloor => "compute_floor",
-            Mode::IpcRelay => "ipc_relay",
+            Mode::IpcBroadcast => "ipc_broadcast",
         }
     }
 
@@ -89,7 +90,7 @@ impl Mode {
             Mode::Swarm => "sw",
             Mode::IpcFloor => "ip",
             Mode::ComputeFloor => "cp",
-            Mode::IpcRelay => "ir",
+            Mode::IpcBroadcast => "ib",
         }
     }
 }
@@ -148,16 +149,18 @@ pub struct Traffic {
 
 /// The traffic of one step of `mode` with `n` agents (`docs/performance.md` derives it):
 ///
-/// - `swarm`: the world publishes N `Obs`, 2 `Tick`s (MEASURE, FUSE) and one telemetry slice of
-///   N `TelemetryRow`s; every agent publishes one `Info` and one `State`; the estimator one
-///   `Track`; the recorder one `Progress`: 3N + 5 samples. Ticks reach N agents, the estimator,
-///   the recorder and the launcher; `Info` and `State` reach every agent (its own subscriber
-///   included), the world and the estimator; the track reaches world and recorder. The world
-///   notifies the swarm twice (N agents + estimator listen) and the recorder once, every agent
-///   notifies the world twice, the estimator the recorder once and the recorder the world once.
-/// - `ipc_floor`: the same without estimator, recorder, launcher and telemetry: 3N + 2 samples.
-/// - `ipc_relay`: agents send `Info` and `State` to the world only; the world republishes each
-///   kind as one slice of N that every agent reads: 3N + 4 samples, 7N deliveries.
+/// - `swarm`: the world publishes N `Obs`, 2 `Tick`s (MEASURE, FUSE), the two relay slices (every
+///   `Info`, every `State` of the step) and one telemetry slice of N `TelemetryRow`s; every agent
+///   publishes one `Info` and one `State` on the uplink; the estimator one `Track`; the recorder
+///   one `Progress`: 3N + 7 samples. Ticks reach N agents, the estimator, the recorder and the
+///   launcher; the uplink reaches the world only; each relay reaches N agents and the estimator;
+///   the track reaches world and recorder. The world notifies the swarm twice (N agents +
+///   estimator listen) and the recorder once, every agent notifies the world twice, the
+///   estimator the recorder and the world, the recorder the world.
+/// - `ipc_floor`: the same pattern without estimator, recorder, launcher and telemetry: 3N + 4
+///   samples, 7N deliveries.
+/// - `ipc_broadcast`: every agent's `Info` and `State` go to every agent and the world directly
+///   (no relay): 3N + 2 samples, 2N² + 5N deliveries.
 /// - `compute_floor`: nothing crosses a process boundary.
 pub fn traffic(mode: Mode, n: u64) -> Traffic {
     let sz = |s: usize| s as u64;
@@ -175,22 +178,31 @@ pub fn traffic(mode: Mode, n: u64) -> Traffic {
                 sz(size_of::<Progress>()),
             );
             let tick_subs = n + 3;
-            let peer_subs = n + 2;
+            let relay_subs = n + 1;
             Traffic {
-                msgs: 3 * n + 5,
-                bytes: n * obs + 2 * tick + n * info + n * state + n * row + track + prog,
-                deliveries: n + 2 * tick_subs + 2 * n * peer_subs + 1 + 2 + 1,
+                msgs: 3 * n + 7,
+                bytes: n * obs + 2 * tick + 2 * n * (info + state) + n * row + track + prog,
+                deliveries: n + 2 * tick_subs + 2 * n + 2 * relay_subs + 1 + 2 + 1,
                 delivered_bytes: n * obs
                     + 2 * tick_subs * tick
-                    + n * peer_subs * (info + state)
+                    + n * (info + state)
+                    + relay_subs * n * (info + state)
                     + n * row
                     + 2 * track
                     + prog,
-                notifications: 2 + 1 + 2 * n + 1 + 1,
-                wakeups: 2 * (n + 1) + 1 + 2 * n + 1 + 1,
+                notifications: 2 + 1 + 2 * n + 2 + 1,
+                wakeups: 2 * (n + 1) + 1 + 2 * n + 2 + 1,
             }
         }
-        Mode::IpcFloor => {
+        Mode::IpcFloor => Traffic {
+            msgs: 3 * n + 4,
+            bytes: n * obs + 2 * tick + 2 * n * (info + state),
+            deliveries: n + 2 * n + 2 * n + 2 * n,
+            delivered_bytes: n * obs + 2 * n * tick + n * (info + state) + n * n * (info + state),
+            notifications: 2 + 2 * n,
+            wakeups: 2 * n + 2 * n,
+        },
+        Mode::IpcBroadcast => {
             let peer_subs = n + 1;
             Traffic {
                 msgs: 3 * n + 2,
@@ -201,14 +213,6 @@ pub fn traffic(mode: Mode, n: u64) -> Traffic {
                 wakeups: 2 * n + 2 * n,
             }
         }
-        Mode::IpcRelay => Traffic {
-            msgs: 3 * n + 4,
-            bytes: n * obs + 2 * tick + 2 * n * info + 2 * n * state,
-            deliveries: n + 2 * n + 4 * n,
-            delivered_bytes: n * obs + 2 * n * tick + 2 * n * (info + state) + n * n * (info + state),
-            notifications: 2 + 2 * n,
-            wakeups: 2 * n + 2 * n,
-        },
         Mode::ComputeFloor => Traffic::default(),
     }
 }
@@ -542,9 +546,9 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
             ]);
             children.push(("launcher".to_owned(), spawn(p.exe, &args, &log)?));
         }
-        Mode::IpcFloor | Mode::IpcRelay => {
-            let relay: Vec<String> = if p.mode == Mode::IpcRelay {
-                vec!["--relay".into()]
+        Mode::IpcFloor | Mode::IpcBroadcast => {
+            let pattern: Vec<String> = if p.mode == Mode::IpcBroadcast {
+                vec!["--broadcast".into()]
             } else {
                 Vec::new()
             };
@@ -560,7 +564,7 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
                     "--agents".into(),
                     n.clone(),
                 ];
-                args.extend(relay.iter().cloned());
+                args.extend(pattern.iter().cloned());
                 agents.push(("floor-agent".to_owned(), spawn(p.exe, &args, &log)?));
             }
             let mut args: Vec<String> = vec![
@@ -574,7 +578,7 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
                 "--timing-out".into(),
                 timing,
             ];
-            args.extend(relay);
+            args.extend(pattern);
             children.push(("floor-world".to_owned(), spawn(p.exe, &args, &log)?));
             children.extend(agents);
         }
@@ -1178,16 +1182,16 @@ fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> 
         a.steps, a.repeats
     );
     let _ = writeln!(s, "## Time per step and the floors\n");
-    let relay = rows.iter().any(|r| r.mode == Mode::IpcRelay);
+    let broadcast = rows.iter().any(|r| r.mode == Mode::IpcBroadcast);
     let _ = writeln!(
         s,
         "| N | swarm µs/step | ipc_floor µs/step | compute_floor µs/step | swarm / ipc_floor | swarm / compute_floor | swarm steps/s | swarm p99 µs |{}",
-        if relay { " ipc_relay µs/step |" } else { "" }
+        if broadcast { " ipc_broadcast µs/step |" } else { "" }
     );
     let _ = writeln!(
         s,
         "|---:|---:|---:|---:|---:|---:|---:|---:|{}",
-        if relay { "---:|" } else { "" }
+        if broadcast { "---:|" } else { "" }
     );
     let tps = |r: Option<&Row>| r.map_or(f64::NAN, |r| 1e6 / r.steps_per_s);
     for &n in &ns {
@@ -1197,8 +1201,8 @@ fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> 
             find(rows, n, Mode::ComputeFloor),
         );
         let (t_sw, t_ip, t_cp) = (tps(sw), tps(ip), tps(cp));
-        let extra = if relay {
-            format!(" {} |", cell(tps(find(rows, n, Mode::IpcRelay)), 1))
+        let extra = if broadcast {
+            format!(" {} |", cell(tps(find(rows, n, Mode::IpcBroadcast)), 1))
         } else {
             String::new()
         };
@@ -1396,7 +1400,7 @@ fn log_chart_files(
 
 /// Draws steps/s and latency against N (log-log); a mode has one colour in both charts.
 fn plot(out: &Path, rows: &[Row]) -> Result<Vec<PathBuf>> {
-    let modes = [Mode::Swarm, Mode::IpcFloor, Mode::IpcRelay, Mode::ComputeFloor];
+    let modes = [Mode::Swarm, Mode::IpcFloor, Mode::IpcBroadcast, Mode::ComputeFloor];
     let line = |m: Mode, label: String, dashed: bool, f: &dyn Fn(&Row) -> f64| -> Option<Series> {
         let points: Vec<(f64, f64)> = rows
             .iter()
@@ -1572,21 +1576,23 @@ mod tests {
     #[test]
     fn traffic_counts_follow_the_design() {
         let t = traffic(Mode::Swarm, 4);
-        assert_eq!(t.msgs, 17);
-        assert_eq!(t.notifications, 2 * 4 + 5);
-        let f = traffic(Mode::IpcFloor, 4);
-        assert_eq!(f.msgs, 14);
+        assert_eq!(t.msgs, 19);
+        assert_eq!(t.deliveries, 7 * 4 + 12);
+        assert_eq!(t.notifications, 2 * 4 + 6);
+        let b = traffic(Mode::IpcBroadcast, 4);
+        assert_eq!(b.msgs, 14);
         assert_eq!(
-            f.bytes,
+            b.bytes,
             4 * (size_of::<Obs>() + size_of::<Info>() + size_of::<State>()) as u64 + 2 * size_of::<Tick>() as u64
         );
         // All-to-all broadcast: deliveries grow with N^2 (8x the agents, > 32x the deliveries);
-        // the relay grows with N.
-        assert!(traffic(Mode::Swarm, 64).deliveries > 32 * traffic(Mode::Swarm, 8).deliveries);
+        // the relay (swarm and its floor) grows with N.
+        assert!(traffic(Mode::IpcBroadcast, 64).deliveries > 32 * traffic(Mode::IpcBroadcast, 8).deliveries);
         assert_eq!(
-            traffic(Mode::IpcRelay, 64).deliveries,
-            8 * traffic(Mode::IpcRelay, 8).deliveries
+            traffic(Mode::IpcFloor, 64).deliveries,
+            8 * traffic(Mode::IpcFloor, 8).deliveries
         );
+        assert!(traffic(Mode::Swarm, 64).deliveries < 8 * traffic(Mode::Swarm, 8).deliveries);
         assert_eq!(traffic(Mode::ComputeFloor, 64), Traffic::default());
     }
 

@@ -108,6 +108,10 @@ impl RunId {
         let mut c = Config::default();
         c.global.prefix =
             FileName::new(self.prefix().as_bytes()).map_err(|_| ServiceError::BadRunId(self.0.clone()))?;
+        // iceoryx2 would scan every node of the run for dead ones on every service open: O(N)
+        // per open, O(N^2) for a swarm's start-up. Dead nodes are cleaned where they are noticed
+        // (`cleanup_dead_nodes`, the world's fault handling, the launcher) and on node creation.
+        c.global.service.cleanup_dead_nodes_on_open = false;
         Ok(c)
     }
 }
@@ -143,10 +147,15 @@ pub mod names {
     pub const SCENARIO: &str = "standoff/scenario";
     /// The world's clock.
     pub const TICK: &str = "standoff/tick";
-    /// Agents' measurement information.
+    /// Agents' measurement information, agent to world (the simulated radio's uplink).
     pub const INFO: &str = "standoff/info";
-    /// Agents' commands, phases and tracks.
+    /// Agents' commands, phases and tracks, agent to world (uplink).
     pub const STATE: &str = "standoff/state";
+    /// Every `Info` the world received for a step, as one slice, world to every peer (the
+    /// simulated radio's broadcast).
+    pub const INFO_RELAY: &str = "standoff/relay/info";
+    /// Every `State` the world received for a step, as one slice, world to every peer.
+    pub const STATE_RELAY: &str = "standoff/relay/state";
     /// Role announcements.
     pub const HELLO: &str = "standoff/hello";
     /// Telemetry rows assembled by the world.
@@ -201,6 +210,13 @@ impl Qos {
             nodes: n + HEADROOM,
             recorder_window: 64,
         }
+    }
+
+    /// Most messages of one kind the world relays per step: one per port slot, so every agent
+    /// and a few stray publishers (restarted agents, tools, a misbehaving process) fit; the
+    /// world drops and counts the rest.
+    pub fn relay_capacity(&self) -> usize {
+        self.slots
     }
 
     /// Per-connection buffer of the telemetry stream (twice the recorder window).
@@ -363,21 +379,34 @@ pub mod spec {
             history: 0,
         }
     }
-    /// Measurement information: all agents publish; agents, estimator, recorder read.
+    /// Measurement information uplink: every agent publishes; the world reads (and a tool or
+    /// a test's relay).
     pub fn info(q: &Qos) -> PubSubSpec {
         PubSubSpec {
             publishers: q.slots,
-            subscribers: q.slots,
+            subscribers: 4,
             buffer: 8,
             history: 0,
         }
     }
-    /// Agent answers: all agents publish; world, agents, estimator, recorder read.
+    /// Agent answers uplink: every agent publishes; the world reads.
     pub fn state(q: &Qos) -> PubSubSpec {
         PubSubSpec {
             publishers: q.slots,
-            subscribers: q.slots,
+            subscribers: 4,
             buffer: 8,
+            history: 0,
+        }
+    }
+    /// A relay of one kind ([`super::names::INFO_RELAY`], [`super::names::STATE_RELAY`]): the
+    /// world publishes one slice of at most [`Qos::relay_capacity`] messages per step; agents
+    /// and estimator read. The buffer covers the estimator's lag (the world keeps it within 3
+    /// steps) with room to spare.
+    pub fn relay(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 2,
+            subscribers: q.slots,
+            buffer: 6,
             history: 0,
         }
     }

@@ -24,6 +24,7 @@ use standoff_protocol::service::{
     self, Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
 };
 
+use crate::relay::{Kept, RelayBuffer};
 use crate::world::World;
 
 /// Exit codes of the world process (the launcher reads them).
@@ -106,6 +107,8 @@ struct Ports {
     obs: Vec<Publisher<Ipc, Obs, ()>>,
     info: Subscriber<Ipc, Info, ()>,
     state: Subscriber<Ipc, State, ()>,
+    info_relay: Publisher<Ipc, [Info], ()>,
+    state_relay: Publisher<Ipc, [State], ()>,
     hello: Subscriber<Ipc, Hello, ()>,
     telemetry: Publisher<Ipc, [TelemetryRow], ()>,
     events: Publisher<Ipc, WorldEvent, ()>,
@@ -145,6 +148,8 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
     }
     let info_svc = open_pubsub::<Info>(&node, run, names::INFO, spec::info(&qos), &qos)?;
     let state_svc = open_pubsub::<State>(&node, run, names::STATE, spec::state(&qos), &qos)?;
+    let info_relay_svc = open_pubsub_slice::<Info>(&node, run, names::INFO_RELAY, spec::relay(&qos), &qos)?;
+    let state_relay_svc = open_pubsub_slice::<State>(&node, run, names::STATE_RELAY, spec::relay(&qos), &qos)?;
     let hello_svc = open_pubsub::<Hello>(&node, run, names::HELLO, spec::hello(&qos), &qos)?;
     let tele_svc = open_pubsub_slice::<TelemetryRow>(&node, run, names::TELEMETRY, spec::telemetry(&qos), &qos)?;
     let ev_svc = open_pubsub::<WorldEvent>(&node, run, names::EVENTS, spec::events(&qos), &qos)?;
@@ -163,6 +168,16 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
             .subscriber_builder()
             .create()
             .map_err(port("state subscriber"))?,
+        info_relay: info_relay_svc
+            .publisher_builder()
+            .initial_max_slice_len(qos.relay_capacity())
+            .create()
+            .map_err(port("info relay publisher"))?,
+        state_relay: state_relay_svc
+            .publisher_builder()
+            .initial_max_slice_len(qos.relay_capacity())
+            .create()
+            .map_err(port("state relay publisher"))?,
         hello: hello_svc
             .subscriber_builder()
             .create()
@@ -198,6 +213,11 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
         .map_err(port("scenario send"))?;
     p.wake_swarm.wake();
 
+    let timed_steps = if expect.timing.is_some() {
+        scenario.steps() as usize + 1
+    } else {
+        0
+    };
     let mut w = Shell {
         run: run.clone(),
         s: scenario.clone(),
@@ -219,9 +239,12 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
         p,
         node,
         rows: Vec::with_capacity(n),
+        relay_info: RelayBuffer::new(n, qos.relay_capacity() - n),
+        relay_state: RelayBuffer::new(n, qos.relay_capacity() - n),
+        observations: Vec::with_capacity(n),
         events_sent: 0,
         sup_seq: 0,
-        step_ns: Vec::new(),
+        step_ns: Vec::with_capacity(timed_steps),
     };
     w.startup()?;
     let code = w.main_loop()?;
@@ -245,6 +268,12 @@ struct Shell {
     p: Ports,
     node: Node<Ipc>,
     rows: Vec<TelemetryRow>,
+    /// Every `Info` received since the last relay.
+    relay_info: RelayBuffer<Info>,
+    /// Every `State` received since the last relay.
+    relay_state: RelayBuffer<State>,
+    /// This step's measurements (reused: the hot path does not allocate).
+    observations: Vec<standoff_core::sensor::Measurement>,
     events_sent: u64,
     sup_seq: u64,
     step_ns: Vec<u64>,
@@ -329,6 +358,8 @@ impl Shell {
                 }
                 let _ = self.p.telemetry.update_connections();
                 let _ = self.p.events.update_connections();
+                let _ = self.p.info_relay.update_connections();
+                let _ = self.p.state_relay.update_connections();
                 return Ok(());
             }
             if t0.elapsed() > limit {
@@ -549,9 +580,8 @@ impl Shell {
 
     /// Waits until every agent in `expect` answered, checking silent ones for death every
     /// 100 ms and declaring them unresponsive at the deadline. An agent counts as answered when
-    /// its sample is here *and* its own notification arrived: it notifies only after `send()`
-    /// returned, i.e. once the sample sits in every peer's queue too (send fills the queues one
-    /// by one, so seeing the sample alone would let the next tick overtake it at a peer).
+    /// its sample is here: the world is the uplink's only reader and relays what it received
+    /// itself, so no peer can be missing a sample the world has seen.
     fn collect<F: FnMut(&mut Shell) -> u64>(
         &mut self,
         expect: u64,
@@ -559,10 +589,9 @@ impl Shell {
         mut drain: F,
     ) -> (u64, bool) {
         let t0 = Instant::now();
-        let mut notified = 0u64;
         let mut seen = drain(self);
         loop {
-            let done = seen & notified;
+            let done = seen;
             let live = self.alive_mask();
             if done & expect & live == expect & live {
                 return (done, false);
@@ -582,7 +611,7 @@ impl Shell {
                 return (done, false);
             }
             let slice = Duration::from_millis(100).min(self.deadline - elapsed);
-            let wake = self.p.inbox.wait_ids(slice, &mut notified);
+            let wake = self.p.inbox.wait(slice);
             if wake == Wake::Terminate {
                 return (done, true);
             }
@@ -591,9 +620,9 @@ impl Shell {
             // silent agent dead? An early empty wake-up (a coalesced notification whose bit an
             // earlier drain consumed) is not silence, and listing the run's nodes is costly.
             let silent = wake == Wake::PeerDied || (wake == Wake::Timeout && t0.elapsed() >= elapsed + slice);
-            if silent && (seen & notified) & expect != expect {
+            if silent && seen & expect != expect {
                 for i in 0..self.agents.len() {
-                    if expect & !(seen & notified) & (1 << i) != 0 {
+                    if expect & !seen & (1 << i) != 0 {
                         self.lose_or_exclude(i, false);
                     }
                 }
@@ -626,10 +655,22 @@ impl Shell {
         }
     }
 
+    /// Logs a message the relay had no place for (rare: only a flooding process causes it).
+    fn relay_dropped(kept: Kept, what: &str, dropped: u64) {
+        if kept == Kept::Dropped && (dropped <= 10 || dropped.is_multiple_of(1000)) {
+            eprintln!("world: {what} relay full (a flooding publisher?); dropped {dropped} so far");
+        }
+    }
+
+    /// Reads the `Info` uplink: every message is kept for the relay (the receivers validate
+    /// them, as they would on a shared radio channel); returns the agents whose `Info` for the
+    /// current step arrived.
     fn drain_info(&mut self) -> u64 {
         let k = self.world.step();
         let mut seen = 0;
         while let Ok(Some(m)) = self.p.info.receive() {
+            let kept = self.relay_info.push(*m, m.step, m.sender, k);
+            Self::relay_dropped(kept, "info", self.relay_info.dropped());
             if m.step == k && (m.sender as usize) < self.agents.len() {
                 seen |= 1 << m.sender;
             }
@@ -637,18 +678,55 @@ impl Shell {
         seen
     }
 
+    /// Reads the `State` uplink like [`Shell::drain_info`]; the first state of an agent for the
+    /// current step carries its command.
     fn drain_state(&mut self) -> u64 {
         let k = self.world.step();
         let mut seen = 0;
         while let Ok(Some(m)) = self.p.state.receive() {
+            let kept = self.relay_state.push(*m, m.step, m.sender, k);
+            Self::relay_dropped(kept, "state", self.relay_state.dropped());
             let i = m.sender as usize;
-            if m.step == k && i < self.agents.len() {
+            if m.step == k && i < self.agents.len() && seen & (1 << i) == 0 {
                 seen |= 1 << i;
                 self.world.set_command(i, m.u1, m.u2);
                 self.agents[i].last = Some(*m);
             }
         }
         seen
+    }
+
+    /// Broadcasts what the uplink brought since the last relay as one slice, sorted by
+    /// (step, sender), before the tick that makes the receivers read it.
+    fn relay<T: Copy + std::fmt::Debug + ZeroCopySend>(
+        publisher: &Publisher<Ipc, [T], ()>,
+        msgs: &[T],
+        what: &str,
+        k: u64,
+    ) {
+        if msgs.is_empty() {
+            return;
+        }
+        match publisher.loan_slice_uninit(msgs.len()) {
+            Ok(s) => {
+                if let Err(e) = s.write_from_slice(msgs).send() {
+                    eprintln!("world: {what} relay of step {k} not sent: {e:?}");
+                }
+            }
+            Err(e) => eprintln!("world: {what} relay of step {k} not loaned: {e:?}"),
+        }
+    }
+
+    fn relay_info(&mut self) {
+        let k = self.world.step();
+        let msgs = self.relay_info.take(|m| (m.step, m.sender));
+        Self::relay(&self.p.info_relay, msgs, "info", k);
+    }
+
+    fn relay_state(&mut self) {
+        let k = self.world.step();
+        let msgs = self.relay_state.take(|m| (m.step, m.sender));
+        Self::relay(&self.p.state_relay, msgs, "state", k);
     }
 
     fn drain_progress(&mut self) {
@@ -797,7 +875,8 @@ impl Shell {
                 eprintln!("world: every agent is lost at step {k}; stopping");
                 return Ok(exit::NO_AGENTS);
             }
-            let z = self.world.observe();
+            self.world.observe_into(&mut self.observations);
+            let z = &self.observations;
             for (i, o) in self.p.obs.iter().enumerate() {
                 if mask & (1 << i) == 0 {
                     continue;
@@ -824,11 +903,14 @@ impl Shell {
                 return Ok(exit::TERMINATED);
             }
             let mask = self.alive_mask();
+            self.relay_info();
             self.tick(tick_kind::FUSE, mask, contributors & mask, 0);
             let (_, term) = self.collect(mask, budget, Shell::drain_state);
             if term {
                 return Ok(exit::TERMINATED);
             }
+            // The peers read the states of step k at the MEASURE tick of k + 1.
+            self.relay_state();
             self.publish_telemetry();
             if self.expect.timing.is_some() {
                 self.step_ns.push(step_t0.elapsed().as_nanos() as u64);

@@ -136,16 +136,25 @@ impl World {
 
     /// Every robot's noisy measurement of the target at the current step (eq 6). Drawn for
     /// every robot every step (see the module doc).
+    ///
+    /// Allocates the returned `Vec`; a step loop reuses one buffer with [`World::observe_into`].
     pub fn observe(&mut self) -> Vec<Measurement> {
+        let mut out = Vec::with_capacity(self.robots.len());
+        self.observe_into(&mut out);
+        out
+    }
+
+    /// [`World::observe`] into a caller's buffer: `out` is cleared and refilled with one
+    /// measurement per robot, in robot order. Allocation-free once `out` has held as many
+    /// measurements as there are robots, so the step loop (this, [`World::set_command`],
+    /// [`World::advance`]) allocates nothing in the steady state.
+    pub fn observe_into(&mut self, out: &mut Vec<Measurement>) {
         let t = Vector2::new(self.target[0], self.target[1]);
-        self.robots
-            .iter()
-            .zip(self.rng_sensor.iter_mut())
-            .map(|(p, r)| {
-                let d = normal2(r);
-                sensor::simulate(self.model, &self.noise, self.negative, p.position(), t, d)
-            })
-            .collect()
+        out.clear();
+        out.extend(self.robots.iter().zip(self.rng_sensor.iter_mut()).map(|(p, r)| {
+            let d = normal2(r);
+            sensor::simulate(self.model, &self.noise, self.negative, p.position(), t, d)
+        }));
     }
 
     /// Holds a command for robot `i` over the next period (robots whose agent is silent keep
@@ -212,6 +221,21 @@ mod tests {
         s2.seed = 2;
         let mut c = World::new(&s2);
         assert_ne!(World::new(&s).observe(), c.observe());
+    }
+
+    #[test]
+    fn observe_into_draws_what_observe_draws() {
+        let s = load(embedded("paper").unwrap()).unwrap().with_agent_count(5);
+        let mut a = World::new(&s);
+        let mut b = World::new(&s);
+        // A buffer holding stale entries of another length is cleared first.
+        let mut buf = vec![Measurement::EMPTY; 9];
+        for _ in 0..20 {
+            b.observe_into(&mut buf);
+            assert_eq!(a.observe(), buf);
+            a.advance();
+            b.advance();
+        }
     }
 
     #[test]

@@ -139,12 +139,18 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             assert!(med > 0.0 && p99 >= med, "N={n} {mode}: median {med} µs, p99 {p99} µs");
             assert!(num(row, "rss_peak_kb") > 0.0, "N={n} {mode}: no RSS");
             let msgs = num(row, "msgs_per_step") as u64;
-            let want = match mode {
-                "swarm" => 3 * n + 5,
-                "ipc_floor" => 3 * n + 2,
-                _ => 0,
+            // The world relays peer messages: both grow as N (docs/performance.md).
+            let (want, want_deliveries) = match mode {
+                "swarm" => (3 * n + 7, 7 * n + 12),
+                "ipc_floor" => (3 * n + 4, 7 * n),
+                _ => (0, 0),
             };
             assert_eq!(msgs, want, "N={n} {mode}: messages per step");
+            assert_eq!(
+                num(row, "deliveries_per_step") as u64,
+                want_deliveries,
+                "N={n} {mode}: deliveries per step"
+            );
             if mode != "compute_floor" {
                 assert!(num(row, "shm_bytes") > 0.0, "N={n} {mode}: no shared memory seen");
                 assert!(num(row, "startup_s") > 0.0, "N={n} {mode}: no start-up time");

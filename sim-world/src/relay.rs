@@ -1,0 +1,144 @@
+//! What the world relays of one kind of peer message in one half-step (the simulated radio).
+//!
+//! The world reads every agent's uplink and republishes what it received as one slice. It does
+//! not judge content (the receivers validate), but it must not let anybody crowd a genuine
+//! answer out of a bounded slice: the first message of each scenario agent for the current step
+//! has a reserved place ("primary"), everything else (late, duplicated, forged, unknown
+//! senders) shares a fixed number of extra places and is dropped and counted beyond them.
+//!
+//! Invariant: the relayed slice is sorted by (step, sender), stably, so its content never depends
+//! on how the messages of different senders interleaved on the way in.
+
+/// Collects the messages of one kind for the next relay.
+#[derive(Debug, Clone)]
+pub struct RelayBuffer<T> {
+    n_agents: usize,
+    primary: Vec<T>,
+    primary_seen: u64,
+    extra: Vec<T>,
+    extra_capacity: usize,
+    out: Vec<T>,
+    dropped: u64,
+}
+
+/// What [`RelayBuffer::push`] did with a message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kept {
+    /// The first message of a scenario agent for the current step.
+    Primary,
+    /// Anything else, while extra places are left.
+    Extra,
+    /// Dropped: no extra place left.
+    Dropped,
+}
+
+impl<T: Copy> RelayBuffer<T> {
+    /// A buffer for a swarm of `n_agents` (at most 64) with `extra_capacity` places for
+    /// everything that is not a first answer; it never allocates after this.
+    pub fn new(n_agents: usize, extra_capacity: usize) -> Self {
+        Self {
+            n_agents,
+            primary: Vec::with_capacity(n_agents),
+            primary_seen: 0,
+            extra: Vec::with_capacity(extra_capacity),
+            extra_capacity,
+            out: Vec::with_capacity(n_agents + extra_capacity),
+            dropped: 0,
+        }
+    }
+
+    /// Most messages one relay can carry.
+    pub fn capacity(&self) -> usize {
+        self.n_agents + self.extra_capacity
+    }
+
+    /// Takes `m`, which says it is from `sender` for `step`, while the world collects step
+    /// `current`.
+    pub fn push(&mut self, m: T, step: u64, sender: u32, current: u64) -> Kept {
+        let agent = sender as usize;
+        if step == current && agent < self.n_agents && self.primary_seen & (1 << agent) == 0 {
+            self.primary_seen |= 1 << agent;
+            self.primary.push(m);
+            Kept::Primary
+        } else if self.extra.len() < self.extra_capacity {
+            self.extra.push(m);
+            Kept::Extra
+        } else {
+            self.dropped += 1;
+            Kept::Dropped
+        }
+    }
+
+    /// Messages dropped so far (over the whole run).
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+
+    /// The next relay, sorted by `key` (stable), and empties the buffer for the next half-step.
+    /// The slice stays valid until the next call.
+    pub fn take<K: Ord>(&mut self, key: impl Fn(&T) -> K) -> &[T] {
+        self.out.clear();
+        self.out.extend_from_slice(&self.primary);
+        self.out.extend_from_slice(&self.extra);
+        self.out.sort_by_key(key);
+        self.primary.clear();
+        self.extra.clear();
+        self.primary_seen = 0;
+        &self.out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// (step, sender, payload)
+    type M = (u64, u32, u32);
+
+    fn push(b: &mut RelayBuffer<M>, m: M, current: u64) -> Kept {
+        b.push(m, m.0, m.1, current)
+    }
+
+    #[test]
+    fn a_flood_cannot_crowd_out_a_genuine_answer() {
+        let mut b = RelayBuffer::<M>::new(3, 2);
+        // A rogue floods first, with forged and unknown senders, for several steps.
+        for i in 0..50 {
+            push(&mut b, (9, 40 + i, 0), 10);
+            push(&mut b, (10, 1, 99), 10); // a forged copy of agent 1's answer, before it
+        }
+        assert_eq!(push(&mut b, (10, 0, 1), 10), Kept::Primary);
+        assert_eq!(push(&mut b, (10, 2, 1), 10), Kept::Primary);
+        // The forgery came first, so the genuine agent 1 is the duplicate: out of places.
+        assert_eq!(push(&mut b, (10, 1, 1), 10), Kept::Dropped);
+        let out = b.take(|m| (m.0, m.1)).to_vec();
+        assert_eq!(out.len(), b.capacity());
+        for agent in 0..3 {
+            assert!(
+                out.iter().any(|m| m.0 == 10 && m.1 == agent),
+                "agent {agent} is relayed"
+            );
+        }
+        assert!(out.windows(2).all(|w| (w[0].0, w[0].1) <= (w[1].0, w[1].1)), "sorted");
+        // 100 flood messages: one forged primary and two extras kept; then the genuine duplicate.
+        assert_eq!(b.dropped(), 100 - 3 + 1);
+    }
+
+    #[test]
+    fn the_relay_does_not_depend_on_the_interleaving() {
+        let msgs: Vec<M> = vec![(5, 2, 7), (5, 0, 8), (4, 1, 9), (5, 1, 10), (6, 9, 11)];
+        let mut a = RelayBuffer::<M>::new(3, 4);
+        let mut b = RelayBuffer::<M>::new(3, 4);
+        for m in &msgs {
+            push(&mut a, *m, 5);
+        }
+        for m in msgs.iter().rev() {
+            push(&mut b, *m, 5);
+        }
+        let key = |m: &M| (m.0, m.1);
+        assert_eq!(a.take(key).to_vec(), b.take(key).to_vec());
+        // Emptied for the next half-step.
+        assert!(a.take(key).is_empty());
+        assert_eq!(push(&mut a, (6, 0, 1), 6), Kept::Primary);
+    }
+}
