@@ -156,7 +156,11 @@ impl Common {
             n: s.agents.len() as u32,
             link: LinkModel::new(&s),
             wake_world: Waker::new(&node, run, names::EV_WORLD, boot.slots, &boot)?,
-            tick: tick.subscriber_builder().create().map_err(port("tick subscriber"))?,
+            tick: tick
+                .subscriber_builder()
+                .buffer_size(service::TICKS_PER_ROLE)
+                .create()
+                .map_err(port("tick subscriber"))?,
             info: info
                 .subscriber_builder()
                 .create()
@@ -522,7 +526,7 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
         .create()
         .map_err(port("track publisher"))?;
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
-    let wake_recorder = Waker::new(&c.node, run, names::EV_RECORDER, boot.slots, &boot)?;
+    let wake_flow = Waker::new(&c.node, run, names::EV_FLOW, boot.slots, &boot)?;
     let mut filter = TrackFilter::new(fcfg);
     let mut peers: Vec<Option<PeerState>> = vec![None; msg::MAX_AGENTS];
     let mut tracks = Vec::with_capacity(msg::MAX_AGENTS);
@@ -574,9 +578,10 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
                                 mean,
                                 cov,
                             });
-                            wake_recorder.wake();
-                            // The world keeps the estimator within a few steps: tell it.
-                            c.wake_world.wake();
+                            // The world keeps the estimator within a few steps: tell it on the
+                            // flow channel (it listens there only while it waits for us). The
+                            // recorder reads the tracks when the world wakes it.
+                            wake_flow.wake();
                         }
                         Err(e) => c.note(format_args!("estimator: step {k}: {e}")),
                     }

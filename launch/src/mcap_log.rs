@@ -57,6 +57,8 @@ pub struct McapLog {
     writer: mcap::Writer<BufWriter<File>>,
     channels: BTreeMap<&'static str, u16>,
     sequence: u32,
+    /// One message's JSON, reused.
+    buf: Vec<u8>,
 }
 
 impl McapLog {
@@ -67,7 +69,7 @@ impl McapLog {
     pub fn create(dir: &Path) -> Result<Self> {
         let path = dir.join("run.mcap");
         let f = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
-        let mut writer = mcap::Writer::new(BufWriter::new(f))?;
+        let mut writer = mcap::Writer::new(BufWriter::with_capacity(1 << 20, f))?;
         let mut channels = BTreeMap::new();
         for (topic, name) in TOPICS {
             let s = serde_json::to_vec(&schema(name))?;
@@ -79,6 +81,7 @@ impl McapLog {
             writer,
             channels,
             sequence: 0,
+            buf: Vec::with_capacity(4096),
         })
     }
 
@@ -91,7 +94,8 @@ impl McapLog {
             .channels
             .get(topic)
             .with_context(|| format!("no MCAP channel {topic}"))?;
-        let data = serde_json::to_vec(msg)?;
+        self.buf.clear();
+        serde_json::to_writer(&mut self.buf, msg)?;
         self.sequence += 1;
         let time = if t.is_finite() && t >= 0.0 {
             (t * 1e9).round() as u64
@@ -104,7 +108,7 @@ impl McapLog {
             log_time: time,
             publish_time: time,
         };
-        self.writer.write_to_known_channel(&header, &data)?;
+        self.writer.write_to_known_channel(&header, &self.buf)?;
         Ok(())
     }
 

@@ -58,49 +58,57 @@ pub const TELEMETRY_HEADER: &[&str] = &[
     "p_vxvy",
 ];
 
-/// One telemetry row as CSV fields (shortest round-trip float formatting: deterministic).
-pub fn telemetry_fields(r: &TelemetryRow) -> Vec<String> {
-    let f = |v: f64| v.to_string();
-    vec![
-        f(r.t),
-        r.step.to_string(),
-        r.agent.to_string(),
-        r.alive.to_string(),
-        f(r.pose[0]),
-        f(r.pose[1]),
-        f(r.pose[2]),
-        f(r.u[0]),
-        f(r.u[1]),
-        f(r.target[0]),
-        f(r.target[1]),
-        f(r.target[2]),
-        f(r.target[3]),
-        f(r.est[0]),
-        f(r.est[1]),
-        f(r.est[2]),
-        f(r.est[3]),
-        f(r.cov[0][0]),
-        f(r.cov[0][1]),
-        f(r.cov[1][1]),
-        f(r.m[0][0]),
-        f(r.m[0][1]),
-        f(r.m[1][0]),
-        f(r.m[1][1]),
-        f(r.phase),
-        f(r.cov[2][2]),
-        f(r.cov[3][3]),
-        f(report::row_dm(r)),
-        f(report::row_separation(r)),
-        u32::from(r.flags & msg::state_flags::DEGRADED != 0).to_string(),
-        r.fused.to_string(),
-        r.rejected.to_string(),
-        f(r.cov[0][2]),
-        f(r.cov[0][3]),
-        f(r.cov[1][2]),
-        f(r.cov[1][3]),
-        f(r.cov[2][3]),
-    ]
+/// Formats telemetry rows as CSV records (shortest round-trip float formatting, `Display`:
+/// deterministic) into one reused record, so writing a row allocates nothing.
+#[derive(Debug, Default)]
+pub struct RowFormatter {
+    record: csv::ByteRecord,
+    field: String,
 }
+
+impl RowFormatter {
+    fn push(&mut self, v: impl std::fmt::Display) {
+        use std::fmt::Write;
+        self.field.clear();
+        let _ = write!(self.field, "{v}");
+        self.record.push_field(self.field.as_bytes());
+    }
+
+    /// The CSV record of `r`, in the order of [`TELEMETRY_HEADER`].
+    pub fn format(&mut self, r: &TelemetryRow) -> &csv::ByteRecord {
+        self.record.clear();
+        self.push(r.t);
+        self.push(r.step);
+        self.push(r.agent);
+        self.push(r.alive);
+        for v in r.pose.iter().chain(&r.u).chain(&r.target).chain(&r.est) {
+            self.push(v);
+        }
+        self.push(r.cov[0][0]);
+        self.push(r.cov[0][1]);
+        self.push(r.cov[1][1]);
+        for v in r.m.iter().flatten() {
+            self.push(v);
+        }
+        self.push(r.phase);
+        self.push(r.cov[2][2]);
+        self.push(r.cov[3][3]);
+        self.push(report::row_dm(r));
+        self.push(report::row_separation(r));
+        self.push(u32::from(r.flags & msg::state_flags::DEGRADED != 0));
+        self.push(r.fused);
+        self.push(r.rejected);
+        self.push(r.cov[0][2]);
+        self.push(r.cov[0][3]);
+        self.push(r.cov[1][2]);
+        self.push(r.cov[1][3]);
+        self.push(r.cov[2][3]);
+        &self.record
+    }
+}
+
+/// Buffer of every recorder file: the recorder writes a batch of rows at a time.
+const FILE_BUFFER: usize = 1 << 20;
 
 struct Files {
     telemetry: csv::Writer<BufWriter<File>>,
@@ -113,7 +121,7 @@ impl Files {
         let open = |name: &str| -> Result<csv::Writer<BufWriter<File>>> {
             let p = out.join(name);
             let f = File::create(&p).with_context(|| format!("creating {}", p.display()))?;
-            Ok(csv::Writer::from_writer(BufWriter::new(f)))
+            Ok(csv::Writer::from_writer(BufWriter::with_capacity(FILE_BUFFER, f)))
         };
         let mut telemetry = open("telemetry.csv")?;
         telemetry.write_record(TELEMETRY_HEADER)?;
@@ -172,6 +180,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
         .map_err(|e| anyhow::anyhow!("events subscriber: {e:?}"))?;
     let tick = open_pubsub::<Tick>(&node, run, names::TICK, spec::tick(&qos), &qos)?
         .subscriber_builder()
+        .buffer_size(qos.tick_buffer())
         .create()
         .map_err(|e| anyhow::anyhow!("tick subscriber: {e:?}"))?;
     let progress = open_pubsub::<Progress>(&node, run, names::PROGRESS, spec::progress(&qos), &qos)?
@@ -183,8 +192,10 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
         .create()
         .map_err(|e| anyhow::anyhow!("hello publisher: {e:?}"))?;
     let wake_world = Waker::new(&node, run, names::EV_WORLD, boot.slots, &boot)?;
+    let wake_flow = Waker::new(&node, run, names::EV_FLOW, boot.slots, &boot)?;
 
     let mut files = Files::create(out)?;
+    let mut fmt = RowFormatter::default();
     let mut mcap = crate::mcap_log::McapLog::create(out)?;
     mcap.write("/scenario", 0.0, &s)?;
     let mut acc = Accumulator::new(&s);
@@ -212,11 +223,12 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
             break;
         }
         let mut any = false;
+        let mut done_step = None;
         while let Ok(Some(sample)) = tele.receive() {
             any = true;
             let rows: &[TelemetryRow] = sample.payload();
             for r in rows {
-                files.telemetry.write_record(telemetry_fields(r))?;
+                files.telemetry.write_byte_record(fmt.format(r))?;
                 mcap.write("/telemetry", r.t, r)?;
             }
             if let Some(r) = rows.first() {
@@ -226,13 +238,18 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
                 }
                 truth[k] = [r.target[0], r.target[1], r.t];
                 acc.add_step(rows);
-                let _ = progress.send_copy(Progress {
-                    step: r.step,
-                    sender: msg::RECORDER_ID,
-                    _pad: 0,
-                });
-                wake_world.wake();
+                done_step = Some(r.step);
             }
+        }
+        // One report per batch, on the flow channel (the world listens there only while it
+        // waits for us).
+        if let Some(step) = done_step {
+            let _ = progress.send_copy(Progress {
+                step,
+                sender: msg::RECORDER_ID,
+                _pad: 0,
+            });
+            wake_flow.wake();
         }
         while let Ok(Some(t)) = track.receive() {
             any = true;
@@ -289,7 +306,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
                 while let Ok(Some(sample)) = tele.receive() {
                     let rows: &[TelemetryRow] = sample.payload();
                     for r in rows {
-                        files.telemetry.write_record(telemetry_fields(r))?;
+                        files.telemetry.write_byte_record(fmt.format(r))?;
                         mcap.write("/telemetry", r.t, r)?;
                     }
                     if let Some(r) = rows.first() {
@@ -305,7 +322,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
                     mcap.write("/events", e.t, &*e)?;
                     acc.add_event(*e);
                 }
-                wake_world.wake();
+                wake_flow.wake();
                 break 'outer;
             }
         }

@@ -174,6 +174,10 @@ pub mod names {
     pub const EV_SWARM: &str = "standoff/wake/swarm";
     /// Wake-up of the recorder.
     pub const EV_RECORDER: &str = "standoff/wake/recorder";
+    /// Flow-control news for the world (recorder progress, estimator track): a listener the
+    /// world waits on only while it waits for one of them, so that this news never wakes it in
+    /// the middle of a lockstep barrier.
+    pub const EV_FLOW: &str = "standoff/wake/flow";
     /// Wake-up of the launcher.
     pub const EV_LAUNCHER: &str = "standoff/wake/launcher";
 
@@ -197,6 +201,10 @@ pub struct Qos {
     pub recorder_window: usize,
 }
 
+/// Tick buffer of an agent's or the estimator's subscriber: they keep up within a few steps,
+/// and one that was stopped sees only the last few ticks when it resumes.
+pub const TICKS_PER_ROLE: usize = 8;
+
 /// Headroom of every limit: 4 roles, 4 restarts in flight, 2 tools, 2 spare.
 pub const HEADROOM: usize = 12;
 
@@ -217,6 +225,19 @@ impl Qos {
     /// world drops and counts the rest.
     pub fn relay_capacity(&self) -> usize {
         self.slots
+    }
+
+    /// Steps between the world's wake-ups of the recorder (it reads whole batches; the world
+    /// also wakes it whenever it has to wait for it, for events and for STOP).
+    pub fn recorder_wake_every(&self) -> usize {
+        self.recorder_window / 4
+    }
+
+    /// Per-connection buffer of the tick stream: two ticks per step over the recorder's window
+    /// (it records every tick), with room to spare. Agents and the estimator subscribe with
+    /// [`TICKS_PER_ROLE`].
+    pub fn tick_buffer(&self) -> usize {
+        2 * self.recorder_window + 16
     }
 
     /// Per-connection buffer of the telemetry stream (twice the recorder window).
@@ -366,7 +387,7 @@ pub mod spec {
         PubSubSpec {
             publishers: 2,
             subscribers: q.slots,
-            buffer: 8,
+            buffer: q.tick_buffer(),
             history: 0,
         }
     }
@@ -561,8 +582,9 @@ impl Inbox {
             Err(_) if SignalHandler::termination_requested() => return Wake::Terminate,
             Err(_) => return Wake::Timeout,
         }
-        // Consume what else is already pending so the next wait blocks.
-        let _ = self.listener.try_wait(|a| on(a.id.as_value()));
+        // No second, non-blocking wait: `timed_wait` already consumed every pending event and
+        // emptied the wake-up socket (iceoryx2-cal `drain_events`); what arrives later wakes the
+        // next wait.
         if died {
             Wake::PeerDied
         } else if any {

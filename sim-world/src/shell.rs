@@ -119,6 +119,9 @@ struct Ports {
     wake_recorder: Waker,
     wake_launcher: Waker,
     inbox: Inbox,
+    /// Recorder progress and estimator tracks wake this one, which the world waits on only in
+    /// flow control: they never interrupt a barrier.
+    flow: Inbox,
 }
 
 /// Runs the world of `scenario` under `run` to the end. Returns the process exit code.
@@ -204,6 +207,7 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
         wake_recorder: Waker::new(&node, run, names::EV_RECORDER, boot.slots, &boot)?,
         wake_launcher: Waker::new(&node, run, names::EV_LAUNCHER, boot.slots, &boot)?,
         inbox,
+        flow: Inbox::new(&node, run, names::EV_FLOW, boot.slots, &boot)?,
     };
     p.scenario
         .loan_slice_uninit(blob.len())
@@ -239,6 +243,7 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
         p,
         node,
         rows: Vec::with_capacity(n),
+        recorder_wake_every: qos.recorder_wake_every() as u64,
         relay_info: RelayBuffer::new(n, qos.relay_capacity() - n),
         relay_state: RelayBuffer::new(n, qos.relay_capacity() - n),
         observations: Vec::with_capacity(n),
@@ -268,6 +273,7 @@ struct Shell {
     p: Ports,
     node: Node<Ipc>,
     rows: Vec<TelemetryRow>,
+    recorder_wake_every: u64,
     /// Every `Info` received since the last relay.
     relay_info: RelayBuffer<Info>,
     /// Every `State` received since the last relay.
@@ -758,7 +764,7 @@ impl Shell {
                 return true;
             }
             let before = Instant::now();
-            match self.p.inbox.wait(Duration::from_millis(100)) {
+            match self.p.flow.wait(Duration::from_millis(100)) {
                 Wake::Terminate => return false,
                 Wake::Notified => {}
                 // Only real silence (or a cleaned-up dead notifier) is worth a node listing.
@@ -788,9 +794,13 @@ impl Shell {
         let window = Qos::for_swarm(self.agents.len()).recorder_window as u64;
         let k = self.world.step();
         self.drain_progress();
+        if self.recorder_step.map_or(k, |s| k.saturating_sub(s)) >= window {
+            // It may be asleep with rows to read (it is woken only every few steps).
+            self.p.wake_recorder.wake();
+        }
         while self.recorder_step.map_or(k, |s| k.saturating_sub(s)) >= window {
             let before = Instant::now();
-            let wake = self.p.inbox.wait(Duration::from_millis(100));
+            let wake = self.p.flow.wait(Duration::from_millis(100));
             if wake == Wake::Terminate || service::termination_requested(&self.node) {
                 return false;
             }
@@ -846,7 +856,11 @@ impl Shell {
             }
             Err(e) => eprintln!("world: telemetry of step {k} not loaned: {e:?}"),
         }
-        self.p.wake_recorder.wake();
+        // The recorder reads in batches: waking it every step would cost a context switch per
+        // step on the shared cores for nothing (flow control wakes it when it must hurry).
+        if k.is_multiple_of(self.recorder_wake_every) {
+            self.p.wake_recorder.wake();
+        }
     }
 
     fn main_loop(&mut self) -> Result<i32, WorldError> {
@@ -948,7 +962,7 @@ impl Shell {
             let last = self.world.step();
             let t0 = Instant::now();
             while self.recorder_step.is_none_or(|s| s < last) && t0.elapsed() < Duration::from_secs(5) {
-                if self.p.inbox.wait(Duration::from_millis(100)) == Wake::Terminate {
+                if self.p.flow.wait(Duration::from_millis(100)) == Wake::Terminate {
                     break;
                 }
                 self.drain_progress();
