@@ -53,7 +53,7 @@ fn main() {
                 sender: i as u32,
                 step: k,
                 phase: d.phase,
-                track: d.posterior,
+                track: d.posterior.map(Into::into),
                 degraded: d.degraded,
             });
         }

@@ -108,6 +108,8 @@ pub struct Agent {
     tracks: Vec<PeerTrack>,
     /// Scratch for [`Agent::decide`]: the live peers' phases of this step, in id order.
     peer_phases: Vec<f64>,
+    /// Peer tracks refused when they were needed (not a valid covariance).
+    bad_tracks: u32,
 }
 
 impl Agent {
@@ -121,7 +123,14 @@ impl Agent {
             pose: None,
             tracks: Vec::with_capacity(MAX_AGENTS),
             peer_phases: Vec::with_capacity(MAX_AGENTS),
+            bad_tracks: 0,
         }
+    }
+
+    /// Peer tracks refused so far because they were not a valid covariance (checked only when
+    /// this agent needed them, see [`crate::inbox::PeerTrackWire`]).
+    pub fn bad_tracks(&self) -> u32 {
+        self.bad_tracks
     }
 
     /// Parameters.
@@ -160,15 +169,25 @@ impl Agent {
     ) -> Result<(BeginReport, Option<Contribution>), EstimationError> {
         self.pose = Some(pose);
         self.tracks.clear();
-        self.tracks.extend(ids(self.known).filter_map(|j| {
-            let p = self.peers[j]?;
-            p.track.map(|t| PeerTrack {
-                sender: p.sender,
-                step: p.step,
-                track: t,
-                degraded: p.degraded,
-            })
-        }));
+        if self.filter.wants_peer_tracks(step) {
+            for j in ids(self.known) {
+                let Some(p) = self.peers[j].as_mut() else { continue };
+                let Some(t) = p.track else { continue };
+                match t.gaussian() {
+                    Ok(track) => self.tracks.push(PeerTrack {
+                        sender: p.sender,
+                        step: p.step,
+                        track,
+                        degraded: p.degraded,
+                    }),
+                    Err(_) => {
+                        // Counted once: the state keeps its phase, loses its unusable track.
+                        p.track = None;
+                        self.bad_tracks += 1;
+                    }
+                }
+            }
+        }
         let report = self.filter.begin_step(step, &self.tracks)?;
         let c = if z.is_empty() {
             None

@@ -124,6 +124,14 @@ impl TrackFilter {
         self.degraded_until = self.degraded_until.max(step + DEGRADED_STEPS);
     }
 
+    /// Whether [`TrackFilter::begin_step`] for `step` will look at peer tracks (the track
+    /// exchange is on and this node is, or is about to be marked, degraded); callers need to
+    /// collect and check peer tracks only then.
+    pub fn wants_peer_tracks(&self, step: u64) -> bool {
+        let gap = self.posterior.is_some_and(|(s, _)| s + 1 < step);
+        self.cfg.track_exchange && (gap || self.degraded(step))
+    }
+
     /// First half of step k: merge peer tracks when degraded, then predict to k.
     ///
     /// A posterior older than k-1 (the node was stopped or excluded) is predicted across the gap

@@ -134,13 +134,48 @@ pub struct PeerState {
     pub step: u64,
     /// Phase angle, rad.
     pub phase: f64,
-    /// The peer's posterior, when it has one.
-    pub track: Option<Gaussian>,
+    /// The peer's posterior, when it has one (finite; checked to be a covariance when used).
+    pub track: Option<PeerTrackWire>,
     /// The peer says its track is degraded.
     pub degraded: bool,
 }
 
-/// Checks a peer's `State` (any step up to `latest_step`, which is the newest that may exist).
+/// A peer's posterior as it arrived: every entry finite, but not yet checked to be a valid
+/// (symmetric, positive definite) covariance. A receiver needs a peer's track only while its
+/// own is degraded, so the check (a 4x4 Cholesky factorisation) is made then, by
+/// [`PeerTrackWire::gaussian`], instead of for every peer and every step: receiving stays cheap
+/// and linear in the messages, and nothing unchecked reaches a filter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PeerTrackWire {
+    /// Posterior `[x, y, vx, vy]`.
+    pub mean: [f64; 4],
+    /// Posterior covariance, row-major.
+    pub cov: [[f64; 4]; 4],
+}
+
+impl PeerTrackWire {
+    /// The track as a validated Gaussian.
+    ///
+    /// # Errors
+    /// [`Reject::NotPsd`] when the covariance is not symmetric positive definite.
+    pub fn gaussian(&self) -> Result<Gaussian, Reject> {
+        Gaussian::new(
+            Vector4::from_row_slice(&self.mean),
+            Matrix4::from_row_slice(&msg::flat4(&self.cov)),
+        )
+        .map_err(|_| Reject::NotPsd)
+    }
+}
+
+impl From<Gaussian> for PeerTrackWire {
+    fn from(g: Gaussian) -> Self {
+        let (mean, cov) = gaussian_to_wire(&g);
+        Self { mean, cov }
+    }
+}
+
+/// Checks a peer's `State` (any step up to `latest_step`, which is the newest that may exist):
+/// known sender, every number finite. Its track is checked when used ([`PeerTrackWire`]).
 ///
 /// # Errors
 /// The [`Reject`] reason.
@@ -153,14 +188,10 @@ pub fn accept_state(m: &State, latest_step: u64, n_agents: u32) -> Result<PeerSt
     if !(m.phase.is_finite() && m.mean.iter().chain(cov.iter()).all(|v| v.is_finite())) {
         return Err(Reject::NonFinite);
     }
-    let track = if m.flags & msg::state_flags::HAS_TRACK != 0 {
-        Some(
-            Gaussian::new(Vector4::from_row_slice(&m.mean), Matrix4::from_row_slice(&cov))
-                .map_err(|_| Reject::NotPsd)?,
-        )
-    } else {
-        None
-    };
+    let track = (m.flags & msg::state_flags::HAS_TRACK != 0).then_some(PeerTrackWire {
+        mean: m.mean,
+        cov: m.cov,
+    });
     Ok(PeerState {
         sender: m.sender,
         step: m.step,

@@ -63,6 +63,14 @@ pub enum ShellError {
 /// keeps the estimator within 3 steps); a message further ahead cannot be genuine.
 const AHEAD: u64 = 8;
 
+/// A stable sort that costs one pass and no allocation in the usual case: the world relays
+/// slices already sorted by (step, sender), so the work list is normally in order.
+fn sort_stable<T, K: Ord>(v: &mut [T], key: impl Fn(&T) -> K) {
+    if !v.is_sorted_by_key(&key) {
+        v.sort_by_key(key);
+    }
+}
+
 fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ShellError {
     move |e| ShellError::Port {
         what,
@@ -241,7 +249,7 @@ impl Common {
         // The pending list becomes this step's work list; what stays pending is pushed back.
         std::mem::swap(&mut self.pending_info, &mut self.info_scratch);
         // Sort first, so a duplicate is always the later copy of the same content.
-        self.info_scratch.sort_by_key(|m| (m.step, m.sender));
+        sort_stable(&mut self.info_scratch, |m| (m.step, m.sender));
         if let Some((me, c)) = own {
             seen |= 1 << me;
             if let Some(c) = c {
@@ -270,7 +278,7 @@ impl Common {
             }
         }
         self.info_scratch.clear();
-        self.parts.sort_by_key(|(s, _)| *s);
+        self.parts.sort_unstable_by_key(|(s, _)| *s); // one per sender: duplicates were refused
         self.contributions.clear();
         self.raw.clear();
         for (_, a) in &self.parts {
@@ -290,7 +298,7 @@ impl Common {
         while let Ok(Some(batch)) = self.state.receive() {
             self.state_scratch.extend_from_slice(batch.payload());
         }
-        self.state_scratch.sort_by_key(|m| (m.step, m.sender));
+        sort_stable(&mut self.state_scratch, |m| (m.step, m.sender));
         for idx in 0..self.state_scratch.len() {
             let m = self.state_scratch[idx];
             if m.sender == self.id {
@@ -455,7 +463,7 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
                     };
                     let missed = c.take_contributions(k, t.contributor_mask, Some((id, mine)));
                     let d = agent.decide(k, t.alive_mask, &c.contributions, &c.raw, missed);
-                    send_state(&state_pub, &c, k, id, &d);
+                    send_state(&state_pub, &c, k, id, &d, agent.bad_tracks());
                     last_step = Some(k);
                 }
                 tick_kind::MEASURE | tick_kind::FUSE => {
@@ -481,7 +489,7 @@ fn send_info(p: &Publisher<Ipc, Info, ()>, c: &Common, k: u64, id: u32, mine: Op
     c.wake_world.wake_as(id);
 }
 
-fn send_state(p: &Publisher<Ipc, State, ()>, c: &Common, k: u64, id: u32, d: &Decision) {
+fn send_state(p: &Publisher<Ipc, State, ()>, c: &Common, k: u64, id: u32, d: &Decision, bad_tracks: u32) {
     let (mean, cov) = d
         .posterior
         .as_ref()
@@ -497,7 +505,7 @@ fn send_state(p: &Publisher<Ipc, State, ()>, c: &Common, k: u64, id: u32, d: &De
         m: [[d.M[(0, 0)], d.M[(0, 1)]], [d.M[(1, 0)], d.M[(1, 1)]]],
         mean,
         cov,
-        rejected: c.rejects.total(),
+        rejected: c.rejects.total() + bad_tracks,
         fused: d.fused,
     };
     if let Err(e) = p.send_copy(st) {
@@ -553,14 +561,23 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
                         }
                     });
                     tracks.clear();
-                    tracks.extend(peers.iter().flatten().filter_map(|p| {
-                        p.track.map(|tr| crate::filter::PeerTrack {
-                            sender: p.sender,
-                            step: p.step,
-                            track: tr,
-                            degraded: p.degraded,
-                        })
-                    }));
+                    if filter.wants_peer_tracks(k) {
+                        for p in peers.iter_mut().flatten() {
+                            let Some(t) = p.track else { continue };
+                            match t.gaussian() {
+                                Ok(track) => tracks.push(crate::filter::PeerTrack {
+                                    sender: p.sender,
+                                    step: p.step,
+                                    track,
+                                    degraded: p.degraded,
+                                }),
+                                Err(r) => {
+                                    p.track = None;
+                                    c.reject(p.sender, "state track", r);
+                                }
+                            }
+                        }
+                    }
                     if let Err(e) = filter.begin_step(k, &tracks) {
                         c.note(format_args!("estimator: step {k}: {e}"));
                     }

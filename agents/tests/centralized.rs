@@ -63,7 +63,7 @@ fn every_agent_holds_the_centralised_estimate() {
                 sender: i as u32,
                 step: k,
                 phase: d.phase,
-                track: d.posterior,
+                track: d.posterior.map(Into::into),
                 degraded: d.degraded,
             });
             let g = d.posterior.unwrap();

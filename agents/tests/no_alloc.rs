@@ -159,7 +159,7 @@ fn run(s: &Scenario) -> Window {
                 sender: i as u32,
                 step: k,
                 phase: d.phase,
-                track: d.posterior,
+                track: d.posterior.map(Into::into),
                 degraded: d.degraded,
             });
         }

@@ -715,18 +715,23 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<u64>> {
                 }
             }
         }
-        let tracks: Vec<PeerTrack> = est_peers
-            .iter()
-            .flatten()
-            .filter_map(|p| {
-                p.track.map(|t| PeerTrack {
-                    sender: p.sender,
-                    step: p.step,
-                    track: t,
-                    degraded: p.degraded,
+        let tracks: Vec<PeerTrack> = if estimator.wants_peer_tracks(k) {
+            est_peers
+                .iter()
+                .flatten()
+                .filter_map(|p| {
+                    let track = p.track?.gaussian().ok()?;
+                    Some(PeerTrack {
+                        sender: p.sender,
+                        step: p.step,
+                        track,
+                        degraded: p.degraded,
+                    })
                 })
-            })
-            .collect();
+                .collect()
+        } else {
+            Vec::new()
+        };
         let _ = estimator.begin_step(k, &tracks);
         // FUSE: each agent validates its peers' information (in sender order), fuses, decides.
         for (i, agent) in agents.iter_mut().enumerate() {

@@ -1,5 +1,5 @@
 //! The `standoff` binary's library: command line, launcher and supervisor, recorder, reports.
-#![forbid(unsafe_code)]
+#![deny(unsafe_code)] // one FFI call, in `sched`
 
 pub mod cli;
 pub mod floor;
@@ -11,3 +11,4 @@ pub mod report;
 pub mod roles;
 pub mod run;
 pub mod scale;
+pub mod sched;

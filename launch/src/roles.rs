@@ -119,6 +119,7 @@ pub fn main() -> Result<i32> {
                 Ok(r) => r,
                 Err(c) => return Ok(c),
             };
+            crate::sched::apply(crate::sched::Policy::Batch, &format!("agent:{id}"));
             match standoff_agents::shell::run_agent(&run, id, Duration::from_millis(wait_ms)) {
                 Ok(c) => Ok(c),
                 Err(e) => {
@@ -145,12 +146,16 @@ pub fn main() -> Result<i32> {
                 Ok(r) => r,
                 Err(c) => return Ok(c),
             };
+            crate::sched::apply(crate::sched::Policy::Idle, "recorder");
             recorder::run(&run, &out, Duration::from_millis(wait_ms))
         }
         Some(Command::Mc(a)) => crate::mc::mc(&a),
         Some(Command::Scale(a)) => crate::scale::scale(&a),
         Some(Command::FloorWorld(a)) => crate::floor::floor_world(&a),
-        Some(Command::FloorAgent(a)) => crate::floor::floor_agent(&a),
+        Some(Command::FloorAgent(a)) => {
+            crate::sched::apply(crate::sched::Policy::Batch, &format!("floor agent {}", a.id));
+            crate::floor::floor_agent(&a)
+        }
         Some(Command::FloorCompute(a)) => crate::floor::floor_compute(&a),
         Some(Command::Plot { dir }) => {
             for p in crate::plot::plot_run(&dir)? {

@@ -74,13 +74,27 @@ impl<T: Copy> RelayBuffer<T> {
         self.dropped
     }
 
-    /// The next relay, sorted by `key` (stable), and empties the buffer for the next half-step.
-    /// The slice stays valid until the next call.
+    /// The next relay, sorted by `key` (stable: of two messages with the same key the earlier
+    /// arrival comes first), and empties the buffer for the next half-step. The slice stays
+    /// valid until the next call. Allocation-free: the primary messages have distinct keys, so
+    /// an unstable sort orders them; the few extra ones are sorted stably (small sorts use the
+    /// stack); a merge that prefers the primary on ties (it arrived first) does the rest.
     pub fn take<K: Ord>(&mut self, key: impl Fn(&T) -> K) -> &[T] {
+        self.primary.sort_unstable_by_key(&key);
+        self.extra.sort_by_key(&key);
         self.out.clear();
-        self.out.extend_from_slice(&self.primary);
-        self.out.extend_from_slice(&self.extra);
-        self.out.sort_by_key(key);
+        let (mut i, mut j) = (0, 0);
+        while i < self.primary.len() && j < self.extra.len() {
+            if key(&self.extra[j]) < key(&self.primary[i]) {
+                self.out.push(self.extra[j]);
+                j += 1;
+            } else {
+                self.out.push(self.primary[i]);
+                i += 1;
+            }
+        }
+        self.out.extend_from_slice(&self.primary[i..]);
+        self.out.extend_from_slice(&self.extra[j..]);
         self.primary.clear();
         self.extra.clear();
         self.primary_seen = 0;
@@ -122,6 +136,27 @@ mod tests {
         assert!(out.windows(2).all(|w| (w[0].0, w[0].1) <= (w[1].0, w[1].1)), "sorted");
         // 100 flood messages: one forged primary and two extras kept; then the genuine duplicate.
         assert_eq!(b.dropped(), 100 - 3 + 1);
+    }
+
+    #[test]
+    fn the_relay_equals_a_stable_sort_of_what_it_kept() {
+        // A deterministic jumble of genuine answers, duplicates, stale and unknown senders.
+        let mut x = 12345u64;
+        for round in 0..200 {
+            let mut b = RelayBuffer::<M>::new(8, 12);
+            let mut kept = Vec::new();
+            for seq in 0..30u32 {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                let step = 9 + (x >> 60) % 3;
+                let sender = ((x >> 40) % 10) as u32;
+                let m = (step, sender, seq);
+                if push(&mut b, m, 10) != Kept::Dropped {
+                    kept.push(m);
+                }
+            }
+            kept.sort_by_key(|m| (m.0, m.1));
+            assert_eq!(b.take(|m| (m.0, m.1)).to_vec(), kept, "round {round}");
+        }
     }
 
     #[test]

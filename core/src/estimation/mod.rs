@@ -134,11 +134,22 @@ fn check_symmetric<const N: usize>(m: &SMatrix<f64, N, N>, what: &'static str) -
     if !all_finite(m) {
         return Err(EstimationError::NonFinite { what });
     }
-    let scale = m.amax();
+    // One pass (this runs for every peer message): the largest entry and the largest
+    // difference to the transpose, exactly as `m.amax()` and `(m - m^T).amax()` would.
+    let mut scale = 0.0_f64;
+    let mut skew = 0.0_f64;
+    for r in 0..N {
+        for c in 0..N {
+            scale = scale.max(m[(r, c)].abs());
+            if c > r {
+                skew = skew.max((m[(r, c)] - m[(c, r)]).abs());
+            }
+        }
+    }
     if scale == 0.0 {
         return Ok(());
     }
-    let asymmetry = (m - m.transpose()).amax() / scale;
+    let asymmetry = skew / scale;
     if asymmetry > SYMMETRY_TOL {
         return Err(EstimationError::NotSymmetric { what, asymmetry });
     }

@@ -2,9 +2,9 @@
 //! one measurement's information about the target position ([`Contribution`]).
 #![allow(non_snake_case)]
 
-use nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
+use nalgebra::{Cholesky, Matrix2, Matrix4, Vector2, Vector4};
 
-use super::{EstimationError, all_finite, check_symmetric, cholesky, eig2_sym, symmetrize};
+use super::{EstimationError, all_finite, check_symmetric, eig2_sym, symmetrize};
 
 /// Relative symmetry tolerance of the constructors: `max |A - A^T| <= SYMMETRY_TOL * max |A|`.
 ///
@@ -42,7 +42,12 @@ impl Gaussian {
         }
         check_symmetric(&cov, "state covariance")?;
         let cov = symmetrize(&cov);
-        cholesky(&cov, "state covariance")?;
+        // Finite and exactly symmetric now: factorise directly.
+        if Cholesky::new(cov).is_none() {
+            return Err(EstimationError::NotPositiveDefinite {
+                what: "state covariance",
+            });
+        }
         Ok(Gaussian { mean, cov })
     }
 
