@@ -63,11 +63,104 @@ pub enum ShellError {
 /// keeps the estimator within 3 steps); a message further ahead cannot be genuine.
 const AHEAD: u64 = 8;
 
-/// A stable sort that costs one pass and no allocation in the usual case: the world relays
-/// slices already sorted by (step, sender), so the work list is normally in order.
-fn sort_stable<T, K: Ord>(v: &mut [T], key: impl Fn(&T) -> K) {
-    if !v.is_sorted_by_key(&key) {
-        v.sort_by_key(key);
+/// Rejection counters and their rate-limited log.
+struct Rejections {
+    id: u32,
+    counts: RejectCounts,
+    logged: u32,
+}
+
+impl Rejections {
+    fn reject(&mut self, who: u32, what: &str, r: Reject) {
+        self.counts.add(r);
+        // Log the first few of each process, then stay quiet: a rogue peer must not flood stderr.
+        if self.logged < 20 {
+            self.logged += 1;
+            eprintln!("node {}: rejected {what} from sender {who}: {}", self.id, r.name());
+        }
+    }
+}
+
+/// Reads a relay and hands every message to `one` in stable (step, sender) order.
+///
+/// `with_earlier` first puts what waited from earlier calls into `scratch` (they arrived first).
+/// The usual case then costs no copy: nothing waited, and one relay slice, already sorted by
+/// the world, arrived since the last call: its messages are handled in place, in shared
+/// memory. Otherwise every message is copied after the earlier ones and the list is sorted
+/// stably first.
+fn drain_relay<T: Copy + std::fmt::Debug + ZeroCopySend, K: Ord>(
+    sub: &Subscriber<Ipc, [T], ()>,
+    scratch: &mut Vec<T>,
+    key: impl Fn(&T) -> K,
+    mut one: impl FnMut(&T),
+    with_earlier: impl FnOnce(&mut Vec<T>),
+) {
+    debug_assert!(scratch.is_empty());
+    let first = sub.receive().ok().flatten();
+    let second = first.as_ref().and_then(|_| sub.receive().ok().flatten());
+    with_earlier(scratch);
+    let fast =
+        second.is_none() && scratch.is_empty() && first.as_ref().is_none_or(|b| b.payload().is_sorted_by_key(&key));
+    if fast {
+        if let Some(b) = &first {
+            b.payload().iter().for_each(&mut one);
+        }
+        return;
+    }
+    for b in first.iter().chain(second.iter()) {
+        scratch.extend_from_slice(b.payload());
+    }
+    drop((first, second));
+    while let Ok(Some(b)) = sub.receive() {
+        scratch.extend_from_slice(b.payload());
+    }
+    if !scratch.is_sorted_by_key(&key) {
+        scratch.sort_by_key(&key);
+    }
+    scratch.iter().for_each(&mut one);
+    scratch.clear();
+}
+
+/// One FUSE step's look at the relayed `Info`s.
+struct TakeInfo<'a> {
+    k: u64,
+    contributors: u64,
+    own: Option<(u32, Option<Accepted>)>,
+    horizon: u64,
+    n: u32,
+    id: u32,
+    link: &'a LinkModel,
+    seen: u64,
+    parts: &'a mut Vec<(u32, Accepted)>,
+    pending: &'a mut Vec<Info>,
+    rej: &'a mut Rejections,
+}
+
+impl TakeInfo<'_> {
+    fn one(&mut self, m: &Info) {
+        let k = self.k;
+        if self.own.is_some_and(|(me, _)| m.sender == me && m.step == k) {
+            return; // our own broadcast
+        }
+        if m.step > k {
+            if m.step <= self.horizon {
+                self.pending.push(*m);
+            } else {
+                self.rej.reject(m.sender, "info", Reject::Future);
+            }
+            return;
+        }
+        if m.step == k && m.sender < self.n && self.contributors & (1 << m.sender) == 0 {
+            return; // the world did not list it (late): not fused by anyone
+        }
+        if m.sender < self.n && self.link.lost(m.sender, self.id, m.step, Channel::Info) {
+            return;
+        }
+        match inbox::accept_info(m, k, self.n, &mut self.seen) {
+            Ok(Some(a)) => self.parts.push((m.sender, a)),
+            Ok(None) => {}
+            Err(r) => self.rej.reject(m.sender, "info", r),
+        }
     }
 }
 
@@ -124,8 +217,7 @@ struct Common {
     /// The world's relay of every `State` of a step.
     state: Subscriber<Ipc, [State], ()>,
     hello: Publisher<Ipc, Hello, ()>,
-    rejects: RejectCounts,
-    logged: u32,
+    rej: Rejections,
     /// Relayed `Info`s not fused yet (their step has not come, or they are being sorted).
     pending_info: Vec<Info>,
     /// Relayed `State`s of steps not processed yet (an estimator that lags behind the world).
@@ -133,6 +225,8 @@ struct Common {
     /// Most messages of one kind kept pending: [`AHEAD`] steps of full relays.
     pending_cap: usize,
     // Scratch buffers, reused every step so the hot path does not allocate.
+    info_earlier: Vec<Info>,
+    state_earlier: Vec<State>,
     info_scratch: Vec<Info>,
     state_scratch: Vec<State>,
     parts: Vec<(u32, Accepted)>,
@@ -180,13 +274,18 @@ impl Common {
             hello: hello.publisher_builder().create().map_err(port("hello publisher"))?,
             node,
             inbox,
-            rejects: RejectCounts::default(),
-            logged: 0,
+            rej: Rejections {
+                id,
+                counts: RejectCounts::default(),
+                logged: 0,
+            },
             pending_info: Vec::with_capacity(pending_cap),
             pending_states: Vec::with_capacity(pending_cap),
             pending_cap,
-            info_scratch: Vec::with_capacity(pending_cap),
-            state_scratch: Vec::with_capacity(pending_cap),
+            info_earlier: Vec::with_capacity(pending_cap),
+            state_earlier: Vec::with_capacity(pending_cap),
+            info_scratch: Vec::with_capacity(2 * pending_cap),
+            state_scratch: Vec::with_capacity(2 * pending_cap),
             parts: Vec::with_capacity(cap),
             contributions: Vec::with_capacity(cap),
             raw: Vec::with_capacity(cap),
@@ -217,22 +316,18 @@ impl Common {
     }
 
     fn reject(&mut self, who: u32, what: &str, r: Reject) {
-        self.rejects.add(r);
-        // Log the first few of each process, then stay quiet: a rogue peer must not flood stderr.
-        if self.logged < 20 {
-            self.logged += 1;
-            eprintln!("node {}: rejected {what} from sender {who}: {}", self.id, r.name());
-        }
+        self.rej.reject(who, what, r);
     }
 
-    /// Drains the info relay into the pending list (they are fused at FUSE time).
+    /// Drains the info relay into the pending list (a participant fuses at FUSE time; this is
+    /// for the others, which only keep their queues short).
     fn drain_info(&mut self) {
         while let Ok(Some(batch)) = self.info.receive() {
             for m in batch.payload() {
                 if self.pending_info.len() < self.pending_cap {
                     self.pending_info.push(*m);
                 } else {
-                    self.rejects.add(Reject::Future);
+                    self.rej.counts.add(Reject::Future);
                 }
             }
         }
@@ -242,50 +337,50 @@ impl Common {
     /// `self.parts`, `self.contributions` and `self.raw`. Returns whether a listed contributor's
     /// message is missing here.
     fn take_contributions(&mut self, k: u64, contributors: u64, own: Option<(u32, Option<Accepted>)>) -> bool {
-        self.drain_info();
-        let horizon = self.latest_tick + AHEAD;
-        let mut seen = 0u64;
-        self.parts.clear();
-        // The pending list becomes this step's work list; what stays pending is pushed back.
-        std::mem::swap(&mut self.pending_info, &mut self.info_scratch);
-        // Sort first, so a duplicate is always the later copy of the same content.
-        sort_stable(&mut self.info_scratch, |m| (m.step, m.sender));
+        // What waited from earlier calls goes in front of this call's relays; new arrivals for
+        // later steps collect in the (now empty) pending list.
+        std::mem::swap(&mut self.pending_info, &mut self.info_earlier);
+        let earlier = &mut self.info_earlier;
+        let mut take = TakeInfo {
+            k,
+            contributors,
+            own,
+            horizon: self.latest_tick + AHEAD,
+            n: self.n,
+            id: self.id,
+            link: &self.link,
+            seen: 0,
+            parts: &mut self.parts,
+            pending: &mut self.pending_info,
+            rej: &mut self.rej,
+        };
+        take.parts.clear();
         if let Some((me, c)) = own {
-            seen |= 1 << me;
+            take.seen |= 1 << me;
             if let Some(c) = c {
-                self.parts.push((me, c));
+                take.parts.push((me, c));
             }
         }
-        for idx in 0..self.info_scratch.len() {
-            let m = self.info_scratch[idx];
-            if own.is_some_and(|(me, _)| m.sender == me && m.step == k) {
-                continue; // our own broadcast
-            }
-            if m.step > k && m.step <= horizon {
-                self.pending_info.push(m);
-                continue;
-            }
-            if m.step == k && m.sender < self.n && contributors & (1 << m.sender) == 0 {
-                continue; // the world did not list it (late): not fused by anyone
-            }
-            if m.sender < self.n && self.link.lost(m.sender, self.id, m.step, Channel::Info) {
-                continue;
-            }
-            match inbox::accept_info(&m, k, self.n, &mut seen) {
-                Ok(Some(a)) => self.parts.push((m.sender, a)),
-                Ok(None) => {}
-                Err(r) => self.reject(m.sender, "info", r),
-            }
-        }
-        self.info_scratch.clear();
-        self.parts.sort_unstable_by_key(|(s, _)| *s); // one per sender: duplicates were refused
+        let by_key = |m: &Info| (m.step, m.sender);
+        drain_relay(
+            &self.info,
+            &mut self.info_scratch,
+            by_key,
+            |m| take.one(m),
+            |scratch| {
+                scratch.extend(earlier.drain(..));
+            },
+        );
+        let missed = contributors & !take.seen != 0;
+        // One per sender (duplicates were refused); the own one was put first.
+        self.parts.sort_unstable_by_key(|(s, _)| *s);
         self.contributions.clear();
         self.raw.clear();
         for (_, a) in &self.parts {
             self.contributions.push(a.contribution);
             self.raw.push((a.origin, a.z));
         }
-        contributors & !seen != 0
+        missed
     }
 
     /// Drains the state relay and hands every accepted peer state of a step before `before` to
@@ -294,33 +389,41 @@ impl Common {
     /// call, up to [`AHEAD`] steps beyond the newest tick; beyond that they cannot be genuine.
     fn drain_states<F: FnMut(PeerState)>(&mut self, before: u64, mut sink: F) {
         let horizon = self.latest_tick + AHEAD;
-        std::mem::swap(&mut self.pending_states, &mut self.state_scratch);
-        while let Ok(Some(batch)) = self.state.receive() {
-            self.state_scratch.extend_from_slice(batch.payload());
-        }
-        sort_stable(&mut self.state_scratch, |m| (m.step, m.sender));
-        for idx in 0..self.state_scratch.len() {
-            let m = self.state_scratch[idx];
-            if m.sender == self.id {
-                continue;
+        let (id, n, cap) = (self.id, self.n, self.pending_cap);
+        // As in `take_contributions`: the earlier ones first, new later-step ones collect anew.
+        std::mem::swap(&mut self.pending_states, &mut self.state_earlier);
+        let earlier = &mut self.state_earlier;
+        let (link, pending, rej) = (&self.link, &mut self.pending_states, &mut self.rej);
+        let mut one = |m: &State, pending: &mut Vec<State>| {
+            if m.sender == id {
+                return;
             }
             if m.step >= before {
-                if m.step <= horizon && self.pending_states.len() < self.pending_cap {
-                    self.pending_states.push(m);
+                if m.step <= horizon && pending.len() < cap {
+                    pending.push(*m);
                 } else {
-                    self.reject(m.sender, "state", Reject::Future);
+                    rej.reject(m.sender, "state", Reject::Future);
                 }
-                continue;
+                return;
             }
-            if m.sender < self.n && self.link.lost(m.sender, self.id, m.step, Channel::State) {
-                continue;
+            if m.sender < n && link.lost(m.sender, id, m.step, Channel::State) {
+                return;
             }
-            match inbox::accept_state(&m, before - 1, self.n) {
+            match inbox::accept_state(m, before - 1, n) {
                 Ok(s) => sink(s),
-                Err(r) => self.reject(m.sender, "state", r),
+                Err(r) => rej.reject(m.sender, "state", r),
             }
-        }
-        self.state_scratch.clear();
+        };
+        let by_key = |m: &State| (m.step, m.sender);
+        drain_relay(
+            &self.state,
+            &mut self.state_scratch,
+            by_key,
+            |m| one(m, pending),
+            |scratch| {
+                scratch.extend(earlier.drain(..));
+            },
+        );
     }
 
     /// Waits for the next batch of ticks; `None` when the process should exit (with a code).
@@ -412,14 +515,16 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
     let mut last_step: Option<u64> = None;
     let mut own: Option<(u64, Option<Accepted>)> = None;
     let mut participating = false;
-    let mut ticks = Vec::new();
+    // Two buffers swapped every round: the hot loop never allocates.
+    let mut ticks = Vec::with_capacity(service::TICKS_PER_ROLE);
+    let mut batch: Vec<Tick> = Vec::with_capacity(service::TICKS_PER_ROLE);
     c.say_hello(role::AGENT, None);
     loop {
         let hello = (!participating).then_some((role::AGENT, last_step));
         if let Err(code) = c.next_ticks(&mut ticks, idle, hello) {
             return Ok(code);
         }
-        let batch = std::mem::take(&mut ticks);
+        std::mem::swap(&mut ticks, &mut batch);
         for t in &batch {
             let k = t.step;
             let me = t.alive_mask & (1u64 << id) != 0;
@@ -505,7 +610,7 @@ fn send_state(p: &Publisher<Ipc, State, ()>, c: &Common, k: u64, id: u32, d: &De
         m: [[d.M[(0, 0)], d.M[(0, 1)]], [d.M[(1, 0)], d.M[(1, 1)]]],
         mean,
         cov,
-        rejected: c.rejects.total() + bad_tracks,
+        rejected: c.rej.counts.total() + bad_tracks,
         fused: d.fused,
     };
     if let Err(e) = p.send_copy(st) {
@@ -539,7 +644,9 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
     let mut peers: Vec<Option<PeerState>> = vec![None; msg::MAX_AGENTS];
     let mut tracks = Vec::with_capacity(msg::MAX_AGENTS);
     let idle = Duration::from_millis(s.timing.deadline_ms.max(500) * 2);
-    let mut ticks = Vec::new();
+    // Two buffers swapped every round: the hot loop never allocates.
+    let mut ticks = Vec::with_capacity(service::TICKS_PER_ROLE);
+    let mut batch: Vec<Tick> = Vec::with_capacity(service::TICKS_PER_ROLE);
     c.say_hello(role::ESTIMATOR, None);
     let mut greeted = false;
     loop {
@@ -548,7 +655,7 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
             return Ok(code);
         }
         greeted = true;
-        let batch = std::mem::take(&mut ticks);
+        std::mem::swap(&mut ticks, &mut batch);
         for t in &batch {
             let k = t.step;
             match t.kind {

@@ -203,6 +203,9 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
     let mut truth: Vec<[f64; 3]> = Vec::new();
     let mut pending_tracks: Vec<Track> = Vec::new();
     let mut started = false;
+    // STOP seen: one more round reads what came before it (`stopping`), then we are done.
+    let mut stopping = false;
+    let mut stopped = false;
     let mut outcome = "world_lost";
     let idle = Duration::from_millis(s.timing.deadline_ms.max(500) * 3);
     let mut last_heard = Instant::now();
@@ -216,8 +219,17 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
         wake_world.wake();
     };
     say_hello();
-    'outer: loop {
-        let wake = inbox.wait(Duration::from_millis(if started { 500 } else { 100 }));
+    loop {
+        if stopped {
+            wake_flow.wake();
+            break;
+        }
+        let wake = if stopping {
+            stopped = true;
+            Wake::Notified
+        } else {
+            inbox.wait(Duration::from_millis(if started { 500 } else { 100 }))
+        };
         if wake == Wake::Terminate || service::termination_requested(&node) {
             outcome = "terminated";
             break;
@@ -302,28 +314,10 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
                     stop_reason::NO_AGENTS => "no_agents",
                     _ => "terminated",
                 };
-                // Rows sent before STOP are already queued: drain them once more.
-                while let Ok(Some(sample)) = tele.receive() {
-                    let rows: &[TelemetryRow] = sample.payload();
-                    for r in rows {
-                        files.telemetry.write_byte_record(fmt.format(r))?;
-                        mcap.write("/telemetry", r.t, r)?;
-                    }
-                    if let Some(r) = rows.first() {
-                        acc.add_step(rows);
-                        let _ = progress.send_copy(Progress {
-                            step: r.step,
-                            sender: msg::RECORDER_ID,
-                            _pad: 0,
-                        });
-                    }
-                }
-                while let Ok(Some(e)) = events.receive() {
-                    mcap.write("/events", e.t, &*e)?;
-                    acc.add_event(*e);
-                }
-                wake_flow.wake();
-                break 'outer;
+                // Everything sent before STOP is queued (the world sends STOP after the
+                // estimator's last track): one more round without waiting reads it.
+                stopping = true;
+                break;
             }
         }
         if any {

@@ -745,7 +745,12 @@ impl Shell {
     /// buffers never overflow (it is not on the agents' critical path, so on 2 shared cores it
     /// would otherwise drift behind). A dead, stopped or silent estimator is not waited for.
     fn estimator_flow(&mut self) -> bool {
-        const WINDOW: u64 = 3;
+        self.estimator_within(3)
+    }
+
+    /// Waits until the estimator's track is less than `window` steps behind the world (0:
+    /// caught up, the end of a run), unless it is dead, stopped or silent.
+    fn estimator_within(&mut self, window: u64) -> bool {
         if !self.estimator_live {
             return true;
         }
@@ -755,7 +760,11 @@ impl Shell {
             while let Ok(Some(t)) = self.p.track.receive() {
                 self.estimator_step = Some(self.estimator_step.map_or(t.step, |s| s.max(t.step)));
             }
-            if self.estimator_step.map_or(k, |s| k.saturating_sub(s)) < WINDOW {
+            let done = match window {
+                0 => self.estimator_step.is_some_and(|s| s >= k),
+                w => self.estimator_step.map_or(k, |s| k.saturating_sub(s)) < w,
+            };
+            if done {
                 return true;
             }
             if t0.elapsed() > self.deadline {
@@ -948,6 +957,10 @@ impl Shell {
             if let Err(e) = std::fs::write(path, text) {
                 eprintln!("world: cannot write {}: {e}", path.display());
             }
+        }
+        if code == exit::OK {
+            // The estimator's last track must be out before STOP, or the recorder misses it.
+            let _ = self.estimator_within(0);
         }
         let reason = match code {
             exit::OK => stop_reason::FINISHED,
