@@ -368,7 +368,7 @@ impl Common {
             by_key,
             |m| take.one(m),
             |scratch| {
-                scratch.extend(earlier.drain(..));
+                scratch.append(earlier);
             },
         );
         let missed = contributors & !take.seen != 0;
@@ -421,7 +421,7 @@ impl Common {
             by_key,
             |m| one(m, pending),
             |scratch| {
-                scratch.extend(earlier.drain(..));
+                scratch.append(earlier);
             },
         );
     }
