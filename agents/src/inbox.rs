@@ -175,23 +175,32 @@ impl From<Gaussian> for PeerTrackWire {
 }
 
 /// Checks a peer's `State` (any step up to `latest_step`, which is the newest that may exist):
-/// known sender, every number finite. Its track is checked when used ([`PeerTrackWire`]).
+/// known sender, finite phase and, with `with_track`, a finite track, kept for a check as a
+/// covariance when used ([`PeerTrackWire`]). Without `with_track` (the receiver's own track is
+/// healthy, so it will not look at peers' tracks this step) the track is not read at all: a
+/// receiver then touches only the first cache line of each peer's state.
 ///
 /// # Errors
 /// The [`Reject`] reason.
-pub fn accept_state(m: &State, latest_step: u64, n_agents: u32) -> Result<PeerState, Reject> {
+pub fn accept_state(m: &State, latest_step: u64, n_agents: u32, with_track: bool) -> Result<PeerState, Reject> {
     check_sender(m.sender, n_agents)?;
     if m.step > latest_step {
         return Err(Reject::Future);
     }
-    let cov = msg::flat4(&m.cov);
-    if !(m.phase.is_finite() && m.mean.iter().chain(cov.iter()).all(|v| v.is_finite())) {
+    if !m.phase.is_finite() {
         return Err(Reject::NonFinite);
     }
-    let track = (m.flags & msg::state_flags::HAS_TRACK != 0).then_some(PeerTrackWire {
-        mean: m.mean,
-        cov: m.cov,
-    });
+    let track = if with_track && m.flags & msg::state_flags::HAS_TRACK != 0 {
+        if !m.mean.iter().chain(m.cov.iter().flatten()).all(|v| v.is_finite()) {
+            return Err(Reject::NonFinite);
+        }
+        Some(PeerTrackWire {
+            mean: m.mean,
+            cov: m.cov,
+        })
+    } else {
+        None
+    };
     Ok(PeerState {
         sender: m.sender,
         step: m.step,

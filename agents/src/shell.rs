@@ -387,7 +387,7 @@ impl Common {
     /// `sink`, in (step, sender) order, applying the link model and validation. States of
     /// later steps (a lagging estimator sees the world's next relays early) wait for a later
     /// call, up to [`AHEAD`] steps beyond the newest tick; beyond that they cannot be genuine.
-    fn drain_states<F: FnMut(PeerState)>(&mut self, before: u64, mut sink: F) {
+    fn drain_states<F: FnMut(PeerState)>(&mut self, before: u64, with_tracks: bool, mut sink: F) {
         let horizon = self.latest_tick + AHEAD;
         let (id, n, cap) = (self.id, self.n, self.pending_cap);
         // As in `take_contributions`: the earlier ones first, new later-step ones collect anew.
@@ -409,7 +409,7 @@ impl Common {
             if m.sender < n && link.lost(m.sender, id, m.step, Channel::State) {
                 return;
             }
-            match inbox::accept_state(m, before - 1, n) {
+            match inbox::accept_state(m, before - 1, n, with_tracks) {
                 Ok(s) => sink(s),
                 Err(r) => rej.reject(m.sender, "state", r),
             }
@@ -532,7 +532,9 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
                 tick_kind::STOP => return Ok(exit::OK),
                 tick_kind::MEASURE if me => {
                     participating = true;
-                    c.drain_states(k, |p| agent.observe_peer(p));
+                    // Peer tracks matter only to a degraded agent: read them only then.
+                    let with_tracks = agent.filter().wants_peer_tracks(k);
+                    c.drain_states(k, with_tracks, |p| agent.observe_peer(p));
                     let mut latest: Option<Obs> = None;
                     while let Ok(Some(o)) = obs_sub.receive() {
                         if o.step == k {
@@ -661,7 +663,7 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
             match t.kind {
                 tick_kind::STOP => return Ok(exit::OK),
                 tick_kind::MEASURE => {
-                    c.drain_states(k, |p| {
+                    c.drain_states(k, filter.wants_peer_tracks(k), |p| {
                         let slot = &mut peers[p.sender as usize];
                         if slot.is_none_or(|o| o.step < p.step) {
                             *slot = Some(p);

@@ -688,8 +688,9 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<u64>> {
         // MEASURE: each agent takes its peers' states of k-1, predicts, measures.
         infos.clear();
         for (i, agent) in agents.iter_mut().enumerate() {
+            let with_tracks = agent.filter().wants_peer_tracks(k);
             for st in states.iter().flatten().filter(|st| st.sender as usize != i) {
-                if let Ok(p) = inbox::accept_state(st, k, n32) {
+                if let Ok(p) = inbox::accept_state(st, k, n32, with_tracks) {
                     agent.observe_peer(p);
                 }
             }
@@ -708,7 +709,7 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<u64>> {
             infos.push(standoff_agents::inbox::info_message(k, i as u32, own[i]));
         }
         for st in states.iter().flatten() {
-            if let Ok(p) = inbox::accept_state(st, k, n32) {
+            if let Ok(p) = inbox::accept_state(st, k, n32, estimator.wants_peer_tracks(k)) {
                 let slot = &mut est_peers[p.sender as usize];
                 if slot.is_none_or(|o| o.step < p.step) {
                     *slot = Some(p);
