@@ -209,6 +209,9 @@ struct FloorWorld {
     stats: WakeStats,
     /// Peer `Info`s the agents reported finding at FUSE (sum of `State::fused`).
     peer_infos_seen: u64,
+    /// Peer `State`s of the previous step the agents reported finding at MEASURE (sum of the
+    /// floor's `State::phase`).
+    peer_states_seen: u64,
 }
 
 impl FloorWorld {
@@ -298,6 +301,7 @@ impl FloorWorld {
                     if m.step == k && (m.sender as usize) < self.n && seen & (1 << m.sender) == 0 {
                         seen |= 1 << m.sender;
                         self.peer_infos_seen += u64::from(m.fused);
+                        self.peer_states_seen += m.phase as u64;
                         self.states.push(*m);
                     }
                 }
@@ -397,6 +401,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         deadline: Duration::from_millis(a.deadline_ms),
         stats: WakeStats::default(),
         peer_infos_seen: 0,
+        peer_states_seen: 0,
     };
     w.startup(Duration::from_millis(a.startup_ms))?;
     let mut step_ns = Vec::with_capacity(a.steps as usize + 1);
@@ -434,6 +439,8 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
             "world_wakeups": w.stats.wakeups,
             "world_empty_wakeups": w.stats.empty,
             "peer_infos_seen": w.peer_infos_seen,
+            "peer_states_seen": w.peer_states_seen,
+            "peer_states_expected": a.steps * (n as u64) * (n as u64 - 1),
             "peer_infos_expected": steps * (n as u64) * (n as u64 - 1),
         });
         write_timing(p, &step_ns, &counters)?;
@@ -450,11 +457,24 @@ enum Peers {
 }
 
 impl Peers {
-    fn drain_states(&self) {
+    /// Peers' `State`s of step `k - 1`, read as a consumer reads them (sender, step and the
+    /// phase, the field an agent uses every step), not just dropped.
+    fn count_states(&self, k: u64, me: u32) -> u32 {
+        let ok = |m: &State| m.step + 1 == k && m.sender != me && m.sender < 64 && m.phase.is_finite();
+        let mut n = 0;
         match self {
-            Peers::Broadcast(_, s) => while let Ok(Some(_)) = s.receive() {},
-            Peers::Relay(_, s) => while let Ok(Some(_)) = s.receive() {},
+            Peers::Broadcast(_, s) => {
+                while let Ok(Some(m)) = s.receive() {
+                    n += u32::from(ok(&m));
+                }
+            }
+            Peers::Relay(_, s) => {
+                while let Ok(Some(batch)) = s.receive() {
+                    n += batch.payload().iter().filter(|m| ok(m)).count() as u32;
+                }
+            }
         }
+        n
     }
 
     /// Peers' `Info`s of step `k` that the FUSE tick lists.
@@ -545,6 +565,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
     let mut last_tick = Instant::now();
     let idle = Duration::from_millis(a.wait_ms);
     let mut ticks: Vec<Tick> = Vec::with_capacity(8);
+    let mut states_seen = 0u32;
     loop {
         ticks.clear();
         while let Ok(Some(t)) = tick.receive() {
@@ -572,7 +593,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                 tick_kind::STOP => return Ok(0),
                 tick_kind::MEASURE if t.alive_mask & me != 0 => {
                     // Peers' states of the previous step, then the own observation (as the agent).
-                    peers.drain_states();
+                    states_seen = peers.count_states(k, id);
                     while let Ok(Some(_)) = obs_sub.receive() {}
                     let m = Info {
                         step: k,
@@ -596,7 +617,8 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                         flags: 0,
                         u1: 0.0,
                         u2: 0.0,
-                        phase: 0.0,
+                        // The floor's own bookkeeping: the peer states it found at MEASURE.
+                        phase: f64::from(states_seen),
                         m: [[0.0; 2]; 2],
                         mean: [0.0; 4],
                         cov: [[0.0; 4]; 4],

@@ -162,6 +162,18 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
                 .lines()
                 .count();
             assert_eq!(lines, 1 + 51, "{}", timing.display());
+            if mode == "ipc_floor" {
+                // The floor's agents found every peer message of the pattern.
+                let counters: serde_json::Value =
+                    serde_json::from_str(&std::fs::read_to_string(timing.with_extension("json")).unwrap()).unwrap();
+                for kind in ["peer_infos", "peer_states"] {
+                    assert_eq!(
+                        counters[format!("{kind}_seen")],
+                        counters[format!("{kind}_expected")],
+                        "N={n}: {counters}"
+                    );
+                }
+            }
         }
     }
     assert_eq!(
