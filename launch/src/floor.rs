@@ -289,7 +289,8 @@ impl FloorWorld {
         Ok(())
     }
 
-    /// Waits until every agent's answer for step `k` is here and its notification arrived.
+    /// Waits until every agent's answer for step `k` is here (and, in the broadcast pattern,
+    /// its notification arrived).
     fn collect(&mut self, k: u64, states: bool) -> Result<u64> {
         let want = all_mask(self.n);
         let mut seen = 0u64;
