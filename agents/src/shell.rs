@@ -455,7 +455,7 @@ impl Common {
                     if let Some((r, last)) = hello {
                         self.say_hello(r, last);
                     }
-                    if service::termination_requested(&self.node) {
+                    if service::termination_requested() {
                         return Err(exit::TERMINATED);
                     }
                     if t0.elapsed() >= idle && !service::node_alive(&self.run, "world") {

@@ -230,7 +230,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
         } else {
             inbox.wait(Duration::from_millis(if started { 500 } else { 100 }))
         };
-        if wake == Wake::Terminate || service::termination_requested(&node) {
+        if wake == Wake::Terminate || service::termination_requested() {
             outcome = "terminated";
             break;
         }

@@ -298,7 +298,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     let mut last_step = 0u64;
     loop {
         let wake = inbox.wait(Duration::from_millis(200));
-        if (wake == Wake::Terminate || service::termination_requested(&node)) && !interrupted {
+        if (wake == Wake::Terminate || service::termination_requested()) && !interrupted {
             interrupted = true;
             say("standoff: interrupted; stopping the swarm".into());
             if let Some(w) = sv.roles.iter().find(|r| r.name == "world" && r.status.is_none()) {

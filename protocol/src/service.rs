@@ -14,7 +14,7 @@
 use std::time::Duration;
 
 use iceoryx2::config::Config;
-use iceoryx2::node::{NodeView, NodeWaitFailure};
+use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
@@ -595,10 +595,11 @@ impl Inbox {
     }
 }
 
-/// True once SIGINT or SIGTERM reached this process (iceoryx2's handler records it).
-pub fn termination_requested(node: &Node<Ipc>) -> bool {
+/// True once SIGINT or SIGTERM reached this process (the handler iceoryx2 installs for a node
+/// created with `HandleTerminationRequests` records it). A flag read, no system call: the
+/// world asks every step (`Node::wait(ZERO)` would add a `nanosleep` each time).
+pub fn termination_requested() -> bool {
     SignalHandler::termination_requested()
-        || matches!(node.wait(Duration::ZERO), Err(NodeWaitFailure::TerminationRequest))
 }
 
 /// Counts the iceoryx2 nodes of a run, as (alive, dead).

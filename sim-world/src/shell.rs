@@ -241,7 +241,7 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
         expect,
         deadline: Duration::from_millis(scenario.timing.deadline_ms),
         p,
-        node,
+        _node: node,
         rows: Vec::with_capacity(n),
         recorder_wake_every: qos.recorder_wake_every() as u64,
         relay_info: RelayBuffer::new(n, qos.relay_capacity() - n),
@@ -271,7 +271,8 @@ struct Shell {
     expect: Expect,
     deadline: Duration,
     p: Ports,
-    node: Node<Ipc>,
+    /// Owns every port of the world: kept alive for the whole run.
+    _node: Node<Ipc>,
     rows: Vec<TelemetryRow>,
     recorder_wake_every: u64,
     /// Every `Info` received since the last relay.
@@ -810,7 +811,7 @@ impl Shell {
         while self.recorder_step.map_or(k, |s| k.saturating_sub(s)) >= window {
             let before = Instant::now();
             let wake = self.p.flow.wait(Duration::from_millis(100));
-            if wake == Wake::Terminate || service::termination_requested(&self.node) {
+            if wake == Wake::Terminate || service::termination_requested() {
                 return false;
             }
             self.drain_progress();
@@ -938,7 +939,7 @@ impl Shell {
             if self.expect.timing.is_some() {
                 self.step_ns.push(step_t0.elapsed().as_nanos() as u64);
             }
-            if !self.flow_control() || service::termination_requested(&self.node) {
+            if !self.flow_control() || service::termination_requested() {
                 return Ok(exit::TERMINATED);
             }
             if k >= steps {
