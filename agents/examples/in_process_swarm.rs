@@ -7,7 +7,6 @@
 use standoff_agents::agent::Agent;
 use standoff_agents::config::{agent_params, filter_config};
 use standoff_agents::filter::TrackFilter;
-use standoff_agents::inbox::PeerState;
 use standoff_core::phase;
 use standoff_protocol::scenario::{embedded, load};
 use standoff_world::world::World;
@@ -49,13 +48,7 @@ fn main() {
                 ));
             }
             world.set_command(i, d.u1, d.u2);
-            states.push(PeerState {
-                sender: i as u32,
-                step: k,
-                phase: d.phase,
-                track: d.posterior.map(Into::into),
-                degraded: d.degraded,
-            });
+            states.push(d.as_peer_state(i as u32, k));
         }
         for a in agents.iter_mut() {
             states.iter().for_each(|st| a.observe_peer(*st));

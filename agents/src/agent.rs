@@ -21,10 +21,10 @@ use standoff_core::kinematics::{Limits, Pose};
 use standoff_core::nalgebra::{Matrix2, Vector2};
 use standoff_core::phase::{self, PhaseParams};
 use standoff_core::sensor::Measurement;
-use standoff_protocol::msg::MAX_AGENTS;
+use standoff_protocol::msg::{MAX_AGENTS, State, state_flags};
 
 use crate::filter::{BeginReport, PeerTrack, TrackFilter};
-use crate::inbox::PeerState;
+use crate::inbox::{self, PeerState};
 
 /// Which loiter pattern the agent builds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -93,6 +93,45 @@ fn ids(mut mask: u64) -> impl Iterator<Item = usize> {
             j
         })
     })
+}
+
+impl Decision {
+    /// The `State` message an agent publishes with this decision for `step` (the inverse of
+    /// [`inbox::accept_state`]); `rejected` is the sender's count of refused peer messages.
+    pub fn to_wire(&self, step: u64, sender: u32, rejected: u32) -> State {
+        let (mean, cov) = self
+            .posterior
+            .as_ref()
+            .map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), inbox::gaussian_to_wire);
+        let flags = self.posterior.map_or(0, |_| state_flags::HAS_TRACK)
+            | if self.degraded { state_flags::DEGRADED } else { 0 };
+        let M = &self.M;
+        State {
+            step,
+            sender,
+            flags,
+            u1: self.u1,
+            u2: self.u2,
+            phase: self.phase,
+            m: [[M[(0, 0)], M[(0, 1)]], [M[(1, 0)], M[(1, 1)]]],
+            mean,
+            cov,
+            rejected,
+            fused: self.fused,
+        }
+    }
+
+    /// What a peer keeps of this decision when it receives it intact (in-process swarms and
+    /// tests, where no wire is crossed).
+    pub fn as_peer_state(&self, sender: u32, step: u64) -> PeerState {
+        PeerState {
+            sender,
+            step,
+            phase: self.phase,
+            track: self.posterior.map(Into::into),
+            degraded: self.degraded,
+        }
+    }
 }
 
 /// The state of one agent.

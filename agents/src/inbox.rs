@@ -302,6 +302,34 @@ mod tests {
     }
 
     #[test]
+    fn a_decision_round_trips_through_the_wire() {
+        let posterior = Gaussian::new(
+            Vector4::new(10.0, -3.0, 1.0, 0.5),
+            Matrix4::from_diagonal(&Vector4::new(400.0, 300.0, 4.0, 3.0)),
+        )
+        .unwrap();
+        let d = crate::agent::Decision {
+            u1: 20.0,
+            u2: 0.1,
+            phase: 1.25,
+            M: Matrix2::new(300.0, 10.0, 10.0, 150.0),
+            posterior: Some(posterior),
+            degraded: true,
+            fused: 2,
+            guidance_error: None,
+        };
+        let wire = d.to_wire(7, 1, 3);
+        assert_eq!((wire.rejected, wire.fused, wire.u1, wire.u2), (3, 2, 20.0, 0.1));
+        assert_eq!(accept_state(&wire, 7, 2, true), Ok(d.as_peer_state(1, 7)));
+        // Without the track (a healthy receiver), only the phase and the flags come through.
+        let lean = accept_state(&wire, 7, 2, false).unwrap();
+        assert_eq!(lean.track, None);
+        assert_eq!((lean.phase, lean.degraded), (1.25, true));
+        // The track checked when it is needed is the posterior, bit for bit.
+        assert_eq!(d.as_peer_state(1, 7).track.unwrap().gaussian(), Ok(posterior));
+    }
+
+    #[test]
     fn rejects_every_bad_kind() {
         let good = [[1e-4, 0.0], [0.0, 2e-4]];
         let mut seen = 0;

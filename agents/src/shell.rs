@@ -14,7 +14,7 @@ use standoff_core::estimation::Contribution;
 use standoff_core::kinematics::Pose;
 use standoff_core::nalgebra::Vector2;
 use standoff_core::sensor::Measurement;
-use standoff_protocol::msg::{self, Hello, Info, Obs, State, Tick, Track, obs_flags, role, state_flags, tick_kind};
+use standoff_protocol::msg::{self, Hello, Info, Obs, State, Tick, Track, obs_flags, role, tick_kind};
 use standoff_protocol::scenario::Scenario;
 use standoff_protocol::service::{
     self, Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
@@ -319,18 +319,11 @@ impl Common {
         self.rej.reject(who, what, r);
     }
 
-    /// Drains the info relay into the pending list (a participant fuses at FUSE time; this is
-    /// for the others, which only keep their queues short).
-    fn drain_info(&mut self) {
-        while let Ok(Some(batch)) = self.info.receive() {
-            for m in batch.payload() {
-                if self.pending_info.len() < self.pending_cap {
-                    self.pending_info.push(*m);
-                } else {
-                    self.rej.counts.add(Reject::Future);
-                }
-            }
-        }
+    /// Throws away the relayed information of steps this node does not take part in (it is
+    /// excluded and asks to rejoin): nothing of it will be fused here.
+    fn discard_info(&mut self) {
+        while let Ok(Some(_)) = self.info.receive() {}
+        self.pending_info.clear();
     }
 
     /// Accepted contributions of step k from the listed contributors, sorted by sender id, into
@@ -579,8 +572,7 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
                         participating = false;
                         eprintln!("agent:{id}: excluded at step {k}; asking to rejoin");
                     }
-                    c.drain_info();
-                    c.pending_info.clear();
+                    c.discard_info();
                 }
                 _ => {}
             }
@@ -597,24 +589,7 @@ fn send_info(p: &Publisher<Ipc, Info, ()>, c: &Common, k: u64, id: u32, mine: Op
 }
 
 fn send_state(p: &Publisher<Ipc, State, ()>, c: &Common, k: u64, id: u32, d: &Decision, bad_tracks: u32) {
-    let (mean, cov) = d
-        .posterior
-        .as_ref()
-        .map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), inbox::gaussian_to_wire);
-    let flags = d.posterior.map_or(0, |_| state_flags::HAS_TRACK) | if d.degraded { state_flags::DEGRADED } else { 0 };
-    let st = State {
-        step: k,
-        sender: id,
-        flags,
-        u1: d.u1,
-        u2: d.u2,
-        phase: d.phase,
-        m: [[d.M[(0, 0)], d.M[(0, 1)]], [d.M[(1, 0)], d.M[(1, 1)]]],
-        mean,
-        cov,
-        rejected: c.rej.counts.total() + bad_tracks,
-        fused: d.fused,
-    };
+    let st = d.to_wire(k, id, c.rej.counts.total() + bad_tracks);
     if let Err(e) = p.send_copy(st) {
         eprintln!("agent:{id}: state for step {k} not sent: {e:?}");
     }

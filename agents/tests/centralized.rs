@@ -6,7 +6,6 @@
 use standoff_agents::agent::Agent;
 use standoff_agents::config::{agent_params, filter_config};
 use standoff_agents::filter::TrackFilter;
-use standoff_agents::inbox::PeerState;
 use standoff_core::estimation::{self, Contribution, CrlbPoint, CvModel, Gaussian};
 use standoff_core::nalgebra::Vector2;
 use standoff_core::sensor::{Measurement, SensorModel};
@@ -59,13 +58,7 @@ fn every_agent_holds_the_centralised_estimate() {
         let mut states = Vec::new();
         for (i, a) in agents.iter_mut().enumerate() {
             let d = a.decide(k, mask, &parts, &raw, false);
-            states.push(PeerState {
-                sender: i as u32,
-                step: k,
-                phase: d.phase,
-                track: d.posterior.map(Into::into),
-                degraded: d.degraded,
-            });
+            states.push(d.as_peer_state(i as u32, k));
             let g = d.posterior.unwrap();
             let scale = c.cov().amax().max(1.0);
             let dm = (g.mean() - c.mean()).amax() / c.mean().amax().max(1.0);

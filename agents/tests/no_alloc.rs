@@ -2,15 +2,9 @@
 //! a track, `Agent::observe_peer`, `Agent::measure` and `Agent::decide` (and so the filter's
 //! `begin_step`, `contribution` and `fuse`) make no call to the allocator.
 //!
-//! A counting global allocator wraps `System`. The count is per thread, because the test
-//! harness runs the tests of this binary on parallel threads and a global count would see
-//! the other tests' allocations. The swarm runs in process, with the data flow of
+//! The counting allocator is `tests/support/counting_alloc.rs`. The swarm runs in process, with the data flow of
 //! `examples/in_process_swarm.rs`: every agent measures, every agent fuses every contribution
 //! in id order, every agent hears every other agent's state.
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::hint::black_box;
 
 use standoff_agents::agent::Agent;
 use standoff_agents::config::{agent_params, filter_config};
@@ -22,67 +16,9 @@ use standoff_core::sensor::Measurement;
 use standoff_protocol::scenario::{FusionForm, PatternKind, Scenario, embedded, load};
 use standoff_world::world::World;
 
-struct Counting;
-
-thread_local! {
-    // `const` and no destructor: reading it never allocates, so the allocator may use it.
-    static ALLOCS: Cell<usize> = const { Cell::new(0) };
-}
-
-fn count() {
-    // `try_with`: a thread being torn down may still free (and allocate) after its locals die.
-    let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-}
-
-// SAFETY: every method forwards to `System` with the caller's arguments unchanged; the counter
-// neither allocates nor unwinds.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        // SAFETY: forwarded contract of `GlobalAlloc::alloc`.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        count();
-        // SAFETY: forwarded contract of `GlobalAlloc::alloc_zeroed`.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        // SAFETY: forwarded contract of `GlobalAlloc::realloc`.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: forwarded contract of `GlobalAlloc::dealloc`.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static ALLOCATOR: Counting = Counting;
-
-/// `f()` and the number of allocations (alloc, alloc_zeroed, realloc) it made on this thread.
-fn allocations<R>(f: impl FnOnce() -> R) -> (R, usize) {
-    let before = ALLOCS.with(Cell::get);
-    let r = f();
-    (r, ALLOCS.with(Cell::get) - before)
-}
-
-#[test]
-fn the_counter_sees_allocations() {
-    // Otherwise every zero below would prove nothing.
-    let (v, n) = allocations(|| black_box(Vec::<u64>::with_capacity(8)));
-    assert_eq!(n, 1);
-    let (_, n) = allocations(|| {
-        let mut v = black_box(v);
-        v.extend(0..64);
-        black_box(v)
-    });
-    assert!(n >= 1);
-}
+#[path = "../../tests/support/counting_alloc.rs"]
+mod counting_alloc;
+use counting_alloc::allocations;
 
 /// Steps without counting before the window: past the first fix (step 0) and the
 /// `DEGRADED_STEPS` that follow it.
@@ -155,13 +91,7 @@ fn run(s: &Scenario) -> Window {
                 assert!(d.posterior.is_some() && d.phase.is_finite(), "agent {i} step {k}");
             }
             world.set_command(i, d.u1, d.u2);
-            states.push(PeerState {
-                sender: i as u32,
-                step: k,
-                phase: d.phase,
-                track: d.posterior.map(Into::into),
-                degraded: d.degraded,
-            });
+            states.push(d.as_peer_state(i as u32, k));
         }
         for (i, a) in agents.iter_mut().enumerate() {
             let ((), c) = allocations(|| states.iter().for_each(|st| a.observe_peer(*st)));

@@ -42,7 +42,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
-use standoff_agents::agent::{Agent, Decision};
+use standoff_agents::agent::Agent;
 use standoff_agents::config;
 use standoff_agents::filter::{PeerTrack, TrackFilter};
 use standoff_agents::inbox::{self, Accepted, PeerState};
@@ -50,7 +50,7 @@ use standoff_core::estimation::Contribution;
 use standoff_core::kinematics::Pose;
 use standoff_core::nalgebra::Vector2;
 use standoff_core::sensor::Measurement;
-use standoff_protocol::msg::{self, Hello, Info, Obs, State, Tick, role, state_flags, tick_kind};
+use standoff_protocol::msg::{self, Hello, Info, Obs, State, Tick, role, tick_kind};
 use standoff_protocol::scenario::Scenario;
 use standoff_protocol::service::{
     self, Inbox, Ipc, PubSubSpec, Qos, RunId, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
@@ -449,47 +449,27 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
     Ok(0)
 }
 
-/// How a floor agent receives its peers' messages.
-enum Peers {
-    /// One subscriber per kind with a connection to every peer's publisher.
-    Broadcast(Subscriber<Ipc, Info, ()>, Subscriber<Ipc, State, ()>),
-    /// The world's relays.
-    Relay(Subscriber<Ipc, [Info], ()>, Subscriber<Ipc, [State], ()>),
+/// How a floor agent receives one kind of peer message.
+enum PeerFeed<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> {
+    /// One subscriber with a connection to every peer's publisher (the broadcast pattern).
+    Direct(Subscriber<Ipc, T, ()>),
+    /// The world's relay: one slice per half-step.
+    Relayed(Subscriber<Ipc, [T], ()>),
 }
 
-impl Peers {
-    /// Peers' `State`s of step `k - 1`, read as a consumer reads them (sender, step and the
-    /// phase, the field an agent uses every step), not just dropped.
-    fn count_states(&self, k: u64, me: u32) -> u32 {
-        let ok = |m: &State| m.step + 1 == k && m.sender != me && m.sender < 64 && m.phase.is_finite();
+impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> PeerFeed<T> {
+    /// Reads everything pending, as a consumer reads it (not just dropped), and counts the
+    /// messages `ok` accepts.
+    fn count(&self, ok: impl Fn(&T) -> bool) -> u32 {
         let mut n = 0;
         match self {
-            Peers::Broadcast(_, s) => {
+            PeerFeed::Direct(s) => {
                 while let Ok(Some(m)) = s.receive() {
                     n += u32::from(ok(&m));
                 }
             }
-            Peers::Relay(_, s) => {
+            PeerFeed::Relayed(s) => {
                 while let Ok(Some(batch)) = s.receive() {
-                    n += batch.payload().iter().filter(|m| ok(m)).count() as u32;
-                }
-            }
-        }
-        n
-    }
-
-    /// Peers' `Info`s of step `k` that the FUSE tick lists.
-    fn count_infos(&self, k: u64, me: u32, contributors: u64) -> u32 {
-        let ok = |m: &Info| m.step == k && m.sender != me && m.sender < 64 && contributors & (1 << m.sender) != 0;
-        let mut n = 0;
-        match self {
-            Peers::Broadcast(i, _) => {
-                while let Ok(Some(m)) = i.receive() {
-                    n += u32::from(ok(&m));
-                }
-            }
-            Peers::Relay(i, _) => {
-                while let Ok(Some(batch)) = i.receive() {
                     n += batch.payload().iter().filter(|m| ok(m)).count() as u32;
                 }
             }
@@ -521,22 +501,26 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
     let info_svc = open_pubsub::<Info>(&node, &run, names::INFO, peer_spec(&qos, a.broadcast), &qos)?;
     let state_svc = open_pubsub::<State>(&node, &run, names::STATE, peer_spec(&qos, a.broadcast), &qos)?;
     // Relay: every agent subscribes to the world's two relays only; broadcast: to every peer.
-    let peers = if a.broadcast {
-        Peers::Broadcast(
-            info_svc.subscriber_builder().create().map_err(ipc("info subscriber"))?,
-            state_svc
-                .subscriber_builder()
-                .create()
-                .map_err(ipc("state subscriber"))?,
+    let (infos, states) = if a.broadcast {
+        (
+            PeerFeed::Direct(info_svc.subscriber_builder().create().map_err(ipc("info subscriber"))?),
+            PeerFeed::Direct(
+                state_svc
+                    .subscriber_builder()
+                    .create()
+                    .map_err(ipc("state subscriber"))?,
+            ),
         )
     } else {
         let ib = open_pubsub_slice::<Info>(&node, &run, names::INFO_RELAY, spec::relay(&qos), &qos)?;
         let sb = open_pubsub_slice::<State>(&node, &run, names::STATE_RELAY, spec::relay(&qos), &qos)?;
-        Peers::Relay(
-            ib.subscriber_builder().create().map_err(ipc("info relay subscriber"))?,
-            sb.subscriber_builder()
-                .create()
-                .map_err(ipc("state relay subscriber"))?,
+        (
+            PeerFeed::Relayed(ib.subscriber_builder().create().map_err(ipc("info relay subscriber"))?),
+            PeerFeed::Relayed(
+                sb.subscriber_builder()
+                    .create()
+                    .map_err(ipc("state relay subscriber"))?,
+            ),
         )
     };
     let hello = open_pubsub::<Hello>(&node, &run, names::HELLO, spec::hello(&qos), &qos)?
@@ -594,7 +578,10 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                 tick_kind::STOP => return Ok(0),
                 tick_kind::MEASURE if t.alive_mask & me != 0 => {
                     // Peers' states of the previous step, then the own observation (as the agent).
-                    states_seen = peers.count_states(k, id);
+                    // Peers' states of the previous step (sender, step and the phase an agent
+                    // uses every step).
+                    states_seen =
+                        states.count(|m| m.step + 1 == k && m.sender != id && m.sender < 64 && m.phase.is_finite());
                     while let Ok(Some(_)) = obs_sub.receive() {}
                     let m = Info {
                         step: k,
@@ -611,7 +598,10 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                     wake_world.wake_as(id);
                 }
                 tick_kind::FUSE if t.alive_mask & me != 0 => {
-                    let fused = peers.count_infos(k, id, t.contributor_mask);
+                    // Peers' information of step k that the FUSE tick lists.
+                    let listed = t.contributor_mask;
+                    let fused = infos
+                        .count(|m| m.step == k && m.sender != id && m.sender < 64 && listed & (1 << m.sender) != 0);
                     let s = State {
                         step: k,
                         sender: id,
@@ -638,28 +628,6 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
 /// Contributions and raw measurements of accepted messages, in sender order.
 fn split(accepted: &[Accepted]) -> (Vec<Contribution>, Vec<(Vector2<f64>, Measurement)>) {
     accepted.iter().map(|a| (a.contribution, (a.origin, a.z))).unzip()
-}
-
-/// The answer an agent publishes, as `agents::shell` builds it.
-fn state_wire(step: u64, sender: u32, d: &Decision) -> State {
-    let (mean, cov) = d.posterior.as_ref().map_or(
-        ([f64::NAN; 4], [[f64::NAN; 4]; 4]),
-        standoff_agents::inbox::gaussian_to_wire,
-    );
-    let flags = d.posterior.map_or(0, |_| state_flags::HAS_TRACK) | if d.degraded { state_flags::DEGRADED } else { 0 };
-    State {
-        step,
-        sender,
-        flags,
-        u1: d.u1,
-        u2: d.u2,
-        phase: d.phase,
-        m: [[d.M[(0, 0)], d.M[(0, 1)]], [d.M[(1, 0)], d.M[(1, 1)]]],
-        mean,
-        cov,
-        rejected: 0,
-        fused: d.fused,
-    }
 }
 
 /// The scenario the compute floor runs: as `standoff run --agents N --duration K*ts` would.
@@ -771,7 +739,7 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<u64>> {
             let (parts, raw) = split(&accepted);
             let d = agent.decide(k, mask, &parts, &raw, false);
             world.set_command(i, d.u1, d.u2);
-            states[i] = Some(state_wire(k, i as u32, &d));
+            states[i] = Some(d.to_wire(k, i as u32, 0));
         }
         let mut seen = 0u64;
         let accepted: Vec<Accepted> = infos

@@ -180,22 +180,7 @@ fn killing_the_estimator_changes_nothing_for_the_agents() {
 #[test]
 fn an_unplanned_kill_minus_9_is_noticed_and_the_run_goes_on() {
     let tmp = tempdir();
-    let run = run_id("kill9");
-    let dir = tmp.path().join(&run);
-    let dir_s = dir.display().to_string();
-    let child = spawn(&[
-        "run",
-        "--run",
-        &run,
-        "--out",
-        &dir_s,
-        "--agents",
-        "4",
-        "--duration",
-        "4000",
-        "--quiet",
-        "--no-plots",
-    ]);
+    let Started { run, dir, child } = start_swarm(tmp.path(), "kill9", &["--agents", "4", "--duration", "4000"]);
     let t0 = Instant::now();
     let mut victim = None;
     while victim.is_none() && t0.elapsed() < Duration::from_secs(30) {
@@ -215,12 +200,7 @@ fn an_unplanned_kill_minus_9_is_noticed_and_the_run_goes_on() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
     assert_no_leftovers(&run);
-    let r = RunResult {
-        run,
-        dir,
-        status: out.status,
-        stderr: stderr.into_owned(),
-    };
+    let r = RunResult::from_output(run, dir, &out);
     let s = r.summary();
     assert_eq!(s["outcome"], "finished");
     assert_eq!(fate(&s, 1), "lost", "{s}");
@@ -358,22 +338,7 @@ fn a_rogue_process_cannot_break_the_fusion() {
     let tmp = tempdir();
     let reference = run_swarm(tmp.path(), "clean", &["--seed", "2", "--duration", "1000", "--quiet"]);
     reference.assert_ok();
-    let run = run_id("rogue");
-    let dir = tmp.path().join(&run);
-    let dir_s = dir.display().to_string();
-    let child = spawn(&[
-        "run",
-        "--run",
-        &run,
-        "--out",
-        &dir_s,
-        "--seed",
-        "2",
-        "--duration",
-        "1000",
-        "--quiet",
-        "--no-plots",
-    ]);
+    let Started { run, dir, child } = start_swarm(tmp.path(), "rogue", &["--seed", "2", "--duration", "1000"]);
     let good = [[1e-4, 0.0], [0.0, 1e-4]];
     let out = with_rogue(&run, 2, child, |t| {
         if t.kind != standoff_protocol::msg::tick_kind::MEASURE || t.step < 2 {
@@ -392,12 +357,7 @@ fn a_rogue_process_cannot_break_the_fusion() {
     });
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_no_leftovers(&run);
-    let r = RunResult {
-        run,
-        dir,
-        status: out.status,
-        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
-    };
+    let r = RunResult::from_output(run, dir, &out);
     let s = r.summary();
     let rejected = agent_values(&s, "rejected");
     assert!(
@@ -424,24 +384,11 @@ fn duplicated_messages_are_counted_once() {
         &["--seed", "3", "--agents", "3", "--duration", "600", "--quiet"],
     );
     reference.assert_ok();
-    let run = run_id("dup");
-    let dir = tmp.path().join(&run);
-    let dir_s = dir.display().to_string();
-    let child = spawn(&[
-        "run",
-        "--run",
-        &run,
-        "--out",
-        &dir_s,
-        "--seed",
-        "3",
-        "--agents",
-        "3",
-        "--duration",
-        "600",
-        "--quiet",
-        "--no-plots",
-    ]);
+    let Started { run, dir, child } = start_swarm(
+        tmp.path(),
+        "dup",
+        &["--seed", "3", "--agents", "3", "--duration", "600"],
+    );
     // Replay every genuine message once more, as a faulty radio relay would.
     let id = RunId::new(&run).unwrap();
     wait_for_node(&run, "world");
@@ -473,12 +420,7 @@ fn duplicated_messages_are_counted_once() {
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(relayed > 100, "the relay saw only {relayed} messages");
-    let r = RunResult {
-        run,
-        dir,
-        status: out.status,
-        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
-    };
+    let r = RunResult::from_output(run, dir, &out);
     // Known answer: the estimates are exactly those of the run without duplicates.
     let (a, b) = (reference.telemetry(), r.telemetry());
     assert_eq!(a.len(), b.len());
@@ -540,20 +482,7 @@ fn a_stopped_agent_is_excluded_and_rejoins_when_continued() {
 #[test]
 fn killing_the_world_ends_the_run_cleanly() {
     let tmp = tempdir();
-    let run = run_id("noworld");
-    let dir = tmp.path().join(&run);
-    let dir_s = dir.display().to_string();
-    let child = spawn(&[
-        "run",
-        "--run",
-        &run,
-        "--out",
-        &dir_s,
-        "--duration",
-        "100000",
-        "--quiet",
-        "--no-plots",
-    ]);
+    let Started { run, dir, child } = start_swarm(tmp.path(), "noworld", &["--duration", "100000"]);
     let world = wait_for_node(&run, "world");
     std::thread::sleep(Duration::from_millis(500));
     nix::sys::signal::kill(

@@ -150,20 +150,7 @@ fn two_runs_at_once_are_isolated_and_match_their_solo_runs() {
 #[test]
 fn ctrl_c_stops_the_swarm_and_leaves_nothing() {
     let tmp = tempdir();
-    let run = run_id("sigint");
-    let dir = tmp.path().join(&run);
-    let dir_s = dir.display().to_string();
-    let child = spawn(&[
-        "run",
-        "--run",
-        &run,
-        "--out",
-        &dir_s,
-        "--duration",
-        "100000",
-        "--quiet",
-        "--no-plots",
-    ]);
+    let Started { run, dir, child } = start_swarm(tmp.path(), "sigint", &["--duration", "100000"]);
     wait_for_node(&run, "world");
     std::thread::sleep(Duration::from_millis(1000));
     nix::sys::signal::kill(

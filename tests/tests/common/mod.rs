@@ -134,6 +134,18 @@ impl RunResult {
     }
 }
 
+impl RunResult {
+    /// The result of a finished `standoff run` of `run` into `dir`.
+    pub fn from_output(run: String, dir: PathBuf, out: &Output) -> Self {
+        RunResult {
+            run,
+            dir,
+            status: out.status,
+            stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+        }
+    }
+}
+
 /// Runs the swarm with `extra` arguments in a fresh temp dir under a fresh run id.
 pub fn run_swarm(tmp: &Path, tag: &str, extra: &[&str]) -> RunResult {
     let run = run_id(tag);
@@ -142,14 +154,31 @@ pub fn run_swarm(tmp: &Path, tag: &str, extra: &[&str]) -> RunResult {
     let mut args = vec!["run", "--run", &run, "--out", &dir_s, "--no-plots"];
     args.extend_from_slice(extra);
     let out = standoff(&args, Duration::from_secs(180));
-    let res = RunResult {
-        run: run.clone(),
-        dir,
-        status: out.status,
-        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
-    };
+    let res = RunResult::from_output(run.clone(), dir, &out);
     assert_no_leftovers(&run);
     res
+}
+
+/// A `standoff run` going on in the background, for the tests that act on it while it runs.
+pub struct Started {
+    /// Run id.
+    pub run: String,
+    /// Output directory.
+    pub dir: PathBuf,
+    /// The launcher.
+    pub child: Child,
+}
+
+/// Starts `standoff run --quiet --no-plots EXTRA...` in a fresh directory of `tmp` under a fresh
+/// run id (`tag` names it), without waiting.
+pub fn start_swarm(tmp: &Path, tag: &str, extra: &[&str]) -> Started {
+    let run = run_id(tag);
+    let dir = tmp.join(&run);
+    let dir_s = dir.display().to_string();
+    let mut args = vec!["run", "--run", &run, "--out", &dir_s, "--quiet", "--no-plots"];
+    args.extend_from_slice(extra);
+    let child = spawn(&args);
+    Started { run, dir, child }
 }
 
 /// No iceoryx2 node of the run (alive or dead) and no process naming the run remains.
