@@ -13,8 +13,8 @@
 //! - world and estimator keep the default: the world is the barrier everybody waits for, and
 //!   the estimator must stay within 3 steps of it.
 //!
-//! Measured side by side on one 32-agent swarm (docs/performance.md): default 714 steps/s,
-//! recorder idle 831, agents batch 802, both 932. Neither policy needs privileges. Set
+//! Measured with `standoff scale` with and without them (docs/performance.md): the 32-agent
+//! swarm 596-604 steps/s with the default policy, 775-882 with these. Neither needs privileges. Set
 //! `STANDOFF_SCHED=default` in the environment to keep the default policy everywhere (for
 //! comparisons); a refusal by the kernel is reported and otherwise ignored.
 #![allow(unsafe_code)]
