@@ -8,7 +8,9 @@ use nalgebra::{Matrix2, Vector2};
 use serde_json::Value;
 use standoff_core::sensor::{self, SensorModel, SensorNoise};
 
-const VECTORS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/reference/vectors.json");
+/// A verbatim copy of the design material's `shared/reference/vectors.json`, kept in the repository
+/// so that a clean clone tests itself.
+const VECTORS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/vectors.json");
 
 fn load() -> Value {
     let text = std::fs::read_to_string(VECTORS).unwrap_or_else(|e| {

@@ -1,4 +1,5 @@
-//! Golden vectors from an independent reimplementation (`shared/reference/vectors.json`):
+//! Golden vectors from an independent reimplementation (`tests/data/vectors.json`, a copy of
+//! `shared/reference/vectors.json`):
 //! the elliptical field, speed scale, desired heading and its exact rate (keys `field`), and the
 //! loiter transform from a covariance (key `ellipse_from_covariance`).
 //!
@@ -16,7 +17,9 @@ use standoff_core::field::{
 };
 use standoff_core::nalgebra::{Matrix2, Vector2};
 
-const VECTORS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/reference/vectors.json");
+/// A verbatim copy of the design material's `shared/reference/vectors.json`, kept in the repository
+/// so that a clean clone tests itself.
+const VECTORS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/vectors.json");
 
 fn load() -> Value {
     let text = std::fs::read_to_string(VECTORS)
