@@ -24,7 +24,7 @@ use standoff_core::sensor::Measurement;
 use standoff_protocol::msg::{MAX_AGENTS, State, state_flags};
 
 use crate::filter::{BeginReport, PeerTrack, TrackFilter};
-use crate::inbox::{self, PeerState};
+use crate::inbox::{self, PeerState, PeerTrackWire};
 
 /// Which loiter pattern the agent builds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -134,12 +134,25 @@ impl Decision {
     }
 }
 
+/// What an agent keeps of a peer's latest state for every step: the phase it steers by. The
+/// peer's track, read only while this agent is degraded, is kept apart (`Agent::peer_tracks`),
+/// so that recording 63 peers' states writes 24 bytes each, not the 200 of a [`PeerState`].
+#[derive(Debug, Clone, Copy)]
+struct PeerSlot {
+    step: u64,
+    phase: f64,
+    degraded: bool,
+}
+
 /// The state of one agent.
 #[derive(Debug, Clone)]
 pub struct Agent {
     params: AgentParams,
     filter: TrackFilter,
-    peers: Vec<Option<PeerState>>,
+    /// Latest state of each peer, by sender id.
+    peers: Vec<Option<PeerSlot>>,
+    /// The track that came with `peers[j]`, if it had one.
+    peer_tracks: Vec<Option<PeerTrackWire>>,
     /// Bit `j` set when `peers[j]` holds a state.
     known: u64,
     pose: Option<Pose>,
@@ -158,6 +171,7 @@ impl Agent {
             params,
             filter,
             peers: vec![None; MAX_AGENTS],
+            peer_tracks: vec![None; MAX_AGENTS],
             known: 0,
             pose: None,
             tracks: Vec::with_capacity(MAX_AGENTS),
@@ -187,10 +201,16 @@ impl Agent {
         if s.sender == self.params.id {
             return;
         }
-        if let Some(slot) = self.peers.get_mut(s.sender as usize)
+        let j = s.sender as usize;
+        if let Some(slot) = self.peers.get_mut(j)
             && slot.is_none_or(|old| old.step < s.step)
         {
-            *slot = Some(s);
+            *slot = Some(PeerSlot {
+                step: s.step,
+                phase: s.phase,
+                degraded: s.degraded,
+            });
+            self.peer_tracks[j] = s.track;
             self.known |= 1u64 << s.sender;
         }
     }
@@ -210,18 +230,19 @@ impl Agent {
         self.tracks.clear();
         if self.filter.wants_peer_tracks(step) {
             for j in ids(self.known) {
-                let Some(p) = self.peers[j].as_mut() else { continue };
-                let Some(t) = p.track else { continue };
+                let (Some(p), Some(t)) = (self.peers[j], self.peer_tracks[j]) else {
+                    continue;
+                };
                 match t.gaussian() {
                     Ok(track) => self.tracks.push(PeerTrack {
-                        sender: p.sender,
+                        sender: j as u32,
                         step: p.step,
                         track,
                         degraded: p.degraded,
                     }),
                     Err(_) => {
                         // Counted once: the state keeps its phase, loses its unusable track.
-                        p.track = None;
+                        self.peer_tracks[j] = None;
                         self.bad_tracks += 1;
                     }
                 }

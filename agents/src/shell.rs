@@ -126,17 +126,40 @@ struct TakeInfo<'a> {
     k: u64,
     contributors: u64,
     own: Option<(u32, Option<Accepted>)>,
+    /// The own contribution, until its place in sender order comes.
+    own_waiting: Option<(u32, Accepted)>,
     horizon: u64,
     n: u32,
     id: u32,
     link: &'a LinkModel,
     seen: u64,
-    parts: &'a mut Vec<(u32, Accepted)>,
+    contributions: &'a mut Vec<Contribution>,
+    raw: &'a mut Vec<(Vector2<f64>, Measurement)>,
     pending: &'a mut Vec<Info>,
     rej: &'a mut Rejections,
 }
 
 impl TakeInfo<'_> {
+    /// Appends an accepted contribution. They come in sender order (the relay is sorted by
+    /// (step, sender), duplicates are refused), so only the own one needs placing.
+    fn push(&mut self, sender: u32, a: Accepted) {
+        if let Some((me, own)) = self.own_waiting
+            && me < sender
+        {
+            self.own_waiting = None;
+            self.push(me, own);
+        }
+        self.contributions.push(a.contribution);
+        self.raw.push((a.origin, a.z));
+    }
+
+    /// Appends the own contribution if no peer's came after it.
+    fn finish(&mut self) {
+        if let Some((me, own)) = self.own_waiting.take() {
+            self.push(me, own);
+        }
+    }
+
     fn one(&mut self, m: &Info) {
         let k = self.k;
         if self.own.is_some_and(|(me, _)| m.sender == me && m.step == k) {
@@ -157,7 +180,7 @@ impl TakeInfo<'_> {
             return;
         }
         match inbox::accept_info(m, k, self.n, &mut self.seen) {
-            Ok(Some(a)) => self.parts.push((m.sender, a)),
+            Ok(Some(a)) => self.push(m.sender, a),
             Ok(None) => {}
             Err(r) => self.rej.reject(m.sender, "info", r),
         }
@@ -229,7 +252,6 @@ struct Common {
     state_earlier: Vec<State>,
     info_scratch: Vec<Info>,
     state_scratch: Vec<State>,
-    parts: Vec<(u32, Accepted)>,
     contributions: Vec<Contribution>,
     raw: Vec<(Vector2<f64>, Measurement)>,
     notes: u64,
@@ -286,7 +308,6 @@ impl Common {
             state_earlier: Vec::with_capacity(pending_cap),
             info_scratch: Vec::with_capacity(2 * pending_cap),
             state_scratch: Vec::with_capacity(2 * pending_cap),
-            parts: Vec::with_capacity(cap),
             contributions: Vec::with_capacity(cap),
             raw: Vec::with_capacity(cap),
             notes: 0,
@@ -326,34 +347,31 @@ impl Common {
         self.pending_info.clear();
     }
 
-    /// Accepted contributions of step k from the listed contributors, sorted by sender id, into
-    /// `self.parts`, `self.contributions` and `self.raw`. Returns whether a listed contributor's
-    /// message is missing here.
+    /// Accepted contributions of step k from the listed contributors, in sender id order, into
+    /// `self.contributions` and `self.raw`. Returns whether a listed contributor's message is
+    /// missing here.
     fn take_contributions(&mut self, k: u64, contributors: u64, own: Option<(u32, Option<Accepted>)>) -> bool {
         // What waited from earlier calls goes in front of this call's relays; new arrivals for
         // later steps collect in the (now empty) pending list.
         std::mem::swap(&mut self.pending_info, &mut self.info_earlier);
         let earlier = &mut self.info_earlier;
+        self.contributions.clear();
+        self.raw.clear();
         let mut take = TakeInfo {
             k,
             contributors,
             own,
+            own_waiting: own.and_then(|(me, c)| c.map(|c| (me, c))),
             horizon: self.latest_tick + AHEAD,
             n: self.n,
             id: self.id,
             link: &self.link,
-            seen: 0,
-            parts: &mut self.parts,
+            seen: own.map_or(0, |(me, _)| 1 << me),
+            contributions: &mut self.contributions,
+            raw: &mut self.raw,
             pending: &mut self.pending_info,
             rej: &mut self.rej,
         };
-        take.parts.clear();
-        if let Some((me, c)) = own {
-            take.seen |= 1 << me;
-            if let Some(c) = c {
-                take.parts.push((me, c));
-            }
-        }
         let by_key = |m: &Info| (m.step, m.sender);
         drain_relay(
             &self.info,
@@ -364,16 +382,8 @@ impl Common {
                 scratch.append(earlier);
             },
         );
-        let missed = contributors & !take.seen != 0;
-        // One per sender (duplicates were refused); the own one was put first.
-        self.parts.sort_unstable_by_key(|(s, _)| *s);
-        self.contributions.clear();
-        self.raw.clear();
-        for (_, a) in &self.parts {
-            self.contributions.push(a.contribution);
-            self.raw.push((a.origin, a.z));
-        }
-        missed
+        take.finish();
+        contributors & !take.seen != 0
     }
 
     /// Drains the state relay and hands every accepted peer state of a step before `before` to
@@ -668,7 +678,7 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
                 }
                 tick_kind::FUSE => {
                     let missed = c.take_contributions(k, t.contributor_mask, None);
-                    let n = c.parts.len() as u32;
+                    let n = c.contributions.len() as u32;
                     match filter.fuse(k, &c.contributions, &c.raw, missed) {
                         Ok(g) => {
                             let (mean, cov) = inbox::gaussian_to_wire(&g);
