@@ -29,7 +29,7 @@
 //! how long a silent peer is tolerated), never a sleep or a spin; a wake-up with nothing new
 //! (iceoryx2 can report a notification whose bits a previous drain already consumed) is
 //! counted and waited through, never taken for silence. Wall time is measured around each step
-//! and written to `timing.csv` (`step,wall_ns`, the format the world writes), plus a small JSON
+//! and written to `timing.csv` (the world's format, `standoff_protocol::timing`), plus a small JSON
 //! file of counters.
 //!
 //! Deliberately not here: fault tolerance (a floor that misses its deadline fails loudly; it is
@@ -55,6 +55,7 @@ use standoff_protocol::scenario::Scenario;
 use standoff_protocol::service::{
     self, Inbox, Ipc, PubSubSpec, Qos, RunId, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
 };
+use standoff_protocol::timing::{self, StepTiming};
 use standoff_world::world::World;
 
 /// Exit code of a floor process whose peers fell silent past the deadline.
@@ -155,14 +156,10 @@ fn check_agents(n: usize) -> Result<()> {
     Ok(())
 }
 
-/// Writes `timing.csv` (`step,wall_ns`) and the counters as `<stem>.json`.
-fn write_timing(path: &Path, step_ns: &[u64], counters: &serde_json::Value) -> Result<()> {
-    let mut text = String::with_capacity(16 * step_ns.len() + 16);
-    text.push_str("step,wall_ns\n");
-    for (k, ns) in step_ns.iter().enumerate() {
-        text.push_str(&format!("{k},{ns}\n"));
-    }
-    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+/// Writes `timing.csv` (the world's format, [`standoff_protocol::timing`]) and the counters as
+/// `<stem>.json`.
+fn write_timing(path: &Path, steps: &[StepTiming], counters: &serde_json::Value) -> Result<()> {
+    std::fs::write(path, timing::to_csv(steps)).with_context(|| format!("writing {}", path.display()))?;
     let json = path.with_extension("json");
     std::fs::write(&json, counters.to_string() + "\n").with_context(|| format!("writing {}", json.display()))?;
     Ok(())
@@ -422,13 +419,20 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         // Relay: the states of step k-1 go out with the MEASURE tick of k.
         w.relay(true)?;
         w.states.clear();
+        let measure_t0 = Instant::now();
         w.tick(k, tick_kind::MEASURE, 0)?;
         w.infos.clear();
         let contributors = w.collect(k, false)?;
+        let measure_ns = measure_t0.elapsed().as_nanos() as u64;
         w.relay(false)?;
+        let fuse_t0 = Instant::now();
         w.tick(k, tick_kind::FUSE, contributors)?;
         w.collect(k, true)?;
-        step_ns.push(t0.elapsed().as_nanos() as u64);
+        step_ns.push(StepTiming {
+            wall_ns: t0.elapsed().as_nanos() as u64,
+            measure_ns,
+            fuse_ns: fuse_t0.elapsed().as_nanos() as u64,
+        });
     }
     w.tick(a.steps, tick_kind::STOP, 0)?;
     if let Some(p) = &a.timing_out {
@@ -652,11 +656,13 @@ pub fn floor_scenario(scenario: Option<&str>, seed: Option<u64>, agents: usize, 
 }
 
 /// Per-step work of the compute floor; see the module documentation. Returns the wall time of
-/// every step `0..=K`, ns.
+/// every step `0..=K`, split as the world splits it: MEASURE half (observations, peer states,
+/// prediction, own information), FUSE half (validation, fusion, decisions), the rest (the
+/// world's integration).
 ///
 /// # Errors
 /// An agent that does not exist in the scenario, or a filter configuration that cannot be built.
-pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<u64>> {
+pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<StepTiming>> {
     let n = s.agents.len();
     let n32 = n as u32;
     let fcfg = config::filter_config(s).map_err(|e| anyhow!("filter configuration: {e}"))?;
@@ -725,6 +731,8 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<u64>> {
             Vec::new()
         };
         let _ = estimator.begin_step(k, &tracks);
+        let measure_ns = t0.elapsed().as_nanos() as u64;
+        let fuse_t0 = Instant::now();
         // FUSE: each agent validates its peers' information (in sender order), fuses, decides.
         for (i, agent) in agents.iter_mut().enumerate() {
             let mut seen = 1u64 << i;
@@ -748,10 +756,15 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<u64>> {
             .collect();
         let (parts, raw) = split(&accepted);
         let _ = estimator.fuse(k, &parts, &raw, false);
+        let fuse_ns = fuse_t0.elapsed().as_nanos() as u64;
         if k < steps {
             world.advance();
         }
-        step_ns.push(t0.elapsed().as_nanos() as u64);
+        step_ns.push(StepTiming {
+            wall_ns: t0.elapsed().as_nanos() as u64,
+            measure_ns,
+            fuse_ns,
+        });
     }
     Ok(step_ns)
 }
@@ -809,6 +822,9 @@ mod tests {
         assert_eq!(s.agents.len(), 4);
         let t = compute_steps(&s, 20).unwrap();
         assert_eq!(t.len(), 21);
-        assert!(t.iter().all(|&ns| ns > 0));
+        assert!(
+            t.iter()
+                .all(|s| s.measure_ns > 0 && s.fuse_ns > 0 && s.wall_ns >= s.measure_ns + s.fuse_ns)
+        );
     }
 }

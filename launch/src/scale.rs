@@ -11,7 +11,8 @@
 //!
 //! For every N, mode and repeat it spawns the run as a child of this executable, watches it
 //! from outside and reads what it wrote:
-//! - **step times**: `timing.csv` (`step,wall_ns`, measured by the world around each step);
+//! - **step times**: `timing.csv` (`step,wall_ns,measure_ns,fuse_ns`, measured by the world
+//!   around each step and its two halves, `standoff_protocol::timing`);
 //!   step 0 carries connection set-up and is left out, so K steady steps remain. steps/s is
 //!   K / (sum of steady step times), the median over repeats; latency median and p99 pool the
 //!   steady steps of all repeats.
@@ -53,6 +54,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use standoff_protocol::msg::{self, Info, Obs, Progress, State, TelemetryRow, Tick, Track, tick_kind};
 use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, names, open_pubsub, spec};
+use standoff_protocol::timing::{self, StepTiming};
 
 use crate::cli::code;
 
@@ -445,6 +447,8 @@ struct RunResult {
     error: Option<String>,
     /// Steady step times (step 0 left out), ns.
     step_ns: Vec<u64>,
+    /// The same steps split into their halves (`timing.csv`).
+    halves: Vec<StepTiming>,
     startup_s: Option<f64>,
     startup_launcher_s: Option<f64>,
     wall_steps_per_s: Option<f64>,
@@ -467,18 +471,10 @@ impl RunResult {
     }
 }
 
-/// Reads a `step,wall_ns` file; returns the steady steps (step 0 dropped).
-fn read_timing(path: &Path) -> Result<Vec<u64>> {
+/// Reads a `timing.csv`; returns the steady steps (step 0 dropped).
+fn read_timing(path: &Path) -> Result<Vec<StepTiming>> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate().skip(1) {
-        let ns = line
-            .split(',')
-            .nth(1)
-            .and_then(|v| v.trim().parse::<u64>().ok())
-            .ok_or_else(|| anyhow!("{}:{}: not `step,wall_ns`", path.display(), i + 1))?;
-        out.push(ns);
-    }
+    let mut out = timing::from_csv(&text).with_context(|| format!("reading {}", path.display()))?;
     if out.len() < 2 {
         bail!("{}: {} steps recorded", path.display(), out.len());
     }
@@ -725,7 +721,8 @@ fn measure_into(p: &Plan, r: &mut RunResult) -> Result<()> {
             log_tail(&p.dir.join("stderr.log"), 4)
         );
     }
-    r.step_ns = read_timing(&p.dir.join("timing.csv"))?;
+    r.halves = read_timing(&p.dir.join("timing.csv"))?;
+    r.step_ns = r.halves.iter().map(|h| h.wall_ns).collect();
     if p.mode == Mode::Swarm {
         let j: serde_json::Value = serde_json::from_str(
             &std::fs::read_to_string(p.dir.join("launcher.json")).context("reading launcher.json")?,
@@ -879,6 +876,12 @@ pub struct Row {
     pub latency_median_us: f64,
     /// 99th percentile of the steady step times over every repeat, µs.
     pub latency_p99_us: f64,
+    /// Median MEASURE half (tick to the last `Info`) over every steady step of every repeat, µs.
+    pub measure_median_us: f64,
+    /// Median FUSE half (tick to the last `State`), µs.
+    pub fuse_median_us: f64,
+    /// Median of the rest of a step, the world's own work while everybody waits, µs.
+    pub world_median_us: f64,
     /// Largest agent process's peak RSS (`VmHWM`), kB (compute floor: the one process).
     pub rss_peak_kb: f64,
     /// Largest agent process's private resident memory (`RssAnon`), kB.
@@ -935,6 +938,13 @@ fn rows(results: &[RunResult]) -> Vec<Row> {
                 .flat_map(|r| r.step_ns.iter().map(|&ns| ns as f64 / 1e3))
                 .collect();
             pooled.sort_by(f64::total_cmp);
+            let pooled_half = |f: fn(&StepTiming) -> u64| {
+                let v: Vec<f64> = ok
+                    .iter()
+                    .flat_map(|r| r.halves.iter().map(|h| f(h) as f64 / 1e3))
+                    .collect();
+                median(&v)
+            };
             Row {
                 agents: n,
                 mode,
@@ -946,6 +956,9 @@ fn rows(results: &[RunResult]) -> Vec<Row> {
                 wall_steps_per_s: med_of(&ok, |r| r.wall_steps_per_s),
                 latency_median_us: percentile(&pooled, 0.5),
                 latency_p99_us: percentile(&pooled, 0.99),
+                measure_median_us: pooled_half(|h| h.measure_ns),
+                fuse_median_us: pooled_half(|h| h.fuse_ns),
+                world_median_us: pooled_half(StepTiming::world_ns),
                 rss_peak_kb: max_of(&ok, |r| r.rss_agent_kb.map(|v| v as f64)),
                 rss_anon_kb: max_of(&ok, |r| r.rss_anon_agent_kb.map(|v| v as f64)),
                 rss_world_kb: max_of(&ok, |r| r.rss_world_kb.map(|v| v as f64)),
@@ -997,6 +1010,9 @@ pub const CSV_HEADER: &[&str] = &[
     "wakeups_per_step",
     "startup_s",
     "startup_launcher_s",
+    "measure_median_us",
+    "fuse_median_us",
+    "world_median_us",
 ];
 
 /// A number for the CSV: empty when not measured (NaN), else up to 3 decimals.
@@ -1050,6 +1066,9 @@ fn write_csv(path: &Path, rows: &[Row]) -> Result<()> {
             t.wakeups.to_string(),
             num(r.startup_s),
             num(r.startup_launcher_s),
+            num(r.measure_median_us),
+            num(r.fuse_median_us),
+            num(r.world_median_us),
         ];
         w.write_record(&rec)?;
     }
@@ -1096,6 +1115,9 @@ fn read_csv(path: &Path) -> Result<Vec<Row>> {
             wall_steps_per_s: f64::NAN,
             latency_median_us: f(imed),
             latency_p99_us: f(ip99),
+            measure_median_us: f64::NAN,
+            fuse_median_us: f64::NAN,
+            world_median_us: f64::NAN,
             rss_peak_kb: f64::NAN,
             rss_anon_kb: f64::NAN,
             rss_world_kb: f64::NAN,
@@ -1167,6 +1189,44 @@ fn targets(rows: &[Row]) -> Vec<(String, String, String)> {
     out
 }
 
+/// `scale.md`'s account of where a step goes: each half and the world's own share, per mode,
+/// and what the swarm spends beyond the IPC floor in each.
+fn halves_table(s: &mut String, rows: &[Row], ns: &[usize]) {
+    let _ = writeln!(
+        s,
+        "\n## Where a step goes
+"
+    );
+    let _ = writeln!(
+        s,
+        "Medians over every steady step (`timing.csv`): the MEASURE half runs from the MEASURE tick to the last `Info`, the FUSE half from the FUSE tick to the last `State`; the rest is the world's own work while everybody waits. The three medians need not add up to the median step.\n"
+    );
+    let _ = writeln!(
+        s,
+        "| N | part | swarm µs | ipc_floor µs | compute_floor µs | swarm − ipc_floor µs |\n|---:|---|---:|---:|---:|---:|"
+    );
+    type Part = (&'static str, fn(&Row) -> f64);
+    let parts: [Part; 3] = [
+        ("MEASURE half", |r| r.measure_median_us),
+        ("FUSE half", |r| r.fuse_median_us),
+        ("world alone", |r| r.world_median_us),
+    ];
+    for &n in ns {
+        let get = |m: Mode, f: fn(&Row) -> f64| find(rows, n, m).map_or(f64::NAN, f);
+        for (name, f) in parts {
+            let (sw, ip) = (get(Mode::Swarm, f), get(Mode::IpcFloor, f));
+            let _ = writeln!(
+                s,
+                "| {n} | {name} | {} | {} | {} | {} |",
+                cell(sw, 1),
+                cell(ip, 1),
+                cell(get(Mode::ComputeFloor, f), 1),
+                cell(sw - ip, 1)
+            );
+        }
+    }
+}
+
 /// `scale.md`: time per step and the ratios to the floors, the targets, the full table.
 fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> String {
     let mut s = String::new();
@@ -1218,6 +1278,7 @@ fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> 
             cell(sw.map_or(f64::NAN, |r| r.latency_p99_us), 0),
         );
     }
+    halves_table(&mut s, rows, &ns);
     let t = targets(rows);
     if !t.is_empty() {
         let _ = writeln!(s, "\n## Targets\n\n| target | measured | |\n|---|---:|---|");
@@ -1612,6 +1673,14 @@ mod tests {
             mode: Some(mode),
             n,
             step_ns: vec![ns; 10],
+            halves: vec![
+                StepTiming {
+                    wall_ns: ns,
+                    measure_ns: ns / 2,
+                    fuse_ns: ns / 4,
+                };
+                10
+            ],
             ..RunResult::default()
         };
         let mut bad = ok(4, Mode::Swarm, 1);

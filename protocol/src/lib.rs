@@ -6,3 +6,4 @@
 pub mod msg;
 pub mod scenario;
 pub mod service;
+pub mod timing;

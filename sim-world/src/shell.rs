@@ -23,6 +23,7 @@ use standoff_protocol::scenario::{FaultAction, NodeRef, Scenario, TimeMode};
 use standoff_protocol::service::{
     self, Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
 };
+use standoff_protocol::timing::{self, StepTiming};
 
 use crate::relay::{Kept, RelayBuffer};
 use crate::world::World;
@@ -283,7 +284,7 @@ struct Shell {
     observations: Vec<standoff_core::sensor::Measurement>,
     events_sent: u64,
     sup_seq: u64,
-    step_ns: Vec<u64>,
+    step_ns: Vec<StepTiming>,
 }
 
 impl Shell {
@@ -920,16 +921,20 @@ impl Shell {
                     eprintln!("world: observation for agent:{i} at step {k} not sent: {e:?}");
                 }
             }
+            let measure_t0 = Instant::now();
             self.tick(tick_kind::MEASURE, mask, 0, 0);
             let budget = realtime.then(|| period / 3);
             let (contributors, term) = self.collect(mask, budget, Shell::drain_info);
+            let measure_ns = measure_t0.elapsed().as_nanos() as u64;
             if term {
                 return Ok(exit::TERMINATED);
             }
             let mask = self.alive_mask();
             self.relay_info();
+            let fuse_t0 = Instant::now();
             self.tick(tick_kind::FUSE, mask, contributors & mask, 0);
             let (_, term) = self.collect(mask, budget, Shell::drain_state);
+            let fuse_ns = fuse_t0.elapsed().as_nanos() as u64;
             if term {
                 return Ok(exit::TERMINATED);
             }
@@ -937,7 +942,11 @@ impl Shell {
             self.relay_state();
             self.publish_telemetry();
             if self.expect.timing.is_some() {
-                self.step_ns.push(step_t0.elapsed().as_nanos() as u64);
+                self.step_ns.push(StepTiming {
+                    wall_ns: step_t0.elapsed().as_nanos() as u64,
+                    measure_ns,
+                    fuse_ns,
+                });
             }
             if !self.flow_control() || service::termination_requested() {
                 return Ok(exit::TERMINATED);
@@ -950,14 +959,10 @@ impl Shell {
     }
 
     fn finish(&mut self, code: i32) {
-        if let Some(path) = &self.expect.timing {
-            let mut text = String::from("step,wall_ns\n");
-            for (k, ns) in self.step_ns.iter().enumerate() {
-                text.push_str(&format!("{k},{ns}\n"));
-            }
-            if let Err(e) = std::fs::write(path, text) {
-                eprintln!("world: cannot write {}: {e}", path.display());
-            }
+        if let Some(path) = &self.expect.timing
+            && let Err(e) = std::fs::write(path, timing::to_csv(&self.step_ns))
+        {
+            eprintln!("world: cannot write {}: {e}", path.display());
         }
         if code == exit::OK {
             // The estimator's last track must be out before STOP, or the recorder misses it.

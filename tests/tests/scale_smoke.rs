@@ -106,6 +106,9 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
         "msgs_per_step",
         "bytes_per_step",
         "startup_s",
+        "measure_median_us",
+        "fuse_median_us",
+        "world_median_us",
     ] {
         assert!(
             header.iter().any(|h| h == col),
@@ -137,6 +140,11 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             assert!(sps.is_finite() && sps > 0.0, "N={n} {mode}: steps_per_s {sps}");
             let (med, p99) = (num(row, "latency_median_us"), num(row, "latency_p99_us"));
             assert!(med > 0.0 && p99 >= med, "N={n} {mode}: median {med} µs, p99 {p99} µs");
+            let (measure, fuse) = (num(row, "measure_median_us"), num(row, "fuse_median_us"));
+            assert!(
+                measure > 0.0 && fuse > 0.0 && num(row, "world_median_us") >= 0.0,
+                "N={n} {mode}: halves {measure} + {fuse} µs"
+            );
             assert!(num(row, "rss_peak_kb") > 0.0, "N={n} {mode}: no RSS");
             let msgs = num(row, "msgs_per_step") as u64;
             // The world relays peer messages: both grow as N (docs/performance.md).
@@ -157,11 +165,17 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             }
             // The run's own timing file: step 0 plus the 50 steady steps.
             let timing = out.join(format!("{mode}-{n}-0")).join("timing.csv");
-            let lines = std::fs::read_to_string(&timing)
-                .unwrap_or_else(|e| panic!("{}: {e}", timing.display()))
-                .lines()
-                .count();
-            assert_eq!(lines, 1 + 51, "{}", timing.display());
+            let text = std::fs::read_to_string(&timing).unwrap_or_else(|e| panic!("{}: {e}", timing.display()));
+            let steps =
+                standoff_protocol::timing::from_csv(&text).unwrap_or_else(|e| panic!("{}: {e}", timing.display()));
+            assert_eq!(steps.len(), 51, "{}", timing.display());
+            for (k, st) in steps.iter().enumerate() {
+                assert!(
+                    st.measure_ns > 0 && st.fuse_ns > 0 && st.measure_ns + st.fuse_ns <= st.wall_ns,
+                    "{} step {k}: the halves {st:?} do not fit in the step",
+                    timing.display()
+                );
+            }
             if mode == "ipc_floor" {
                 // The floor's agents found every peer message of the pattern.
                 let counters: serde_json::Value =
@@ -194,6 +208,12 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             md.lines().any(|l| l.starts_with(&format!("| {n} | "))),
             "scale.md has no row for N={n}:\n{md}"
         );
+        for part in ["MEASURE half", "FUSE half", "world alone"] {
+            assert!(
+                md.lines().any(|l| l.starts_with(&format!("| {n} | {part} | "))),
+                "scale.md has no {part} row for N={n}:\n{md}"
+            );
+        }
     }
     for stem in ["scale_steps", "scale_latency"] {
         let png = out.join(format!("{stem}.png"));
