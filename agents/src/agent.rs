@@ -135,13 +135,14 @@ impl Decision {
 }
 
 /// What an agent keeps of a peer's latest state for every step: the phase it steers by. The
-/// peer's track, read only while this agent is degraded, is kept apart (`Agent::peer_tracks`),
-/// so that recording 63 peers' states writes 24 bytes each, not the 200 of a [`PeerState`].
+/// peer's track, read only while this agent is degraded, and its degraded flag are kept apart
+/// (`Agent::peer_tracks`, `Agent::degraded_peers`), so that recording 63 peers' states touches
+/// 16 bytes each, not the 200 of a [`PeerState`]: the agent's step is bound by memory traffic
+/// (docs/performance.md).
 #[derive(Debug, Clone, Copy)]
 struct PeerSlot {
     step: u64,
     phase: f64,
-    degraded: bool,
 }
 
 /// The state of one agent.
@@ -151,8 +152,12 @@ pub struct Agent {
     filter: TrackFilter,
     /// Latest state of each peer, by sender id.
     peers: Vec<Option<PeerSlot>>,
-    /// The track that came with `peers[j]`, if it had one.
+    /// The track that came with `peers[j]`, if it had one (and only then is bit `j` of
+    /// `tracked` set: slots without one are not touched).
     peer_tracks: Vec<Option<PeerTrackWire>>,
+    tracked: u64,
+    /// Bit `j` set when `peers[j]` said its track is degraded.
+    degraded_peers: u64,
     /// Bit `j` set when `peers[j]` holds a state.
     known: u64,
     pose: Option<Pose>,
@@ -172,6 +177,8 @@ impl Agent {
             filter,
             peers: vec![None; MAX_AGENTS],
             peer_tracks: vec![None; MAX_AGENTS],
+            tracked: 0,
+            degraded_peers: 0,
             known: 0,
             pose: None,
             tracks: Vec::with_capacity(MAX_AGENTS),
@@ -208,10 +215,14 @@ impl Agent {
             *slot = Some(PeerSlot {
                 step: s.step,
                 phase: s.phase,
-                degraded: s.degraded,
             });
-            self.peer_tracks[j] = s.track;
-            self.known |= 1u64 << s.sender;
+            let bit = 1u64 << j;
+            if s.track.is_some() || self.tracked & bit != 0 {
+                self.peer_tracks[j] = s.track;
+                self.tracked = (self.tracked & !bit) | if s.track.is_some() { bit } else { 0 };
+            }
+            self.degraded_peers = (self.degraded_peers & !bit) | if s.degraded { bit } else { 0 };
+            self.known |= bit;
         }
     }
 
@@ -229,7 +240,7 @@ impl Agent {
         self.pose = Some(pose);
         self.tracks.clear();
         if self.filter.wants_peer_tracks(step) {
-            for j in ids(self.known) {
+            for j in ids(self.known & self.tracked) {
                 let (Some(p), Some(t)) = (self.peers[j], self.peer_tracks[j]) else {
                     continue;
                 };
@@ -238,11 +249,12 @@ impl Agent {
                         sender: j as u32,
                         step: p.step,
                         track,
-                        degraded: p.degraded,
+                        degraded: self.degraded_peers & (1 << j) != 0,
                     }),
                     Err(_) => {
                         // Counted once: the state keeps its phase, loses its unusable track.
                         self.peer_tracks[j] = None;
+                        self.tracked &= !(1 << j);
                         self.bad_tracks += 1;
                     }
                 }

@@ -132,6 +132,13 @@ impl TrackFilter {
         self.cfg.track_exchange && (gap || self.degraded(step))
     }
 
+    /// Whether [`TrackFilter::fuse`] will read the raw measurements: only a node without a
+    /// prediction for the step does (its first fix, [`estimation::first_fix`]); callers may
+    /// pass an empty list otherwise, and save building it every step.
+    pub fn wants_raw(&self) -> bool {
+        self.prior.is_none()
+    }
+
     /// First half of step k: merge peer tracks when degraded, then predict to k.
     ///
     /// A posterior older than k-1 (the node was stopped or excluded) is predicted across the gap
@@ -225,7 +232,8 @@ impl TrackFilter {
     /// posterior (no information is invented) and is marked degraded.
     ///
     /// `raw` holds the same contributors' raw measurements (robot position, measurement), in
-    /// the same order. A node without a prediction uses them to re-linearise every first
+    /// the same order, when [`TrackFilter::wants_raw`]; otherwise it is not read. A node
+    /// without a prediction uses them to re-linearise every first
     /// measurement at the fused fix ([`estimation::first_fix`]): a fix whose CRLBs were
     /// evaluated at each robot's own noisy inversion is grossly over-confident (erratum 11).
     pub fn fuse(

@@ -134,7 +134,8 @@ struct TakeInfo<'a> {
     link: &'a LinkModel,
     seen: u64,
     contributions: &'a mut Vec<Contribution>,
-    raw: &'a mut Vec<(Vector2<f64>, Measurement)>,
+    /// Filled only when the filter will read it ([`TrackFilter::wants_raw`]).
+    raw: Option<&'a mut Vec<(Vector2<f64>, Measurement)>>,
     pending: &'a mut Vec<Info>,
     rej: &'a mut Rejections,
 }
@@ -150,7 +151,9 @@ impl TakeInfo<'_> {
             self.push(me, own);
         }
         self.contributions.push(a.contribution);
-        self.raw.push((a.origin, a.z));
+        if let Some(raw) = self.raw.as_deref_mut() {
+            raw.push((a.origin, a.z));
+        }
     }
 
     /// Appends the own contribution if no peer's came after it.
@@ -348,9 +351,15 @@ impl Common {
     }
 
     /// Accepted contributions of step k from the listed contributors, in sender id order, into
-    /// `self.contributions` and `self.raw`. Returns whether a listed contributor's message is
-    /// missing here.
-    fn take_contributions(&mut self, k: u64, contributors: u64, own: Option<(u32, Option<Accepted>)>) -> bool {
+    /// `self.contributions` and, `with_raw`, `self.raw` (else left empty). Returns whether a
+    /// listed contributor's message is missing here.
+    fn take_contributions(
+        &mut self,
+        k: u64,
+        contributors: u64,
+        own: Option<(u32, Option<Accepted>)>,
+        with_raw: bool,
+    ) -> bool {
         // What waited from earlier calls goes in front of this call's relays; new arrivals for
         // later steps collect in the (now empty) pending list.
         std::mem::swap(&mut self.pending_info, &mut self.info_earlier);
@@ -368,7 +377,7 @@ impl Common {
             link: &self.link,
             seen: own.map_or(0, |(me, _)| 1 << me),
             contributions: &mut self.contributions,
-            raw: &mut self.raw,
+            raw: with_raw.then_some(&mut self.raw),
             pending: &mut self.pending_info,
             rej: &mut self.rej,
         };
@@ -571,7 +580,8 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
                         Some((s, ctr)) if s == k => ctr,
                         _ => None,
                     };
-                    let missed = c.take_contributions(k, t.contributor_mask, Some((id, mine)));
+                    let with_raw = agent.filter().wants_raw();
+                    let missed = c.take_contributions(k, t.contributor_mask, Some((id, mine)), with_raw);
                     let d = agent.decide(k, t.alive_mask, &c.contributions, &c.raw, missed);
                     send_state(&state_pub, &c, k, id, &d, agent.bad_tracks());
                     last_step = Some(k);
@@ -677,7 +687,7 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
                     }
                 }
                 tick_kind::FUSE => {
-                    let missed = c.take_contributions(k, t.contributor_mask, None);
+                    let missed = c.take_contributions(k, t.contributor_mask, None, filter.wants_raw());
                     let n = c.contributions.len() as u32;
                     match filter.fuse(k, &c.contributions, &c.raw, missed) {
                         Ok(g) => {
