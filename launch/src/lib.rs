@@ -2,6 +2,7 @@
 #![deny(unsafe_code)] // one FFI call, in `sched`
 
 pub mod cli;
+pub mod decimal;
 pub mod floor;
 pub mod mc;
 pub mod mcap_log;

@@ -58,20 +58,49 @@ pub const TELEMETRY_HEADER: &[&str] = &[
     "p_vxvy",
 ];
 
-/// Formats telemetry rows as CSV records (shortest round-trip float formatting, `Display`:
-/// deterministic) into one reused record, so writing a row allocates nothing.
+/// Formats telemetry rows as CSV records (shortest round-trip float formatting, exactly as
+/// `Display` writes it, by [`crate::decimal`]: deterministic) into one reused record, so
+/// writing a row allocates nothing.
 #[derive(Debug, Default)]
 pub struct RowFormatter {
     record: csv::ByteRecord,
-    field: String,
+    field: Vec<u8>,
 }
 
+/// A value of a telemetry row.
+trait Field {
+    fn write(&self, out: &mut Vec<u8>);
+}
+
+impl Field for f64 {
+    fn write(&self, out: &mut Vec<u8>) {
+        crate::decimal::push_f64(out, *self);
+    }
+}
+
+impl Field for &f64 {
+    fn write(&self, out: &mut Vec<u8>) {
+        crate::decimal::push_f64(out, **self);
+    }
+}
+
+macro_rules! integer_field {
+    ($($t:ty),*) => {$(
+        impl Field for $t {
+            fn write(&self, out: &mut Vec<u8>) {
+                use std::io::Write;
+                let _ = write!(out, "{self}");
+            }
+        }
+    )*};
+}
+integer_field!(u32, u64);
+
 impl RowFormatter {
-    fn push(&mut self, v: impl std::fmt::Display) {
-        use std::fmt::Write;
+    fn push(&mut self, v: impl Field) {
         self.field.clear();
-        let _ = write!(self.field, "{v}");
-        self.record.push_field(self.field.as_bytes());
+        v.write(&mut self.field);
+        self.record.push_field(&self.field);
     }
 
     /// The CSV record of `r`, in the order of [`TELEMETRY_HEADER`].
