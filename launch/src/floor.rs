@@ -73,8 +73,8 @@ pub struct FloorWorldArgs {
     /// Steps after step 0 (the world runs steps 0..=K, as the real world does).
     #[arg(long)]
     pub steps: u64,
-    /// Write each step's wall-clock duration here (`step,wall_ns`) and the counters beside it
-    /// (same stem, `.json`).
+    /// Write each step's wall-clock duration and its halves here (`timing.csv`, the world's
+    /// format) and the counters beside it (same stem, `.json`).
     #[arg(long)]
     pub timing_out: Option<PathBuf>,
     /// How long to wait for every agent's hello, ms.
@@ -122,8 +122,8 @@ pub struct FloorComputeArgs {
     /// Override the scenario's seed.
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Write each step's wall-clock duration here (`step,wall_ns`) and the counters beside it
-    /// (same stem, `.json`).
+    /// Write each step's wall-clock duration and its halves here (`timing.csv`, the world's
+    /// format) and the counters beside it (same stem, `.json`).
     #[arg(long)]
     pub timing_out: Option<PathBuf>,
 }
