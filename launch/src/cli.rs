@@ -95,6 +95,12 @@ pub enum Command {
     /// One IPC floor agent (spawned by `standoff scale`).
     #[command(hide = true, name = "floor-agent")]
     FloorAgent(crate::floor::FloorAgentArgs),
+    /// The IPC floor's estimator (spawned by `standoff scale`).
+    #[command(hide = true, name = "floor-estimator")]
+    FloorEstimator(crate::floor_side::FloorSideArgs),
+    /// The IPC floor's recorder (spawned by `standoff scale`).
+    #[command(hide = true, name = "floor-recorder")]
+    FloorRecorder(crate::floor_side::FloorSideArgs),
     /// The compute floor (spawned by `standoff scale`).
     #[command(hide = true, name = "floor-compute")]
     FloorCompute(crate::floor::FloorComputeArgs),

@@ -7,9 +7,11 @@
 //!   every agent drains the state relay and its observation, answers with an `Info` on the
 //!   uplink and wakes the world with its own event id; the world waits for all N samples,
 //!   relays them as one slice, sends FUSE and wakes the swarm; every agent drains the info
-//!   relay, answers with a `State` and wakes the world; the world waits for all N states. What
-//!   the swarm costs beyond this is what its shells and extra roles (estimator, recorder,
-//!   telemetry) add.
+//!   relay, answers with a `State` and wakes the world; the world waits for all N states, sends
+//!   the step's telemetry slice, and keeps the floor's estimator and recorder
+//!   ([`crate::floor_side`]) within their windows as the world does, so the floor carries every
+//!   message of the swarm. What the swarm costs beyond this is its math, its files and its
+//!   shells' bookkeeping.
 //! - **IPC broadcast** (`--broadcast`, mode `ipc_broadcast` of `standoff scale`): the swarm's
 //!   former pattern, for comparison. Every agent subscribes to every peer's `Info` and `State`
 //!   directly; the world waits for every sample *and* the sender's notification (sent after
@@ -33,7 +35,8 @@
 //! file of counters.
 //!
 //! Deliberately not here: fault tolerance (a floor that misses its deadline fails loudly; it is
-//! a benchmark, not a swarm), telemetry, recording, estimator and recorder processes.
+//! a benchmark, not a swarm), the content of telemetry and tracks (zeros), files. The broadcast
+//! floor keeps the former pattern without estimator and recorder.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -50,7 +53,7 @@ use standoff_core::estimation::Contribution;
 use standoff_core::kinematics::Pose;
 use standoff_core::nalgebra::Vector2;
 use standoff_core::sensor::Measurement;
-use standoff_protocol::msg::{self, Hello, Info, Obs, State, Tick, role, tick_kind};
+use standoff_protocol::msg::{self, Hello, Info, Obs, Progress, State, TelemetryRow, Tick, Track, role, tick_kind};
 use standoff_protocol::scenario::Scenario;
 use standoff_protocol::service::{
     self, Inbox, Ipc, PubSubSpec, Qos, RunId, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
@@ -141,7 +144,7 @@ fn peer_spec(q: &Qos, broadcast: bool) -> PubSubSpec {
     }
 }
 
-fn ipc<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> anyhow::Error {
+pub(crate) fn ipc<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> anyhow::Error {
     move |e| anyhow!("{what}: {e:?}")
 }
 
@@ -149,7 +152,7 @@ fn all_mask(n: usize) -> u64 {
     if n >= 64 { u64::MAX } else { (1u64 << n) - 1 }
 }
 
-fn check_agents(n: usize) -> Result<()> {
+pub(crate) fn check_agents(n: usize) -> Result<()> {
     if n == 0 || n > msg::MAX_AGENTS {
         bail!("--agents {n}: must be 1..={}", msg::MAX_AGENTS);
     }
@@ -189,6 +192,92 @@ impl WakeStats {
 /// The world's relay publishers of the `Info` and the `State` slices.
 type Batches = (Publisher<Ipc, [Info], ()>, Publisher<Ipc, [State], ()>);
 
+/// The floor world's side of the estimator's and the recorder's traffic (`crate::floor_side`):
+/// telemetry out, tracks and progress in, and the flow channel to wait on.
+struct Side {
+    telemetry: Publisher<Ipc, [TelemetryRow], ()>,
+    track: Subscriber<Ipc, Track, ()>,
+    progress: Subscriber<Ipc, Progress, ()>,
+    flow: Inbox,
+    wake_recorder: Waker,
+    rows: Vec<TelemetryRow>,
+    estimator_step: Option<u64>,
+    recorder_step: Option<u64>,
+}
+
+impl Side {
+    /// One telemetry slice of N rows for step k (zeros: the floor has no state to report).
+    fn publish(&mut self, k: u64) -> Result<()> {
+        for (i, r) in self.rows.iter_mut().enumerate() {
+            *r = TelemetryRow {
+                step: k,
+                t: k as f64,
+                agent: i as u32,
+                alive: 1,
+                pose: [0.0; 3],
+                u: [0.0; 2],
+                target: [0.0; 4],
+                est: [0.0; 4],
+                cov: [[0.0; 4]; 4],
+                m: [[0.0; 2]; 2],
+                phase: 0.0,
+                flags: 0,
+                rejected: 0,
+                fused: 0,
+                _pad: 0,
+            };
+        }
+        self.telemetry
+            .loan_slice_uninit(self.rows.len())
+            .map_err(ipc("telemetry loan"))?
+            .write_from_slice(&self.rows)
+            .send()
+            .map_err(ipc("telemetry send"))?;
+        Ok(())
+    }
+
+    fn drain(&mut self) {
+        while let Ok(Some(t)) = self.track.receive() {
+            self.estimator_step = Some(self.estimator_step.map_or(t.step, |s| s.max(t.step)));
+        }
+        while let Ok(Some(p)) = self.progress.receive() {
+            self.recorder_step = Some(self.recorder_step.map_or(p.step, |s| s.max(p.step)));
+        }
+    }
+
+    /// The world's flow control at the end of step k: the estimator's track less than
+    /// `estimator_window` steps behind (0: caught up), the recorder's progress within its window
+    /// (woken when it must hurry, as the world does), waiting on the flow channel.
+    fn flow(&mut self, k: u64, estimator_window: u64, recorder_window: u64, deadline: Duration) -> Result<()> {
+        let t0 = Instant::now();
+        loop {
+            self.drain();
+            let estimator_ok = match estimator_window {
+                0 => self.estimator_step.is_some_and(|s| s >= k),
+                w => self.estimator_step.map_or(k, |s| k.saturating_sub(s)) < w,
+            };
+            let recorder_ok = self.recorder_step.map_or(k, |s| k.saturating_sub(s)) < recorder_window;
+            if estimator_ok && recorder_ok {
+                return Ok(());
+            }
+            if !recorder_ok {
+                self.wake_recorder.wake();
+            }
+            if t0.elapsed() > deadline {
+                bail!(
+                    "floor world: step {k}: estimator at {:?}, recorder at {:?} after {} ms",
+                    self.estimator_step,
+                    self.recorder_step,
+                    deadline.as_millis()
+                );
+            }
+            if self.flow.wait(Duration::from_millis(100)) == Wake::Terminate {
+                bail!("floor world: terminated at step {k}");
+            }
+        }
+    }
+}
+
 struct FloorWorld {
     n: usize,
     inbox: Inbox,
@@ -200,6 +289,8 @@ struct FloorWorld {
     hello: Subscriber<Ipc, Hello, ()>,
     /// The relay publishers (`None` in the broadcast pattern).
     batches: Option<Batches>,
+    /// The estimator's and recorder's traffic (`None` in the broadcast pattern).
+    side: Option<Side>,
     infos: Vec<Info>,
     states: Vec<State>,
     deadline: Duration,
@@ -232,26 +323,41 @@ impl FloorWorld {
         let t0 = Instant::now();
         let want = all_mask(self.n);
         let mut seen = 0u64;
+        let mut side_seen = 0u8;
         loop {
             while let Ok(Some(h)) = self.hello.receive() {
                 if h.role == role::AGENT && (h.sender as usize) < self.n {
                     seen |= 1 << h.sender;
                 }
+                side_seen |= match h.role {
+                    role::ESTIMATOR => 1,
+                    role::RECORDER => 2,
+                    _ => 0,
+                };
             }
-            if seen == want {
+            if seen == want && (self.side.is_none() || side_seen == 3) {
                 // Every agent has its subscribers: connect now, so the first samples are not lost
                 // to lazy connection set-up (as the real world does).
                 let _ = self.tick.update_connections();
                 for o in &self.obs {
                     let _ = o.update_connections();
                 }
+                if let Some(side) = &self.side {
+                    let _ = side.telemetry.update_connections();
+                }
                 return Ok(());
             }
             if t0.elapsed() > limit {
                 bail!(
-                    "floor world: {} of {} agents said hello within {} ms",
+                    "floor world: {} of {} agents{} said hello within {} ms",
                     seen.count_ones(),
                     self.n,
+                    match (self.side.is_some(), side_seen) {
+                        (false, _) | (true, 3) => "",
+                        (true, 1) => ", not the recorder,",
+                        (true, 2) => ", not the estimator,",
+                        _ => ", neither estimator nor recorder,",
+                    },
                     limit.as_millis()
                 );
             }
@@ -384,6 +490,49 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
             .map_err(ipc("state relay publisher"))?;
         Some((ip, sp))
     };
+    let side = if a.broadcast {
+        None
+    } else {
+        Some(Side {
+            telemetry: open_pubsub_slice::<TelemetryRow>(&node, &run, names::TELEMETRY, spec::telemetry(&qos), &qos)?
+                .publisher_builder()
+                .initial_max_slice_len(n)
+                .create()
+                .map_err(ipc("telemetry publisher"))?,
+            track: open_pubsub::<Track>(&node, &run, names::TRACK, spec::track(&qos), &qos)?
+                .subscriber_builder()
+                .create()
+                .map_err(ipc("track subscriber"))?,
+            progress: open_pubsub::<Progress>(&node, &run, names::PROGRESS, spec::progress(&qos), &qos)?
+                .subscriber_builder()
+                .create()
+                .map_err(ipc("progress subscriber"))?,
+            flow: Inbox::new(&node, &run, names::EV_FLOW, boot.slots, &boot)?,
+            wake_recorder: Waker::new(&node, &run, names::EV_RECORDER, boot.slots, &boot)?,
+            rows: vec![
+                TelemetryRow {
+                    step: 0,
+                    t: 0.0,
+                    agent: 0,
+                    alive: 0,
+                    pose: [0.0; 3],
+                    u: [0.0; 2],
+                    target: [0.0; 4],
+                    est: [0.0; 4],
+                    cov: [[0.0; 4]; 4],
+                    m: [[0.0; 2]; 2],
+                    phase: 0.0,
+                    flags: 0,
+                    rejected: 0,
+                    fused: 0,
+                    _pad: 0,
+                };
+                n
+            ],
+            estimator_step: None,
+            recorder_step: None,
+        })
+    };
     let mut w = FloorWorld {
         n,
         inbox,
@@ -394,6 +543,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         state,
         hello,
         batches,
+        side,
         infos: Vec::with_capacity(n),
         states: Vec::with_capacity(n),
         deadline: Duration::from_millis(a.deadline_ms),
@@ -428,13 +578,33 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         let fuse_t0 = Instant::now();
         w.tick(k, tick_kind::FUSE, contributors)?;
         w.collect(k, true)?;
+        let fuse_ns = fuse_t0.elapsed().as_nanos() as u64;
+        if let Some(side) = &mut w.side {
+            side.publish(k)?;
+        }
         step_ns.push(StepTiming {
             wall_ns: t0.elapsed().as_nanos() as u64,
             measure_ns,
-            fuse_ns: fuse_t0.elapsed().as_nanos() as u64,
+            fuse_ns,
         });
+        // The world's flow control, outside the timed step as there: the estimator within 3
+        // steps, the recorder within its window and woken every few steps.
+        if let Some(side) = &mut w.side {
+            side.flow(k, 3, qos.recorder_window as u64, w.deadline)?;
+            if k.is_multiple_of(qos.recorder_wake_every() as u64) {
+                side.wake_recorder.wake();
+            }
+        }
+    }
+    if let Some(side) = &mut w.side {
+        side.flow(a.steps, 0, qos.recorder_window as u64, w.deadline)?;
     }
     w.tick(a.steps, tick_kind::STOP, 0)?;
+    if let Some(side) = &mut w.side {
+        // As the world: the recorder confirms the last rows before our ports go away.
+        side.wake_recorder.wake();
+        side.flow(a.steps, 0, 1, w.deadline)?;
+    }
     if let Some(p) = &a.timing_out {
         let steps = a.steps + 1;
         let counters = serde_json::json!({

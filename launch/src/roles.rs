@@ -156,6 +156,11 @@ pub fn main() -> Result<i32> {
             crate::sched::apply(crate::sched::Policy::Batch, &format!("floor agent {}", a.id));
             crate::floor::floor_agent(&a)
         }
+        Some(Command::FloorEstimator(a)) => crate::floor_side::floor_estimator(&a),
+        Some(Command::FloorRecorder(a)) => {
+            crate::sched::apply(crate::sched::Policy::Idle, "floor recorder");
+            crate::floor_side::floor_recorder(&a)
+        }
         Some(Command::FloorCompute(a)) => crate::floor::floor_compute(&a),
         Some(Command::Plot { dir }) => {
             for p in crate::plot::plot_run(&dir)? {

@@ -4,7 +4,8 @@
 //! | mode            | what runs                                                                   |
 //! |-----------------|-----------------------------------------------------------------------------|
 //! | `swarm`         | `standoff run --agents N --timing`: world, N agents, estimator, recorder     |
-//! | `ipc_floor`     | `floor-world` + N `floor-agent`s: the same services and wake-ups, no math    |
+//! | `ipc_floor`     | `floor-world`, N `floor-agent`s, `floor-estimator`, `floor-recorder`: every |
+//! |                 | message and wake-up of the swarm, no math                                    |
 //! | `compute_floor` | `floor-compute`: every agent's step functions in one process, no IPC         |
 //! | `ipc_broadcast` | the IPC floor with all-to-all peer messages instead of the world's relay (the |
 //! |                 | swarm's former pattern, for comparison, on request)                          |
@@ -64,7 +65,7 @@ pub enum Mode {
     /// The real multi-process swarm (`standoff run`).
     #[value(name = "swarm")]
     Swarm,
-    /// Bare iceoryx2 processes with the swarm's message pattern.
+    /// Bare iceoryx2 processes with every message of the swarm (agents, estimator, recorder), no math.
     #[value(name = "ipc_floor")]
     IpcFloor,
     /// The step functions in one process, no IPC.
@@ -173,7 +174,8 @@ pub fn traffic(mode: Mode, n: u64) -> Traffic {
         sz(size_of::<State>()),
     );
     match mode {
-        Mode::Swarm => {
+        // The relay floor carries every message of the swarm (`floor_side`).
+        Mode::Swarm | Mode::IpcFloor => {
             let (row, track, prog) = (
                 sz(size_of::<TelemetryRow>()),
                 sz(size_of::<Track>()),
@@ -196,14 +198,6 @@ pub fn traffic(mode: Mode, n: u64) -> Traffic {
                 wakeups: 2 * (n + 1) + 1 + 2 * n + 2 + 1,
             }
         }
-        Mode::IpcFloor => Traffic {
-            msgs: 3 * n + 4,
-            bytes: n * obs + 2 * tick + 2 * n * (info + state),
-            deliveries: n + 2 * n + 2 * n + 2 * n,
-            delivered_bytes: n * obs + 2 * n * tick + n * (info + state) + n * n * (info + state),
-            notifications: 2 + 2 * n,
-            wakeups: 2 * n + 2 * n,
-        },
         Mode::IpcBroadcast => {
             let peer_subs = n + 1;
             Traffic {
@@ -562,6 +556,15 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
                 ];
                 args.extend(pattern.iter().cloned());
                 agents.push(("floor-agent".to_owned(), spawn(p.exe, &args, &log)?));
+            }
+            // The relay floor carries the estimator's and recorder's traffic too, as the
+            // launcher starts them: recorder and estimator before the agents.
+            if p.mode == Mode::IpcFloor {
+                for role in ["floor-recorder", "floor-estimator"] {
+                    let args: Vec<String> =
+                        vec![role.into(), "--run".into(), rid.clone(), "--agents".into(), n.clone()];
+                    agents.insert(0, (role.to_owned(), spawn(p.exe, &args, &log)?));
+                }
             }
             let mut args: Vec<String> = vec![
                 "floor-world".into(),
@@ -1649,11 +1652,9 @@ mod tests {
         // All-to-all broadcast: deliveries grow with N^2 (8x the agents, > 32x the deliveries);
         // the relay (swarm and its floor) grows with N.
         assert!(traffic(Mode::IpcBroadcast, 64).deliveries > 32 * traffic(Mode::IpcBroadcast, 8).deliveries);
-        assert_eq!(
-            traffic(Mode::IpcFloor, 64).deliveries,
-            8 * traffic(Mode::IpcFloor, 8).deliveries
-        );
         assert!(traffic(Mode::Swarm, 64).deliveries < 8 * traffic(Mode::Swarm, 8).deliveries);
+        // The relay floor carries exactly the swarm's messages.
+        assert_eq!(traffic(Mode::IpcFloor, 64), traffic(Mode::Swarm, 64));
         assert_eq!(traffic(Mode::ComputeFloor, 64), Traffic::default());
     }
 

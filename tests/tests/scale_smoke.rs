@@ -148,9 +148,10 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             assert!(num(row, "rss_peak_kb") > 0.0, "N={n} {mode}: no RSS");
             let msgs = num(row, "msgs_per_step") as u64;
             // The world relays peer messages: both grow as N (docs/performance.md).
+            // The relay floor carries every message of the swarm, the estimator's and the
+            // recorder's included.
             let (want, want_deliveries) = match mode {
-                "swarm" => (3 * n + 7, 7 * n + 12),
-                "ipc_floor" => (3 * n + 4, 7 * n),
+                "swarm" | "ipc_floor" => (3 * n + 7, 7 * n + 12),
                 _ => (0, 0),
             };
             assert_eq!(msgs, want, "N={n} {mode}: messages per step");
