@@ -476,6 +476,24 @@ fn read_timing(path: &Path) -> Result<Vec<StepTiming>> {
     Ok(out)
 }
 
+/// Puts a finished run's files on disk before the next run starts. A 64-agent swarm run
+/// writes about 115 MB (`telemetry.csv`, `run.mcap`), and the kernel writes dirty pages back
+/// 30 s later, in the middle of whichever run is then being measured; flushing here keeps
+/// each run's file writing in its own run (its recorder pays for the copies) and the
+/// write-back between runs. Best effort: a file that cannot be flushed is left alone.
+fn settle(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        if e.file_type().is_ok_and(|t| t.is_file())
+            && let Ok(f) = std::fs::File::open(e.path())
+        {
+            let _ = f.sync_all();
+        }
+    }
+}
+
 fn spawn(exe: &Path, args: &[String], log: &std::fs::File) -> Result<Child> {
     Command::new(exe)
         .args(args)
@@ -1586,6 +1604,7 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
                     ts,
                 };
                 let r = measure(&plan);
+                settle(&plan.dir);
                 if !a.quiet {
                     let what = match (&r.error, r.steps_per_s()) {
                         (Some(e), _) => format!("FAILED: {e}"),
