@@ -99,6 +99,18 @@ pub struct Contribution {
     I: Matrix2<f64>,
 }
 
+/// Whether the symmetric `I` is positive definite by a margin that rounding cannot erase: a
+/// positive diagonal and a determinant above `1e-12` of the diagonal's product. Its smaller
+/// eigenvalue is then positive in exact arithmetic, and computed within a few ulps of the
+/// larger one, far above `-PSD_TOL` times it, so [`Contribution::new`] would accept it anyway.
+/// Every agent checks every peer's information each step; this skips the eigenvalues (a
+/// `hypot`) for the usual full-rank range-bearing information. Rank-one information (range or
+/// bearing only) and anything doubtful take the eigenvalue test.
+fn clearly_positive_definite(I: &Matrix2<f64>) -> bool {
+    let (a, b, d) = (I[(0, 0)], I[(0, 1)], I[(1, 1)]);
+    a > 0.0 && d > 0.0 && a * d - b * b > 1e-12 * (a * d)
+}
+
 impl Contribution {
     /// Builds a contribution after checking that `i` and `I` are finite, `I` symmetric
     /// ([`SYMMETRY_TOL`], then stored exactly symmetrised) and positive semidefinite
@@ -115,12 +127,14 @@ impl Contribution {
         }
         check_symmetric(&I, "information matrix")?;
         let I = symmetrize(&I);
-        let (lo, hi) = eig2_sym(&I);
-        if lo < -PSD_TOL * hi.abs() {
-            return Err(EstimationError::NotPositiveSemidefinite {
-                what: "information matrix",
-                min_eigenvalue: lo,
-            });
+        if !clearly_positive_definite(&I) {
+            let (lo, hi) = eig2_sym(&I);
+            if lo < -PSD_TOL * hi.abs() {
+                return Err(EstimationError::NotPositiveSemidefinite {
+                    what: "information matrix",
+                    min_eigenvalue: lo,
+                });
+            }
         }
         Ok(Contribution { i, I })
     }
@@ -183,6 +197,30 @@ impl Contribution {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The eigenvalue test alone, the definition the shortcut must agree with.
+    fn psd_by_eigenvalues(I: &Matrix2<f64>) -> bool {
+        let (lo, hi) = eig2_sym(I);
+        lo >= -PSD_TOL * hi.abs()
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn the_positive_definite_shortcut_never_overrides_the_eigenvalue_test(
+            a in -1e3f64..1e6, d in -1e3f64..1e6, r in -1.1f64..1.1, exp in -500i32..500,
+        ) {
+            // Off-diagonal as a fraction of the geometric mean of the diagonal: near-singular
+            // and indefinite matrices around |r| = 1 as well as clearly definite ones.
+            let scale = 2f64.powi(exp);
+            let (a, d) = (a * scale, d * scale);
+            let b = r * a.abs().sqrt() * d.abs().sqrt();
+            let I = Matrix2::new(a, b, b, d);
+            if clearly_positive_definite(&I) {
+                proptest::prop_assert!(psd_by_eigenvalues(&I), "{I:?}");
+            }
+            proptest::prop_assert_eq!(Contribution::new(Vector2::zeros(), I).is_ok(), psd_by_eigenvalues(&I));
+        }
+    }
 
     #[test]
     fn gaussian_checks_and_symmetrises() {
