@@ -205,27 +205,32 @@ struct Side {
     recorder_step: Option<u64>,
 }
 
+/// The floor's telemetry row of agent `agent` at step k: alive, every value zero.
+fn blank_row(k: u64, agent: u32) -> TelemetryRow {
+    TelemetryRow {
+        step: k,
+        t: k as f64,
+        agent,
+        alive: 1,
+        pose: [0.0; 3],
+        u: [0.0; 2],
+        target: [0.0; 4],
+        est: [0.0; 4],
+        cov: [[0.0; 4]; 4],
+        m: [[0.0; 2]; 2],
+        phase: 0.0,
+        flags: 0,
+        rejected: 0,
+        fused: 0,
+        _pad: 0,
+    }
+}
+
 impl Side {
     /// One telemetry slice of N rows for step k (zeros: the floor has no state to report).
     fn publish(&mut self, k: u64) -> Result<()> {
         for (i, r) in self.rows.iter_mut().enumerate() {
-            *r = TelemetryRow {
-                step: k,
-                t: k as f64,
-                agent: i as u32,
-                alive: 1,
-                pose: [0.0; 3],
-                u: [0.0; 2],
-                target: [0.0; 4],
-                est: [0.0; 4],
-                cov: [[0.0; 4]; 4],
-                m: [[0.0; 2]; 2],
-                phase: 0.0,
-                flags: 0,
-                rejected: 0,
-                fused: 0,
-                _pad: 0,
-            };
+            *r = blank_row(k, i as u32);
         }
         self.telemetry
             .loan_slice_uninit(self.rows.len())
@@ -509,26 +514,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
                 .map_err(ipc("progress subscriber"))?,
             flow: Inbox::new(&node, &run, names::EV_FLOW, boot.slots, &boot)?,
             wake_recorder: Waker::new(&node, &run, names::EV_RECORDER, boot.slots, &boot)?,
-            rows: vec![
-                TelemetryRow {
-                    step: 0,
-                    t: 0.0,
-                    agent: 0,
-                    alive: 0,
-                    pose: [0.0; 3],
-                    u: [0.0; 2],
-                    target: [0.0; 4],
-                    est: [0.0; 4],
-                    cov: [[0.0; 4]; 4],
-                    m: [[0.0; 2]; 2],
-                    phase: 0.0,
-                    flags: 0,
-                    rejected: 0,
-                    fused: 0,
-                    _pad: 0,
-                };
-                n
-            ],
+            rows: vec![blank_row(0, 0); n],
             estimator_step: None,
             recorder_step: None,
         })

@@ -204,12 +204,7 @@ pub fn floor_recorder(a: &FloorSideArgs) -> Result<i32> {
             done_step = batch.first().map(|r| r.step).or(done_step);
         }
         if let Some(step) = done_step {
-            let _ = progress.send_copy(Progress {
-                step,
-                sender: msg::RECORDER_ID,
-                _pad: 0,
-            });
-            wake_flow.wake();
+            crate::recorder::report_progress(&progress, &wake_flow, step);
         }
         while let Ok(Some(_)) = track.receive() {
             any = true;

@@ -8,12 +8,15 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use iceoryx2::port::publisher::Publisher;
 use standoff_agents::shell::fetch_scenario;
 use standoff_protocol::msg::{
     self, Hello, Progress, TelemetryRow, Tick, Track, WorldEvent, role, stop_reason, tick_kind,
 };
 use standoff_protocol::scenario::Scenario;
-use standoff_protocol::service::{self, Inbox, Qos, RunId, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec};
+use standoff_protocol::service::{
+    self, Inbox, Ipc, Qos, RunId, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
+};
 
 use crate::report::{self, Accumulator};
 
@@ -282,15 +285,8 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
                 done_step = Some(r.step);
             }
         }
-        // One report per batch, on the flow channel (the world listens there only while it
-        // waits for us).
         if let Some(step) = done_step {
-            let _ = progress.send_copy(Progress {
-                step,
-                sender: msg::RECORDER_ID,
-                _pad: 0,
-            });
-            wake_flow.wake();
+            report_progress(&progress, &wake_flow, step);
         }
         while let Ok(Some(t)) = track.receive() {
             any = true;
@@ -362,6 +358,18 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
     mcap.finish()?;
     write_summary(out, &acc.finish(run.as_str(), outcome, &s))?;
     Ok(0)
+}
+
+/// Tells the world that every row up to `step` is read: one report per batch, on the flow
+/// channel (the world listens there only while it waits for the recorder). The IPC floor's
+/// recorder reports the same way.
+pub(crate) fn report_progress(progress: &Publisher<Ipc, Progress, ()>, wake_flow: &Waker, step: u64) {
+    let _ = progress.send_copy(Progress {
+        step,
+        sender: msg::RECORDER_ID,
+        _pad: 0,
+    });
+    wake_flow.wake();
 }
 
 /// Writes `summary.json` atomically (temp file, then rename).
