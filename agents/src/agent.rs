@@ -10,8 +10,8 @@
 //! phases handed to the phase law are gathered into scratch buffers owned by the agent, sized
 //! for [`MAX_AGENTS`] at construction and refilled every step. Only the first fix (the filter's
 //! initialisation) and the fallback paths that explain a failure in a `String` allocate. The
-//! peers actually heard from are kept as a bit mask, so a step visits those peers only, never
-//! all `MAX_AGENTS` slots: its work is linear in the messages received.
+//! peers are kept in a [`PeerBook`], which visits only the peers actually heard from, never all
+//! `MAX_AGENTS` slots: the step's work is linear in the messages received.
 #![allow(non_snake_case)]
 
 use standoff_core::ellipse;
@@ -24,7 +24,8 @@ use standoff_core::sensor::Measurement;
 use standoff_protocol::msg::{MAX_AGENTS, State, state_flags};
 
 use crate::filter::{BeginReport, PeerTrack, TrackFilter};
-use crate::inbox::{self, PeerState, PeerTrackWire};
+use crate::inbox::{self, PeerState};
+use crate::peers::PeerBook;
 
 /// Which loiter pattern the agent builds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -81,20 +82,6 @@ pub struct Decision {
     pub guidance_error: Option<String>,
 }
 
-// `known` and `alive_mask` are `u64` bit masks over agent ids.
-const _: () = assert!(MAX_AGENTS <= 64);
-
-/// The set bits of `mask`, lowest first: agent ids in increasing order.
-fn ids(mut mask: u64) -> impl Iterator<Item = usize> {
-    std::iter::from_fn(move || {
-        (mask != 0).then(|| {
-            let j = mask.trailing_zeros() as usize;
-            mask &= mask - 1;
-            j
-        })
-    })
-}
-
 impl Decision {
     /// The `State` message an agent publishes with this decision for `step` (the inverse of
     /// [`inbox::accept_state`]); `rejected` is the sender's count of refused peer messages.
@@ -134,32 +121,13 @@ impl Decision {
     }
 }
 
-/// What an agent keeps of a peer's latest state for every step: the phase it steers by. The
-/// peer's track, read only while this agent is degraded, and its degraded flag are kept apart
-/// (`Agent::peer_tracks`, `Agent::degraded_peers`), so that recording 63 peers' states touches
-/// 16 bytes each, not the 200 of a [`PeerState`]: the agent's step is bound by memory traffic
-/// (docs/performance.md).
-#[derive(Debug, Clone, Copy)]
-struct PeerSlot {
-    step: u64,
-    phase: f64,
-}
-
 /// The state of one agent.
 #[derive(Debug, Clone)]
 pub struct Agent {
     params: AgentParams,
     filter: TrackFilter,
-    /// Latest state of each peer, by sender id.
-    peers: Vec<Option<PeerSlot>>,
-    /// The track that came with `peers[j]`, if it had one (and only then is bit `j` of
-    /// `tracked` set: slots without one are not touched).
-    peer_tracks: Vec<Option<PeerTrackWire>>,
-    tracked: u64,
-    /// Bit `j` set when `peers[j]` said its track is degraded.
-    degraded_peers: u64,
-    /// Bit `j` set when `peers[j]` holds a state.
-    known: u64,
+    /// Latest state of each peer (never this agent's own).
+    peers: PeerBook,
     pose: Option<Pose>,
     /// Scratch for [`Agent::measure`]: the peer tracks of this step, in id order.
     tracks: Vec<PeerTrack>,
@@ -175,11 +143,7 @@ impl Agent {
         Self {
             params,
             filter,
-            peers: vec![None; MAX_AGENTS],
-            peer_tracks: vec![None; MAX_AGENTS],
-            tracked: 0,
-            degraded_peers: 0,
-            known: 0,
+            peers: PeerBook::new(),
             pose: None,
             tracks: Vec::with_capacity(MAX_AGENTS),
             peer_phases: Vec::with_capacity(MAX_AGENTS),
@@ -208,22 +172,7 @@ impl Agent {
         if s.sender == self.params.id {
             return;
         }
-        let j = s.sender as usize;
-        if let Some(slot) = self.peers.get_mut(j)
-            && slot.is_none_or(|old| old.step < s.step)
-        {
-            *slot = Some(PeerSlot {
-                step: s.step,
-                phase: s.phase,
-            });
-            let bit = 1u64 << j;
-            if s.track.is_some() || self.tracked & bit != 0 {
-                self.peer_tracks[j] = s.track;
-                self.tracked = (self.tracked & !bit) | if s.track.is_some() { bit } else { 0 };
-            }
-            self.degraded_peers = (self.degraded_peers & !bit) | if s.degraded { bit } else { 0 };
-            self.known |= bit;
-        }
+        self.peers.observe(s);
     }
 
     /// First half of step k: predict (merging peer tracks if degraded), then turn the own
@@ -240,25 +189,9 @@ impl Agent {
         self.pose = Some(pose);
         self.tracks.clear();
         if self.filter.wants_peer_tracks(step) {
-            for j in ids(self.known & self.tracked) {
-                let (Some(p), Some(t)) = (self.peers[j], self.peer_tracks[j]) else {
-                    continue;
-                };
-                match t.gaussian() {
-                    Ok(track) => self.tracks.push(PeerTrack {
-                        sender: j as u32,
-                        step: p.step,
-                        track,
-                        degraded: self.degraded_peers & (1 << j) != 0,
-                    }),
-                    Err(_) => {
-                        // Counted once: the state keeps its phase, loses its unusable track.
-                        self.peer_tracks[j] = None;
-                        self.tracked &= !(1 << j);
-                        self.bad_tracks += 1;
-                    }
-                }
-            }
+            // A refused track is counted once: the state keeps its phase, loses the track.
+            let bad = &mut self.bad_tracks;
+            self.peers.tracks_into(&mut self.tracks, |_| *bad += 1);
         }
         let report = self.filter.begin_step(step, &self.tracks)?;
         let c = if z.is_empty() {
@@ -312,13 +245,9 @@ impl Agent {
             Err(e) => return hold(format!("phase: {e}"), f64::NAN, M),
         };
         // Live peers' latest phases, in id order (the ring itself is ordered by phase). The own
-        // slot is never filled (`observe_peer`), so `known` already excludes this agent.
+        // state is never recorded (`observe_peer`), so the book holds peers only.
         self.peer_phases.clear();
-        self.peer_phases.extend(
-            ids(self.known & alive_mask)
-                .filter_map(|j| self.peers[j].map(|s| s.phase))
-                .filter(|a| a.is_finite()),
-        );
+        self.peer_phases.extend(self.peers.phases(alive_mask));
         let v = phase::phase_speed(own_phase, &self.peer_phases, &p.phase, p.v0, &p.limits);
         match field::guidance(
             &pose,

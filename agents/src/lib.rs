@@ -1,5 +1,5 @@
 //! The robot agent and the estimator: pure step functions ([`agent`], [`filter`], [`inbox`],
-//! [`link`]) and the thin process shells that move their messages over iceoryx2 ([`shell`]).
+//! [`link`], [`peers`]) and the thin process shells that move their messages over iceoryx2 ([`shell`]).
 #![forbid(unsafe_code)]
 
 pub mod agent;
@@ -7,4 +7,5 @@ pub mod config;
 pub mod filter;
 pub mod inbox;
 pub mod link;
+pub mod peers;
 pub mod shell;

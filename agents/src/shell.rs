@@ -25,6 +25,7 @@ use crate::config;
 use crate::filter::TrackFilter;
 use crate::inbox::{self, Accepted, PeerState, Reject, RejectCounts};
 use crate::link::{Channel, LinkModel};
+use crate::peers::PeerBook;
 
 /// Exit codes of agent and estimator processes.
 pub mod exit {
@@ -638,7 +639,7 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let wake_flow = Waker::new(&c.node, run, names::EV_FLOW, boot.slots, &boot)?;
     let mut filter = TrackFilter::new(fcfg);
-    let mut peers: Vec<Option<PeerState>> = vec![None; msg::MAX_AGENTS];
+    let mut peers = PeerBook::new();
     let mut tracks = Vec::with_capacity(msg::MAX_AGENTS);
     let idle = Duration::from_millis(s.timing.deadline_ms.max(500) * 2);
     // Two buffers swapped every round: the hot loop never allocates.
@@ -658,29 +659,11 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
             match t.kind {
                 tick_kind::STOP => return Ok(exit::OK),
                 tick_kind::MEASURE => {
-                    c.drain_states(k, filter.wants_peer_tracks(k), |p| {
-                        let slot = &mut peers[p.sender as usize];
-                        if slot.is_none_or(|o| o.step < p.step) {
-                            *slot = Some(p);
-                        }
-                    });
+                    let with_tracks = filter.wants_peer_tracks(k);
+                    c.drain_states(k, with_tracks, |p| peers.observe(p));
                     tracks.clear();
-                    if filter.wants_peer_tracks(k) {
-                        for p in peers.iter_mut().flatten() {
-                            let Some(t) = p.track else { continue };
-                            match t.gaussian() {
-                                Ok(track) => tracks.push(crate::filter::PeerTrack {
-                                    sender: p.sender,
-                                    step: p.step,
-                                    track,
-                                    degraded: p.degraded,
-                                }),
-                                Err(r) => {
-                                    p.track = None;
-                                    c.reject(p.sender, "state track", r);
-                                }
-                            }
-                        }
+                    if with_tracks {
+                        peers.tracks_into(&mut tracks, |sender| c.reject(sender, "state track", Reject::NotPsd));
                     }
                     if let Err(e) = filter.begin_step(k, &tracks) {
                         c.note(format_args!("estimator: step {k}: {e}"));

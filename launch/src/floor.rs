@@ -48,7 +48,8 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use standoff_agents::agent::Agent;
 use standoff_agents::config;
 use standoff_agents::filter::{PeerTrack, TrackFilter};
-use standoff_agents::inbox::{self, Accepted, PeerState};
+use standoff_agents::inbox::{self, Accepted};
+use standoff_agents::peers::PeerBook;
 use standoff_core::estimation::Contribution;
 use standoff_core::kinematics::Pose;
 use standoff_core::nalgebra::Vector2;
@@ -257,11 +258,8 @@ impl Side {
         let t0 = Instant::now();
         loop {
             self.drain();
-            let estimator_ok = match estimator_window {
-                0 => self.estimator_step.is_some_and(|s| s >= k),
-                w => self.estimator_step.map_or(k, |s| k.saturating_sub(s)) < w,
-            };
-            let recorder_ok = self.recorder_step.map_or(k, |s| k.saturating_sub(s)) < recorder_window;
+            let estimator_ok = service::within_window(self.estimator_step, k, estimator_window);
+            let recorder_ok = service::within_window(self.recorder_step, k, recorder_window);
             if estimator_ok && recorder_ok {
                 return Ok(());
             }
@@ -589,7 +587,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
     if let Some(side) = &mut w.side {
         // As the world: the recorder confirms the last rows before our ports go away.
         side.wake_recorder.wake();
-        side.flow(a.steps, 0, 1, w.deadline)?;
+        side.flow(a.steps, 0, 0, w.deadline)?;
     }
     if let Some(p) = &a.timing_out {
         let steps = a.steps + 1;
@@ -628,14 +626,34 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> PeerFeed<T>
                     n += u32::from(ok(&m));
                 }
             }
-            PeerFeed::Relayed(s) => {
-                while let Ok(Some(batch)) = s.receive() {
-                    n += batch.payload().iter().filter(|m| ok(m)).count() as u32;
-                }
-            }
+            PeerFeed::Relayed(s) => n = count_relayed(s, ok),
         }
         n
     }
+}
+
+/// Reads every pending slice of a relay as a consumer does and counts the messages `ok`
+/// accepts (the floor's stand-in for validating them).
+pub(crate) fn count_relayed<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
+    s: &Subscriber<Ipc, [T], ()>,
+    ok: impl Fn(&T) -> bool,
+) -> u32 {
+    let mut n = 0;
+    while let Ok(Some(batch)) = s.receive() {
+        n += batch.payload().iter().filter(|m| ok(m)).count() as u32;
+    }
+    n
+}
+
+/// Says hello as `role` and wakes the world, as the real roles do until the first tick.
+pub(crate) fn announce(p: &Publisher<Ipc, Hello, ()>, wake_world: &Waker, role: u32, sender: u32) {
+    let _ = p.send_copy(Hello {
+        role,
+        sender,
+        pid: std::process::id(),
+        last_step: u64::MAX,
+    });
+    wake_world.wake();
 }
 
 /// Runs one IPC floor agent until the floor world's STOP. Returns the process exit code.
@@ -694,16 +712,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
         .map_err(ipc("obs subscriber"))?;
     let state_pub = state_svc.publisher_builder().create().map_err(ipc("state publisher"))?;
     let info_pub = info_svc.publisher_builder().create().map_err(ipc("info publisher"))?;
-    let say_hello = || {
-        let h = Hello {
-            role: role::AGENT,
-            sender: id,
-            pid: std::process::id(),
-            last_step: u64::MAX,
-        };
-        let _ = hello.send_copy(h);
-        wake_world.wake();
-    };
+    let say_hello = || announce(&hello, &wake_world, role::AGENT, id);
     say_hello();
     let me = 1u64 << id;
     let mut started = false;
@@ -828,7 +837,8 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<StepTiming>> {
         agents.push(Agent::new(p, TrackFilter::new(fcfg)));
     }
     let mut estimator = TrackFilter::new(fcfg);
-    let mut est_peers: Vec<Option<PeerState>> = vec![None; n];
+    let mut est_peers = PeerBook::new();
+    let mut tracks: Vec<PeerTrack> = Vec::with_capacity(n);
     let mut world = World::new(s);
     let mask = all_mask(n);
     let mut states: Vec<Option<State>> = vec![None; n];
@@ -861,31 +871,16 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<StepTiming>> {
             });
             infos.push(standoff_agents::inbox::info_message(k, i as u32, own[i]));
         }
+        let with_tracks = estimator.wants_peer_tracks(k);
         for st in states.iter().flatten() {
-            if let Ok(p) = inbox::accept_state(st, k, n32, estimator.wants_peer_tracks(k)) {
-                let slot = &mut est_peers[p.sender as usize];
-                if slot.is_none_or(|o| o.step < p.step) {
-                    *slot = Some(p);
-                }
+            if let Ok(p) = inbox::accept_state(st, k, n32, with_tracks) {
+                est_peers.observe(p);
             }
         }
-        let tracks: Vec<PeerTrack> = if estimator.wants_peer_tracks(k) {
-            est_peers
-                .iter()
-                .flatten()
-                .filter_map(|p| {
-                    let track = p.track?.gaussian().ok()?;
-                    Some(PeerTrack {
-                        sender: p.sender,
-                        step: p.step,
-                        track,
-                        degraded: p.degraded,
-                    })
-                })
-                .collect()
-        } else {
-            Vec::new()
-        };
+        tracks.clear();
+        if with_tracks {
+            est_peers.tracks_into(&mut tracks, |_| {});
+        }
         let _ = estimator.begin_step(k, &tracks);
         let measure_ns = t0.elapsed().as_nanos() as u64;
         let fuse_t0 = Instant::now();

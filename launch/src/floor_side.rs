@@ -16,15 +16,10 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::ZeroCopySend;
 use standoff_protocol::msg::{self, Hello, Info, Progress, State, TelemetryRow, Tick, Track, role, tick_kind};
-use standoff_protocol::service::{
-    self, Inbox, Ipc, Qos, RunId, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
-};
+use standoff_protocol::service::{self, Inbox, Qos, RunId, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec};
 
-use crate::floor::{EXIT_DEADLINE, check_agents, ipc};
+use crate::floor::{EXIT_DEADLINE, announce, check_agents, count_relayed, ipc};
 
 /// `standoff floor-estimator` / `floor-recorder` (hidden).
 #[derive(Debug, Clone, clap::Args)]
@@ -38,26 +33,6 @@ pub struct FloorSideArgs {
     /// How long to wait without a tick before giving up, ms.
     #[arg(long, default_value_t = 60_000)]
     pub wait_ms: u64,
-}
-
-/// Says hello as `role` and wakes the world, as the real roles do until the first tick.
-fn hello(p: &Publisher<Ipc, Hello, ()>, wake_world: &Waker, role: u32, sender: u32) {
-    let _ = p.send_copy(Hello {
-        role,
-        sender,
-        pid: std::process::id(),
-        last_step: u64::MAX,
-    });
-    wake_world.wake();
-}
-
-/// Counts the messages of every pending relay slice that `ok` accepts.
-fn count<T: std::fmt::Debug + ZeroCopySend>(sub: &Subscriber<Ipc, [T], ()>, ok: impl Fn(&T) -> bool) -> u64 {
-    let mut n = 0;
-    while let Ok(Some(b)) = sub.receive() {
-        n += b.payload().iter().filter(|m| ok(m)).count() as u64;
-    }
-    n
 }
 
 /// Runs the floor's estimator until the floor world's STOP. Returns the process exit code.
@@ -95,7 +70,7 @@ pub fn floor_estimator(a: &FloorSideArgs) -> Result<i32> {
         .map_err(ipc("track publisher"))?;
     let wake_world = Waker::new(&node, &run, names::EV_WORLD, boot.slots, &boot)?;
     let wake_flow = Waker::new(&node, &run, names::EV_FLOW, boot.slots, &boot)?;
-    hello(&hello_pub, &wake_world, role::ESTIMATOR, msg::ESTIMATOR_ID);
+    announce(&hello_pub, &wake_world, role::ESTIMATOR, msg::ESTIMATOR_ID);
     let idle = Duration::from_millis(a.wait_ms);
     let (mut started, mut last_tick) = (false, Instant::now());
     let mut ticks: Vec<Tick> = Vec::with_capacity(service::TICKS_PER_ROLE);
@@ -108,7 +83,7 @@ pub fn floor_estimator(a: &FloorSideArgs) -> Result<i32> {
             match inbox.wait(if started { idle } else { Duration::from_millis(100) }) {
                 Wake::Terminate => return Ok(5),
                 Wake::Timeout | Wake::PeerDied if !started => {
-                    hello(&hello_pub, &wake_world, role::ESTIMATOR, msg::ESTIMATOR_ID);
+                    announce(&hello_pub, &wake_world, role::ESTIMATOR, msg::ESTIMATOR_ID);
                 }
                 _ => {}
             }
@@ -124,16 +99,15 @@ pub fn floor_estimator(a: &FloorSideArgs) -> Result<i32> {
             match t.kind {
                 tick_kind::STOP => return Ok(0),
                 tick_kind::MEASURE => {
-                    count(&states, |m| m.step + 1 == k && m.phase.is_finite());
+                    count_relayed(&states, |m| m.step + 1 == k && m.phase.is_finite());
                 }
                 tick_kind::FUSE => {
-                    let fused = count(&infos, |m| {
-                        m.step == k && t.contributor_mask & (1 << (m.sender % 64)) != 0
-                    });
+                    let listed = |m: &Info| m.sender < 64 && t.contributor_mask & (1 << m.sender) != 0;
+                    let fused = count_relayed(&infos, |m| m.step == k && listed(m));
                     let _ = track.send_copy(Track {
                         step: k,
                         sender: msg::ESTIMATOR_ID,
-                        fused: fused as u32,
+                        fused,
                         mean: [0.0; 4],
                         cov: [[0.0; 4]; 4],
                     });
@@ -183,7 +157,7 @@ pub fn floor_recorder(a: &FloorSideArgs) -> Result<i32> {
         .map_err(ipc("hello publisher"))?;
     let wake_world = Waker::new(&node, &run, names::EV_WORLD, boot.slots, &boot)?;
     let wake_flow = Waker::new(&node, &run, names::EV_FLOW, boot.slots, &boot)?;
-    hello(&hello_pub, &wake_world, role::RECORDER, msg::RECORDER_ID);
+    announce(&hello_pub, &wake_world, role::RECORDER, msg::RECORDER_ID);
     let idle = Duration::from_millis(a.wait_ms);
     let (mut started, mut last_heard) = (false, Instant::now());
     let mut stopping = false;
@@ -224,7 +198,7 @@ pub fn floor_recorder(a: &FloorSideArgs) -> Result<i32> {
         if any {
             last_heard = Instant::now();
         } else if !started {
-            hello(&hello_pub, &wake_world, role::RECORDER, msg::RECORDER_ID);
+            announce(&hello_pub, &wake_world, role::RECORDER, msg::RECORDER_ID);
         } else if last_heard.elapsed() > idle {
             bail!(
                 "floor recorder: nothing from the floor world for {} ms",

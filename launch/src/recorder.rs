@@ -61,9 +61,9 @@ pub const TELEMETRY_HEADER: &[&str] = &[
     "p_vxvy",
 ];
 
-/// Formats telemetry rows as CSV records (shortest round-trip float formatting, exactly as
-/// `Display` writes it, by [`crate::decimal`]: deterministic) into one reused record, so
-/// writing a row allocates nothing.
+/// Formats telemetry rows as CSV records (the shortest round-trip digits in `Display`'s
+/// layout, by [`crate::decimal`]: deterministic, and the same values `Display` would give) into
+/// one reused record, so writing a row allocates nothing.
 #[derive(Debug, Default)]
 pub struct RowFormatter {
     record: csv::ByteRecord,

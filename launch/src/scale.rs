@@ -160,8 +160,8 @@ pub struct Traffic {
 ///   the track reaches world and recorder. The world notifies the swarm twice (N agents +
 ///   estimator listen) and the recorder once, every agent notifies the world twice, the
 ///   estimator the recorder and the world, the recorder the world.
-/// - `ipc_floor`: the same pattern without estimator, recorder, launcher and telemetry: 3N + 4
-///   samples, 7N deliveries.
+/// - `ipc_floor`: the same messages (`floor_side`: a floor estimator and recorder beside the
+///   floor agents): 3N + 7 samples, 7N + 12 deliveries.
 /// - `ipc_broadcast`: every agent's `Info` and `State` go to every agent and the world directly
 ///   (no relay): 3N + 2 samples, 2N² + 5N deliveries.
 /// - `compute_floor`: nothing crosses a process boundary.
@@ -439,9 +439,7 @@ struct RunResult {
     n: usize,
     repeat: usize,
     error: Option<String>,
-    /// Steady step times (step 0 left out), ns.
-    step_ns: Vec<u64>,
-    /// The same steps split into their halves (`timing.csv`).
+    /// The steady steps (step 0 left out) and their halves (`timing.csv`).
     halves: Vec<StepTiming>,
     startup_s: Option<f64>,
     startup_launcher_s: Option<f64>,
@@ -460,8 +458,13 @@ struct RunResult {
 
 impl RunResult {
     fn steps_per_s(&self) -> Option<f64> {
-        let total: u64 = self.step_ns.iter().sum();
-        (total > 0).then(|| self.step_ns.len() as f64 * 1e9 / total as f64)
+        let total: u64 = self.halves.iter().map(|h| h.wall_ns).sum();
+        (total > 0).then(|| self.halves.len() as f64 * 1e9 / total as f64)
+    }
+
+    /// The steady step times, µs.
+    fn step_us(&self) -> impl Iterator<Item = f64> + '_ {
+        self.halves.iter().map(|h| h.wall_ns as f64 / 1e3)
     }
 }
 
@@ -743,7 +746,6 @@ fn measure_into(p: &Plan, r: &mut RunResult) -> Result<()> {
         );
     }
     r.halves = read_timing(&p.dir.join("timing.csv"))?;
-    r.step_ns = r.halves.iter().map(|h| h.wall_ns).collect();
     if p.mode == Mode::Swarm {
         let j: serde_json::Value = serde_json::from_str(
             &std::fs::read_to_string(p.dir.join("launcher.json")).context("reading launcher.json")?,
@@ -954,10 +956,7 @@ fn rows(results: &[RunResult]) -> Vec<Row> {
         .into_iter()
         .map(|((n, mode), all)| {
             let ok: Vec<&RunResult> = all.iter().copied().filter(|r| r.error.is_none()).collect();
-            let mut pooled: Vec<f64> = ok
-                .iter()
-                .flat_map(|r| r.step_ns.iter().map(|&ns| ns as f64 / 1e3))
-                .collect();
+            let mut pooled: Vec<f64> = ok.iter().flat_map(|r| r.step_us()).collect();
             pooled.sort_by(f64::total_cmp);
             let pooled_half = |f: fn(&StepTiming) -> u64| {
                 let v: Vec<f64> = ok
@@ -1213,11 +1212,7 @@ fn targets(rows: &[Row]) -> Vec<(String, String, String)> {
 /// `scale.md`'s account of where a step goes: each half and the world's own share, per mode,
 /// and what the swarm spends beyond the IPC floor in each.
 fn halves_table(s: &mut String, rows: &[Row], ns: &[usize]) {
-    let _ = writeln!(
-        s,
-        "\n## Where a step goes
-"
-    );
+    let _ = writeln!(s, "\n## Where a step goes\n");
     let _ = writeln!(
         s,
         "Medians over every steady step (`timing.csv`): the MEASURE half runs from the MEASURE tick to the last `Info`, the FUSE half from the FUSE tick to the last `State`; the rest is the world's own work while everybody waits. The three medians need not add up to the median step.\n"
@@ -1610,7 +1605,7 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
                         (Some(e), _) => format!("FAILED: {e}"),
                         (None, Some(v)) => format!(
                             "{v:.0} steps/s, median {:.1} µs",
-                            median(&r.step_ns.iter().map(|&x| x as f64 / 1e3).collect::<Vec<_>>())
+                            median(&r.step_us().collect::<Vec<_>>())
                         ),
                         (None, None) => "no steps".into(),
                     };
@@ -1692,7 +1687,6 @@ mod tests {
         let ok = |n, mode, ns: u64| RunResult {
             mode: Some(mode),
             n,
-            step_ns: vec![ns; 10],
             halves: vec![
                 StepTiming {
                     wall_ns: ns,

@@ -205,6 +205,17 @@ pub struct Qos {
 /// and one that was stopped sees only the last few ticks when it resumes.
 pub const TICKS_PER_ROLE: usize = 8;
 
+/// Whether a follower whose newest reported step is `last` is less than `window` steps behind
+/// step `k` (`window` 0: caught up, `last >= k`). The world's flow control keeps the estimator
+/// within 3 steps and the recorder within [`Qos::recorder_window`] by it, and so does the IPC
+/// floor's copy of that flow control.
+pub fn within_window(last: Option<u64>, k: u64, window: u64) -> bool {
+    match window {
+        0 => last.is_some_and(|s| s >= k),
+        w => last.map_or(k, |s| k.saturating_sub(s)) < w,
+    }
+}
+
 /// Headroom of every limit: 4 roles, 4 restarts in flight, 2 tools, 2 spare.
 pub const HEADROOM: usize = 12;
 
@@ -689,4 +700,24 @@ pub fn node_alive(run: &RunId, name: &str) -> bool {
         CallbackProgression::Continue
     });
     alive
+}
+
+#[cfg(test)]
+mod tests {
+    use super::within_window;
+
+    #[test]
+    fn a_window_counts_steps_behind_and_zero_means_caught_up() {
+        // Nothing reported yet: k steps behind.
+        assert!(!within_window(None, 0, 0));
+        assert!(within_window(None, 2, 3));
+        assert!(!within_window(None, 3, 3));
+        // Window 3 at step 10: steps 8..=10 (and anything ahead) are within.
+        assert!(within_window(Some(8), 10, 3));
+        assert!(!within_window(Some(7), 10, 3));
+        assert!(within_window(Some(12), 10, 3));
+        // Window 0: the follower has step k itself.
+        assert!(within_window(Some(10), 10, 0));
+        assert!(!within_window(Some(9), 10, 0));
+    }
 }

@@ -244,6 +244,7 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
         p,
         _node: node,
         rows: Vec::with_capacity(n),
+        recorder_window: qos.recorder_window as u64,
         recorder_wake_every: qos.recorder_wake_every() as u64,
         relay_info: RelayBuffer::new(n, qos.relay_capacity() - n),
         relay_state: RelayBuffer::new(n, qos.relay_capacity() - n),
@@ -275,6 +276,7 @@ struct Shell {
     /// Owns every port of the world: kept alive for the whole run.
     _node: Node<Ipc>,
     rows: Vec<TelemetryRow>,
+    recorder_window: u64,
     recorder_wake_every: u64,
     /// Every `Info` received since the last relay.
     relay_info: RelayBuffer<Info>,
@@ -762,11 +764,7 @@ impl Shell {
             while let Ok(Some(t)) = self.p.track.receive() {
                 self.estimator_step = Some(self.estimator_step.map_or(t.step, |s| s.max(t.step)));
             }
-            let done = match window {
-                0 => self.estimator_step.is_some_and(|s| s >= k),
-                w => self.estimator_step.map_or(k, |s| k.saturating_sub(s)) < w,
-            };
-            if done {
+            if service::within_window(self.estimator_step, k, window) {
                 return true;
             }
             if t0.elapsed() > self.deadline {
@@ -802,14 +800,14 @@ impl Shell {
         if !self.expect.recorder {
             return true;
         }
-        let window = Qos::for_swarm(self.agents.len()).recorder_window as u64;
+        let window = self.recorder_window;
         let k = self.world.step();
         self.drain_progress();
-        if self.recorder_step.map_or(k, |s| k.saturating_sub(s)) >= window {
+        if !service::within_window(self.recorder_step, k, window) {
             // It may be asleep with rows to read (it is woken only every few steps).
             self.p.wake_recorder.wake();
         }
-        while self.recorder_step.map_or(k, |s| k.saturating_sub(s)) >= window {
+        while !service::within_window(self.recorder_step, k, window) {
             let before = Instant::now();
             let wake = self.p.flow.wait(Duration::from_millis(100));
             if wake == Wake::Terminate || service::termination_requested() {
