@@ -8,4 +8,5 @@ pub mod filter;
 pub mod inbox;
 pub mod link;
 pub mod peers;
+pub mod profile;
 pub mod shell;

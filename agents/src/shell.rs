@@ -26,6 +26,7 @@ use crate::filter::TrackFilter;
 use crate::inbox::{self, Accepted, PeerState, Reject, RejectCounts};
 use crate::link::{Channel, LinkModel};
 use crate::peers::PeerBook;
+use crate::profile::{self, Part};
 
 /// Exit codes of agent and estimator processes.
 pub mod exit {
@@ -542,12 +543,17 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
             let k = t.step;
             let me = t.alive_mask & (1u64 << id) != 0;
             match t.kind {
-                tick_kind::STOP => return Ok(exit::OK),
+                tick_kind::STOP => {
+                    profile::report(&format!("agent:{id}"), last_step.map_or(0, |s| s + 1));
+                    return Ok(exit::OK);
+                }
                 tick_kind::MEASURE if me => {
                     participating = true;
+                    let mark = profile::now();
                     // Peer tracks matter only to a degraded agent: read them only then.
                     let with_tracks = agent.filter().wants_peer_tracks(k);
                     c.drain_states(k, with_tracks, |p| agent.observe_peer(p));
+                    let mark = profile::add(Part::StateRelay, mark);
                     let mut latest: Option<Obs> = None;
                     while let Ok(Some(o)) = obs_sub.receive() {
                         if o.step == k {
@@ -574,17 +580,23 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
                         z,
                     });
                     own = Some((k, mine));
+                    let mark = profile::add(Part::Measure, mark);
                     send_info(&info_pub, &c, k, id, mine);
+                    profile::add(Part::SendInfo, mark);
                 }
                 tick_kind::FUSE if me => {
                     let mine = match own {
                         Some((s, ctr)) if s == k => ctr,
                         _ => None,
                     };
+                    let mark = profile::now();
                     let with_raw = agent.filter().wants_raw();
                     let missed = c.take_contributions(k, t.contributor_mask, Some((id, mine)), with_raw);
+                    let mark = profile::add(Part::InfoRelay, mark);
                     let d = agent.decide(k, t.alive_mask, &c.contributions, &c.raw, missed);
+                    let mark = profile::add(Part::Decide, mark);
                     send_state(&state_pub, &c, k, id, &d, agent.bad_tracks());
+                    profile::add(Part::SendState, mark);
                     last_step = Some(k);
                 }
                 tick_kind::MEASURE | tick_kind::FUSE => {

@@ -50,6 +50,7 @@ use standoff_agents::config;
 use standoff_agents::filter::{PeerTrack, TrackFilter};
 use standoff_agents::inbox::{self, Accepted};
 use standoff_agents::peers::PeerBook;
+use standoff_agents::profile::{self, Part};
 use standoff_core::estimation::Contribution;
 use standoff_core::kinematics::Pose;
 use standoff_core::nalgebra::Vector2;
@@ -744,14 +745,19 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
         for t in &ticks {
             let k = t.step;
             match t.kind {
-                tick_kind::STOP => return Ok(0),
+                tick_kind::STOP => {
+                    profile::report(&format!("floor agent:{id}"), k + 1);
+                    return Ok(0);
+                }
                 tick_kind::MEASURE if t.alive_mask & me != 0 => {
-                    // Peers' states of the previous step, then the own observation (as the agent).
                     // Peers' states of the previous step (sender, step and the phase an agent
-                    // uses every step).
+                    // uses every step), then the own observation, as the agent.
+                    let mark = profile::now();
                     states_seen =
                         states.count(|m| m.step + 1 == k && m.sender != id && m.sender < 64 && m.phase.is_finite());
+                    let mark = profile::add(Part::StateRelay, mark);
                     while let Ok(Some(_)) = obs_sub.receive() {}
+                    let mark = profile::add(Part::Measure, mark);
                     let m = Info {
                         step: k,
                         sender: id,
@@ -765,9 +771,11 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                     };
                     info_pub.send_copy(m).map_err(ipc("info send"))?;
                     wake_world.wake_as(id);
+                    profile::add(Part::SendInfo, mark);
                 }
                 tick_kind::FUSE if t.alive_mask & me != 0 => {
                     // Peers' information of step k that the FUSE tick lists.
+                    let mark = profile::now();
                     let listed = t.contributor_mask;
                     let fused = infos
                         .count(|m| m.step == k && m.sender != id && m.sender < 64 && listed & (1 << m.sender) != 0);
@@ -785,8 +793,10 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                         rejected: 0,
                         fused,
                     };
+                    let mark = profile::add(Part::InfoRelay, mark);
                     state_pub.send_copy(s).map_err(ipc("state send"))?;
                     wake_world.wake_as(id);
+                    profile::add(Part::SendState, mark);
                 }
                 _ => {}
             }
