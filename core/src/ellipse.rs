@@ -96,8 +96,21 @@ struct Confidence {
     theta: f64,
 }
 
-/// Checks `P_pos` and `n_sigma` and returns the semi-axes of the `n_sigma` region (eq. 19).
-fn confidence(P: &Matrix2<f64>, n_sigma: f64) -> Result<Confidence, EllipseError> {
+/// A covariance that passed [`checked`]: its entries `[[a, b], [b, c]]` (the off-diagonal
+/// averaged) and its eigenvalues `l1 >= l2 >= 0`.
+#[derive(Clone, Copy, Debug)]
+struct Checked {
+    a: f64,
+    b: f64,
+    c: f64,
+    l1: f64,
+    l2: f64,
+}
+
+/// Checks `P_pos` and `n_sigma`: finite, symmetric up to rounding, positive semi-definite
+/// (eq. 19 needs a covariance). The eigenvalues come from the closed form of
+/// [`sym_eigen`] without the angle, so no trigonometric function is called here.
+fn checked(P: &Matrix2<f64>, n_sigma: f64) -> Result<Checked, EllipseError> {
     if !P.iter().all(|x| x.is_finite()) {
         return Err(EllipseError::NonFinite {
             what: "covariance P_pos",
@@ -116,15 +129,31 @@ fn confidence(P: &Matrix2<f64>, n_sigma: f64) -> Result<Confidence, EllipseError
     if (p12 - p21).abs() > 1e-9 * big {
         return Err(EllipseError::NotSymmetric { p12, p21 });
     }
-    let (l1, l2, theta) = sym_eigen(P[(0, 0)], 0.5 * (p12 + p21), P[(1, 1)]);
+    let (a, b, c) = (P[(0, 0)], 0.5 * (p12 + p21), P[(1, 1)]);
+    let m = 0.5 * (a + c);
+    let d = (0.5 * (a - c)).hypot(b);
+    let (l1, l2) = (m + d, m - d);
     // A rank-deficient covariance comes out with l2 a rounding error below zero; clip that,
     // refuse a genuinely indefinite matrix.
     if l2 < -1e-12 * l1.abs().max(f64::MIN_POSITIVE) || l1 < 0.0 {
         return Err(EllipseError::NotPositiveSemidefinite { min_eigenvalue: l2 });
     }
+    Ok(Checked {
+        a,
+        b,
+        c,
+        l1,
+        l2: l2.max(0.0),
+    })
+}
+
+/// Checks `P_pos` and `n_sigma` and returns the semi-axes of the `n_sigma` region (eq. 19).
+fn confidence(P: &Matrix2<f64>, n_sigma: f64) -> Result<Confidence, EllipseError> {
+    let k = checked(P, n_sigma)?;
+    let (_, _, theta) = sym_eigen(k.a, k.b, k.c);
     Ok(Confidence {
-        s1: n_sigma * l1.max(0.0).sqrt(),
-        s2: n_sigma * l2.max(0.0).sqrt(),
+        s1: n_sigma * k.l1.sqrt(),
+        s2: n_sigma * k.l2.sqrt(),
         theta,
     })
 }
@@ -154,9 +183,13 @@ fn check_offset(r_off: f64) -> Result<(), EllipseError> {
 /// (symmetric PSD square root), `S = U diag(s1, s2) U^T`, `M = U diag(s1 + r_off, s2 + r_off) U^T`,
 /// to be used with `r_d = 1`.
 ///
-/// The semi-axes of the resulting pattern are `n_sigma sqrt(eig(P_pos)) + r_off`. The SVD of
-/// the symmetric PSD `S` is its eigendecomposition, so it is computed in closed form from the
-/// eigenvectors of `P_pos` (no iterative SVD, no sign ambiguity between `U` and `V`).
+/// The semi-axes of the resulting pattern are `n_sigma sqrt(eig(P_pos)) + r_off`. Because the
+/// same offset is added to both axes, `M = S + r_off I`, and the square root of a 2x2
+/// covariance has a closed form (Cayley-Hamilton: `R^2 - tr(R) R + det(R) I = 0` with
+/// `R^2 = P`): `sqrtm(P) = (P + sqrt(l1 l2) I) / (sqrt(l1) + sqrt(l2))`. So no SVD, no angle and
+/// no trigonometric function is needed: this runs in every agent's step, where each distinct
+/// function called costs its cold-cache misses (`docs/performance.md`). The eigenvector form
+/// (`coaxial`) is the test's second formulation and builds the guaranteed pattern.
 ///
 /// # Errors
 /// [`EllipseError::NonFinite`], [`EllipseError::NotSymmetric`],
@@ -164,13 +197,22 @@ fn check_offset(r_off: f64) -> Result<(), EllipseError> {
 /// [`EllipseError::InvalidParameter`] for `n_sigma <= 0` or `r_off < 0`;
 /// [`EllipseError::SingularTransform`] for a singular covariance with `r_off = 0`.
 pub fn loiter_transform(P_pos: &Matrix2<f64>, n_sigma: f64, r_off: f64) -> Result<Matrix2<f64>, EllipseError> {
-    let c = confidence(P_pos, n_sigma)?;
+    let k = checked(P_pos, n_sigma)?;
     check_offset(r_off)?;
-    let (m1, m2) = (c.s1 + r_off, c.s2 + r_off);
-    if m2 <= 0.0 {
+    let (r1, r2) = (k.l1.sqrt(), k.l2.sqrt());
+    if n_sigma * r2 + r_off <= 0.0 {
         return Err(EllipseError::SingularTransform);
     }
-    Ok(coaxial(c.theta, m1, m2))
+    let t = r1 + r2;
+    // P = 0 has the square root 0 (and t = 0): the pattern is the circle of radius r_off.
+    let (s11, s12, s22) = if t > 0.0 {
+        let (det_r, g) = (r1 * r2, n_sigma / t);
+        (g * (k.a + det_r), g * k.b, g * (k.c + det_r))
+    } else {
+        (0.0, 0.0, 0.0)
+    };
+    // One off-diagonal value for both entries: M is exactly symmetric.
+    Ok(Matrix2::new(s11 + r_off, s12, s12, s22 + r_off))
 }
 
 /// Semi-axes of an ellipse, m, and the direction of the major one.
@@ -605,6 +647,32 @@ mod tests {
             }
             let d = min_boundary_distance(&P, n_sigma, &M, 1.0).unwrap();
             prop_assert!(d <= r_off + 1e-7 * s.major);
+        }
+
+        /// The closed-form transform (Cayley-Hamilton square root) equals eq. (22) built
+        /// literally from the eigenvectors, `U diag(s1 + r_off, s2 + r_off) U^T`, and squares
+        /// back to `n_sigma^2 P` once the offset is taken off, over 12 decades of scale and
+        /// down to rank-deficient covariances.
+        #[test]
+        fn closed_form_equals_the_eigenvector_form(
+            th in 0.0..PI, log_l1 in -6.0..6.0f64, ratio in 0.0..1.0f64,
+            n_sigma in 0.5..4.0f64, r_off in 0.0..500.0f64,
+        ) {
+            let l1 = 10f64.powf(log_l1);
+            let l2 = if ratio < 0.05 { 0.0 } else { l1 * ratio };
+            let R = rot(th);
+            let P = R * Matrix2::new(l1, 0.0, 0.0, l2) * R.transpose();
+            let P = (P + P.transpose()) * 0.5;
+            prop_assume!(r_off > 0.0 || l2 > 1e-6 * l1);
+            let M = loiter_transform(&P, n_sigma, r_off).unwrap();
+            let c = confidence(&P, n_sigma).unwrap();
+            let literal = coaxial(c.theta, c.s1 + r_off, c.s2 + r_off);
+            let scale = c.s1 + r_off;
+            prop_assert!((M - literal).amax() <= 1e-12 * scale, "{M} vs {literal}");
+            prop_assert_eq!(M[(0, 1)], M[(1, 0)]);
+            let S = M - Matrix2::identity() * r_off;
+            let back = S * S;
+            prop_assert!((back - P * (n_sigma * n_sigma)).amax() <= 1e-10 * n_sigma * n_sigma * l1);
         }
     }
 }
