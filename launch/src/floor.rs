@@ -567,12 +567,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         if let Some(side) = &mut w.side {
             side.publish(k)?;
         }
-        step_ns.push(StepTiming {
-            wall_ns: t0.elapsed().as_nanos() as u64,
-            measure_ns,
-            fuse_ns,
-        });
-        // The world's flow control, outside the timed step as there: the estimator within 3
+        // The world's flow control, inside the timed step as there: the estimator within 3
         // steps, the recorder within its window and woken every few steps.
         if let Some(side) = &mut w.side {
             side.flow(k, 3, qos.recorder_window as u64, w.deadline)?;
@@ -580,6 +575,11 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
                 side.wake_recorder.wake();
             }
         }
+        step_ns.push(StepTiming {
+            wall_ns: t0.elapsed().as_nanos() as u64,
+            measure_ns,
+            fuse_ns,
+        });
     }
     if let Some(side) = &mut w.side {
         side.flow(a.steps, 0, qos.recorder_window as u64, w.deadline)?;

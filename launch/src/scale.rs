@@ -21,8 +21,9 @@
 //!   service and tick stream until the first tick (then drops its listener, so it does not wake
 //!   during the steps); start-up is spawn → first tick.
 //! - **throughput on the wall clock**: the observer's tick subscriber (drained only when the
-//!   sampler runs) dates the steps, so `wall_steps_per_s` includes what the world does between
-//!   its timed windows (flow control, telemetry, termination checks).
+//!   sampler runs) dates the steps: `wall_steps_per_s` is a cross-check of steps/s by another
+//!   clock (the world's steps run from one start to the next, so only the loop's own
+//!   bookkeeping lies between them).
 //! - **CPU, context switches, memory**: `/proc/<pid>/schedstat` (ns on the CPU), `status`
 //!   (`VmHWM`, `RssAnon`, context switches) of every process of the run, sampled every 2N ms
 //!   (10..100 ms) while it steps; CPU and switches per agent-step are differences between the

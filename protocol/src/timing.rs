@@ -2,13 +2,15 @@
 //! world (and the scaling floors, which keep its format) measure it. `standoff scale` reads it.
 //!
 //! Columns `step,wall_ns,measure_ns,fuse_ns`:
-//! - `wall_ns`: from the step's start (faults, observations) to its last answer;
+//! - `wall_ns`: the whole step, from its start (faults, observations) to the start of the next:
+//!   after the last answer the world relays, publishes telemetry, keeps the estimator and the
+//!   recorder within their windows and integrates, and the next step cannot begin before that;
 //! - `measure_ns`: from just before the MEASURE tick to the last `Info` of the step: the
 //!   participants' first half (wake-up, peer states, own measurement, answer);
 //! - `fuse_ns`: from just before the FUSE tick to the last `State`: the second half (peer
 //!   information, fusion, guidance, answer);
 //! - the rest, `wall_ns - measure_ns - fuse_ns`, is the world's own work while every
-//!   participant waits (observations, relays, telemetry).
+//!   participant waits (observations, relays, telemetry, flow control, integration).
 //!
 //! Wall-clock durations are diagnostics: they never enter a result of the simulation.
 

@@ -939,6 +939,15 @@ impl Shell {
             // The peers read the states of step k at the MEASURE tick of k + 1.
             self.relay_state();
             self.publish_telemetry();
+            if !self.flow_control() || service::termination_requested() {
+                return Ok(exit::TERMINATED);
+            }
+            let last = k >= steps;
+            if !last {
+                self.world.advance();
+            }
+            // The step's time runs to here: flow control and the integration are part of it,
+            // since the next step cannot start before them (`protocol::timing`).
             if self.expect.timing.is_some() {
                 self.step_ns.push(StepTiming {
                     wall_ns: step_t0.elapsed().as_nanos() as u64,
@@ -946,13 +955,9 @@ impl Shell {
                     fuse_ns,
                 });
             }
-            if !self.flow_control() || service::termination_requested() {
-                return Ok(exit::TERMINATED);
-            }
-            if k >= steps {
+            if last {
                 return Ok(exit::OK);
             }
-            self.world.advance();
         }
     }
 
