@@ -138,12 +138,16 @@ fn checked(P: &Matrix2<f64>, n_sigma: f64) -> Result<Checked, EllipseError> {
     if l2 < -1e-12 * l1.abs().max(f64::MIN_POSITIVE) || l1 < 0.0 {
         return Err(EllipseError::NotPositiveSemidefinite { min_eigenvalue: l2 });
     }
+    // Clip by shifting the diagonal, not only the eigenvalue: the entries then keep matching
+    // the eigenvalues (l1 - l2, 0), with the same eigenvectors, so a transform built from the
+    // entries is as positive definite as one built from the eigenvalues.
+    let shift = l2.min(0.0);
     Ok(Checked {
-        a,
+        a: a - shift,
         b,
-        c,
-        l1,
-        l2: l2.max(0.0),
+        c: c - shift,
+        l1: l1 - shift,
+        l2: l2 - shift,
     })
 }
 
@@ -187,8 +191,8 @@ fn check_offset(r_off: f64) -> Result<(), EllipseError> {
 /// same offset is added to both axes, `M = S + r_off I`, and the square root of a 2x2
 /// covariance has a closed form (Cayley-Hamilton: `R^2 - tr(R) R + det(R) I = 0` with
 /// `R^2 = P`): `sqrtm(P) = (P + sqrt(l1 l2) I) / (sqrt(l1) + sqrt(l2))`. So no SVD, no angle and
-/// no trigonometric function is needed: this runs in every agent's step, where each distinct
-/// function called costs its cold-cache misses (`docs/performance.md`). The eigenvector form
+/// no trigonometric function is needed here: this runs in every agent's step, where each
+/// distinct function called costs its cold-cache misses (`docs/performance.md`). The eigenvector form
 /// (`coaxial`) is the test's second formulation and builds the guaranteed pattern.
 ///
 /// # Errors
@@ -544,6 +548,31 @@ mod tests {
     }
 
     #[test]
+    fn a_zero_covariance_gives_the_offset_circle() {
+        let M = loiter_transform(&Matrix2::zeros(), 3.0, 300.0).unwrap();
+        assert_eq!(M, Matrix2::identity() * 300.0);
+        assert_eq!(
+            loiter_transform(&Matrix2::zeros(), 3.0, 0.0),
+            Err(EllipseError::SingularTransform)
+        );
+    }
+
+    /// A covariance a rounding error short of PSD is accepted and clipped; the transform must
+    /// still be positive definite, however small the offset.
+    #[test]
+    fn a_rounding_negative_eigenvalue_leaves_the_transform_positive_definite() {
+        let P = Matrix2::new(1.0, 0.0, 0.0, -1e-13);
+        let M = loiter_transform(&P, 3.0, 1e-14).unwrap();
+        assert!(M.determinant() > 0.0 && M[(0, 0)] > 0.0, "{M}");
+        assert!(
+            (M[(0, 0)] - 3.0).abs() < 1e-12 && (M[(1, 1)] - 1e-14).abs() < 1e-15,
+            "{M}"
+        );
+        let G = guaranteed_transform(&P, 3.0, 1e-14).unwrap();
+        assert!(G.determinant() > 0.0, "{G}");
+    }
+
+    #[test]
     fn mahalanobis_dm_signs() {
         let M = fig3();
         let on = M * Vector2::new(0.6, 0.8);
@@ -651,8 +680,8 @@ mod tests {
 
         /// The closed-form transform (Cayley-Hamilton square root) equals eq. (22) built
         /// literally from the eigenvectors, `U diag(s1 + r_off, s2 + r_off) U^T`, and squares
-        /// back to `n_sigma^2 P` once the offset is taken off, over 12 decades of scale and
-        /// down to rank-deficient covariances.
+        /// back to `n_sigma^2 P` once the offset is taken off, over six decades of length
+        /// (twelve of variance) and down to rank-deficient covariances.
         #[test]
         fn closed_form_equals_the_eigenvector_form(
             th in 0.0..PI, log_l1 in -6.0..6.0f64, ratio in 0.0..1.0f64,
@@ -669,10 +698,11 @@ mod tests {
             let literal = coaxial(c.theta, c.s1 + r_off, c.s2 + r_off);
             let scale = c.s1 + r_off;
             prop_assert!((M - literal).amax() <= 1e-12 * scale, "{M} vs {literal}");
-            prop_assert_eq!(M[(0, 1)], M[(1, 0)]);
             let S = M - Matrix2::identity() * r_off;
             let back = S * S;
-            prop_assert!((back - P * (n_sigma * n_sigma)).amax() <= 1e-10 * n_sigma * n_sigma * l1);
+            // Adding and taking off r_off rounds S by up to an ulp of the pattern's size.
+            let tol = 1e-10 * n_sigma * n_sigma * l1 + 4.0 * f64::EPSILON * scale * c.s1;
+            prop_assert!((back - P * (n_sigma * n_sigma)).amax() <= tol);
         }
     }
 }

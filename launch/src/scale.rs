@@ -904,7 +904,8 @@ pub struct Row {
     pub measure_median_us: f64,
     /// Median FUSE half (tick to the last `State`), µs.
     pub fuse_median_us: f64,
-    /// Median of the rest of a step, the world's own work while everybody waits, µs.
+    /// Median of the rest of a step, the world's own share (its work while the participants
+    /// wait, and its flow control), µs.
     pub world_median_us: f64,
     /// Largest agent process's peak RSS (`VmHWM`), kB (compute floor: the one process).
     pub rss_peak_kb: f64,
@@ -1216,7 +1217,7 @@ fn halves_table(s: &mut String, rows: &[Row], ns: &[usize]) {
     let _ = writeln!(s, "\n## Where a step goes\n");
     let _ = writeln!(
         s,
-        "Medians over every steady step (`timing.csv`): the MEASURE half runs from the MEASURE tick to the last `Info`, the FUSE half from the FUSE tick to the last `State`; the rest is the world's own work while everybody waits. The three medians need not add up to the median step.\n"
+        "Medians over every steady step (`timing.csv`): the MEASURE half runs from the MEASURE tick to the last `Info`, the FUSE half from the FUSE tick to the last `State`; the rest is the world's own share: its work while everybody waits (observations, relays, telemetry, integration) and its flow control (waiting for the estimator and the recorder). The three medians need not add up to the median step.\n"
     );
     let _ = writeln!(
         s,

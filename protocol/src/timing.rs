@@ -9,8 +9,9 @@
 //!   participants' first half (wake-up, peer states, own measurement, answer);
 //! - `fuse_ns`: from just before the FUSE tick to the last `State`: the second half (peer
 //!   information, fusion, guidance, answer);
-//! - the rest, `wall_ns - measure_ns - fuse_ns`, is the world's own work while every
-//!   participant waits (observations, relays, telemetry, flow control, integration).
+//! - the rest, `wall_ns - measure_ns - fuse_ns`, is the world's own share: its work while every
+//!   participant waits (observations, relays, telemetry, integration) and its waits for the
+//!   estimator and the recorder (flow control).
 //!
 //! Wall-clock durations are diagnostics: they never enter a result of the simulation.
 
