@@ -133,6 +133,13 @@ fn checked(P: &Matrix2<f64>, n_sigma: f64) -> Result<Checked, EllipseError> {
     let m = 0.5 * (a + c);
     let d = (0.5 * (a - c)).hypot(b);
     let (l1, l2) = (m + d, m - d);
+    // Finite entries near f64::MAX can still overflow the eigenvalues (a + c): refuse them
+    // rather than return a NaN transform.
+    if !l1.is_finite() {
+        return Err(EllipseError::NonFinite {
+            what: "eigenvalues of P_pos (overflow)",
+        });
+    }
     // A rank-deficient covariance comes out with l2 a rounding error below zero; clip that,
     // refuse a genuinely indefinite matrix.
     if l2 < -1e-12 * l1.abs().max(f64::MIN_POSITIVE) || l1 < 0.0 {
@@ -545,6 +552,16 @@ mod tests {
             loiter_transform(&Matrix2::zeros(), 3.0, 0.0),
             Err(EllipseError::SingularTransform)
         );
+    }
+
+    #[test]
+    fn an_overflowing_covariance_is_refused_not_nan() {
+        let P = Matrix2::new(1e308, 0.0, 0.0, 1e308);
+        let want = Err(EllipseError::NonFinite {
+            what: "eigenvalues of P_pos (overflow)",
+        });
+        assert_eq!(loiter_transform(&P, 3.0, 300.0), want);
+        assert_eq!(guaranteed_transform(&P, 3.0, 300.0), want);
     }
 
     #[test]
