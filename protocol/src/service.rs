@@ -704,7 +704,58 @@ pub fn node_alive(run: &RunId, name: &str) -> bool {
 
 #[cfg(test)]
 mod tests {
-    use super::within_window;
+    use super::*;
+
+    /// A run id of its own for each test (the process id keeps parallel test runs apart).
+    fn test_run(name: &str) -> RunId {
+        RunId::new(&format!("t{}{name}", std::process::id())).unwrap()
+    }
+
+    /// The wait returns what is pending at once, blocks until a notification from another
+    /// thread (its own node, as another process would have), reports the agents' ids, and
+    /// times out when nobody notifies.
+    #[test]
+    fn the_inbox_takes_pending_waits_for_new_and_times_out() {
+        let run = test_run("inbox");
+        let qos = Qos::for_swarm(4);
+        let node = create_node(&run, "listener").unwrap();
+        let inbox = Inbox::new(&node, &run, names::EV_WORLD, qos.slots, &qos).unwrap();
+        let waker = Waker::new(&node, &run, names::EV_WORLD, qos.slots, &qos).unwrap();
+        let long = Duration::from_secs(20);
+
+        // Pending before the wait: returned without blocking, both ids, then nothing is left.
+        assert!(waker.wake_as(1) && waker.wake_as(3));
+        let mut ids = 0;
+        assert_eq!(inbox.wait_ids(long, &mut ids), Wake::Notified);
+        assert_eq!(ids, 0b1010);
+        let t = std::time::Instant::now();
+        assert_eq!(inbox.wait(Duration::from_millis(30)), Wake::Timeout);
+        assert!(t.elapsed() >= Duration::from_millis(30));
+
+        // Notified while blocked, from another node in another thread, several times.
+        let (go, ready) = std::sync::mpsc::channel::<()>();
+        let other = {
+            let run = run.clone();
+            std::thread::spawn(move || {
+                let node = create_node(&run, "notifier").unwrap();
+                let w = Waker::new(&node, &run, names::EV_WORLD, qos.slots, &qos).unwrap();
+                for _ in 0..3 {
+                    ready.recv().unwrap();
+                    std::thread::sleep(Duration::from_millis(20));
+                    assert!(w.wake_as(2));
+                }
+            })
+        };
+        for _ in 0..3 {
+            go.send(()).unwrap();
+            let mut ids = 0;
+            let t = std::time::Instant::now();
+            assert_eq!(inbox.wait_ids(long, &mut ids), Wake::Notified);
+            assert_eq!(ids, 0b100);
+            assert!(t.elapsed() < long, "woken by the notification, not the timeout");
+        }
+        other.join().unwrap();
+    }
 
     #[test]
     fn a_window_counts_steps_behind_and_zero_means_caught_up() {
