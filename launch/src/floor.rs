@@ -51,6 +51,7 @@ use standoff_agents::filter::{PeerTrack, TrackFilter};
 use standoff_agents::inbox::{self, Accepted};
 use standoff_agents::peers::PeerBook;
 use standoff_agents::profile::{self, Part};
+use standoff_agents::shell::exit;
 use standoff_core::estimation::Contribution;
 use standoff_core::kinematics::Pose;
 use standoff_core::nalgebra::Vector2;
@@ -245,10 +246,10 @@ impl Side {
 
     fn drain(&mut self) {
         while let Ok(Some(t)) = self.track.receive() {
-            self.estimator_step = Some(self.estimator_step.map_or(t.step, |s| s.max(t.step)));
+            self.estimator_step = self.estimator_step.max(Some(t.step));
         }
         while let Ok(Some(p)) = self.progress.receive() {
-            self.recorder_step = Some(self.recorder_step.map_or(p.step, |s| s.max(p.step)));
+            self.recorder_step = self.recorder_step.max(Some(p.step));
         }
     }
 
@@ -605,7 +606,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         });
         write_timing(p, &step_ns, &counters)?;
     }
-    Ok(0)
+    Ok(exit::OK)
 }
 
 /// How a floor agent receives one kind of peer message.
@@ -730,7 +731,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
             let slice = if started { idle } else { Duration::from_millis(100) };
             let mut ignored = 0;
             match inbox.wait_ids(slice, &mut ignored) {
-                Wake::Terminate => return Ok(5),
+                Wake::Terminate => return Ok(exit::TERMINATED),
                 Wake::Timeout | Wake::PeerDied if !started => say_hello(),
                 _ => {}
             }
@@ -747,7 +748,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
             match t.kind {
                 tick_kind::STOP => {
                     profile::report(&format!("floor agent:{id}"), k + 1);
-                    return Ok(0);
+                    return Ok(exit::OK);
                 }
                 tick_kind::MEASURE if t.alive_mask & me != 0 => {
                     // Peers' states of the previous step (sender, step and the phase an agent
@@ -963,7 +964,7 @@ pub fn floor_compute(a: &FloorComputeArgs) -> Result<i32> {
         });
         write_timing(p, &step_ns, &counters)?;
     }
-    Ok(0)
+    Ok(exit::OK)
 }
 
 #[cfg(test)]

@@ -364,7 +364,7 @@ impl Watch {
         let mut any = false;
         while let Ok(Some(t)) = self.tick.receive() {
             any = true;
-            self.step = Some(self.step.map_or(t.step, |s| s.max(t.step)));
+            self.step = self.step.max(Some(t.step));
             if t.kind == tick_kind::STOP {
                 self.stopped = true;
             }

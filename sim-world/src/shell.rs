@@ -741,7 +741,7 @@ impl Shell {
 
     fn drain_progress(&mut self) {
         while let Ok(Some(m)) = self.p.progress.receive() {
-            self.recorder_step = Some(self.recorder_step.map_or(m.step, |s| s.max(m.step)));
+            self.recorder_step = self.recorder_step.max(Some(m.step));
         }
     }
 
@@ -762,7 +762,7 @@ impl Shell {
         let t0 = Instant::now();
         loop {
             while let Ok(Some(t)) = self.p.track.receive() {
-                self.estimator_step = Some(self.estimator_step.map_or(t.step, |s| s.max(t.step)));
+                self.estimator_step = self.estimator_step.max(Some(t.step));
             }
             if service::within_window(self.estimator_step, k, window) {
                 return true;
