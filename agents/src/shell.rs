@@ -529,7 +529,8 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
     let mut last_step: Option<u64> = None;
     let mut own: Option<(u64, Option<Accepted>)> = None;
     let mut participating = false;
-    // Two buffers swapped every round: the hot loop never allocates.
+    // Two buffers swapped every round: our side of the hot loop never allocates (iceoryx2's
+    // `send_copy` does, 48 bytes per sample: docs/performance.md).
     let mut ticks = Vec::with_capacity(service::TICKS_PER_ROLE);
     let mut batch: Vec<Tick> = Vec::with_capacity(service::TICKS_PER_ROLE);
     c.say_hello(role::AGENT, None);
@@ -654,7 +655,8 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
     let mut peers = PeerBook::new();
     let mut tracks = Vec::with_capacity(msg::MAX_AGENTS);
     let idle = Duration::from_millis(s.timing.deadline_ms.max(500) * 2);
-    // Two buffers swapped every round: the hot loop never allocates.
+    // Two buffers swapped every round: our side of the hot loop never allocates (iceoryx2's
+    // `send_copy` does, 48 bytes per sample: docs/performance.md).
     let mut ticks = Vec::with_capacity(service::TICKS_PER_ROLE);
     let mut batch: Vec<Tick> = Vec::with_capacity(service::TICKS_PER_ROLE);
     c.say_hello(role::ESTIMATOR, None);
