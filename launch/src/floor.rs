@@ -19,6 +19,15 @@
 //!   samples per kind instead of one slice, so deliveries grow as N^2, and every subscriber
 //!   scans N publisher connections per `receive` (iceoryx2 looks for data from the first
 //!   connection on, every call).
+//! - **IPC one-barrier** (`--one-barrier`, mode `ipc_one_barrier` of `standoff scale`): the IPC
+//!   floor with one barrier per step instead of two, a design the swarm does not have yet
+//!   (`docs/performance.md`, Open). An observation depends only on the robot's own command, so
+//!   the world sends agent i its observation of step k + 1, and wakes it alone
+//!   (`Waker::wake_one`), as soon as its `State` of step k is in; the agent measures when its
+//!   observation arrives, and reads the state relay (the peers' previous states) at FUSE
+//!   instead of MEASURE. The MEASURE tick is still published, for the estimator and recorder,
+//!   but wakes nobody (step 0 keeps the broadcast). The same messages; per step one fan-out
+//!   and N single wake-ups instead of two fan-outs.
 //! - **Compute floor** ([`floor_compute`]): the agents' and the estimator's step functions and
 //!   the world's truth in one process with no IPC: per step the world observes, every agent
 //!   validates its peers' previous states (`inbox::accept_state`), predicts and turns its
@@ -42,6 +51,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
+use iceoryx2::port::notifier::ListenerKey;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -92,6 +102,9 @@ pub struct FloorWorldArgs {
     /// All-to-all peer messages instead of the world's relay (see the module documentation).
     #[arg(long)]
     pub broadcast: bool,
+    /// One barrier per step: observations sent as the states come (module documentation).
+    #[arg(long, conflicts_with = "broadcast")]
+    pub one_barrier: bool,
 }
 
 /// `standoff floor-agent` (hidden): one IPC floor agent.
@@ -112,6 +125,9 @@ pub struct FloorAgentArgs {
     /// All-to-all peer messages instead of the world's relay (see the module documentation).
     #[arg(long)]
     pub broadcast: bool,
+    /// One barrier per step: measure when the observation arrives (module documentation).
+    #[arg(long, conflicts_with = "broadcast")]
+    pub one_barrier: bool,
 }
 
 /// `standoff floor-compute` (hidden): the compute floor.
@@ -300,6 +316,10 @@ struct FloorWorld {
     states: Vec<State>,
     deadline: Duration,
     stats: WakeStats,
+    /// One-barrier pattern: the agents' listener keys, by id (empty otherwise), and the last
+    /// step (no observation goes out after it).
+    keys: Vec<Option<ListenerKey>>,
+    last_step: u64,
     /// Peer `Info`s the agents reported finding at FUSE (sum of `State::fused`).
     peer_infos_seen: u64,
     /// Peer `State`s of the previous step the agents reported finding at MEASURE (sum of the
@@ -309,6 +329,11 @@ struct FloorWorld {
 
 impl FloorWorld {
     fn tick(&self, step: u64, kind: u32, contributors: u64) -> Result<()> {
+        self.publish_tick(step, kind, contributors, true)
+    }
+
+    /// Publishes a tick, and wakes the swarm with it if `wake`.
+    fn publish_tick(&self, step: u64, kind: u32, contributors: u64, wake: bool) -> Result<()> {
         let t = Tick {
             step,
             t: step as f64,
@@ -320,7 +345,23 @@ impl FloorWorld {
             reason: 0,
         };
         self.tick.send_copy(t).map_err(ipc("tick send"))?;
-        self.wake_swarm.wake();
+        if wake {
+            self.wake_swarm.wake();
+        }
+        Ok(())
+    }
+
+    /// Agent `i`'s observation of step `k` (the floor's constant one).
+    fn send_obs(&self, k: u64, i: usize) -> Result<()> {
+        let m = Obs {
+            step: k,
+            agent: i as u32,
+            flags: msg::obs_flags::RANGE | msg::obs_flags::BEARING,
+            pose: [0.0; 3],
+            range: 300.0,
+            bearing: 0.0,
+        };
+        self.obs[i].send_copy(m).map_err(ipc("obs send"))?;
         Ok(())
     }
 
@@ -412,6 +453,12 @@ impl FloorWorld {
                         self.peer_infos_seen += u64::from(m.fused);
                         self.peer_states_seen += m.phase as u64;
                         self.states.push(*m);
+                        if !self.keys.is_empty() && k < self.last_step {
+                            self.send_obs(k + 1, m.sender as usize)?;
+                            if let Some(key) = &self.keys[m.sender as usize] {
+                                self.wake_swarm.wake_one(key);
+                            }
+                        }
                     }
                 }
             } else {
@@ -534,29 +581,37 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         states: Vec::with_capacity(n),
         deadline: Duration::from_millis(a.deadline_ms),
         stats: WakeStats::default(),
+        keys: Vec::new(),
+        last_step: a.steps,
         peer_infos_seen: 0,
         peer_states_seen: 0,
     };
     w.startup(Duration::from_millis(a.startup_ms))?;
+    if a.one_barrier {
+        // Every floor agent said hello, so its named listener exists.
+        w.keys = w.wake_swarm.agent_keys(n);
+        if let Some(i) = w.keys.iter().position(Option::is_none) {
+            bail!(
+                "floor world: no listener named {} on the swarm's wake-up service",
+                service::agent_listener_name(i as u32)
+            );
+        }
+    }
     let mut step_ns = Vec::with_capacity(a.steps as usize + 1);
     for k in 0..=a.steps {
         let t0 = Instant::now();
-        for (i, o) in w.obs.iter().enumerate() {
-            let m = Obs {
-                step: k,
-                agent: i as u32,
-                flags: msg::obs_flags::RANGE | msg::obs_flags::BEARING,
-                pose: [0.0; 3],
-                range: 300.0,
-                bearing: 0.0,
-            };
-            o.send_copy(m).map_err(ipc("obs send"))?;
+        // One barrier: from step 1 on, every observation went out with its agent's state.
+        let sent_ahead = a.one_barrier && k > 0;
+        if !sent_ahead {
+            for i in 0..n {
+                w.send_obs(k, i)?;
+            }
         }
         // Relay: the states of step k-1 go out with the MEASURE tick of k.
         w.relay(true)?;
         w.states.clear();
         let measure_t0 = Instant::now();
-        w.tick(k, tick_kind::MEASURE, 0)?;
+        w.publish_tick(k, tick_kind::MEASURE, 0, !sent_ahead)?;
         w.infos.clear();
         let contributors = w.collect(k, false)?;
         let measure_ns = measure_t0.elapsed().as_nanos() as u64;
@@ -594,7 +649,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
     if let Some(p) = &a.timing_out {
         let steps = a.steps + 1;
         let counters = serde_json::json!({
-            "mode": if a.broadcast { "ipc_broadcast" } else { "ipc_floor" },
+            "mode": if a.broadcast { "ipc_broadcast" } else if a.one_barrier { "ipc_one_barrier" } else { "ipc_floor" },
             "agents": n,
             "steps": steps,
             "world_wakeups": w.stats.wakeups,
@@ -673,7 +728,19 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let qos = Qos::for_swarm(a.agents);
     // The same ports in the same order as the real agent (`agents::shell`).
-    let inbox = Inbox::new(&node, &run, names::EV_SWARM, boot.slots, &boot)?;
+    let inbox = if a.one_barrier {
+        // The world wakes this agent alone when its observation is out.
+        Inbox::named(
+            &node,
+            &run,
+            names::EV_SWARM,
+            &service::agent_listener_name(id),
+            boot.slots,
+            &boot,
+        )?
+    } else {
+        Inbox::new(&node, &run, names::EV_SWARM, boot.slots, &boot)?
+    };
     let tick = open_pubsub::<Tick>(&node, &run, names::TICK, spec::tick(&qos), &qos)?
         .subscriber_builder()
         .create()
@@ -722,12 +789,56 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
     let idle = Duration::from_millis(a.wait_ms);
     let mut ticks: Vec<Tick> = Vec::with_capacity(8);
     let mut states_seen = 0u32;
+    // Peers' states of the step before `k` (sender, step and the phase an agent uses every
+    // step), as the agent reads them.
+    let count_states =
+        |k: u64| states.count(|m| m.step + 1 == k && m.sender != id && m.sender < 64 && m.phase.is_finite());
+    // The agent's MEASURE half without math: its information for step k, and the world woken.
+    let send_info = |k: u64| -> Result<()> {
+        let m = Info {
+            step: k,
+            sender: id,
+            valid: 1,
+            i: [0.0; 2],
+            info: [[1.0, 0.0], [0.0, 1.0]],
+            origin: [0.0; 2],
+            z: [300.0, 0.0],
+            zflags: msg::obs_flags::RANGE | msg::obs_flags::BEARING,
+            _pad: 0,
+        };
+        info_pub.send_copy(m).map_err(ipc("info send"))?;
+        wake_world.wake_as(id);
+        Ok(())
+    };
+    // One barrier: the newest step measured, on its observation's arrival.
+    let mut measured: Option<u64> = None;
     loop {
         ticks.clear();
         while let Ok(Some(t)) = tick.receive() {
             ticks.push(*t);
         }
+        let mut observed = false;
+        if a.one_barrier {
+            let mark = profile::now();
+            let mut newest: Option<u64> = None;
+            while let Ok(Some(o)) = obs_sub.receive() {
+                newest = newest.max(Some(o.step));
+            }
+            let mark = profile::add(Part::Measure, mark);
+            if let Some(k) = newest
+                && measured < Some(k)
+            {
+                measured = Some(k);
+                observed = true;
+                send_info(k)?;
+                profile::add(Part::SendInfo, mark);
+            }
+        }
         if ticks.is_empty() {
+            if observed {
+                last_tick = Instant::now();
+                continue;
+            }
             let slice = if started { idle } else { Duration::from_millis(100) };
             let mut ignored = 0;
             match inbox.wait_ids(slice, &mut ignored) {
@@ -750,33 +861,26 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                     profile::report(&format!("floor agent:{id}"), k + 1);
                     return Ok(exit::OK);
                 }
+                // One barrier: the observation, not the tick, starts the MEASURE half.
+                tick_kind::MEASURE if a.one_barrier => {}
                 tick_kind::MEASURE if t.alive_mask & me != 0 => {
-                    // Peers' states of the previous step (sender, step and the phase an agent
-                    // uses every step), then the own observation, as the agent.
+                    // Peers' states of the previous step, then the own observation, as the agent.
                     let mark = profile::now();
-                    states_seen =
-                        states.count(|m| m.step + 1 == k && m.sender != id && m.sender < 64 && m.phase.is_finite());
+                    states_seen = count_states(k);
                     let mark = profile::add(Part::StateRelay, mark);
                     while let Ok(Some(_)) = obs_sub.receive() {}
                     let mark = profile::add(Part::Measure, mark);
-                    let m = Info {
-                        step: k,
-                        sender: id,
-                        valid: 1,
-                        i: [0.0; 2],
-                        info: [[1.0, 0.0], [0.0, 1.0]],
-                        origin: [0.0; 2],
-                        z: [300.0, 0.0],
-                        zflags: msg::obs_flags::RANGE | msg::obs_flags::BEARING,
-                        _pad: 0,
-                    };
-                    info_pub.send_copy(m).map_err(ipc("info send"))?;
-                    wake_world.wake_as(id);
+                    send_info(k)?;
                     profile::add(Part::SendInfo, mark);
                 }
                 tick_kind::FUSE if t.alive_mask & me != 0 => {
-                    // Peers' information of step k that the FUSE tick lists.
                     let mark = profile::now();
+                    if a.one_barrier {
+                        // The peers' previous states were relayed before this tick, after the
+                        // observation that started our MEASURE half.
+                        states_seen = count_states(k);
+                    }
+                    // Peers' information of step k that the FUSE tick lists.
                     let listed = t.contributor_mask;
                     let fused = infos
                         .count(|m| m.step == k && m.sender != id && m.sender < 64 && listed & (1 << m.sender) != 0);
@@ -786,7 +890,8 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                         flags: 0,
                         u1: 0.0,
                         u2: 0.0,
-                        // The floor's own bookkeeping: the peer states it found at MEASURE.
+                        // The floor's own bookkeeping: the peer states of the previous step it
+                        // found.
                         phase: f64::from(states_seen),
                         m: [[0.0; 2]; 2],
                         mean: [0.0; 4],

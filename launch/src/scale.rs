@@ -9,6 +9,9 @@
 //! | `compute_floor` | `floor-compute`: every agent's step functions in one process, no IPC         |
 //! | `ipc_broadcast` | the IPC floor with all-to-all peer messages instead of the world's relay (the |
 //! |                 | swarm's former pattern, for comparison, on request)                          |
+//! | `ipc_one_barrier` | the IPC floor with one barrier per step instead of two (observations sent  |
+//! |                 | as the states come, each agent woken alone; a design the swarm does not have |
+//! |                 | yet, on request)                                                             |
 //!
 //! For every N, mode and repeat it spawns the run as a child of this executable, watches it
 //! from outside and reads what it wrote:
@@ -76,6 +79,10 @@ pub enum Mode {
     /// (the swarm's former pattern, for comparison; not run unless asked for).
     #[value(name = "ipc_broadcast")]
     IpcBroadcast,
+    /// The IPC floor with one barrier per step: each agent's next observation sent, and the
+    /// agent woken alone, as soon as its state is in (`crate::floor`; not run unless asked for).
+    #[value(name = "ipc_one_barrier")]
+    IpcOneBarrier,
 }
 
 impl Mode {
@@ -86,6 +93,7 @@ impl Mode {
             Mode::IpcFloor => "ipc_floor",
             Mode::ComputeFloor => "compute_floor",
             Mode::IpcBroadcast => "ipc_broadcast",
+            Mode::IpcOneBarrier => "ipc_one_barrier",
         }
     }
 
@@ -95,6 +103,7 @@ impl Mode {
             Mode::IpcFloor => "ip",
             Mode::ComputeFloor => "cp",
             Mode::IpcBroadcast => "ib",
+            Mode::IpcOneBarrier => "i1",
         }
     }
 }
@@ -197,6 +206,16 @@ pub fn traffic(mode: Mode, n: u64) -> Traffic {
                     + prog,
                 notifications: 2 + 1 + 2 * n + 2 + 1,
                 wakeups: 2 * (n + 1) + 1 + 2 * n + 2 + 1,
+            }
+        }
+        // The same messages as the relay floor; the MEASURE tick wakes nobody (after step 0):
+        // N single wake-ups instead of a fan-out to the agents and the estimator.
+        Mode::IpcOneBarrier => {
+            let relay = traffic(Mode::IpcFloor, n);
+            Traffic {
+                notifications: relay.notifications - 1 + n,
+                wakeups: relay.wakeups - 1,
+                ..relay
             }
         }
         Mode::IpcBroadcast => {
@@ -558,11 +577,11 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
             ]);
             children.push(("launcher".to_owned(), spawn(p.exe, &args, &log)?));
         }
-        Mode::IpcFloor | Mode::IpcBroadcast => {
-            let pattern: Vec<String> = if p.mode == Mode::IpcBroadcast {
-                vec!["--broadcast".into()]
-            } else {
-                Vec::new()
+        Mode::IpcFloor | Mode::IpcBroadcast | Mode::IpcOneBarrier => {
+            let pattern: Vec<String> = match p.mode {
+                Mode::IpcBroadcast => vec!["--broadcast".into()],
+                Mode::IpcOneBarrier => vec!["--one-barrier".into()],
+                _ => Vec::new(),
             };
             // Agents first, the world last, as the launcher does; the world leads the list.
             let mut agents = Vec::with_capacity(p.n);
@@ -581,7 +600,7 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
             }
             // The relay floor carries the estimator's and recorder's traffic too, as the
             // launcher starts them: recorder and estimator before the agents.
-            if p.mode == Mode::IpcFloor {
+            if p.mode != Mode::IpcBroadcast {
                 for role in ["floor-recorder", "floor-estimator"] {
                     let args: Vec<String> =
                         vec![role.into(), "--run".into(), rid.clone(), "--agents".into(), n.clone()];
@@ -1260,16 +1279,23 @@ fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> 
         a.steps, a.repeats
     );
     let _ = writeln!(s, "## Time per step and the floors\n");
-    let broadcast = rows.iter().any(|r| r.mode == Mode::IpcBroadcast);
+    // The on-request floors get a column each when they were run.
+    let extra_modes: Vec<Mode> = [Mode::IpcBroadcast, Mode::IpcOneBarrier]
+        .into_iter()
+        .filter(|&m| rows.iter().any(|r| r.mode == m))
+        .collect();
     let _ = writeln!(
         s,
         "| N | swarm µs/step | ipc_floor µs/step | compute_floor µs/step | swarm / ipc_floor | swarm / compute_floor | swarm steps/s | swarm p99 µs |{}",
-        if broadcast { " ipc_broadcast µs/step |" } else { "" }
+        extra_modes
+            .iter()
+            .map(|m| format!(" {} µs/step |", m.name()))
+            .collect::<String>()
     );
     let _ = writeln!(
         s,
         "|---:|---:|---:|---:|---:|---:|---:|---:|{}",
-        if broadcast { "---:|" } else { "" }
+        "---:|".repeat(extra_modes.len())
     );
     let tps = |r: Option<&Row>| r.map_or(f64::NAN, |r| 1e6 / r.steps_per_s);
     for &n in &ns {
@@ -1279,11 +1305,10 @@ fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> 
             find(rows, n, Mode::ComputeFloor),
         );
         let (t_sw, t_ip, t_cp) = (tps(sw), tps(ip), tps(cp));
-        let extra = if broadcast {
-            format!(" {} |", cell(tps(find(rows, n, Mode::IpcBroadcast)), 1))
-        } else {
-            String::new()
-        };
+        let extra: String = extra_modes
+            .iter()
+            .map(|&m| format!(" {} |", cell(tps(find(rows, n, m)), 1)))
+            .collect();
         let _ = writeln!(
             s,
             "| {n} | {} | {} | {} | {} | {} | {} | {} |{extra}",
@@ -1479,7 +1504,13 @@ fn log_chart_files(
 
 /// Draws steps/s and latency against N (log-log); a mode has one colour in both charts.
 fn plot(out: &Path, rows: &[Row]) -> Result<Vec<PathBuf>> {
-    let modes = [Mode::Swarm, Mode::IpcFloor, Mode::IpcBroadcast, Mode::ComputeFloor];
+    let modes = [
+        Mode::Swarm,
+        Mode::IpcFloor,
+        Mode::IpcBroadcast,
+        Mode::ComputeFloor,
+        Mode::IpcOneBarrier,
+    ];
     let line = |m: Mode, label: String, dashed: bool, f: &dyn Fn(&Row) -> f64| -> Option<Series> {
         let points: Vec<(f64, f64)> = rows
             .iter()
@@ -1671,6 +1702,14 @@ mod tests {
         assert!(traffic(Mode::Swarm, 64).deliveries < 8 * traffic(Mode::Swarm, 8).deliveries);
         // The relay floor carries exactly the swarm's messages.
         assert_eq!(traffic(Mode::IpcFloor, 64), traffic(Mode::Swarm, 64));
+        // One barrier: the same samples, one fan-out fewer, N single wake-ups instead.
+        let (one, relay) = (traffic(Mode::IpcOneBarrier, 64), traffic(Mode::IpcFloor, 64));
+        assert_eq!(
+            (one.msgs, one.bytes, one.deliveries),
+            (relay.msgs, relay.bytes, relay.deliveries)
+        );
+        assert_eq!(one.notifications, relay.notifications + 63);
+        assert_eq!(one.wakeups, relay.wakeups - 1);
         assert_eq!(traffic(Mode::ComputeFloor, 64), Traffic::default());
     }
 

@@ -16,7 +16,7 @@ use std::time::Duration;
 use iceoryx2::config::Config;
 use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::notifier::{ListenerKey, Notifier};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
@@ -523,6 +523,27 @@ impl Waker {
         self.notifier.notify().is_ok()
     }
 
+    /// The keys of the listeners named [`agent_listener_name`]`(i)`, by agent id `i < n`
+    /// (`None` where no such listener is connected), for [`Waker::wake_one`].
+    pub fn agent_keys(&self, n: usize) -> Vec<Option<ListenerKey>> {
+        let mut keys = vec![None; n];
+        self.notifier.for_each_listener(|m, d| {
+            if let Some(i) = agent_of_listener(d.listener_name.as_str())
+                && i < n
+            {
+                keys[i] = Some(m.listener_key());
+            }
+            CallbackProgression::Continue
+        });
+        keys
+    }
+
+    /// Wakes the one listener `key` names (an agent's, from [`Waker::agent_keys`]). A failure
+    /// (the listener is gone) is reported, not propagated, as for [`Waker::wake`].
+    pub fn wake_one(&self, key: &ListenerKey) -> bool {
+        self.notifier.notify_single_listener(key).is_ok()
+    }
+
     /// Wakes every listener with agent `agent`'s event id ([`agent_event_id`]). An agent calls
     /// this only after its `send()` returned, so a listener that sees the id knows the sample
     /// is in *every* subscriber's queue, not just its own (send writes the queues one by one).
@@ -531,6 +552,16 @@ impl Waker {
             .notify_with_custom_event_id(EventId::new(agent_event_id(agent)))
             .is_ok()
     }
+}
+
+/// The port name of agent `i`'s listener when it must be woken alone ([`Inbox::named`],
+/// [`Waker::agent_keys`]).
+pub fn agent_listener_name(i: u32) -> String {
+    format!("agent-{i}")
+}
+
+fn agent_of_listener(name: &str) -> Option<usize> {
+    name.strip_prefix("agent-")?.parse().ok()
 }
 
 /// A process's own wake-up inbox: a listener on its event service.
@@ -562,6 +593,34 @@ impl Inbox {
             service: name.to_owned(),
             reason: format!("{e:?}"),
         })?;
+        Ok(Self { listener })
+    }
+
+    /// Like [`Inbox::new`], with the listener named `port` so that a notifier can wake it
+    /// alone ([`Waker::agent_keys`]).
+    ///
+    /// # Errors
+    /// [`ServiceError`] when the service or port cannot be opened, or `port` is not a valid
+    /// port name.
+    pub fn named(
+        node: &Node<Ipc>,
+        run: &RunId,
+        name: &str,
+        port: &str,
+        listeners: usize,
+        qos: &Qos,
+    ) -> Result<Self, ServiceError> {
+        let f = open_event(node, run, name, listeners, qos)?;
+        let err = |reason: String| ServiceError::Port {
+            service: name.to_owned(),
+            reason,
+        };
+        let pname = PortName::new(port).map_err(|e| err(format!("port name {port:?}: {e:?}")))?;
+        let listener = f
+            .listener_builder()
+            .name(&pname)
+            .create()
+            .map_err(|e| err(format!("{e:?}")))?;
         Ok(Self { listener })
     }
 

@@ -225,3 +225,74 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
         assert!(svg.contains("<svg"), "{stem}.svg is not an SVG");
     }
 }
+
+/// The one-barrier IPC floor (a design the swarm does not have yet, `docs/performance.md`) runs
+/// beside the relay floor, carries the same samples with fewer fan-outs, and its agents still
+/// find every peer message: the peers' states, read at FUSE instead of MEASURE, included.
+#[test]
+fn one_barrier_floor_carries_every_message_of_the_relay_floor() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let out = tmp.path().join("scale");
+    let out_s = out.display().to_string();
+    let res = run_with_watchdog(
+        &[
+            "scale",
+            "--agents",
+            "4",
+            "--steps",
+            "50",
+            "--repeats",
+            "1",
+            "--modes",
+            "ipc_floor,ipc_one_barrier",
+            "--out",
+            &out_s,
+        ],
+        Duration::from_secs(120),
+    );
+    let stderr = String::from_utf8_lossy(&res.stderr);
+    assert!(
+        res.status.success(),
+        "standoff scale failed ({}):\n{stderr}",
+        res.status
+    );
+    let mut rd = csv::Reader::from_path(out.join("scale.csv")).expect("scale.csv");
+    let header: Vec<String> = rd.headers().expect("header").iter().map(str::to_owned).collect();
+    let rows: BTreeMap<String, BTreeMap<String, String>> = rd
+        .records()
+        .map(|rec| {
+            let row: BTreeMap<String, String> = header
+                .iter()
+                .cloned()
+                .zip(rec.expect("a record").iter().map(str::to_owned))
+                .collect();
+            (row["mode"].clone(), row)
+        })
+        .collect();
+    let (relay, one) = (&rows["ipc_floor"], &rows["ipc_one_barrier"]);
+    assert_eq!(one["runs_ok"], "1", "{stderr}");
+    for col in ["msgs_per_step", "bytes_per_step", "deliveries_per_step"] {
+        assert_eq!(relay[col], one[col], "{col}");
+    }
+    let num = |r: &BTreeMap<String, String>, c: &str| r[c].parse::<f64>().expect("a number");
+    // One fan-out (to the 4 agents and the estimator) fewer; 4 single wake-ups instead.
+    assert_eq!(
+        num(one, "notifications_per_step"),
+        num(relay, "notifications_per_step") + 3.0
+    );
+    assert_eq!(num(one, "wakeups_per_step"), num(relay, "wakeups_per_step") - 1.0);
+    assert!(num(one, "steps_per_s") > 0.0);
+    let timing = out.join("ipc_one_barrier-4-0").join("timing.csv");
+    let text = std::fs::read_to_string(&timing).expect("timing.csv");
+    assert_eq!(standoff_protocol::timing::from_csv(&text).expect("timing").len(), 51);
+    let counters: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(timing.with_extension("json")).expect("counters")).expect("json");
+    assert_eq!(counters["mode"], "ipc_one_barrier");
+    for kind in ["peer_infos", "peer_states"] {
+        assert_eq!(
+            counters[format!("{kind}_seen")],
+            counters[format!("{kind}_expected")],
+            "{counters}"
+        );
+    }
+}
