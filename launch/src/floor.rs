@@ -318,12 +318,15 @@ struct FloorWorld {
     stats: WakeStats,
     /// One-barrier pattern: the agents' listener keys, by id (empty otherwise), and the last
     /// step (no observation goes out after it).
-    keys: Vec<Option<ListenerKey>>,
+    keys: Vec<ListenerKey>,
     last_step: u64,
+    /// Agents woken alone (one-barrier pattern) and MEASURE ticks that woke the swarm.
+    single_wakeups: u64,
+    measure_fanouts: u64,
     /// Peer `Info`s the agents reported finding at FUSE (sum of `State::fused`).
     peer_infos_seen: u64,
-    /// Peer `State`s of the previous step the agents reported finding at MEASURE (sum of the
-    /// floor's `State::phase`).
+    /// Peer `State`s of the previous step the agents reported finding (at MEASURE, or at FUSE
+    /// in the one-barrier pattern; sum of the floor's `State::phase`).
     peer_states_seen: u64,
 }
 
@@ -454,10 +457,12 @@ impl FloorWorld {
                         self.peer_states_seen += m.phase as u64;
                         self.states.push(*m);
                         if !self.keys.is_empty() && k < self.last_step {
-                            self.send_obs(k + 1, m.sender as usize)?;
-                            if let Some(key) = &self.keys[m.sender as usize] {
-                                self.wake_swarm.wake_one(key);
+                            let i = m.sender as usize;
+                            self.send_obs(k + 1, i)?;
+                            if !self.wake_swarm.wake_one(&self.keys[i]) {
+                                bail!("floor world: step {k}: agent {i}'s listener is gone");
                             }
+                            self.single_wakeups += 1;
                         }
                     }
                 }
@@ -583,19 +588,22 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         stats: WakeStats::default(),
         keys: Vec::new(),
         last_step: a.steps,
+        single_wakeups: 0,
+        measure_fanouts: 0,
         peer_infos_seen: 0,
         peer_states_seen: 0,
     };
     w.startup(Duration::from_millis(a.startup_ms))?;
     if a.one_barrier {
         // Every floor agent said hello, so its named listener exists.
-        w.keys = w.wake_swarm.agent_keys(n);
-        if let Some(i) = w.keys.iter().position(Option::is_none) {
+        let keys = w.wake_swarm.agent_keys(n);
+        if let Some(i) = keys.iter().position(Option::is_none) {
             bail!(
                 "floor world: no listener named {} on the swarm's wake-up service",
                 service::agent_listener_name(i as u32)
             );
         }
+        w.keys = keys.into_iter().flatten().collect();
     }
     let mut step_ns = Vec::with_capacity(a.steps as usize + 1);
     for k in 0..=a.steps {
@@ -612,6 +620,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         w.states.clear();
         let measure_t0 = Instant::now();
         w.publish_tick(k, tick_kind::MEASURE, 0, !sent_ahead)?;
+        w.measure_fanouts += u64::from(!sent_ahead);
         w.infos.clear();
         let contributors = w.collect(k, false)?;
         let measure_ns = measure_t0.elapsed().as_nanos() as u64;
@@ -654,6 +663,8 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
             "steps": steps,
             "world_wakeups": w.stats.wakeups,
             "world_empty_wakeups": w.stats.empty,
+            "single_wakeups": w.single_wakeups,
+            "measure_fanouts": w.measure_fanouts,
             "peer_infos_seen": w.peer_infos_seen,
             "peer_states_seen": w.peer_states_seen,
             "peer_states_expected": a.steps * (n as u64) * (n as u64 - 1),
@@ -819,17 +830,16 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
         }
         let mut observed = false;
         if a.one_barrier {
-            let mark = profile::now();
             let mut newest: Option<u64> = None;
             while let Ok(Some(o)) = obs_sub.receive() {
                 newest = newest.max(Some(o.step));
             }
-            let mark = profile::add(Part::Measure, mark);
             if let Some(k) = newest
                 && measured < Some(k)
             {
                 measured = Some(k);
                 observed = true;
+                let mark = profile::now();
                 send_info(k)?;
                 profile::add(Part::SendInfo, mark);
             }
@@ -875,11 +885,14 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                 }
                 tick_kind::FUSE if t.alive_mask & me != 0 => {
                     let mark = profile::now();
-                    if a.one_barrier {
+                    let mark = if a.one_barrier {
                         // The peers' previous states were relayed before this tick, after the
                         // observation that started our MEASURE half.
                         states_seen = count_states(k);
-                    }
+                        profile::add(Part::StateRelay, mark)
+                    } else {
+                        mark
+                    };
                     // Peers' information of step k that the FUSE tick lists.
                     let listed = t.contributor_mask;
                     let fused = infos

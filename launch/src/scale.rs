@@ -57,7 +57,7 @@ use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use standoff_protocol::msg::{self, Info, Obs, Progress, State, TelemetryRow, Tick, Track, tick_kind};
+use standoff_protocol::msg::{self, Info, Obs, State, TelemetryRow, Tick, Track, tick_kind};
 use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, names, open_pubsub, spec};
 use standoff_protocol::timing::{self, StepTiming};
 
@@ -164,14 +164,16 @@ pub struct Traffic {
 ///
 /// - `swarm`: the world publishes N `Obs`, 2 `Tick`s (MEASURE, FUSE), the two relay slices (every
 ///   `Info`, every `State` of the step) and one telemetry slice of N `TelemetryRow`s; every agent
-///   publishes one `Info` and one `State` on the uplink; the estimator one `Track`; the recorder
-///   one `Progress`: 3N + 7 samples. Ticks reach N agents, the estimator, the recorder and the
-///   launcher; the uplink reaches the world only; each relay reaches N agents and the estimator;
-///   the track reaches world and recorder. The world notifies the swarm twice (N agents +
-///   estimator listen) and the recorder once, every agent notifies the world twice, the
-///   estimator the recorder and the world, the recorder the world.
+///   publishes one `Info` and one `State` on the uplink; the estimator one `Track`: 3N + 6
+///   samples. Ticks reach N agents, the estimator, the recorder and the launcher; the uplink
+///   reaches the world only; each relay reaches N agents and the estimator; the track reaches
+///   world and recorder: 7N + 11 deliveries. The world notifies the swarm twice (N agents +
+///   estimator listen), every agent notifies the world twice, the estimator the world's flow
+///   channel once. Only what happens every step is counted: the recorder reads in batches, so
+///   its `Progress` sample and notification, and the world's wake-up of it, come once every
+///   `Qos::recorder_wake_every` steps (16) and are left out.
 /// - `ipc_floor`: the same messages (`floor_side`: a floor estimator and recorder beside the
-///   floor agents): 3N + 7 samples, 7N + 12 deliveries.
+///   floor agents): 3N + 6 samples, 7N + 11 deliveries.
 /// - `ipc_broadcast`: every agent's `Info` and `State` go to every agent and the world directly
 ///   (no relay): 3N + 2 samples, 2N² + 5N deliveries.
 /// - `compute_floor`: nothing crosses a process boundary.
@@ -186,26 +188,22 @@ pub fn traffic(mode: Mode, n: u64) -> Traffic {
     match mode {
         // The relay floor carries every message of the swarm (`floor_side`).
         Mode::Swarm | Mode::IpcFloor => {
-            let (row, track, prog) = (
-                sz(size_of::<TelemetryRow>()),
-                sz(size_of::<Track>()),
-                sz(size_of::<Progress>()),
-            );
+            let (row, track) = (sz(size_of::<TelemetryRow>()), sz(size_of::<Track>()));
             let tick_subs = n + 3;
             let relay_subs = n + 1;
             Traffic {
-                msgs: 3 * n + 7,
-                bytes: n * obs + 2 * tick + 2 * n * (info + state) + n * row + track + prog,
-                deliveries: n + 2 * tick_subs + 2 * n + 2 * relay_subs + 1 + 2 + 1,
+                msgs: 3 * n + 6,
+                bytes: n * obs + 2 * tick + 2 * n * (info + state) + n * row + track,
+                deliveries: n + 2 * tick_subs + 2 * n + 2 * relay_subs + 1 + 2,
                 delivered_bytes: n * obs
                     + 2 * tick_subs * tick
                     + n * (info + state)
                     + relay_subs * n * (info + state)
                     + n * row
-                    + 2 * track
-                    + prog,
-                notifications: 2 + 1 + 2 * n + 2 + 1,
-                wakeups: 2 * (n + 1) + 1 + 2 * n + 2 + 1,
+                    + 2 * track,
+                // Ticks (MEASURE, FUSE), the agents' two answers, the estimator's track.
+                notifications: 2 + 2 * n + 1,
+                wakeups: 2 * (n + 1) + 2 * n + 1,
             }
         }
         // The same messages as the relay floor; the MEASURE tick wakes nobody (after step 0):
@@ -1686,10 +1684,13 @@ mod tests {
 
     #[test]
     fn traffic_counts_follow_the_design() {
+        // Counted by hand for 4 agents: 4 Obs + 2 Ticks + 2 relays + 8 uplink + telemetry + track;
+        // deliveries 4 + 2 x 7 + 8 + 2 x 5 + 1 + 2; notifications 2 ticks + 8 answers + 1 track.
         let t = traffic(Mode::Swarm, 4);
-        assert_eq!(t.msgs, 19);
-        assert_eq!(t.deliveries, 7 * 4 + 12);
-        assert_eq!(t.notifications, 2 * 4 + 6);
+        assert_eq!(t.msgs, 18);
+        assert_eq!(t.deliveries, 39);
+        assert_eq!(t.notifications, 11);
+        assert_eq!(t.wakeups, 2 * 5 + 8 + 1);
         let b = traffic(Mode::IpcBroadcast, 4);
         assert_eq!(b.msgs, 14);
         assert_eq!(

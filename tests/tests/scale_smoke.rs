@@ -151,7 +151,7 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             // The relay floor carries every message of the swarm, the estimator's and the
             // recorder's included.
             let (want, want_deliveries) = match mode {
-                "swarm" | "ipc_floor" => (3 * n + 7, 7 * n + 12),
+                "swarm" | "ipc_floor" => (3 * n + 6, 7 * n + 11),
                 _ => (0, 0),
             };
             assert_eq!(msgs, want, "N={n} {mode}: messages per step");
@@ -227,8 +227,10 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
 }
 
 /// The one-barrier IPC floor (a design the swarm does not have yet, `docs/performance.md`) runs
-/// beside the relay floor, carries the same samples with fewer fan-outs, and its agents still
-/// find every peer message: the peers' states, read at FUSE instead of MEASURE, included.
+/// beside the relay floor and its agents still find every peer message (the peers' states,
+/// read at FUSE instead of MEASURE, included); its world's own counters show the pattern: one
+/// single wake-up per agent and step instead of the MEASURE fan-out. (The per-step traffic
+/// columns come from the design model, so comparing them only checks the model.)
 #[test]
 fn one_barrier_floor_carries_every_message_of_the_relay_floor() {
     let tmp = tempfile::tempdir().expect("temp dir");
@@ -288,6 +290,10 @@ fn one_barrier_floor_carries_every_message_of_the_relay_floor() {
     let counters: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(timing.with_extension("json")).expect("counters")).expect("json");
     assert_eq!(counters["mode"], "ipc_one_barrier");
+    // What the world did, counted: every agent woken alone after each of its states but the
+    // last step's, and the swarm's MEASURE fan-out only at step 0.
+    assert_eq!(counters["single_wakeups"], 50 * 4, "{counters}");
+    assert_eq!(counters["measure_fanouts"], 1, "{counters}");
     for kind in ["peer_infos", "peer_states"] {
         assert_eq!(
             counters[format!("{kind}_seen")],
