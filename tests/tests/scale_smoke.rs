@@ -188,6 +188,9 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
                         "N={n}: {counters}"
                     );
                 }
+                // Two barriers: a MEASURE fan-out every step, nobody woken alone.
+                assert_eq!(counters["measure_fanouts"], 51, "N={n}: {counters}");
+                assert_eq!(counters["single_wakeups"], 0, "N={n}: {counters}");
             }
         }
     }
