@@ -65,35 +65,50 @@ fn non_empty(p: &Path) {
     assert!(len > 0, "{} is empty", p.display());
 }
 
-#[test]
-fn scale_runs_every_mode_and_writes_consistent_outputs() {
-    let tmp = tempfile::tempdir().expect("temp dir");
-    let out = tmp.path().join("scale");
+/// Runs `standoff scale --steps 50 --repeats 1 --out OUT EXTRA...` under the watchdog and
+/// asserts that it succeeded; returns its standard error.
+fn run_scale(out: &Path, extra: &[&str]) -> String {
     let out_s = out.display().to_string();
-    let res = run_with_watchdog(
-        &[
-            "scale",
-            "--agents",
-            "1,4",
-            "--steps",
-            "50",
-            "--repeats",
-            "1",
-            "--out",
-            &out_s,
-        ],
-        Duration::from_secs(120),
-    );
-    let stderr = String::from_utf8_lossy(&res.stderr);
+    let mut args = vec!["scale", "--steps", "50", "--repeats", "1", "--out", &out_s];
+    args.extend_from_slice(extra);
+    let res = run_with_watchdog(&args, Duration::from_secs(120));
+    let stderr = String::from_utf8_lossy(&res.stderr).into_owned();
     assert!(
         res.status.success(),
         "standoff scale failed ({}):\n{stderr}",
         res.status
     );
+    stderr
+}
 
-    // scale.csv: one row per N and mode, every required column, finite positive throughput.
+/// `OUT/scale.csv`: its header and every row as column -> value.
+fn read_scale_csv(out: &Path) -> (Vec<String>, Vec<BTreeMap<String, String>>) {
     let mut rd = csv::Reader::from_path(out.join("scale.csv")).expect("scale.csv");
     let header: Vec<String> = rd.headers().expect("header").iter().map(str::to_owned).collect();
+    let rows = rd
+        .records()
+        .map(|rec| {
+            let rec = rec.expect("a csv record");
+            header.iter().cloned().zip(rec.iter().map(str::to_owned)).collect()
+        })
+        .collect();
+    (header, rows)
+}
+
+/// The counters a floor run wrote beside its `timing.csv`.
+fn floor_counters(timing: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(timing.with_extension("json")).expect("the floor's counters");
+    serde_json::from_str(&text).expect("counters are JSON")
+}
+
+#[test]
+fn scale_runs_every_mode_and_writes_consistent_outputs() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let out = tmp.path().join("scale");
+    let stderr = run_scale(&out, &["--agents", "1,4"]);
+
+    // scale.csv: one row per N and mode, every required column, finite positive throughput.
+    let (header, records) = read_scale_csv(&out);
     for col in [
         "agents",
         "mode",
@@ -116,9 +131,7 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
         );
     }
     let mut rows: BTreeMap<(u64, String), BTreeMap<String, String>> = BTreeMap::new();
-    for rec in rd.records() {
-        let rec = rec.expect("a csv record");
-        let row: BTreeMap<String, String> = header.iter().cloned().zip(rec.iter().map(str::to_owned)).collect();
+    for row in records {
         let key = (
             row["agents"].parse::<u64>().expect("agents is an integer"),
             row["mode"].clone(),
@@ -179,8 +192,7 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             }
             if mode == "ipc_floor" {
                 // The floor's agents found every peer message of the pattern.
-                let counters: serde_json::Value =
-                    serde_json::from_str(&std::fs::read_to_string(timing.with_extension("json")).unwrap()).unwrap();
+                let counters = floor_counters(&timing);
                 for kind in ["peer_infos", "peer_states"] {
                     assert_eq!(
                         counters[format!("{kind}_seen")],
@@ -238,41 +250,11 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
 fn one_barrier_floor_carries_every_message_of_the_relay_floor() {
     let tmp = tempfile::tempdir().expect("temp dir");
     let out = tmp.path().join("scale");
-    let out_s = out.display().to_string();
-    let res = run_with_watchdog(
-        &[
-            "scale",
-            "--agents",
-            "4",
-            "--steps",
-            "50",
-            "--repeats",
-            "1",
-            "--modes",
-            "ipc_floor,ipc_one_barrier",
-            "--out",
-            &out_s,
-        ],
-        Duration::from_secs(120),
-    );
-    let stderr = String::from_utf8_lossy(&res.stderr);
-    assert!(
-        res.status.success(),
-        "standoff scale failed ({}):\n{stderr}",
-        res.status
-    );
-    let mut rd = csv::Reader::from_path(out.join("scale.csv")).expect("scale.csv");
-    let header: Vec<String> = rd.headers().expect("header").iter().map(str::to_owned).collect();
-    let rows: BTreeMap<String, BTreeMap<String, String>> = rd
-        .records()
-        .map(|rec| {
-            let row: BTreeMap<String, String> = header
-                .iter()
-                .cloned()
-                .zip(rec.expect("a record").iter().map(str::to_owned))
-                .collect();
-            (row["mode"].clone(), row)
-        })
+    let stderr = run_scale(&out, &["--agents", "4", "--modes", "ipc_floor,ipc_one_barrier"]);
+    let rows: BTreeMap<String, BTreeMap<String, String>> = read_scale_csv(&out)
+        .1
+        .into_iter()
+        .map(|row| (row["mode"].clone(), row))
         .collect();
     let (relay, one) = (&rows["ipc_floor"], &rows["ipc_one_barrier"]);
     assert_eq!(one["runs_ok"], "1", "{stderr}");
@@ -290,8 +272,7 @@ fn one_barrier_floor_carries_every_message_of_the_relay_floor() {
     let timing = out.join("ipc_one_barrier-4-0").join("timing.csv");
     let text = std::fs::read_to_string(&timing).expect("timing.csv");
     assert_eq!(standoff_protocol::timing::from_csv(&text).expect("timing").len(), 51);
-    let counters: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(timing.with_extension("json")).expect("counters")).expect("json");
+    let counters = floor_counters(&timing);
     assert_eq!(counters["mode"], "ipc_one_barrier");
     // What the world did, counted: every agent woken alone after each of its states but the
     // last step's, and the swarm's MEASURE fan-out only at step 0.
