@@ -174,6 +174,8 @@ pub struct Traffic {
 ///   `Qos::recorder_wake_every` steps (16) and are left out.
 /// - `ipc_floor`: the same messages (`floor_side`: a floor estimator and recorder beside the
 ///   floor agents): 3N + 6 samples, 7N + 11 deliveries.
+/// - `ipc_one_barrier`: the relay floor's samples; the MEASURE tick wakes nobody, each agent is
+///   woken alone instead: N - 1 notifications more and one wake-up (the estimator's) fewer.
 /// - `ipc_broadcast`: every agent's `Info` and `State` go to every agent and the world directly
 ///   (no relay): 3N + 2 samples, 2N² + 5N deliveries.
 /// - `compute_floor`: nothing crosses a process boundary.
