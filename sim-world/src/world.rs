@@ -4,6 +4,13 @@
 //! Streams: the target's process noise is stream 1; robot i's sensor noise is stream 100 + i.
 //! Every stream is drawn every step whatever happens to the processes (a killed agent's sensor
 //! still draws), so faults never shift the noise another robot sees.
+//!
+//! A robot's next observation depends only on its own command, the target and its own stream,
+//! so [`World::observe_ahead`] can integrate one robot and draw its next measurement as soon
+//! as its command is in, before the other robots answer; [`World::advance`] and
+//! [`World::observe_into`] then use what was drawn ahead. The results are bit-identical to
+//! advancing everything at once (tested): each stream is still drawn once per step, in step
+//! order, and the same arithmetic integrates each robot.
 #![allow(non_snake_case)]
 
 use rand::{Rng, SeedableRng};
@@ -69,6 +76,12 @@ pub struct World {
     commands: Vec<(f64, f64)>,
     rng_target: ChaCha8Rng,
     rng_sensor: Vec<ChaCha8Rng>,
+    /// The target at step + 1, once something looked ahead ([`World::observe_ahead`]).
+    next_target: Option<Vector4<f64>>,
+    /// Per robot: its pose and measurement at step + 1, drawn ahead.
+    ahead: Vec<Option<(Pose, Measurement)>>,
+    /// Per robot: its measurement at the current step, drawn ahead during the previous one.
+    drawn: Vec<Option<Measurement>>,
 }
 
 impl World {
@@ -104,6 +117,9 @@ impl World {
             rng_sensor: (0..s.agents.len() as u64)
                 .map(|i| stream(s.seed, STREAM_SENSOR + i))
                 .collect(),
+            next_target: None,
+            ahead: vec![None; robots.len()],
+            drawn: vec![None; robots.len()],
             robots,
             commands,
         }
@@ -148,18 +164,65 @@ impl World {
     /// measurement per robot, in robot order. Allocation-free once `out` has held as many
     /// measurements as there are robots, so the step loop (this, [`World::set_command`],
     /// [`World::advance`]) allocates nothing in the steady state.
+    ///
+    /// A robot observed ahead during the previous step gets the measurement drawn then (its
+    /// stream is not drawn again). Call it once per step: a second call draws the remaining
+    /// streams again.
     pub fn observe_into(&mut self, out: &mut Vec<Measurement>) {
         let t = Vector2::new(self.target[0], self.target[1]);
         out.clear();
-        out.extend(self.robots.iter().zip(self.rng_sensor.iter_mut()).map(|(p, r)| {
-            let d = normal2(r);
-            sensor::simulate(self.model, &self.noise, self.negative, p.position(), t, d)
-        }));
+        let (model, noise, negative) = (self.model, &self.noise, self.negative);
+        out.extend(
+            self.robots
+                .iter()
+                .zip(self.rng_sensor.iter_mut())
+                .zip(self.drawn.iter_mut())
+                .map(|((p, r), drawn)| {
+                    drawn.take().unwrap_or_else(|| {
+                        let d = normal2(r);
+                        sensor::simulate(model, noise, negative, p.position(), t, d)
+                    })
+                }),
+        );
+    }
+
+    /// Robot `i`'s pose and measurement at the next step, computed now from its held command
+    /// (the next observation depends on nothing else that can still change). Integrates robot
+    /// `i` and draws its next measurement once; later calls in the same step return the same
+    /// values, and [`World::advance`] and the next [`World::observe_into`] use them. Its command
+    /// is fixed from here to the end of the step ([`World::set_command`] ignores it). `None`
+    /// when there is no robot `i`.
+    ///
+    /// Call it after this step's [`World::observe_into`]: robot `i`'s stream is drawn in step
+    /// order.
+    pub fn observe_ahead(&mut self, i: usize) -> Option<(Pose, Measurement)> {
+        if let Some(Some(a)) = self.ahead.get(i) {
+            return Some(*a);
+        }
+        let pose = self.robots.get(i)?;
+        let (u1, u2) = self.commands[i];
+        let next = kinematics::integrate(pose, u1, u2, self.wind, self.ts, self.substeps);
+        let target = self.next_target();
+        let d = normal2(&mut self.rng_sensor[i]);
+        let z = sensor::simulate(
+            self.model,
+            &self.noise,
+            self.negative,
+            next.position(),
+            Vector2::new(target[0], target[1]),
+            d,
+        );
+        self.ahead[i] = Some((next, z));
+        Some((next, z))
     }
 
     /// Holds a command for robot `i` over the next period (robots whose agent is silent keep
-    /// their last command, as an autopilot would).
+    /// their last command, as an autopilot would). Ignored for a robot observed ahead this step
+    /// ([`World::observe_ahead`]): it was integrated with the command it held then.
     pub fn set_command(&mut self, i: usize, u1: f64, u2: f64) {
+        if self.ahead.get(i).is_some_and(Option::is_some) {
+            return;
+        }
         if let Some(c) = self.commands.get_mut(i)
             && u1.is_finite()
             && u2.is_finite()
@@ -168,12 +231,45 @@ impl World {
         }
     }
 
+    /// The target at the next step (its motion plus process noise), drawn once per step.
+    fn next_target(&mut self) -> Vector4<f64> {
+        if let Some(t) = self.next_target {
+            return t;
+        }
+        let t = self.propagate_target();
+        self.next_target = Some(t);
+        t
+    }
+
     /// Advances one period: robots by RK4 with the held commands (eq 1), the target by its
     /// exact constant-turn motion plus discrete white acceleration (eq 5's noise model).
+    /// Robots observed ahead ([`World::observe_ahead`]) move to the pose computed then.
     pub fn advance(&mut self) {
-        for (p, (u1, u2)) in self.robots.iter_mut().zip(&self.commands) {
-            *p = kinematics::integrate(p, *u1, *u2, self.wind, self.ts, self.substeps);
+        for (((p, (u1, u2)), ahead), drawn) in self
+            .robots
+            .iter_mut()
+            .zip(&self.commands)
+            .zip(self.ahead.iter_mut())
+            .zip(self.drawn.iter_mut())
+        {
+            match ahead.take() {
+                Some((next, z)) => {
+                    *p = next;
+                    *drawn = Some(z);
+                }
+                None => *p = kinematics::integrate(p, *u1, *u2, self.wind, self.ts, self.substeps),
+            }
         }
+        self.target = match self.next_target.take() {
+            Some(t) => t,
+            None => self.propagate_target(),
+        };
+        self.step += 1;
+    }
+
+    /// The target's next state: exact constant-turn motion plus discrete white acceleration.
+    /// Draws the target stream once.
+    fn propagate_target(&mut self) -> Vector4<f64> {
         let (x, y, vx, vy) = (self.target[0], self.target[1], self.target[2], self.target[3]);
         let w = self.turn_rate;
         let dt = self.ts;
@@ -192,13 +288,12 @@ impl World {
         // same seed see the same sensor noise).
         let a = normal2(&mut self.rng_target);
         let sq = self.q_truth.sqrt();
-        self.target = Vector4::new(
+        Vector4::new(
             nx + 0.5 * dt * dt * sq * a[0],
             ny + 0.5 * dt * dt * sq * a[1],
             nvx + dt * sq * a[0],
             nvy + dt * sq * a[1],
-        );
-        self.step += 1;
+        )
     }
 }
 
@@ -236,6 +331,45 @@ mod tests {
             a.advance();
             b.advance();
         }
+    }
+
+    /// Observing some robots ahead, in any order, with commands that change every step, gives
+    /// bit for bit the poses, target and measurements of advancing everything at once.
+    #[test]
+    fn observing_ahead_changes_nothing_bit_for_bit() {
+        let mut s = load(embedded("paper").unwrap()).unwrap().with_agent_count(6);
+        s.target.q = 0.5;
+        s.target.turn_rate_deg = 1.0;
+        let mut a = World::new(&s);
+        let mut b = World::new(&s);
+        let (mut za, mut zb) = (Vec::new(), Vec::new());
+        for k in 0..40u64 {
+            a.observe_into(&mut za);
+            b.observe_into(&mut zb);
+            assert_eq!(za, zb, "step {k}");
+            for i in 0..6 {
+                let u = (18.0 + (k as f64 + i as f64).sin(), 0.05 * ((k * 7 + i) % 5) as f64 - 0.1);
+                a.set_command(i as usize, u.0, u.1);
+                b.set_command(i as usize, u.0, u.1);
+            }
+            // A different subset each step, visited in a rotating order, some twice.
+            for j in 0..6u64 {
+                let i = ((j + k) % 6) as usize;
+                if (k >> (j % 3)) & 1 == 1 || (k + j) % 4 == 0 {
+                    let first = b.observe_ahead(i).unwrap();
+                    // Fixed once observed: a later command does not move it, a second look
+                    // returns the same draw.
+                    b.set_command(i, 99.0, 0.2);
+                    assert_eq!(b.observe_ahead(i), Some(first));
+                }
+            }
+            assert_eq!(a.commands(), b.commands(), "step {k}");
+            a.advance();
+            b.advance();
+            assert_eq!(a.robots(), b.robots(), "step {k}");
+            assert_eq!(a.target(), b.target(), "step {k}");
+        }
+        assert_eq!(b.observe_ahead(6), None);
     }
 
     #[test]

@@ -1,5 +1,6 @@
 //! The world's step loop allocates nothing in the steady state: `World::observe_into` (into a
-//! reused buffer), `World::set_command` and `World::advance` make no call to the allocator.
+//! reused buffer), `World::set_command`, `World::observe_ahead` and `World::advance` make no
+//! call to the allocator.
 //!
 //! The counting allocator (per thread) is `tests/support/counting_alloc.rs`.
 
@@ -11,8 +12,9 @@ use standoff_world::world::World;
 mod counting_alloc;
 use counting_alloc::allocations;
 
-/// Steps the loop warm-up, then counts `window` steps of observe_into + set_command + advance.
-/// The commands vary with the step so that the robots turn and change speed.
+/// Steps the loop warm-up, then counts `window` steps of observe_into + set_command (+
+/// observe_ahead for every other robot, as the one-barrier world does) + advance. The commands
+/// vary with the step so that the robots turn and change speed.
 fn allocations_in_window(s: &Scenario, window: u64) -> usize {
     let mut world = World::new(s);
     let n = s.agents.len();
@@ -24,6 +26,9 @@ fn allocations_in_window(s: &Scenario, window: u64) -> usize {
             for i in 0..n {
                 let turn = 0.01 * ((k as f64 * 0.1 + i as f64).sin());
                 world.set_command(i, 18.0 + (i % 3) as f64, turn);
+                if (i as u64 + k) % 2 == 0 {
+                    let _ = world.observe_ahead(i);
+                }
             }
             world.advance();
         });
