@@ -76,6 +76,9 @@ pub struct Decision {
     pub posterior: Option<Gaussian>,
     /// Whether the track is degraded.
     pub degraded: bool,
+    /// Whether the next step's measurement will merge the peers' tracks of this step
+    /// ([`TrackFilter::wants_peer_tracks`]): it must then wait for their states.
+    pub reads_peer_tracks: bool,
     /// Contributions fused.
     pub fused: u32,
     /// A guidance failure that forced the fallback command (hold heading at v0).
@@ -91,7 +94,12 @@ impl Decision {
             .as_ref()
             .map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), inbox::gaussian_to_wire);
         let flags = self.posterior.map_or(0, |_| state_flags::HAS_TRACK)
-            | if self.degraded { state_flags::DEGRADED } else { 0 };
+            | if self.degraded { state_flags::DEGRADED } else { 0 }
+            | if self.reads_peer_tracks {
+                state_flags::READS_PEER_TRACKS
+            } else {
+                0
+            };
         let M = &self.M;
         State {
             step,
@@ -216,6 +224,7 @@ impl Agent {
         let fused = parts.len() as u32;
         let post = self.filter.fuse(step, parts, raw, missed).ok();
         let degraded = self.filter.degraded(step + 1);
+        let reads_peer_tracks = self.filter.wants_peer_tracks(step + 1);
         let p = &self.params;
         let hold = |why: String, phase: f64, M: Matrix2<f64>| Decision {
             u1: p.v0,
@@ -224,6 +233,7 @@ impl Agent {
             M,
             posterior: post,
             degraded,
+            reads_peer_tracks,
             fused,
             guidance_error: Some(why),
         };
@@ -267,6 +277,7 @@ impl Agent {
                 M,
                 posterior: post,
                 degraded,
+                reads_peer_tracks,
                 fused,
                 guidance_error: None,
             },
