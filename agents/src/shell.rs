@@ -4,6 +4,13 @@
 //! (events coalesce), then acts on the world's ticks in order: MEASURE k → publish own
 //! information; FUSE k → fuse the listed contributors' information, publish state (agent) or
 //! track (estimator); STOP → exit. Wall time only bounds waits (to notice a dead world).
+//!
+//! An agent that answered step k - 1 and whose measurement of k reads no peer track measures
+//! as soon as its observation of k arrives, which the world sends right after the agent's
+//! `State` of k - 1 (the MEASURE tick then finds it done); it reads its peers' states of k - 1,
+//! which only its phase law needs, at FUSE k. An agent that merges peer tracks measures at the
+//! MEASURE tick, after the world's state relay. Both read the same messages as at the tick, so
+//! the results do not depend on which path was taken (`docs/architecture.md`).
 
 use std::time::{Duration, Instant};
 
@@ -265,10 +272,21 @@ struct Common {
 }
 
 impl Common {
-    fn open(run: &RunId, name: &str, id: u32, wait: Duration) -> Result<Option<(Self, Scenario)>, ShellError> {
+    /// Opens the role's common ports; `listener` names its wake-up listener so that the world
+    /// can wake it alone (agents: [`service::agent_listener_name`]).
+    fn open(
+        run: &RunId,
+        name: &str,
+        id: u32,
+        listener: Option<&str>,
+        wait: Duration,
+    ) -> Result<Option<(Self, Scenario)>, ShellError> {
         let node = service::create_node(run, name)?;
         let boot = Qos::for_swarm(msg::MAX_AGENTS);
-        let inbox = Inbox::new(&node, run, names::EV_SWARM, boot.slots, &boot)?;
+        let inbox = match listener {
+            Some(port) => Inbox::named(&node, run, names::EV_SWARM, port, boot.slots, &boot)?,
+            None => Inbox::new(&node, run, names::EV_SWARM, boot.slots, &boot)?,
+        };
         let Some(s) = fetch_scenario(&node, run, &inbox, wait)? else {
             return Ok(None);
         };
@@ -440,12 +458,14 @@ impl Common {
         );
     }
 
-    /// Waits for the next batch of ticks; `None` when the process should exit (with a code).
+    /// Waits for the next batch of ticks, or until `ready` (asked after every wake-up) says
+    /// there is other work; `Err` with the exit code when the process should exit.
     fn next_ticks(
         &mut self,
         ticks: &mut Vec<Tick>,
         idle: Duration,
         hello: Option<(u32, Option<u64>)>,
+        ready: &mut dyn FnMut() -> bool,
     ) -> Result<(), i32> {
         let t0 = Instant::now();
         loop {
@@ -454,7 +474,7 @@ impl Common {
                 self.latest_tick = self.latest_tick.max(t.step);
                 ticks.push(*t);
             }
-            if !ticks.is_empty() {
+            if ready() || !ticks.is_empty() {
                 return Ok(());
             }
             let slice = if hello.is_some() {
@@ -500,7 +520,8 @@ fn obs_to_measurement(o: &Obs) -> (Pose, Measurement) {
 /// # Errors
 /// [`ShellError`] for iceoryx2 failures and an unusable scenario.
 pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError> {
-    let Some((mut c, s)) = Common::open(run, &format!("agent-{id}"), id, wait)? else {
+    let listener = service::agent_listener_name(id);
+    let Some((mut c, s)) = Common::open(run, &format!("agent-{id}"), id, Some(&listener), wait)? else {
         eprintln!(
             "agent:{id}: no world published a scenario for run {run} within {} ms",
             wait.as_millis()
@@ -529,6 +550,8 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
     let mut last_step: Option<u64> = None;
     let mut own: Option<(u64, Option<Accepted>)> = None;
     let mut participating = false;
+    // The newest observation received and not measured yet.
+    let mut obs: Option<Obs> = None;
     // Two buffers swapped every round: our side of the hot loop never allocates (iceoryx2's
     // `send_copy` does, 48 bytes per sample: docs/performance.md).
     let mut ticks = Vec::with_capacity(service::TICKS_PER_ROLE);
@@ -536,7 +559,17 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
     c.say_hello(role::AGENT, None);
     loop {
         let hello = (!participating).then_some((role::AGENT, last_step));
-        if let Err(code) = c.next_ticks(&mut ticks, idle, hello) {
+        let mut arrived = || {
+            let mut any = false;
+            while let Ok(Some(o)) = obs_sub.receive() {
+                if obs.is_none_or(|p| p.step <= o.step) {
+                    obs = Some(*o);
+                    any = true;
+                }
+            }
+            any
+        };
+        if let Err(code) = c.next_ticks(&mut ticks, idle, hello, &mut arrived) {
             return Ok(code);
         }
         std::mem::swap(&mut ticks, &mut batch);
@@ -548,42 +581,27 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
                     profile::report(&format!("agent:{id}"), last_step.map_or(0, |s| s + 1));
                     return Ok(exit::OK);
                 }
+                // Measured when its observation arrived (below).
+                tick_kind::MEASURE if me && own.is_some_and(|(s, _)| s == k) => {}
                 tick_kind::MEASURE if me => {
                     participating = true;
                     let mark = profile::now();
                     // Peer tracks matter only to a degraded agent: read them only then.
                     let with_tracks = agent.filter().wants_peer_tracks(k);
                     c.drain_states(k, with_tracks, |p| agent.observe_peer(p));
-                    let mark = profile::add(Part::StateRelay, mark);
-                    let mut latest: Option<Obs> = None;
+                    profile::add(Part::StateRelay, mark);
+                    // The world publishes a step's observation before its tick.
                     while let Ok(Some(o)) = obs_sub.receive() {
-                        if o.step == k {
-                            latest = Some(*o);
+                        obs = Some(*o);
+                    }
+                    match obs.take().filter(|o| o.step == k) {
+                        Some(o) => own = Some((k, measure(&mut agent, &mut c, &info_pub, &o))),
+                        None => {
+                            eprintln!("agent:{id}: no observation for step {k}");
+                            own = Some((k, None));
+                            send_info(&info_pub, &c, k, id, None);
                         }
                     }
-                    let Some(o) = latest else {
-                        eprintln!("agent:{id}: no observation for step {k}");
-                        own = Some((k, None));
-                        send_info(&info_pub, &c, k, id, None);
-                        continue;
-                    };
-                    let (pose, z) = obs_to_measurement(&o);
-                    let contribution = match agent.measure(k, pose, &z) {
-                        Ok((_, ctr)) => ctr,
-                        Err(e) => {
-                            c.note(format_args!("agent:{id}: step {k}: {e}"));
-                            None
-                        }
-                    };
-                    let mine = contribution.map(|contribution| Accepted {
-                        contribution,
-                        origin: pose.position(),
-                        z,
-                    });
-                    own = Some((k, mine));
-                    let mark = profile::add(Part::Measure, mark);
-                    send_info(&info_pub, &c, k, id, mine);
-                    profile::add(Part::SendInfo, mark);
                 }
                 tick_kind::FUSE if me => {
                     let mine = match own {
@@ -591,6 +609,10 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
                         _ => None,
                     };
                     let mark = profile::now();
+                    // The peers' states of k - 1 (their phases), if not read at MEASURE: the
+                    // state relay went out before the MEASURE tick, so this reads the same.
+                    c.drain_states(k, false, |p| agent.observe_peer(p));
+                    let mark = profile::add(Part::StateRelay, mark);
                     let with_raw = agent.filter().wants_raw();
                     let missed = c.take_contributions(k, t.contributor_mask, Some((id, mine)), with_raw);
                     let mark = profile::add(Part::InfoRelay, mark);
@@ -611,7 +633,43 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
                 _ => {}
             }
         }
+        // The observation of the step after the one just answered, sent ahead of its MEASURE
+        // tick: measure now unless the measurement reads peer tracks (then the tick, after the
+        // world's state relay, starts it).
+        if let Some(o) = obs
+            && participating
+            && last_step.is_some_and(|s| s + 1 == o.step)
+            && own.is_none_or(|(s, _)| s < o.step)
+            && !agent.filter().wants_peer_tracks(o.step)
+        {
+            obs = None;
+            own = Some((o.step, measure(&mut agent, &mut c, &info_pub, &o)));
+        }
     }
+}
+
+/// The MEASURE half of one step from its observation: predict, turn the own measurement into
+/// information, publish it. Returns the own contribution (`None` when it carries none).
+fn measure(agent: &mut Agent, c: &mut Common, info_pub: &Publisher<Ipc, Info, ()>, o: &Obs) -> Option<Accepted> {
+    let (k, id) = (o.step, c.id);
+    let mark = profile::now();
+    let (pose, z) = obs_to_measurement(o);
+    let contribution = match agent.measure(k, pose, &z) {
+        Ok((_, ctr)) => ctr,
+        Err(e) => {
+            c.note(format_args!("agent:{id}: step {k}: {e}"));
+            None
+        }
+    };
+    let mine = contribution.map(|contribution| Accepted {
+        contribution,
+        origin: pose.position(),
+        z,
+    });
+    let mark = profile::add(Part::Measure, mark);
+    send_info(info_pub, c, k, id, mine);
+    profile::add(Part::SendInfo, mark);
+    mine
 }
 
 fn send_info(p: &Publisher<Ipc, Info, ()>, c: &Common, k: u64, id: u32, mine: Option<Accepted>) {
@@ -635,7 +693,7 @@ fn send_state(p: &Publisher<Ipc, State, ()>, c: &Common, k: u64, id: u32, d: &De
 /// # Errors
 /// [`ShellError`] for iceoryx2 failures and an unusable scenario.
 pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
-    let Some((mut c, s)) = Common::open(run, "estimator", msg::ESTIMATOR_ID, wait)? else {
+    let Some((mut c, s)) = Common::open(run, "estimator", msg::ESTIMATOR_ID, None, wait)? else {
         eprintln!(
             "estimator: no world published a scenario for run {run} within {} ms",
             wait.as_millis()
@@ -663,7 +721,7 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
     let mut greeted = false;
     loop {
         let hello = (!greeted).then_some((role::ESTIMATOR, None));
-        if let Err(code) = c.next_ticks(&mut ticks, idle, hello) {
+        if let Err(code) = c.next_ticks(&mut ticks, idle, hello, &mut || false) {
             return Ok(code);
         }
         greeted = true;

@@ -78,6 +78,9 @@ fn the_flag_says_whether_the_next_measurement_reads_peer_tracks() {
     }
     // Both cases really happened: agent 1 flagged and merged after its miss, the rest of the
     // time nobody did.
-    assert!(merges >= 5 && flagged_late == merges, "{merges} merges, {flagged_late} flagged steps");
+    assert!(
+        merges >= 5 && flagged_late == merges,
+        "{merges} merges, {flagged_late} flagged steps"
+    );
     assert!(unflagged_steps > 100, "{unflagged_steps} unflagged steps");
 }

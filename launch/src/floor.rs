@@ -2,16 +2,22 @@
 //!
 //! - **IPC floor** ([`floor_world`], [`floor_agent`]): real processes exchanging the swarm's
 //!   lockstep pattern over the same iceoryx2 services, QoS and event wake-ups as the roles
-//!   (`standoff_protocol::service`), with no math: per step the world relays the previous
-//!   step's `State`s as one slice, sends N observations and a MEASURE tick and wakes the swarm;
-//!   every agent drains the state relay and its observation, answers with an `Info` on the
-//!   uplink and wakes the world with its own event id; the world waits for all N samples,
-//!   relays them as one slice, sends FUSE and wakes the swarm; every agent drains the info
-//!   relay, answers with a `State` and wakes the world; the world waits for all N states, sends
-//!   the step's telemetry slice, and keeps the floor's estimator and recorder
-//!   ([`crate::floor_side`]) within their windows as the world does, so the floor carries every
-//!   message of the swarm. What the swarm costs beyond this is its math, its files and its
-//!   shells' bookkeeping.
+//!   (`standoff_protocol::service`), with no math. Per step k the world relays the previous
+//!   step's `State`s as one slice and publishes the MEASURE tick; the agents already have their
+//!   observations of k, sent with a single wake-up each (`Waker::wake_one` on the listener
+//!   named `agent-<i>`) as soon as their `State` of k - 1 was in, so the tick wakes nobody
+//!   (step 0 sends the observations and wakes the swarm with it). Every agent answers its
+//!   observation with an `Info` on the uplink and wakes the world with its own event id; the
+//!   world waits for all N samples, relays them as one slice, sends FUSE and wakes the swarm;
+//!   every agent drains the state relay (the peers' states of k - 1) and the info relay,
+//!   answers with a `State` and wakes the world, which sends that agent its next observation;
+//!   the world waits for all N states, sends the step's telemetry slice, and keeps the floor's
+//!   estimator and recorder ([`crate::floor_side`]) within their windows as the world does, so
+//!   the floor carries every message and wake-up of the swarm's steady state (the swarm keeps
+//!   the MEASURE barrier for a degraded agent, which reads its peers' tracks before it
+//!   measures: in the paper scenario its first 10 steps). What the swarm costs beyond this is
+//!   its math, its files and its shells' bookkeeping. Its `timing.csv` halves mean less than
+//!   with two barriers: most `Info`s are in before the MEASURE tick is published.
 //! - **IPC broadcast** (`--broadcast`, mode `ipc_broadcast` of `standoff scale`): the swarm's
 //!   former pattern, for comparison. Every agent subscribes to every peer's `Info` and `State`
 //!   directly; the world waits for every sample *and* the sender's notification (sent after
@@ -19,15 +25,11 @@
 //!   samples per kind instead of one slice, so deliveries grow as N^2, and every subscriber
 //!   scans N publisher connections per `receive` (iceoryx2 looks for data from the first
 //!   connection on, every call).
-//! - **IPC one-barrier** (`--one-barrier`, mode `ipc_one_barrier` of `standoff scale`): the IPC
-//!   floor with one barrier per step instead of two, a design the swarm does not have yet
-//!   (`docs/performance.md`, Open). An observation depends only on the robot's own command, so
-//!   the world sends agent i its observation of step k + 1, and wakes it alone
-//!   (`Waker::wake_one`), as soon as its `State` of step k is in; the agent measures when its
-//!   observation arrives, and reads the state relay (the peers' previous states) at FUSE
-//!   instead of MEASURE. The MEASURE tick is still published, for the estimator and recorder,
-//!   but wakes nobody (step 0 keeps the broadcast). The same messages; per step one fan-out
-//!   and N single wake-ups instead of two fan-outs.
+//! - **IPC two barriers** (`--two-barriers`, mode `ipc_two_barriers` of `standoff scale`): the
+//!   swarm's pattern before it sent observations ahead, for comparison. Every step the world
+//!   sends the N observations with the MEASURE tick and wakes the swarm; the agents read the
+//!   state relay and measure at that tick. The same messages; per step two fan-outs instead of
+//!   one fan-out and N single wake-ups.
 //! - **Compute floor** ([`floor_compute`]): the agents' and the estimator's step functions and
 //!   the world's truth in one process with no IPC: per step the world observes, every agent
 //!   validates its peers' previous states (`inbox::accept_state`), predicts and turns its
@@ -102,9 +104,17 @@ pub struct FloorWorldArgs {
     /// All-to-all peer messages instead of the world's relay (see the module documentation).
     #[arg(long)]
     pub broadcast: bool,
-    /// One barrier per step: observations sent as the states come (module documentation).
+    /// Two barriers per step: every observation sent with its MEASURE tick (module
+    /// documentation).
     #[arg(long, conflicts_with = "broadcast")]
-    pub one_barrier: bool,
+    pub two_barriers: bool,
+}
+
+impl FloorWorldArgs {
+    /// Observations go out as the states come, each agent woken alone.
+    fn one_barrier(&self) -> bool {
+        !self.broadcast && !self.two_barriers
+    }
 }
 
 /// `standoff floor-agent` (hidden): one IPC floor agent.
@@ -125,9 +135,16 @@ pub struct FloorAgentArgs {
     /// All-to-all peer messages instead of the world's relay (see the module documentation).
     #[arg(long)]
     pub broadcast: bool,
-    /// One barrier per step: measure when the observation arrives (module documentation).
+    /// Two barriers per step: measure at the MEASURE tick (module documentation).
     #[arg(long, conflicts_with = "broadcast")]
-    pub one_barrier: bool,
+    pub two_barriers: bool,
+}
+
+impl FloorAgentArgs {
+    /// Measure when the observation arrives, woken alone.
+    fn one_barrier(&self) -> bool {
+        !self.broadcast && !self.two_barriers
+    }
 }
 
 /// `standoff floor-compute` (hidden): the compute floor.
@@ -320,13 +337,13 @@ struct FloorWorld {
     /// step (no observation goes out after it).
     keys: Vec<ListenerKey>,
     last_step: u64,
-    /// Agents woken alone (one-barrier pattern) and MEASURE ticks that woke the swarm.
+    /// Agents woken alone (one barrier per step) and MEASURE ticks that woke the swarm.
     single_wakeups: u64,
     measure_fanouts: u64,
     /// Peer `Info`s the agents reported finding at FUSE (sum of `State::fused`).
     peer_infos_seen: u64,
     /// Peer `State`s of the previous step the agents reported finding (at MEASURE, or at FUSE
-    /// in the one-barrier pattern; sum of the floor's `State::phase`).
+    /// with one barrier per step; sum of the floor's `State::phase`).
     peer_states_seen: u64,
 }
 
@@ -594,7 +611,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         peer_states_seen: 0,
     };
     w.startup(Duration::from_millis(a.startup_ms))?;
-    if a.one_barrier {
+    if a.one_barrier() {
         // Every floor agent said hello, so its named listener exists.
         let keys = w.wake_swarm.agent_keys(n);
         if let Some(i) = keys.iter().position(Option::is_none) {
@@ -609,7 +626,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
     for k in 0..=a.steps {
         let t0 = Instant::now();
         // One barrier: from step 1 on, every observation went out with its agent's state.
-        let sent_ahead = a.one_barrier && k > 0;
+        let sent_ahead = a.one_barrier() && k > 0;
         if !sent_ahead {
             for i in 0..n {
                 w.send_obs(k, i)?;
@@ -658,7 +675,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
     if let Some(p) = &a.timing_out {
         let steps = a.steps + 1;
         let counters = serde_json::json!({
-            "mode": if a.broadcast { "ipc_broadcast" } else if a.one_barrier { "ipc_one_barrier" } else { "ipc_floor" },
+            "mode": if a.broadcast { "ipc_broadcast" } else if a.two_barriers { "ipc_two_barriers" } else { "ipc_floor" },
             "agents": n,
             "steps": steps,
             "world_wakeups": w.stats.wakeups,
@@ -739,7 +756,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let qos = Qos::for_swarm(a.agents);
     // The same ports in the same order as the real agent (`agents::shell`).
-    let inbox = if a.one_barrier {
+    let inbox = if a.one_barrier() {
         // The world wakes this agent alone when its observation is out.
         Inbox::named(
             &node,
@@ -829,7 +846,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
             ticks.push(*t);
         }
         let mut observed = false;
-        if a.one_barrier {
+        if a.one_barrier() {
             let mut newest: Option<u64> = None;
             while let Ok(Some(o)) = obs_sub.receive() {
                 newest = newest.max(Some(o.step));
@@ -872,7 +889,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                     return Ok(exit::OK);
                 }
                 // One barrier: the observation, not the tick, starts the MEASURE half.
-                tick_kind::MEASURE if a.one_barrier => {}
+                tick_kind::MEASURE if a.one_barrier() => {}
                 tick_kind::MEASURE if t.alive_mask & me != 0 => {
                     // Peers' states of the previous step, then the own observation, as the agent.
                     let mark = profile::now();
@@ -885,7 +902,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                 }
                 tick_kind::FUSE if t.alive_mask & me != 0 => {
                     let mark = profile::now();
-                    let mark = if a.one_barrier {
+                    let mark = if a.one_barrier() {
                         // The peers' previous states were relayed before this tick, after the
                         // observation that started our MEASURE half.
                         states_seen = count_states(k);

@@ -5,13 +5,12 @@
 //! |-----------------|-----------------------------------------------------------------------------|
 //! | `swarm`         | `standoff run --agents N --timing`: world, N agents, estimator, recorder     |
 //! | `ipc_floor`     | `floor-world`, N `floor-agent`s, `floor-estimator`, `floor-recorder`: every |
-//! |                 | message and wake-up of the swarm, no math                                    |
+//! |                 | message and wake-up of the swarm (one barrier per step), no math             |
 //! | `compute_floor` | `floor-compute`: every agent's step functions in one process, no IPC         |
 //! | `ipc_broadcast` | the IPC floor with all-to-all peer messages instead of the world's relay (the |
 //! |                 | swarm's former pattern, for comparison, on request)                          |
-//! | `ipc_one_barrier` | the IPC floor with one barrier per step instead of two (observations sent  |
-//! |                 | as the states come, each agent woken alone; a design the swarm does not have |
-//! |                 | yet, on request)                                                             |
+//! | `ipc_two_barriers` | the IPC floor with two barriers per step (observations sent with the     |
+//! |                 | MEASURE tick: the swarm's former pattern, for comparison, on request)        |
 //!
 //! For every N, mode and repeat it spawns the run as a child of this executable, watches it
 //! from outside and reads what it wrote:
@@ -79,10 +78,11 @@ pub enum Mode {
     /// (the swarm's former pattern, for comparison; not run unless asked for).
     #[value(name = "ipc_broadcast")]
     IpcBroadcast,
-    /// The IPC floor with one barrier per step: each agent's next observation sent, and the
-    /// agent woken alone, as soon as its state is in (`crate::floor`; not run unless asked for).
-    #[value(name = "ipc_one_barrier")]
-    IpcOneBarrier,
+    /// The IPC floor with two barriers per step: every observation sent with the MEASURE tick,
+    /// which wakes the swarm (the swarm's former pattern, `crate::floor`; not run unless asked
+    /// for).
+    #[value(name = "ipc_two_barriers")]
+    IpcTwoBarriers,
 }
 
 impl Mode {
@@ -93,7 +93,7 @@ impl Mode {
             Mode::IpcFloor => "ipc_floor",
             Mode::ComputeFloor => "compute_floor",
             Mode::IpcBroadcast => "ipc_broadcast",
-            Mode::IpcOneBarrier => "ipc_one_barrier",
+            Mode::IpcTwoBarriers => "ipc_two_barriers",
         }
     }
 
@@ -103,7 +103,7 @@ impl Mode {
             Mode::IpcFloor => "ip",
             Mode::ComputeFloor => "cp",
             Mode::IpcBroadcast => "ib",
-            Mode::IpcOneBarrier => "i1",
+            Mode::IpcTwoBarriers => "i2",
         }
     }
 }
@@ -167,15 +167,17 @@ pub struct Traffic {
 ///   publishes one `Info` and one `State` on the uplink; the estimator one `Track`: 3N + 6
 ///   samples. Ticks reach N agents, the estimator, the recorder and the launcher; the uplink
 ///   reaches the world only; each relay reaches N agents and the estimator; the track reaches
-///   world and recorder: 7N + 11 deliveries. The world notifies the swarm twice (N agents +
-///   estimator listen), every agent notifies the world twice, the estimator the world's flow
-///   channel once. Only what happens every step is counted: the recorder reads in batches, so
-///   its `Progress` sample and notification, and the world's wake-up of it, come once every
-///   `Qos::recorder_wake_every` steps (16) and are left out.
-/// - `ipc_floor`: the same messages (`floor_side`: a floor estimator and recorder beside the
-///   floor agents): 3N + 6 samples, 7N + 11 deliveries.
-/// - `ipc_one_barrier`: the relay floor's samples; the MEASURE tick wakes nobody, each agent is
-///   woken alone instead: N - 1 notifications more and one wake-up (the estimator's) fewer.
+///   world and recorder: 7N + 11 deliveries. The world wakes the swarm (N agents + estimator
+///   listen) once, at FUSE, and each agent alone once, with its next observation; the MEASURE
+///   tick wakes nobody (`standoff_world::shell`, a steady step without degraded agents); every
+///   agent notifies the world twice, the estimator the world's flow channel once: 3N + 2
+///   notifications, 4N + 2 wake-ups. Only what happens every step is counted: the recorder
+///   reads in batches, so its `Progress` sample and notification, and the world's wake-up of
+///   it, come once every `Qos::recorder_wake_every` steps (16) and are left out.
+/// - `ipc_floor`: the same messages and wake-ups (`floor_side`: a floor estimator and recorder
+///   beside the floor agents): 3N + 6 samples, 7N + 11 deliveries.
+/// - `ipc_two_barriers`: the same samples; the MEASURE tick wakes the swarm instead of the N
+///   single wake-ups: N - 1 notifications fewer and one wake-up (the estimator's) more.
 /// - `ipc_broadcast`: every agent's `Info` and `State` go to every agent and the world directly
 ///   (no relay): 3N + 2 samples, 2N² + 5N deliveries.
 /// - `compute_floor`: nothing crosses a process boundary.
@@ -190,6 +192,15 @@ pub fn traffic(mode: Mode, n: u64) -> Traffic {
     match mode {
         // The relay floor carries every message of the swarm (`floor_side`).
         Mode::Swarm | Mode::IpcFloor => {
+            let two = traffic(Mode::IpcTwoBarriers, n);
+            Traffic {
+                notifications: two.notifications - 1 + n,
+                wakeups: two.wakeups - 1,
+                ..two
+            }
+        }
+        // Two barriers: two fan-outs to N agents and the estimator per step.
+        Mode::IpcTwoBarriers => {
             let (row, track) = (sz(size_of::<TelemetryRow>()), sz(size_of::<Track>()));
             let tick_subs = n + 3;
             let relay_subs = n + 1;
@@ -206,16 +217,6 @@ pub fn traffic(mode: Mode, n: u64) -> Traffic {
                 // Ticks (MEASURE, FUSE), the agents' two answers, the estimator's track.
                 notifications: 2 + 2 * n + 1,
                 wakeups: 2 * (n + 1) + 2 * n + 1,
-            }
-        }
-        // The same messages as the relay floor; the MEASURE tick wakes nobody (after step 0):
-        // N single wake-ups instead of a fan-out to the agents and the estimator.
-        Mode::IpcOneBarrier => {
-            let relay = traffic(Mode::IpcFloor, n);
-            Traffic {
-                notifications: relay.notifications - 1 + n,
-                wakeups: relay.wakeups - 1,
-                ..relay
             }
         }
         Mode::IpcBroadcast => {
@@ -577,10 +578,10 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
             ]);
             children.push(("launcher".to_owned(), spawn(p.exe, &args, &log)?));
         }
-        Mode::IpcFloor | Mode::IpcBroadcast | Mode::IpcOneBarrier => {
+        Mode::IpcFloor | Mode::IpcBroadcast | Mode::IpcTwoBarriers => {
             let pattern: Vec<String> = match p.mode {
                 Mode::IpcBroadcast => vec!["--broadcast".into()],
-                Mode::IpcOneBarrier => vec!["--one-barrier".into()],
+                Mode::IpcTwoBarriers => vec!["--two-barriers".into()],
                 _ => Vec::new(),
             };
             // Agents first, the world last, as the launcher does; the world leads the list.
@@ -1280,7 +1281,7 @@ fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> 
     );
     let _ = writeln!(s, "## Time per step and the floors\n");
     // The on-request floors get a column each when they were run.
-    let extra_modes: Vec<Mode> = [Mode::IpcBroadcast, Mode::IpcOneBarrier]
+    let extra_modes: Vec<Mode> = [Mode::IpcBroadcast, Mode::IpcTwoBarriers]
         .into_iter()
         .filter(|&m| rows.iter().any(|r| r.mode == m))
         .collect();
@@ -1509,7 +1510,7 @@ fn plot(out: &Path, rows: &[Row]) -> Result<Vec<PathBuf>> {
         Mode::IpcFloor,
         Mode::IpcBroadcast,
         Mode::ComputeFloor,
-        Mode::IpcOneBarrier,
+        Mode::IpcTwoBarriers,
     ];
     let line = |m: Mode, label: String, dashed: bool, f: &dyn Fn(&Row) -> f64| -> Option<Series> {
         let points: Vec<(f64, f64)> = rows
@@ -1687,12 +1688,13 @@ mod tests {
     #[test]
     fn traffic_counts_follow_the_design() {
         // Counted by hand for 4 agents: 4 Obs + 2 Ticks + 2 relays + 8 uplink + telemetry + track;
-        // deliveries 4 + 2 x 7 + 8 + 2 x 5 + 1 + 2; notifications 2 ticks + 8 answers + 1 track.
+        // deliveries 4 + 2 x 7 + 8 + 2 x 5 + 1 + 2; notifications 1 FUSE tick + 4 single
+        // wake-ups + 8 answers + 1 track.
         let t = traffic(Mode::Swarm, 4);
         assert_eq!(t.msgs, 18);
         assert_eq!(t.deliveries, 39);
-        assert_eq!(t.notifications, 11);
-        assert_eq!(t.wakeups, 2 * 5 + 8 + 1);
+        assert_eq!(t.notifications, 14);
+        assert_eq!(t.wakeups, 5 + 4 + 8 + 1);
         let b = traffic(Mode::IpcBroadcast, 4);
         assert_eq!(b.msgs, 14);
         assert_eq!(
@@ -1705,14 +1707,14 @@ mod tests {
         assert!(traffic(Mode::Swarm, 64).deliveries < 8 * traffic(Mode::Swarm, 8).deliveries);
         // The relay floor carries exactly the swarm's messages.
         assert_eq!(traffic(Mode::IpcFloor, 64), traffic(Mode::Swarm, 64));
-        // One barrier: the same samples, one fan-out fewer, N single wake-ups instead.
-        let (one, relay) = (traffic(Mode::IpcOneBarrier, 64), traffic(Mode::IpcFloor, 64));
+        // Two barriers: the same samples, N single wake-ups fewer, one fan-out more.
+        let (two, one) = (traffic(Mode::IpcTwoBarriers, 64), traffic(Mode::IpcFloor, 64));
         assert_eq!(
-            (one.msgs, one.bytes, one.deliveries),
-            (relay.msgs, relay.bytes, relay.deliveries)
+            (two.msgs, two.bytes, two.deliveries),
+            (one.msgs, one.bytes, one.deliveries)
         );
-        assert_eq!(one.notifications, relay.notifications + 63);
-        assert_eq!(one.wakeups, relay.wakeups - 1);
+        assert_eq!(two.notifications, one.notifications - 63);
+        assert_eq!(two.wakeups, one.wakeups + 1);
         assert_eq!(traffic(Mode::ComputeFloor, 64), Traffic::default());
     }
 

@@ -6,18 +6,28 @@
 //! the silent process died (iceoryx2 dead-node detection) or hangs (missed deadline); it never
 //! enters the simulation, so planned faults, which the world executes at step boundaries, keep
 //! a run byte-identical.
+//!
+//! One barrier per step where it can: an agent's next observation depends only on its own
+//! command, so as soon as an agent's `State` of step k is in, the world sends it its
+//! observation of k + 1 and wakes it alone; it measures while its peers still decide, and the
+//! MEASURE tick of k + 1 then wakes nobody. An agent whose next measurement reads its peers'
+//! tracks (it says so in its `State`), a step with a fault due and realtime mode keep the
+//! barrier (`docs/architecture.md`, "One lockstep step").
 
 use std::time::{Duration, Instant};
 
+use iceoryx2::port::notifier::ListenerKey;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
+use standoff_core::kinematics::Pose;
+use standoff_core::sensor::Measurement;
 use standoff_protocol::msg::{
     self, Hello, Info, Obs, Progress, State, SupervisorRequest, TelemetryRow, Tick, Track, WorldEvent, event_kind,
-    obs_flags, role, stop_reason, tick_kind,
+    obs_flags, role, state_flags, stop_reason, tick_kind,
 };
 use standoff_protocol::scenario::{FaultAction, NodeRef, Scenario, TimeMode};
 use standoff_protocol::service::{
@@ -77,8 +87,9 @@ pub struct Expect {
     pub estimator: bool,
     /// Wait for the recorder's hello, and keep the recorder within its window.
     pub recorder: bool,
-    /// Write the wall-clock duration of every step (ns) to this CSV file at the end (for
-    /// `standoff scale`; wall time never enters the simulation).
+    /// Write the wall-clock duration of every step (ns) to this CSV file at the end, and the
+    /// world's wake-up counters beside it (same stem, `.json`), for `standoff scale`; wall
+    /// time never enters the simulation.
     pub timing: Option<std::path::PathBuf>,
 }
 
@@ -252,6 +263,13 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
         events_sent: 0,
         sup_seq: 0,
         step_ns: Vec::with_capacity(timed_steps),
+        keys: Vec::new(),
+        keyed: 0,
+        answered: 0,
+        ahead: 0,
+        next_ahead: 0,
+        send_ahead: false,
+        counters: Counters::default(),
     };
     w.startup()?;
     let code = w.main_loop()?;
@@ -283,10 +301,33 @@ struct Shell {
     /// Every `State` received since the last relay.
     relay_state: RelayBuffer<State>,
     /// This step's measurements (reused: the hot path does not allocate).
-    observations: Vec<standoff_core::sensor::Measurement>,
+    observations: Vec<Measurement>,
     events_sent: u64,
     sup_seq: u64,
     step_ns: Vec<StepTiming>,
+    /// The agents' named listeners on the swarm's wake-up service, by agent id, to wake one
+    /// alone ([`Waker::wake_one`]); refreshed when an agent joins (a restart has a new one).
+    keys: Vec<Option<ListenerKey>>,
+    /// The alive mask when `keys` was last refreshed.
+    keyed: u64,
+    /// Agents whose `State` of the current step is in (the first one counts).
+    answered: u64,
+    /// Agents that received their observation of the current step during the previous one.
+    ahead: u64,
+    /// Agents sent their observation of the next step during this one.
+    next_ahead: u64,
+    /// This step's answers may be followed at once by the next observation.
+    send_ahead: bool,
+    counters: Counters,
+}
+
+/// How the world woke the swarm, over a run (written beside `timing.csv`).
+#[derive(Debug, Clone, Copy, Default)]
+struct Counters {
+    /// Observations sent ahead of their step's MEASURE tick, each with a single wake-up.
+    obs_ahead: u64,
+    /// MEASURE ticks that woke every listener (some live agent had no observation yet).
+    measure_fanouts: u64,
 }
 
 impl Shell {
@@ -299,6 +340,12 @@ impl Shell {
     }
 
     fn tick(&self, kind: u32, mask: u64, contributors: u64, reason: u32) {
+        self.publish_tick(kind, mask, contributors, reason, true);
+    }
+
+    /// Publishes a tick, and wakes every listener on the swarm's service if `wake` (else the
+    /// receivers read it when something else wakes them).
+    fn publish_tick(&self, kind: u32, mask: u64, contributors: u64, reason: u32, wake: bool) {
         let t = Tick {
             step: self.world.step(),
             t: self.world.time(),
@@ -312,7 +359,56 @@ impl Shell {
         if let Err(e) = self.p.tick.send_copy(t) {
             eprintln!("world: tick {kind} at step {} not sent: {e:?}", t.step);
         }
-        self.p.wake_swarm.wake();
+        if wake {
+            self.p.wake_swarm.wake();
+        }
+    }
+
+    /// Refreshes the agents' listener keys if an agent joined since the last refresh.
+    fn refresh_keys(&mut self) {
+        let mask = self.alive_mask();
+        if mask & !self.keyed != 0 {
+            self.keys = self.p.wake_swarm.agent_keys(self.agents.len());
+            self.keyed = mask;
+        } else {
+            self.keyed &= mask;
+        }
+    }
+
+    /// Sends agent `i` its observation of step `k`.
+    fn send_obs(&self, i: usize, k: u64, pose: Pose, m: Measurement) {
+        let flags = m.range.map_or(0, |_| obs_flags::RANGE) | m.bearing.map_or(0, |_| obs_flags::BEARING);
+        let msg = Obs {
+            step: k,
+            agent: i as u32,
+            flags,
+            pose: [pose.x, pose.y, pose.psi],
+            range: m.range.unwrap_or(f64::NAN),
+            bearing: m.bearing.unwrap_or(f64::NAN),
+        };
+        if let Err(e) = self.p.obs[i].send_copy(msg) {
+            eprintln!("world: observation for agent:{i} at step {k} not sent: {e:?}");
+        }
+    }
+
+    /// Agent `i` answered step k: send it its observation of k + 1 now and wake it alone,
+    /// unless this step keeps the barrier. An agent not woken (no listener key, a failed
+    /// wake-up) gets its observation again, with a woken MEASURE tick, at the next step.
+    fn send_ahead_to(&mut self, i: usize, flags: u32) {
+        if !self.send_ahead || flags & state_flags::READS_PEER_TRACKS != 0 || self.agents[i].status != Status::Alive {
+            return;
+        }
+        let Some(Some(key)) = self.keys.get(i) else {
+            return;
+        };
+        let Some((pose, z)) = self.world.observe_ahead(i) else {
+            return;
+        };
+        self.send_obs(i, self.world.step() + 1, pose, z);
+        if self.p.wake_swarm.wake_one(key) {
+            self.next_ahead |= 1 << i;
+            self.counters.obs_ahead += 1;
+        }
     }
 
     fn event(&mut self, kind: u32, node: u32, fault: u32, detail: u32) {
@@ -399,6 +495,10 @@ impl Shell {
 
     fn fault_step(&self, at: f64) -> u64 {
         (at / self.s.ts).round() as u64
+    }
+
+    fn faults_due(&self, k: u64) -> bool {
+        self.s.faults.iter().any(|f| self.fault_step(f.at) == k)
     }
 
     fn signal(pid: Option<u32>, sig: Signal) -> bool {
@@ -689,21 +789,24 @@ impl Shell {
     }
 
     /// Reads the `State` uplink like [`Shell::drain_info`]; the first state of an agent for the
-    /// current step carries its command.
+    /// current step carries its command, and is followed by the agent's next observation when
+    /// the step allows it ([`Shell::send_ahead_to`]). Returns every agent answered so far.
     fn drain_state(&mut self) -> u64 {
         let k = self.world.step();
-        let mut seen = 0;
         while let Ok(Some(m)) = self.p.state.receive() {
             let kept = self.relay_state.push(*m, m.step, m.sender, k);
             Self::relay_dropped(kept, "state", self.relay_state.dropped());
             let i = m.sender as usize;
-            if m.step == k && i < self.agents.len() && seen & (1 << i) == 0 {
-                seen |= 1 << i;
+            if m.step == k && i < self.agents.len() && self.answered & (1 << i) == 0 {
+                self.answered |= 1 << i;
                 self.world.set_command(i, m.u1, m.u2);
                 self.agents[i].last = Some(*m);
+                let flags = m.flags;
+                drop(m);
+                self.send_ahead_to(i, flags);
             }
         }
-        seen
+        self.answered
     }
 
     /// Broadcasts what the uplink brought since the last relay as one slice, sorted by
@@ -898,29 +1001,23 @@ impl Shell {
                 eprintln!("world: every agent is lost at step {k}; stopping");
                 return Ok(exit::NO_AGENTS);
             }
+            self.refresh_keys();
+            self.answered = 0;
+            self.ahead = std::mem::take(&mut self.next_ahead);
+            // Robots observed ahead get what was drawn then; the others draw now.
             self.world.observe_into(&mut self.observations);
-            let z = &self.observations;
-            for (i, o) in self.p.obs.iter().enumerate() {
-                if mask & (1 << i) == 0 {
-                    continue;
-                }
-                let pose = self.world.robots()[i];
-                let m = z[i];
-                let flags = m.range.map_or(0, |_| obs_flags::RANGE) | m.bearing.map_or(0, |_| obs_flags::BEARING);
-                let msg = Obs {
-                    step: k,
-                    agent: i as u32,
-                    flags,
-                    pose: [pose.x, pose.y, pose.psi],
-                    range: m.range.unwrap_or(f64::NAN),
-                    bearing: m.bearing.unwrap_or(f64::NAN),
-                };
-                if let Err(e) = o.send_copy(msg) {
-                    eprintln!("world: observation for agent:{i} at step {k} not sent: {e:?}");
+            for i in 0..self.agents.len() {
+                if mask & !self.ahead & (1 << i) != 0 {
+                    let (pose, m) = (self.world.robots()[i], self.observations[i]);
+                    self.send_obs(i, k, pose, m);
                 }
             }
             let measure_t0 = Instant::now();
-            self.tick(tick_kind::MEASURE, mask, 0, 0);
+            // Agents that have their observation are measuring already (or done): the tick
+            // wakes the swarm only if a live agent still waits for it.
+            let fan_out = mask & !self.ahead != 0;
+            self.counters.measure_fanouts += u64::from(fan_out);
+            self.publish_tick(tick_kind::MEASURE, mask, 0, 0, fan_out);
             let budget = realtime.then(|| period / 3);
             let (contributors, term) = self.collect(mask, budget, Shell::drain_info);
             let measure_ns = measure_t0.elapsed().as_nanos() as u64;
@@ -929,6 +1026,10 @@ impl Shell {
             }
             let mask = self.alive_mask();
             self.relay_info();
+            // Nothing may change an agent's next observation or its place in the next step
+            // between its answer and the next step's start, except a planned fault; realtime
+            // mode holds commands by the wall clock, so it keeps the barrier.
+            self.send_ahead = !realtime && k < steps && !self.faults_due(k + 1);
             let fuse_t0 = Instant::now();
             self.tick(tick_kind::FUSE, mask, contributors & mask, 0);
             let (_, term) = self.collect(mask, budget, Shell::drain_state);
@@ -962,10 +1063,21 @@ impl Shell {
     }
 
     fn finish(&mut self, code: i32) {
-        if let Some(path) = &self.expect.timing
-            && let Err(e) = std::fs::write(path, timing::to_csv(&self.step_ns))
-        {
-            eprintln!("world: cannot write {}: {e}", path.display());
+        if let Some(path) = &self.expect.timing {
+            if let Err(e) = std::fs::write(path, timing::to_csv(&self.step_ns)) {
+                eprintln!("world: cannot write {}: {e}", path.display());
+            }
+            let json = path.with_extension("json");
+            let c = self.counters;
+            let text = format!(
+                "{{\"steps\": {}, \"obs_ahead\": {}, \"measure_fanouts\": {}}}\n",
+                self.step_ns.len(),
+                c.obs_ahead,
+                c.measure_fanouts
+            );
+            if let Err(e) = std::fs::write(&json, text) {
+                eprintln!("world: cannot write {}: {e}", json.display());
+            }
         }
         if code == exit::OK {
             // The estimator's last track must be out before STOP, or the recorder misses it.

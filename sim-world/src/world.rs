@@ -348,7 +348,10 @@ mod tests {
             b.observe_into(&mut zb);
             assert_eq!(za, zb, "step {k}");
             for i in 0..6 {
-                let u = (18.0 + (k as f64 + i as f64).sin(), 0.05 * ((k * 7 + i) % 5) as f64 - 0.1);
+                let u = (
+                    18.0 + (k as f64 + i as f64).sin(),
+                    0.05 * ((k * 7 + i) % 5) as f64 - 0.1,
+                );
                 a.set_command(i as usize, u.0, u.1);
                 b.set_command(i as usize, u.0, u.1);
             }

@@ -26,7 +26,7 @@ fn allocations_in_window(s: &Scenario, window: u64) -> usize {
             for i in 0..n {
                 let turn = 0.01 * ((k as f64 * 0.1 + i as f64).sin());
                 world.set_command(i, 18.0 + (i % 3) as f64, turn);
-                if (i as u64 + k) % 2 == 0 {
+                if (i as u64 + k).is_multiple_of(2) {
                     let _ = world.observe_ahead(i);
                 }
             }

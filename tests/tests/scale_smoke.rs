@@ -95,9 +95,9 @@ fn read_scale_csv(out: &Path) -> (Vec<String>, Vec<BTreeMap<String, String>>) {
     (header, rows)
 }
 
-/// The counters a floor run wrote beside its `timing.csv`.
-fn floor_counters(timing: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(timing.with_extension("json")).expect("the floor's counters");
+/// The counters a run's world (the swarm's or a floor's) wrote beside its `timing.csv`.
+fn world_counters(timing: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(timing.with_extension("json")).expect("the world's counters");
     serde_json::from_str(&text).expect("counters are JSON")
 }
 
@@ -192,7 +192,7 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             }
             if mode == "ipc_floor" {
                 // The floor's agents found every peer message of the pattern.
-                let counters = floor_counters(&timing);
+                let counters = world_counters(&timing);
                 for kind in ["peer_infos", "peer_states"] {
                     assert_eq!(
                         counters[format!("{kind}_seen")],
@@ -200,9 +200,20 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
                         "N={n}: {counters}"
                     );
                 }
-                // Two barriers: a MEASURE fan-out every step, nobody woken alone.
-                assert_eq!(counters["measure_fanouts"], 51, "N={n}: {counters}");
-                assert_eq!(counters["single_wakeups"], 0, "N={n}: {counters}");
+                // One barrier: the MEASURE tick wakes the swarm at step 0 only; every agent is
+                // woken alone after each of its states but the last step's.
+                assert_eq!(counters["measure_fanouts"], 1, "N={n}: {counters}");
+                assert_eq!(counters["single_wakeups"], 50 * n, "N={n}: {counters}");
+            }
+            if mode == "swarm" {
+                // The world's own counters: a step either sent every agent its observation
+                // ahead (and its MEASURE tick woke nobody) or none (the first steps, while the
+                // fresh agents are degraded and read their peers' tracks before they measure).
+                let counters = world_counters(&timing);
+                let fanouts = counters["measure_fanouts"].as_u64().expect("measure_fanouts");
+                assert_eq!(counters["steps"], 51, "N={n}: {counters}");
+                assert_eq!(counters["obs_ahead"], n * (51 - fanouts), "N={n}: {counters}");
+                assert!((1..=20).contains(&fanouts), "N={n}: {counters}");
             }
         }
     }
@@ -241,43 +252,42 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
     }
 }
 
-/// The one-barrier IPC floor (a design the swarm does not have yet, `docs/performance.md`) runs
-/// beside the relay floor and its agents still find every peer message (the peers' states,
-/// read at FUSE instead of MEASURE, included); its world's own counters show the pattern: one
-/// single wake-up per agent and step instead of the MEASURE fan-out. (The per-step traffic
-/// columns come from the design model, so comparing them only checks the model.)
+/// The two-barrier IPC floor (the swarm's former pattern, for comparison) runs beside the
+/// floor and its agents still find every peer message (the peers' states, read at MEASURE
+/// instead of FUSE, included); its world's own counters show the pattern: a MEASURE fan-out
+/// every step and nobody woken alone. (The per-step traffic columns come from the design
+/// model, so comparing them only checks the model.)
 #[test]
-fn one_barrier_floor_carries_every_message_of_the_relay_floor() {
+fn two_barrier_floor_carries_every_message_of_the_floor() {
     let tmp = tempfile::tempdir().expect("temp dir");
     let out = tmp.path().join("scale");
-    let stderr = run_scale(&out, &["--agents", "4", "--modes", "ipc_floor,ipc_one_barrier"]);
+    let stderr = run_scale(&out, &["--agents", "4", "--modes", "ipc_floor,ipc_two_barriers"]);
     let rows: BTreeMap<String, BTreeMap<String, String>> = read_scale_csv(&out)
         .1
         .into_iter()
         .map(|row| (row["mode"].clone(), row))
         .collect();
-    let (relay, one) = (&rows["ipc_floor"], &rows["ipc_one_barrier"]);
-    assert_eq!(one["runs_ok"], "1", "{stderr}");
+    let (one, two) = (&rows["ipc_floor"], &rows["ipc_two_barriers"]);
+    assert_eq!(two["runs_ok"], "1", "{stderr}");
     for col in ["msgs_per_step", "bytes_per_step", "deliveries_per_step"] {
-        assert_eq!(relay[col], one[col], "{col}");
+        assert_eq!(one[col], two[col], "{col}");
     }
     let num = |r: &BTreeMap<String, String>, c: &str| r[c].parse::<f64>().expect("a number");
-    // One fan-out (to the 4 agents and the estimator) fewer; 4 single wake-ups instead.
+    // One fan-out (to the 4 agents and the estimator) more; no single wake-ups.
     assert_eq!(
-        num(one, "notifications_per_step"),
-        num(relay, "notifications_per_step") + 3.0
+        num(two, "notifications_per_step"),
+        num(one, "notifications_per_step") - 3.0
     );
-    assert_eq!(num(one, "wakeups_per_step"), num(relay, "wakeups_per_step") - 1.0);
-    assert!(num(one, "steps_per_s") > 0.0);
-    let timing = out.join("ipc_one_barrier-4-0").join("timing.csv");
+    assert_eq!(num(two, "wakeups_per_step"), num(one, "wakeups_per_step") + 1.0);
+    assert!(num(two, "steps_per_s") > 0.0);
+    let timing = out.join("ipc_two_barriers-4-0").join("timing.csv");
     let text = std::fs::read_to_string(&timing).expect("timing.csv");
     assert_eq!(standoff_protocol::timing::from_csv(&text).expect("timing").len(), 51);
-    let counters = floor_counters(&timing);
-    assert_eq!(counters["mode"], "ipc_one_barrier");
-    // What the world did, counted: every agent woken alone after each of its states but the
-    // last step's, and the swarm's MEASURE fan-out only at step 0.
-    assert_eq!(counters["single_wakeups"], 50 * 4, "{counters}");
-    assert_eq!(counters["measure_fanouts"], 1, "{counters}");
+    let counters = world_counters(&timing);
+    assert_eq!(counters["mode"], "ipc_two_barriers");
+    // What the world did, counted: a MEASURE fan-out every step, nobody woken alone.
+    assert_eq!(counters["single_wakeups"], 0, "{counters}");
+    assert_eq!(counters["measure_fanouts"], 51, "{counters}");
     for kind in ["peer_infos", "peer_states"] {
         assert_eq!(
             counters[format!("{kind}_seen")],
