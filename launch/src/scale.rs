@@ -9,6 +9,8 @@
 //! | `compute_floor` | `floor-compute`: every agent's step functions in one process, no IPC         |
 //! | `ipc_broadcast` | the IPC floor with all-to-all peer messages instead of the world's relay (the |
 //! |                 | swarm's former pattern, for comparison, on request)                          |
+//! | `swarm_two_barriers` | the swarm with `STANDOFF_BARRIERS=2`: observations sent with the MEASURE |
+//! |                 | tick, two barriers per step (the former step, for comparison, on request)    |
 //! | `ipc_two_barriers` | the IPC floor with two barriers per step (observations sent with the     |
 //! |                 | MEASURE tick: the swarm's former pattern, for comparison, on request)        |
 //!
@@ -83,6 +85,10 @@ pub enum Mode {
     /// for).
     #[value(name = "ipc_two_barriers")]
     IpcTwoBarriers,
+    /// The swarm with two barriers per step (`STANDOFF_BARRIERS=2`: the world sends no
+    /// observation ahead; the same results), for comparison; not run unless asked for.
+    #[value(name = "swarm_two_barriers")]
+    SwarmTwoBarriers,
 }
 
 impl Mode {
@@ -94,6 +100,7 @@ impl Mode {
             Mode::ComputeFloor => "compute_floor",
             Mode::IpcBroadcast => "ipc_broadcast",
             Mode::IpcTwoBarriers => "ipc_two_barriers",
+            Mode::SwarmTwoBarriers => "swarm_two_barriers",
         }
     }
 
@@ -104,6 +111,7 @@ impl Mode {
             Mode::ComputeFloor => "cp",
             Mode::IpcBroadcast => "ib",
             Mode::IpcTwoBarriers => "i2",
+            Mode::SwarmTwoBarriers => "s2",
         }
     }
 }
@@ -200,7 +208,7 @@ pub fn traffic(mode: Mode, n: u64) -> Traffic {
             }
         }
         // Two barriers: two fan-outs to N agents and the estimator per step.
-        Mode::IpcTwoBarriers => {
+        Mode::IpcTwoBarriers | Mode::SwarmTwoBarriers => {
             let (row, track) = (sz(size_of::<TelemetryRow>()), sz(size_of::<Track>()));
             let tick_subs = n + 3;
             let relay_subs = n + 1;
@@ -518,9 +526,10 @@ fn settle(dir: &Path) {
     }
 }
 
-fn spawn(exe: &Path, args: &[String], log: &std::fs::File) -> Result<Child> {
+fn spawn(exe: &Path, args: &[String], log: &std::fs::File, env: &[(&str, &str)]) -> Result<Child> {
     Command::new(exe)
         .args(args)
+        .envs(env.iter().copied())
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(log.try_clone().context("duplicating the log file")?)
@@ -557,7 +566,7 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
     let timing = p.dir.join("timing.csv").display().to_string();
     let mut children = Vec::new();
     match p.mode {
-        Mode::Swarm => {
+        Mode::Swarm | Mode::SwarmTwoBarriers => {
             let mut args: Vec<String> = vec!["run".into()];
             args.extend(p.a.scenario.iter().cloned());
             if let Some(seed) = p.a.seed {
@@ -576,7 +585,11 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
                 "--run".into(),
                 rid,
             ]);
-            children.push(("launcher".to_owned(), spawn(p.exe, &args, &log)?));
+            let barriers = if p.mode == Mode::SwarmTwoBarriers { "2" } else { "1" };
+            children.push((
+                "launcher".to_owned(),
+                spawn(p.exe, &args, &log, &[(crate::roles::BARRIERS_ENV, barriers)])?,
+            ));
         }
         Mode::IpcFloor | Mode::IpcBroadcast | Mode::IpcTwoBarriers => {
             let pattern: Vec<String> = match p.mode {
@@ -597,7 +610,7 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
                     n.clone(),
                 ];
                 args.extend(pattern.iter().cloned());
-                agents.push(("floor-agent".to_owned(), spawn(p.exe, &args, &log)?));
+                agents.push(("floor-agent".to_owned(), spawn(p.exe, &args, &log, &[])?));
             }
             // The relay floor carries the estimator's and recorder's traffic too, as the
             // launcher starts them: recorder and estimator before the agents.
@@ -605,7 +618,7 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
                 for role in ["floor-recorder", "floor-estimator"] {
                     let args: Vec<String> =
                         vec![role.into(), "--run".into(), rid.clone(), "--agents".into(), n.clone()];
-                    agents.insert(0, (role.to_owned(), spawn(p.exe, &args, &log)?));
+                    agents.insert(0, (role.to_owned(), spawn(p.exe, &args, &log, &[])?));
                 }
             }
             let mut args: Vec<String> = vec![
@@ -620,7 +633,7 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
                 timing,
             ];
             args.extend(pattern);
-            children.push(("floor-world".to_owned(), spawn(p.exe, &args, &log)?));
+            children.push(("floor-world".to_owned(), spawn(p.exe, &args, &log, &[])?));
             children.extend(agents);
         }
         Mode::ComputeFloor => {
@@ -637,7 +650,7 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
                 "--timing-out".into(),
                 timing,
             ]);
-            children.push(("floor-compute".to_owned(), spawn(p.exe, &args, &log)?));
+            children.push(("floor-compute".to_owned(), spawn(p.exe, &args, &log, &[])?));
         }
     }
     Ok(children)
@@ -649,7 +662,7 @@ type Roles = BTreeMap<u32, String>;
 
 fn run_pids(mode: Mode, lead: u32, own: &[(u32, String)], roles: &mut Roles) -> Vec<(u32, String)> {
     match mode {
-        Mode::Swarm => {
+        Mode::Swarm | Mode::SwarmTwoBarriers => {
             let mut v: Vec<(u32, String)> = children_of(lead)
                 .into_iter()
                 .map(|p| (p, roles.entry(p).or_insert_with(|| role_of(p)).clone()))
@@ -767,7 +780,7 @@ fn measure_into(p: &Plan, r: &mut RunResult) -> Result<()> {
         );
     }
     r.halves = read_timing(&p.dir.join("timing.csv"))?;
-    if p.mode == Mode::Swarm {
+    if matches!(p.mode, Mode::Swarm | Mode::SwarmTwoBarriers) {
         let j: serde_json::Value = serde_json::from_str(
             &std::fs::read_to_string(p.dir.join("launcher.json")).context("reading launcher.json")?,
         )?;
@@ -1281,7 +1294,7 @@ fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> 
     );
     let _ = writeln!(s, "## Time per step and the floors\n");
     // The on-request floors get a column each when they were run.
-    let extra_modes: Vec<Mode> = [Mode::IpcBroadcast, Mode::IpcTwoBarriers]
+    let extra_modes: Vec<Mode> = [Mode::IpcBroadcast, Mode::IpcTwoBarriers, Mode::SwarmTwoBarriers]
         .into_iter()
         .filter(|&m| rows.iter().any(|r| r.mode == m))
         .collect();
@@ -1511,6 +1524,7 @@ fn plot(out: &Path, rows: &[Row]) -> Result<Vec<PathBuf>> {
         Mode::IpcBroadcast,
         Mode::ComputeFloor,
         Mode::IpcTwoBarriers,
+        Mode::SwarmTwoBarriers,
     ];
     let line = |m: Mode, label: String, dashed: bool, f: &dyn Fn(&Row) -> f64| -> Option<Series> {
         let points: Vec<(f64, f64)> = rows

@@ -91,6 +91,10 @@ pub struct Expect {
     /// world's wake-up counters beside it (same stem, `.json`), for `standoff scale`; wall
     /// time never enters the simulation.
     pub timing: Option<std::path::PathBuf>,
+    /// Keep the MEASURE barrier every step: send no observation ahead (the step as it was
+    /// before, for comparisons: `standoff scale --modes swarm_two_barriers`). The results are
+    /// the same either way.
+    pub two_barriers: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -1029,7 +1033,7 @@ impl Shell {
             // Nothing may change an agent's next observation or its place in the next step
             // between its answer and the next step's start, except a planned fault; realtime
             // mode holds commands by the wall clock, so it keeps the barrier.
-            self.send_ahead = !realtime && k < steps && !self.faults_due(k + 1);
+            self.send_ahead = !realtime && !self.expect.two_barriers && k < steps && !self.faults_due(k + 1);
             let fuse_t0 = Instant::now();
             self.tick(tick_kind::FUSE, mask, contributors & mask, 0);
             let (_, term) = self.collect(mask, budget, Shell::drain_state);

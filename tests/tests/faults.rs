@@ -500,3 +500,59 @@ fn killing_the_world_ends_the_run_cleanly() {
     assert_eq!(s["outcome"], "world_lost");
     assert!(s["steps"].as_u64().unwrap() > 10, "the recorder kept what it had");
 }
+
+/// The world's counters beside the `timing.csv` of a `--timing` run.
+fn world_counters(run: &RunResult) -> serde_json::Value {
+    let text = std::fs::read_to_string(run.dir.join("timing.json")).expect("timing.json");
+    serde_json::from_str(&text).expect("timing.json parses")
+}
+
+/// One barrier per step (observations sent ahead, agents measuring as they arrive) changes no
+/// result, through every fault path: the same scenario with `STANDOFF_BARRIERS=2` (every
+/// observation sent with its MEASURE tick) gives byte-identical telemetry and tracks, and the
+/// world's counters show that the default run really sent observations ahead, and the other
+/// none.
+#[test]
+fn one_barrier_and_two_barriers_give_the_same_bytes_through_faults() {
+    let tmp = tempdir();
+    let args = [
+        "--agents",
+        "6",
+        "--seed",
+        "11",
+        "--duration",
+        "150",
+        "--fault",
+        "30:drop:agent:1:0.3:40",
+        "--fault",
+        "50:kill:agent:2",
+        "--fault",
+        "70:restart:agent:2",
+        "--fault",
+        "90:stop:agent:4",
+        "--fault",
+        "110:continue:agent:4",
+        "--timing",
+        "--quiet",
+    ];
+    let one = run_swarm(tmp.path(), "bar1", &args);
+    let two = run_swarm_with_env(tmp.path(), "bar2", &args, &[("STANDOFF_BARRIERS", "2")]);
+    one.assert_ok();
+    two.assert_ok();
+    assert_eq!(fate(&one.summary(), 2), "restarted", "{}", one.stderr);
+    assert_eq!(fate(&one.summary(), 4), "rejoined", "{}", one.stderr);
+    assert!(
+        one.telemetry_bytes() == two.telemetry_bytes(),
+        "telemetry differs between one and two barriers"
+    );
+    let track = |r: &RunResult| std::fs::read(r.dir.join("track.csv")).expect("track.csv");
+    assert!(track(&one) == track(&two), "tracks differ between one and two barriers");
+    let (c1, c2) = (world_counters(&one), world_counters(&two));
+    assert_eq!(c2["obs_ahead"], 0, "{c2}");
+    assert_eq!(c2["measure_fanouts"], 151, "{c2}");
+    // Most steps of the default run sent every live agent its observation ahead; the steps
+    // around the faults and the first ones (fresh agents are degraded) kept the barrier.
+    let ahead = c1["obs_ahead"].as_u64().expect("obs_ahead");
+    let fanouts = c1["measure_fanouts"].as_u64().expect("measure_fanouts");
+    assert!(ahead > 400 && fanouts < 75, "{c1}");
+}

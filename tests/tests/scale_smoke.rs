@@ -296,3 +296,35 @@ fn two_barrier_floor_carries_every_message_of_the_floor() {
         );
     }
 }
+
+/// The swarm with two barriers per step (`swarm_two_barriers`) runs beside the swarm: the same
+/// telemetry to the byte, and the worlds' counters show the two patterns (no observation sent
+/// ahead and a MEASURE fan-out every step, against observations ahead in most steps).
+#[test]
+fn two_barrier_swarm_records_the_same_telemetry() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let out = tmp.path().join("scale");
+    let stderr = run_scale(&out, &["--agents", "4", "--modes", "swarm,swarm_two_barriers"]);
+    let rows: BTreeMap<String, BTreeMap<String, String>> = read_scale_csv(&out)
+        .1
+        .into_iter()
+        .map(|row| (row["mode"].clone(), row))
+        .collect();
+    assert_eq!(rows["swarm_two_barriers"]["runs_ok"], "1", "{stderr}");
+    let telemetry =
+        |mode: &str| std::fs::read(out.join(format!("{mode}-4-0")).join("telemetry.csv")).expect("telemetry");
+    assert!(
+        telemetry("swarm") == telemetry("swarm_two_barriers"),
+        "one and two barriers recorded different telemetry"
+    );
+    let counters = |mode: &str| world_counters(&out.join(format!("{mode}-4-0")).join("timing.csv"));
+    let (one, two) = (counters("swarm"), counters("swarm_two_barriers"));
+    assert_eq!(
+        (two["obs_ahead"].as_u64(), two["measure_fanouts"].as_u64()),
+        (Some(0), Some(51)),
+        "{two}"
+    );
+    assert!(one["obs_ahead"].as_u64().is_some_and(|a| a >= 4 * 30), "{one}");
+    let md = std::fs::read_to_string(out.join("scale.md")).expect("scale.md");
+    assert!(md.contains("swarm_two_barriers µs/step"), "{md}");
+}

@@ -65,8 +65,14 @@ pub fn wait_with_watchdog(mut child: Child, limit: Duration) -> Output {
 
 /// Starts `standoff ARGS` (stdout and stderr piped).
 pub fn spawn(args: &[&str]) -> Child {
+    spawn_with_env(args, &[])
+}
+
+/// Starts `standoff ARGS` with the variables `env` added to its environment.
+pub fn spawn_with_env(args: &[&str], env: &[(&str, &str)]) -> Child {
     Command::new(standoff_bin())
         .args(args)
+        .envs(env.iter().copied())
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -148,12 +154,18 @@ impl RunResult {
 
 /// Runs the swarm with `extra` arguments in a fresh temp dir under a fresh run id.
 pub fn run_swarm(tmp: &Path, tag: &str, extra: &[&str]) -> RunResult {
+    run_swarm_with_env(tmp, tag, extra, &[])
+}
+
+/// [`run_swarm`] with the variables `env` added to the launcher's environment (its children
+/// inherit them).
+pub fn run_swarm_with_env(tmp: &Path, tag: &str, extra: &[&str], env: &[(&str, &str)]) -> RunResult {
     let run = run_id(tag);
     let dir = tmp.join(&run);
     let dir_s = dir.display().to_string();
     let mut args = vec!["run", "--run", &run, "--out", &dir_s, "--no-plots"];
     args.extend_from_slice(extra);
-    let out = standoff(&args, Duration::from_secs(180));
+    let out = wait_with_watchdog(spawn_with_env(&args, env), Duration::from_secs(180));
     let res = RunResult::from_output(run.clone(), dir, &out);
     assert_no_leftovers(&run);
     res
