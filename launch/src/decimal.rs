@@ -22,6 +22,13 @@ pub fn push_f64(out: &mut Vec<u8>, v: f64) {
     }
     let mut buf = zmij::Buffer::new();
     let text = buf.format_finite(v).as_bytes();
+    // Most telemetry values come without an exponent, already in Display's layout but for
+    // the `.0` of an integral value (`100.0`, `-0.0`): shortest digits have no other trailing
+    // zero.
+    if !text.contains(&b'e') {
+        out.extend_from_slice(text.strip_suffix(b".0").unwrap_or(text));
+        return;
+    }
     let (negative, text) = match text.split_first() {
         Some((b'-', rest)) => (true, rest),
         _ => (false, text),

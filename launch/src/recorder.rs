@@ -3,7 +3,7 @@
 //! when the world stops, or when the world vanishes (then with the rows it has).
 
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Write as _};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -61,13 +61,14 @@ pub const TELEMETRY_HEADER: &[&str] = &[
     "p_vxvy",
 ];
 
-/// Formats telemetry rows as CSV records (the shortest round-trip digits in `Display`'s
-/// layout, by [`crate::decimal`]: deterministic, and the same values `Display` would give) into
-/// one reused record, so writing a row allocates nothing.
+/// Formats telemetry rows as CSV lines (the shortest round-trip digits in `Display`'s layout,
+/// by [`crate::decimal`]: deterministic, and the same values `Display` would give) into one
+/// reused line, so writing a row allocates nothing. Every field is a number, which CSV never
+/// quotes, so the line is written as it is, without a CSV writer's field-by-field copies and
+/// quoting scans (a third of the formatting's time).
 #[derive(Debug, Default)]
 pub struct RowFormatter {
-    record: csv::ByteRecord,
-    field: Vec<u8>,
+    line: Vec<u8>,
 }
 
 /// A value of a telemetry row.
@@ -101,14 +102,13 @@ integer_field!(u32, u64);
 
 impl RowFormatter {
     fn push(&mut self, v: impl Field) {
-        self.field.clear();
-        v.write(&mut self.field);
-        self.record.push_field(&self.field);
+        v.write(&mut self.line);
+        self.line.push(b',');
     }
 
-    /// The CSV record of `r`, in the order of [`TELEMETRY_HEADER`].
-    pub fn format(&mut self, r: &TelemetryRow) -> &csv::ByteRecord {
-        self.record.clear();
+    /// The CSV line of `r`, in the order of [`TELEMETRY_HEADER`], with its `\n`.
+    pub fn format(&mut self, r: &TelemetryRow) -> &[u8] {
+        self.line.clear();
         self.push(r.t);
         self.push(r.step);
         self.push(r.agent);
@@ -135,7 +135,10 @@ impl RowFormatter {
         self.push(r.cov[1][2]);
         self.push(r.cov[1][3]);
         self.push(r.cov[2][3]);
-        &self.record
+        // The last field's comma becomes the line's end.
+        self.line.pop();
+        self.line.push(b'\n');
+        &self.line
     }
 }
 
@@ -143,20 +146,23 @@ impl RowFormatter {
 const FILE_BUFFER: usize = 1 << 20;
 
 struct Files {
-    telemetry: csv::Writer<BufWriter<File>>,
+    /// Written line by line ([`RowFormatter`]).
+    telemetry: BufWriter<File>,
     tracks: csv::Writer<BufWriter<File>>,
     events: csv::Writer<BufWriter<File>>,
 }
 
 impl Files {
     fn create(out: &Path) -> Result<Self> {
-        let open = |name: &str| -> Result<csv::Writer<BufWriter<File>>> {
+        let create = |name: &str| -> Result<BufWriter<File>> {
             let p = out.join(name);
             let f = File::create(&p).with_context(|| format!("creating {}", p.display()))?;
-            Ok(csv::Writer::from_writer(BufWriter::with_capacity(FILE_BUFFER, f)))
+            Ok(BufWriter::with_capacity(FILE_BUFFER, f))
         };
-        let mut telemetry = open("telemetry.csv")?;
-        telemetry.write_record(TELEMETRY_HEADER)?;
+        let open = |name: &str| -> Result<csv::Writer<BufWriter<File>>> { Ok(csv::Writer::from_writer(create(name)?)) };
+        let mut telemetry = create("telemetry.csv")?;
+        // Plain names: what a CSV writer would write.
+        writeln!(telemetry, "{}", TELEMETRY_HEADER.join(","))?;
         let mut tracks = open("track.csv")?;
         tracks.write_record([
             "t", "step", "est_x", "est_y", "est_vx", "est_vy", "p_xx", "p_xy", "p_yy", "fused",
@@ -272,8 +278,8 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
             any = true;
             let rows: &[TelemetryRow] = sample.payload();
             for r in rows {
-                files.telemetry.write_byte_record(fmt.format(r))?;
-                mcap.write("/telemetry", r.t, r)?;
+                files.telemetry.write_all(fmt.format(r))?;
+                mcap.write_telemetry(r)?;
             }
             if let Some(r) = rows.first() {
                 let k = r.step as usize;
