@@ -594,9 +594,15 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
                     while let Ok(Some(o)) = obs_sub.receive() {
                         obs = Some(*o);
                     }
-                    match obs.take().filter(|o| o.step == k) {
-                        Some(o) => own = Some((k, measure(&mut agent, &mut c, &info_pub, &o))),
+                    // An observation of a later step (a lagging agent in realtime mode) is kept
+                    // for its own step.
+                    match obs.filter(|o| o.step == k) {
+                        Some(o) => {
+                            obs = None;
+                            own = Some((k, measure(&mut agent, &mut c, &info_pub, &o)));
+                        }
                         None => {
+                            obs = obs.filter(|o| o.step > k);
                             eprintln!("agent:{id}: no observation for step {k}");
                             own = Some((k, None));
                             send_info(&info_pub, &c, k, id, None);

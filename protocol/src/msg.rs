@@ -157,10 +157,11 @@ pub mod state_flags {
     pub const HAS_TRACK: u32 = 1;
     /// The track missed information recently (lost messages, rejoin).
     pub const DEGRADED: u32 = 2;
-    /// The agent will merge its peers' tracks of this step before its next measurement (it is
-    /// degraded and the track exchange is on), so it can measure only after the world's state
-    /// relay: the world must not send its next observation ahead of the MEASURE tick
-    /// (`docs/architecture.md`, "One lockstep step").
+    /// The agent's next measurement will read its peers' tracks of this step (the track
+    /// exchange is on and the agent is degraded: it missed information, rejoined or has no
+    /// track yet), so it can measure only after the world's state relay: the world must not
+    /// send its next observation ahead of the MEASURE tick (`docs/architecture.md`, "One
+    /// barrier per step").
     pub const READS_PEER_TRACKS: u32 = 4;
 }
 

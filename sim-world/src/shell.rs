@@ -10,7 +10,7 @@
 //! One barrier per step where it can: an agent's next observation depends only on its own
 //! command, so as soon as an agent's `State` of step k is in, the world sends it its
 //! observation of k + 1 and wakes it alone; it measures while its peers still decide, and the
-//! MEASURE tick of k + 1 then wakes nobody. An agent whose next measurement reads its peers'
+//! MEASURE tick of k + 1 then wakes nobody if every live agent has its observation. An agent whose next measurement reads its peers'
 //! tracks (it says so in its `State`), a step with a fault due and realtime mode keep the
 //! barrier (`docs/architecture.md`, "One lockstep step").
 
@@ -268,7 +268,7 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
         sup_seq: 0,
         step_ns: Vec::with_capacity(timed_steps),
         keys: Vec::new(),
-        keyed: 0,
+        keyed: Vec::new(),
         answered: 0,
         ahead: 0,
         next_ahead: 0,
@@ -312,8 +312,8 @@ struct Shell {
     /// The agents' named listeners on the swarm's wake-up service, by agent id, to wake one
     /// alone ([`Waker::wake_one`]); refreshed when an agent joins (a restart has a new one).
     keys: Vec<Option<ListenerKey>>,
-    /// The alive mask when `keys` was last refreshed.
-    keyed: u64,
+    /// Per agent, the pid of its process if it was alive when `keys` was last refreshed.
+    keyed: Vec<Option<u32>>,
     /// Agents whose `State` of the current step is in (the first one counts).
     answered: u64,
     /// Agents that received their observation of the current step during the previous one.
@@ -369,18 +369,27 @@ impl Shell {
     }
 
     /// Refreshes the agents' listener keys if an agent joined since the last refresh.
+    /// Refreshes the agents' listener keys when an agent joined or a process was replaced since
+    /// the last refresh (a restarted agent has a new listener; a kill and a restart can fall
+    /// in one step, so the alive mask alone does not tell).
     fn refresh_keys(&mut self) {
-        let mask = self.alive_mask();
-        if mask & !self.keyed != 0 {
+        let now: Vec<Option<u32>> = self
+            .agents
+            .iter()
+            .map(|a| (a.status == Status::Alive).then_some(a.pid).flatten())
+            .collect();
+        let joined = now
+            .iter()
+            .zip(&self.keyed)
+            .any(|(pid, before)| pid.is_some() && pid != before);
+        if joined || self.keyed.len() != now.len() {
             self.keys = self.p.wake_swarm.agent_keys(self.agents.len());
-            self.keyed = mask;
-        } else {
-            self.keyed &= mask;
         }
+        self.keyed = now;
     }
 
-    /// Sends agent `i` its observation of step `k`.
-    fn send_obs(&self, i: usize, k: u64, pose: Pose, m: Measurement) {
+    /// Sends agent `i` its observation of step `k`; false (logged) if it could not be sent.
+    fn send_obs(&self, i: usize, k: u64, pose: Pose, m: Measurement) -> bool {
         let flags = m.range.map_or(0, |_| obs_flags::RANGE) | m.bearing.map_or(0, |_| obs_flags::BEARING);
         let msg = Obs {
             step: k,
@@ -390,14 +399,21 @@ impl Shell {
             range: m.range.unwrap_or(f64::NAN),
             bearing: m.bearing.unwrap_or(f64::NAN),
         };
-        if let Err(e) = self.p.obs[i].send_copy(msg) {
-            eprintln!("world: observation for agent:{i} at step {k} not sent: {e:?}");
+        match self.p.obs[i].send_copy(msg) {
+            Ok(_) => true,
+            Err(e) => {
+                eprintln!("world: observation for agent:{i} at step {k} not sent: {e:?}");
+                false
+            }
         }
     }
 
     /// Agent `i` answered step k: send it its observation of k + 1 now and wake it alone,
-    /// unless this step keeps the barrier. An agent not woken (no listener key, a failed
-    /// wake-up) gets its observation again, with a woken MEASURE tick, at the next step.
+    /// unless this step keeps the barrier. An agent not sent ahead (no listener key, a failed
+    /// send or wake-up) gets its observation, again or first, with a MEASURE tick that wakes
+    /// the swarm at the next step; a single wake-up that reports success but reaches nobody
+    /// (iceoryx2 drops a disconnected listener silently) is covered by [`Shell::collect`],
+    /// which wakes the swarm again after every silent slice.
     fn send_ahead_to(&mut self, i: usize, flags: u32) {
         if !self.send_ahead || flags & state_flags::READS_PEER_TRACKS != 0 || self.agents[i].status != Status::Alive {
             return;
@@ -408,8 +424,7 @@ impl Shell {
         let Some((pose, z)) = self.world.observe_ahead(i) else {
             return;
         };
-        self.send_obs(i, self.world.step() + 1, pose, z);
-        if self.p.wake_swarm.wake_one(key) {
+        if self.send_obs(i, self.world.step() + 1, pose, z) && self.p.wake_swarm.wake_one(key) {
             self.next_ahead |= 1 << i;
             self.counters.obs_ahead += 1;
         }
@@ -735,6 +750,9 @@ impl Shell {
             // earlier drain consumed) is not silence, and listing the run's nodes is costly.
             let silent = wake == Wake::PeerDied || (wake == Wake::Timeout && t0.elapsed() >= elapsed + slice);
             if silent && seen & expect != expect {
+                // A live agent whose single wake-up was lost (`Shell::send_ahead_to`) has its
+                // observation but sleeps: wake everyone again (nothing happens to the others).
+                self.p.wake_swarm.wake();
                 for i in 0..self.agents.len() {
                     if expect & !seen & (1 << i) != 0 {
                         self.lose_or_exclude(i, false);

@@ -82,6 +82,9 @@ pub struct World {
     ahead: Vec<Option<(Pose, Measurement)>>,
     /// Per robot: its measurement at the current step, drawn ahead during the previous one.
     drawn: Vec<Option<Measurement>>,
+    /// This step's measurements were drawn ([`World::observe_into`]): robots may be observed
+    /// ahead.
+    observed: bool,
 }
 
 impl World {
@@ -120,6 +123,7 @@ impl World {
             next_target: None,
             ahead: vec![None; robots.len()],
             drawn: vec![None; robots.len()],
+            observed: false,
             robots,
             commands,
         }
@@ -184,6 +188,7 @@ impl World {
                     })
                 }),
         );
+        self.observed = true;
     }
 
     /// Robot `i`'s pose and measurement at the next step, computed now from its held command
@@ -191,13 +196,14 @@ impl World {
     /// `i` and draws its next measurement once; later calls in the same step return the same
     /// values, and [`World::advance`] and the next [`World::observe_into`] use them. Its command
     /// is fixed from here to the end of the step ([`World::set_command`] ignores it). `None`
-    /// when there is no robot `i`.
-    ///
-    /// Call it after this step's [`World::observe_into`]: robot `i`'s stream is drawn in step
-    /// order.
+    /// when there is no robot `i`, or before this step's [`World::observe_into`] (robot `i`'s
+    /// stream must be drawn in step order).
     pub fn observe_ahead(&mut self, i: usize) -> Option<(Pose, Measurement)> {
         if let Some(Some(a)) = self.ahead.get(i) {
             return Some(*a);
+        }
+        if !self.observed {
+            return None;
         }
         let pose = self.robots.get(i)?;
         let (u1, u2) = self.commands[i];
@@ -260,6 +266,7 @@ impl World {
                 None => *p = kinematics::integrate(p, *u1, *u2, self.wind, self.ts, self.substeps),
             }
         }
+        self.observed = false;
         self.target = match self.next_target.take() {
             Some(t) => t,
             None => self.propagate_target(),
@@ -373,6 +380,10 @@ mod tests {
             assert_eq!(a.target(), b.target(), "step {k}");
         }
         assert_eq!(b.observe_ahead(6), None);
+        // Before the step's own draw, looking ahead would draw the streams out of order.
+        assert_eq!(b.observe_ahead(0), None);
+        b.observe_into(&mut zb);
+        assert!(b.observe_ahead(0).is_some());
     }
 
     #[test]
