@@ -559,16 +559,7 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
     c.say_hello(role::AGENT, None);
     loop {
         let hello = (!participating).then_some((role::AGENT, last_step));
-        let mut arrived = || {
-            let mut any = false;
-            while let Ok(Some(o)) = obs_sub.receive() {
-                if obs.is_none_or(|p| p.step <= o.step) {
-                    obs = Some(*o);
-                    any = true;
-                }
-            }
-            any
-        };
+        let mut arrived = || receive_newest(&obs_sub, &mut obs);
         if let Err(code) = c.next_ticks(&mut ticks, idle, hello, &mut arrived) {
             return Ok(code);
         }
@@ -591,9 +582,7 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
                     c.drain_states(k, with_tracks, |p| agent.observe_peer(p));
                     profile::add(Part::StateRelay, mark);
                     // The world publishes a step's observation before its tick.
-                    while let Ok(Some(o)) = obs_sub.receive() {
-                        obs = Some(*o);
-                    }
+                    receive_newest(&obs_sub, &mut obs);
                     // An observation of a later step (a lagging agent in realtime mode) is kept
                     // for its own step.
                     match obs.filter(|o| o.step == k) {
@@ -652,6 +641,19 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration) -> Result<i32, ShellError
             own = Some((o.step, measure(&mut agent, &mut c, &info_pub, &o)));
         }
     }
+}
+
+/// Reads every queued observation into `newest`, keeping the one of the latest step (an older
+/// one is never measured). Returns whether one arrived.
+fn receive_newest(sub: &Subscriber<Ipc, Obs, ()>, newest: &mut Option<Obs>) -> bool {
+    let mut any = false;
+    while let Ok(Some(o)) = sub.receive() {
+        if newest.is_none_or(|p| p.step <= o.step) {
+            *newest = Some(*o);
+            any = true;
+        }
+    }
+    any
 }
 
 /// The MEASURE half of one step from its observation: predict, turn the own measurement into

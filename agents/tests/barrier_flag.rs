@@ -6,7 +6,7 @@
 
 use standoff_agents::agent::Agent;
 use standoff_agents::config::{agent_params, filter_config};
-use standoff_agents::filter::TrackFilter;
+use standoff_agents::filter::{DEGRADED_STEPS, TrackFilter};
 use standoff_protocol::msg::state_flags;
 use standoff_protocol::scenario::{embedded, load};
 use standoff_world::world::World;
@@ -25,7 +25,7 @@ fn the_flag_says_whether_the_next_measurement_reads_peer_tracks() {
     // Agent 1 misses a contribution at step 40 and is degraded for a while after.
     let miss = 40u64;
     let mut flagged: Vec<Option<bool>> = vec![None; n];
-    let (mut merges, mut unflagged_steps, mut flagged_late) = (0, 0, 0);
+    let (mut merges, mut unflagged_steps, mut flagged_early) = (0u64, 0u64, 0u64);
     for k in 0..80u64 {
         let z = world.observe();
         let poses = world.robots().to_vec();
@@ -42,11 +42,11 @@ fn the_flag_says_whether_the_next_measurement_reads_peer_tracks() {
                 // After the start-up (every peer degraded), a flagged agent has healthy peers
                 // to merge with.
                 Some(true) if k > 20 => {
-                    flagged_late += 1;
                     assert!(touched, "agent {i} step {k}: flagged but merged nothing");
                     merges += 1;
                 }
-                _ => {}
+                Some(true) => flagged_early += 1,
+                None => {}
             }
             parts.push((i, c.unwrap()));
             raw.push((poses[i].position(), z[i]));
@@ -76,11 +76,13 @@ fn the_flag_says_whether_the_next_measurement_reads_peer_tracks() {
         }
         world.advance();
     }
-    // Both cases really happened: agent 1 flagged and merged after its miss, the rest of the
-    // time nobody did.
-    assert!(
-        merges >= 5 && flagged_late == merges,
-        "{merges} merges, {flagged_late} flagged steps"
-    );
-    assert!(unflagged_steps > 100, "{unflagged_steps} unflagged steps");
+    // Both cases happened as the filter's rule says. A node is degraded for DEGRADED_STEPS
+    // steps from its first fix (step 0) or its miss (step 40), and flags the steps whose next
+    // one is still degraded: steps 0..=8 for every agent at the start, 40..=48 for agent 1,
+    // which then merges at 41..=49. Every other one of the 79 x 3 agent-steps after the
+    // first was unflagged.
+    let d = DEGRADED_STEPS - 1;
+    assert_eq!(merges, d, "agent 1's merges after its miss");
+    assert_eq!(flagged_early, 3 * d, "the fresh agents' flagged steps");
+    assert_eq!(unflagged_steps, 79 * 3 - merges - flagged_early);
 }

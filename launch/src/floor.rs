@@ -113,8 +113,13 @@ pub struct FloorWorldArgs {
 impl FloorWorldArgs {
     /// Observations go out as the states come, each agent woken alone.
     fn one_barrier(&self) -> bool {
-        !self.broadcast && !self.two_barriers
+        one_barrier(self.broadcast, self.two_barriers)
     }
+}
+
+/// The floor's default pattern, the swarm's: neither all-to-all nor two barriers.
+fn one_barrier(broadcast: bool, two_barriers: bool) -> bool {
+    !broadcast && !two_barriers
 }
 
 /// `standoff floor-agent` (hidden): one IPC floor agent.
@@ -143,7 +148,7 @@ pub struct FloorAgentArgs {
 impl FloorAgentArgs {
     /// Measure when the observation arrives, woken alone.
     fn one_barrier(&self) -> bool {
-        !self.broadcast && !self.two_barriers
+        one_barrier(self.broadcast, self.two_barriers)
     }
 }
 

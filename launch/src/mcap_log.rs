@@ -1,7 +1,8 @@
 //! The MCAP recording of a run (`RUN_DIR/run.mcap`): one channel per message type the recorder
 //! receives, each with its schema, so Foxglove and the mcap tools open it. Telemetry rows, N per
 //! step, are CDR-encoded with an OMG IDL schema ([`TELEMETRY_IDL`]): serialising them as JSON
-//! cost about 1.2 µs per row and, at N = 16, 7 % of the swarm's step time (the recorder competes
+//! cost about 0.9 µs per row against 80 ns (`cargo bench -p standoff --bench recorder_row`)
+//! and, at N = 16, 7 % of the swarm's step time (the recorder competes
 //! for the same two cores; `docs/performance.md`). The other channels, a few messages per
 //! step, are JSON with a JSON Schema.
 //!

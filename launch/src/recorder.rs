@@ -268,9 +268,17 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
         } else {
             inbox.wait(Duration::from_millis(if started { 500 } else { 100 }))
         };
-        if wake == Wake::Terminate || service::termination_requested() {
-            outcome = "terminated";
-            break;
+        if !stopping && (wake == Wake::Terminate || service::termination_requested()) {
+            // Read what is queued (a STOP among it names the end) and stop. The launcher also
+            // terminates us when the world died and we have not noticed yet (a starved
+            // `SCHED_IDLE` process on busy cores): without a STOP, that run ended by the
+            // world's loss.
+            outcome = if service::node_alive(run, "world") {
+                "terminated"
+            } else {
+                "world_lost"
+            };
+            stopping = true;
         }
         let mut any = false;
         let mut done_step = None;

@@ -509,7 +509,7 @@ fn read_timing(path: &Path) -> Result<Vec<StepTiming>> {
 }
 
 /// Puts a finished run's files on disk before the next run starts. A 64-agent swarm run
-/// writes about 115 MB (`telemetry.csv`, `run.mcap`), and the kernel writes dirty pages back
+/// writes about 56 MB (`telemetry.csv`, `run.mcap`), and the kernel writes dirty pages back
 /// 30 s later, in the middle of whichever run is then being measured; flushing here keeps
 /// each run's file writing in its own run (its recorder pays for the copies) and the
 /// write-back between runs. Best effort: a file that cannot be flushed is left alone.
@@ -1250,7 +1250,7 @@ fn halves_table(s: &mut String, rows: &[Row], ns: &[usize]) {
     let _ = writeln!(s, "\n## Where a step goes\n");
     let _ = writeln!(
         s,
-        "Medians over every steady step (`timing.csv`): the MEASURE half runs from the MEASURE tick to the last `Info`, the FUSE half from the FUSE tick to the last `State`; the rest is the world's own share: its work while everybody waits (observations, relays, telemetry, integration) and its flow control (waiting for the estimator and the recorder). The three medians need not add up to the median step.\n"
+        "Medians over every steady step (`timing.csv`): the MEASURE half runs from the MEASURE tick to the last `Info`, the FUSE half from the FUSE tick to the last `State`; the rest is the world's own share: its work while everybody waits (observations not sent ahead, relays, telemetry, integration) and its flow control (waiting for the estimator and the recorder). With one barrier per step most `Info`s are in before the MEASURE tick, so the MEASURE half is short, and the FUSE half also holds the agents' measurements and the world's sends ahead (a robot's integration and observation as its `State` comes). The three medians need not add up to the median step.\n"
     );
     let _ = writeln!(
         s,

@@ -10,9 +10,10 @@
 //! One barrier per step where it can: an agent's next observation depends only on its own
 //! command, so as soon as an agent's `State` of step k is in, the world sends it its
 //! observation of k + 1 and wakes it alone; it measures while its peers still decide, and the
-//! MEASURE tick of k + 1 then wakes nobody if every live agent has its observation. An agent whose next measurement reads its peers'
-//! tracks (it says so in its `State`), a step with a fault due and realtime mode keep the
-//! barrier (`docs/architecture.md`, "One lockstep step").
+//! MEASURE tick of k + 1 then wakes nobody if every live agent has its observation. An agent
+//! whose next measurement reads its peers' tracks (it says so in its `State`), a step with a
+//! fault due and realtime mode keep the barrier (`docs/architecture.md`, "One barrier per
+//! step").
 
 use std::time::{Duration, Instant};
 
@@ -368,24 +369,24 @@ impl Shell {
         }
     }
 
-    /// Refreshes the agents' listener keys if an agent joined since the last refresh.
     /// Refreshes the agents' listener keys when an agent joined or a process was replaced since
     /// the last refresh (a restarted agent has a new listener; a kill and a restart can fall
     /// in one step, so the alive mask alone does not tell).
+    /// Allocates only when it refreshes (`Waker::agent_keys`), not in a steady step.
     fn refresh_keys(&mut self) {
-        let now: Vec<Option<u32>> = self
-            .agents
-            .iter()
-            .map(|a| (a.status == Status::Alive).then_some(a.pid).flatten())
-            .collect();
-        let joined = now
-            .iter()
-            .zip(&self.keyed)
-            .any(|(pid, before)| pid.is_some() && pid != before);
-        if joined || self.keyed.len() != now.len() {
-            self.keys = self.p.wake_swarm.agent_keys(self.agents.len());
+        let n = self.agents.len();
+        if self.keyed.len() != n {
+            self.keyed = vec![None; n];
         }
-        self.keyed = now;
+        let mut joined = false;
+        for (a, before) in self.agents.iter().zip(self.keyed.iter_mut()) {
+            let now = (a.status == Status::Alive).then_some(a.pid).flatten();
+            joined |= now.is_some() && now != *before;
+            *before = now;
+        }
+        if joined {
+            self.keys = self.p.wake_swarm.agent_keys(n);
+        }
     }
 
     /// Sends agent `i` its observation of step `k`; false (logged) if it could not be sent.

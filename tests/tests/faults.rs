@@ -501,10 +501,26 @@ fn killing_the_world_ends_the_run_cleanly() {
     assert!(s["steps"].as_u64().unwrap() > 10, "the recorder kept what it had");
 }
 
-/// The world's counters beside the `timing.csv` of a `--timing` run.
-fn world_counters(run: &RunResult) -> serde_json::Value {
-    let text = std::fs::read_to_string(run.dir.join("timing.json")).expect("timing.json");
-    serde_json::from_str(&text).expect("timing.json parses")
+/// A recorder terminated right after the world died, before it noticed the loss itself (as the
+/// launcher does when the recorder is starved on busy cores), still records the run as ended
+/// by the world's loss, not as terminated by the user.
+#[test]
+fn a_recorder_terminated_after_the_world_died_says_the_world_was_lost() {
+    let tmp = tempdir();
+    let Started { run, dir, child } = start_swarm(tmp.path(), "recterm", &["--duration", "100000"]);
+    let world = wait_for_node(&run, "world");
+    let recorder = wait_for_node(&run, "recorder");
+    std::thread::sleep(Duration::from_millis(300));
+    let signal = |pid: u32, sig| nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), sig).unwrap();
+    signal(world, nix::sys::signal::Signal::SIGKILL);
+    signal(recorder, nix::sys::signal::Signal::SIGTERM);
+    let out = wait_with_watchdog(child, Duration::from_secs(120));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_no_leftovers(&run);
+    let text =
+        std::fs::read_to_string(dir.join("summary.json")).unwrap_or_else(|e| panic!("summary.json: {e}\n{stderr}"));
+    let s: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(s["outcome"], "world_lost", "{stderr}");
 }
 
 /// One barrier per step (observations sent ahead, agents measuring as they arrive) changes no
@@ -547,12 +563,17 @@ fn one_barrier_and_two_barriers_give_the_same_bytes_through_faults() {
     );
     let track = |r: &RunResult| std::fs::read(r.dir.join("track.csv")).expect("track.csv");
     assert!(track(&one) == track(&two), "tracks differ between one and two barriers");
-    let (c1, c2) = (world_counters(&one), world_counters(&two));
+    let counters = |r: &RunResult| world_counters(&r.dir.join("timing.csv"));
+    let (c1, c2) = (counters(&one), counters(&two));
+    // Two barriers: nothing ahead, a MEASURE fan-out at each of the steps 0..=150.
     assert_eq!(c2["obs_ahead"], 0, "{c2}");
     assert_eq!(c2["measure_fanouts"], 151, "{c2}");
-    // Most steps of the default run sent every live agent its observation ahead; the steps
-    // around the faults and the first ones (fresh agents are degraded) kept the barrier.
+    // One barrier: the barrier stays in the first 10 steps (fresh agents are degraded), at the
+    // five faults, while agent 1 loses messages (30-70 s) and while the rejoiners are
+    // degraded: 71 steps in this run, deterministic like the rest. The bounds leave room for
+    // a change of the degraded period; the rest sent observations ahead (6 agents, fewer
+    // while one is dead or stopped).
     let ahead = c1["obs_ahead"].as_u64().expect("obs_ahead");
     let fanouts = c1["measure_fanouts"].as_u64().expect("measure_fanouts");
-    assert!(ahead > 400 && fanouts < 75, "{c1}");
+    assert!(ahead > 400 && fanouts < 100, "{c1}");
 }

@@ -8,6 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+mod common;
+
 /// The `standoff` binary: `$STANDOFF_BIN`, or `standoff` in the directory above this test's
 /// executable (tests run from `target/<profile>/deps/`).
 fn standoff_bin() -> PathBuf {
@@ -95,10 +97,13 @@ fn read_scale_csv(out: &Path) -> (Vec<String>, Vec<BTreeMap<String, String>>) {
     (header, rows)
 }
 
-/// The counters a run's world (the swarm's or a floor's) wrote beside its `timing.csv`.
-fn world_counters(timing: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(timing.with_extension("json")).expect("the world's counters");
-    serde_json::from_str(&text).expect("counters are JSON")
+/// The rows of `OUT/scale.csv` of a single N, by mode.
+fn rows_by_mode(out: &Path) -> BTreeMap<String, BTreeMap<String, String>> {
+    read_scale_csv(out)
+        .1
+        .into_iter()
+        .map(|row| (row["mode"].clone(), row))
+        .collect()
 }
 
 #[test]
@@ -192,7 +197,7 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             }
             if mode == "ipc_floor" {
                 // The floor's agents found every peer message of the pattern.
-                let counters = world_counters(&timing);
+                let counters = common::world_counters(&timing);
                 for kind in ["peer_infos", "peer_states"] {
                     assert_eq!(
                         counters[format!("{kind}_seen")],
@@ -209,7 +214,7 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
                 // The world's own counters: a step either sent every agent its observation
                 // ahead (and its MEASURE tick woke nobody) or none (the first steps, while the
                 // fresh agents are degraded and read their peers' tracks before they measure).
-                let counters = world_counters(&timing);
+                let counters = common::world_counters(&timing);
                 let fanouts = counters["measure_fanouts"].as_u64().expect("measure_fanouts");
                 assert_eq!(counters["steps"], 51, "N={n}: {counters}");
                 assert_eq!(counters["obs_ahead"], n * (51 - fanouts), "N={n}: {counters}");
@@ -262,11 +267,7 @@ fn two_barrier_floor_carries_every_message_of_the_floor() {
     let tmp = tempfile::tempdir().expect("temp dir");
     let out = tmp.path().join("scale");
     let stderr = run_scale(&out, &["--agents", "4", "--modes", "ipc_floor,ipc_two_barriers"]);
-    let rows: BTreeMap<String, BTreeMap<String, String>> = read_scale_csv(&out)
-        .1
-        .into_iter()
-        .map(|row| (row["mode"].clone(), row))
-        .collect();
+    let rows = rows_by_mode(&out);
     let (one, two) = (&rows["ipc_floor"], &rows["ipc_two_barriers"]);
     assert_eq!(two["runs_ok"], "1", "{stderr}");
     for col in ["msgs_per_step", "bytes_per_step", "deliveries_per_step"] {
@@ -283,7 +284,7 @@ fn two_barrier_floor_carries_every_message_of_the_floor() {
     let timing = out.join("ipc_two_barriers-4-0").join("timing.csv");
     let text = std::fs::read_to_string(&timing).expect("timing.csv");
     assert_eq!(standoff_protocol::timing::from_csv(&text).expect("timing").len(), 51);
-    let counters = world_counters(&timing);
+    let counters = common::world_counters(&timing);
     assert_eq!(counters["mode"], "ipc_two_barriers");
     // What the world did, counted: a MEASURE fan-out every step, nobody woken alone.
     assert_eq!(counters["single_wakeups"], 0, "{counters}");
@@ -305,11 +306,7 @@ fn two_barrier_swarm_records_the_same_telemetry() {
     let tmp = tempfile::tempdir().expect("temp dir");
     let out = tmp.path().join("scale");
     let stderr = run_scale(&out, &["--agents", "4", "--modes", "swarm,swarm_two_barriers"]);
-    let rows: BTreeMap<String, BTreeMap<String, String>> = read_scale_csv(&out)
-        .1
-        .into_iter()
-        .map(|row| (row["mode"].clone(), row))
-        .collect();
+    let rows = rows_by_mode(&out);
     assert_eq!(rows["swarm_two_barriers"]["runs_ok"], "1", "{stderr}");
     let telemetry =
         |mode: &str| std::fs::read(out.join(format!("{mode}-4-0")).join("telemetry.csv")).expect("telemetry");
@@ -317,7 +314,7 @@ fn two_barrier_swarm_records_the_same_telemetry() {
         telemetry("swarm") == telemetry("swarm_two_barriers"),
         "one and two barriers recorded different telemetry"
     );
-    let counters = |mode: &str| world_counters(&out.join(format!("{mode}-4-0")).join("timing.csv"));
+    let counters = |mode: &str| common::world_counters(&out.join(format!("{mode}-4-0")).join("timing.csv"));
     let (one, two) = (counters("swarm"), counters("swarm_two_barriers"));
     assert_eq!(
         (two["obs_ahead"].as_u64(), two["measure_fanouts"].as_u64()),

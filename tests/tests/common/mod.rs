@@ -284,3 +284,11 @@ pub fn wait_for_node(run: &str, name: &str) -> u32 {
         std::thread::sleep(Duration::from_millis(10));
     }
 }
+
+/// The counters a run's world (the swarm's or a floor's) wrote beside its `timing.csv` (same
+/// stem, `.json`).
+pub fn world_counters(timing_csv: &Path) -> serde_json::Value {
+    let p = timing_csv.with_extension("json");
+    let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    serde_json::from_str(&text).expect("the world's counters are JSON")
+}
