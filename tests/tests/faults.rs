@@ -503,7 +503,8 @@ fn killing_the_world_ends_the_run_cleanly() {
 
 /// A recorder terminated right after the world died, before it noticed the loss itself (as the
 /// launcher does when the recorder is starved on busy cores), still records the run as ended
-/// by the world's loss, not as terminated by the user.
+/// by the world's loss, not as terminated by the user. (Without the recorder's check this
+/// test fails: the outcome is `terminated`.)
 #[test]
 fn a_recorder_terminated_after_the_world_died_says_the_world_was_lost() {
     let tmp = tempdir();
@@ -513,6 +514,13 @@ fn a_recorder_terminated_after_the_world_died_says_the_world_was_lost() {
     std::thread::sleep(Duration::from_millis(300));
     let signal = |pid: u32, sig| nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), sig).unwrap();
     signal(world, nix::sys::signal::Signal::SIGKILL);
+    // Once iceoryx2 reports the world's node dead (its lock released), and well before the
+    // recorder's own 500 ms check would notice.
+    let t0 = Instant::now();
+    while pid_of(&run, "world").is_some() {
+        assert!(t0.elapsed() < Duration::from_secs(10), "the killed world stays alive");
+        std::thread::sleep(Duration::from_millis(2));
+    }
     signal(recorder, nix::sys::signal::Signal::SIGTERM);
     let out = wait_with_watchdog(child, Duration::from_secs(120));
     let stderr = String::from_utf8_lossy(&out.stderr);
