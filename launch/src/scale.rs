@@ -70,7 +70,8 @@ pub enum Mode {
     /// The real multi-process swarm (`standoff run`).
     #[value(name = "swarm")]
     Swarm,
-    /// Bare iceoryx2 processes with every message of the swarm (agents, estimator, recorder), no math.
+    /// Bare iceoryx2 processes with every message and wake-up of the swarm (agents, estimator,
+    /// recorder; one barrier per step), no math.
     #[value(name = "ipc_floor")]
     IpcFloor,
     /// The step functions in one process, no IPC.
@@ -81,7 +82,7 @@ pub enum Mode {
     #[value(name = "ipc_broadcast")]
     IpcBroadcast,
     /// The IPC floor with two barriers per step: every observation sent with the MEASURE tick,
-    /// which wakes the swarm (the swarm's former pattern, `crate::floor`; not run unless asked
+    /// which wakes the swarm (the swarm's former pattern, for comparison; not run unless asked
     /// for).
     #[value(name = "ipc_two_barriers")]
     IpcTwoBarriers,
