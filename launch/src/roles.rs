@@ -17,6 +17,23 @@ use crate::{recorder, report, run};
 /// send them ahead (`docs/architecture.md`, "One barrier per step").
 pub const BARRIERS_ENV: &str = "STANDOFF_BARRIERS";
 
+/// Whether [`BARRIERS_ENV`] asks for two barriers; any value but `1` and `2` is reported and
+/// taken as `1`.
+fn two_barriers_from_env() -> bool {
+    match std::env::var(BARRIERS_ENV).as_deref() {
+        Ok("2") => true,
+        Ok("1") | Err(std::env::VarError::NotPresent) => false,
+        Ok(other) => {
+            eprintln!("world: {BARRIERS_ENV}={other:?} is neither 1 nor 2; using 1");
+            false
+        }
+        Err(e) => {
+            eprintln!("world: {BARRIERS_ENV}: {e}; using 1");
+            false
+        }
+    }
+}
+
 fn run_id(text: &str) -> Result<RunId, i32> {
     RunId::new(text).map_err(|e| {
         eprintln!("standoff: {e}");
@@ -106,18 +123,7 @@ pub fn main() -> Result<i32> {
                 estimator: a.expect_estimator,
                 recorder: a.expect_recorder,
                 timing: a.timing_out.clone(),
-                two_barriers: match std::env::var(BARRIERS_ENV).as_deref() {
-                    Ok("2") => true,
-                    Ok("1") | Err(std::env::VarError::NotPresent) => false,
-                    Ok(other) => {
-                        eprintln!("world: {BARRIERS_ENV}={other:?} is neither 1 nor 2; using 1");
-                        false
-                    }
-                    Err(e) => {
-                        eprintln!("world: {BARRIERS_ENV}: {e}; using 1");
-                        false
-                    }
-                },
+                two_barriers: two_barriers_from_env(),
             };
             match world::run(&run, &s, expect) {
                 Ok(c) => Ok(c),

@@ -271,7 +271,6 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<i32, Worl
         keys: Vec::new(),
         keyed: Vec::new(),
         answered: 0,
-        ahead: 0,
         next_ahead: 0,
         send_ahead: false,
         counters: Counters::default(),
@@ -317,8 +316,6 @@ struct Shell {
     keyed: Vec<Option<u32>>,
     /// Agents whose `State` of the current step is in (the first one counts).
     answered: u64,
-    /// Agents that received their observation of the current step during the previous one.
-    ahead: u64,
     /// Agents sent their observation of the next step during this one.
     next_ahead: u64,
     /// This step's answers may be followed at once by the next observation.
@@ -1026,11 +1023,12 @@ impl Shell {
             }
             self.refresh_keys();
             self.answered = 0;
-            self.ahead = std::mem::take(&mut self.next_ahead);
+            // Agents that received their observation of this step during the previous one.
+            let ahead = std::mem::take(&mut self.next_ahead);
             // Robots observed ahead get what was drawn then; the others draw now.
             self.world.observe_into(&mut self.observations);
             for i in 0..self.agents.len() {
-                if mask & !self.ahead & (1 << i) != 0 {
+                if mask & !ahead & (1 << i) != 0 {
                     let (pose, m) = (self.world.robots()[i], self.observations[i]);
                     self.send_obs(i, k, pose, m);
                 }
@@ -1038,7 +1036,7 @@ impl Shell {
             let measure_t0 = Instant::now();
             // Agents that have their observation are measuring already (or done): the tick
             // wakes the swarm only if a live agent still waits for it.
-            let fan_out = mask & !self.ahead != 0;
+            let fan_out = mask & !ahead != 0;
             self.counters.measure_fanouts += u64::from(fan_out);
             self.publish_tick(tick_kind::MEASURE, mask, 0, 0, fan_out);
             let budget = realtime.then(|| period / 3);
