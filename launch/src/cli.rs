@@ -116,6 +116,25 @@ pub enum Command {
     },
 }
 
+impl Command {
+    /// Whether this command is a role that shuts down on SIGINT/SIGTERM by itself (it ends its
+    /// run cleanly, or tells its peers it is going), rather than a tool that simply ends.
+    pub fn handles_termination(&self) -> bool {
+        matches!(
+            self,
+            Self::Run(_)
+                | Self::World(_)
+                | Self::Agent { .. }
+                | Self::Estimator { .. }
+                | Self::Record { .. }
+                | Self::FloorWorld(_)
+                | Self::FloorAgent(_)
+                | Self::FloorEstimator(_)
+                | Self::FloorRecorder(_)
+        )
+    }
+}
+
 /// How a scenario is chosen and modified on the command line.
 #[derive(Debug, Args, Clone, Default)]
 pub struct ScenarioArgs {

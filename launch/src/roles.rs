@@ -6,7 +6,7 @@ use std::time::Duration;
 use anyhow::Result;
 use clap::Parser;
 use standoff_protocol::scenario;
-use standoff_protocol::service::RunId;
+use standoff_protocol::service::{self, RunId};
 use standoff_world::shell::{self as world, Expect};
 
 use crate::cli::{Cli, Command, RunArgs, ScenarioArgs, code};
@@ -49,9 +49,15 @@ fn run_id(text: &str) -> Result<RunId, i32> {
 /// # Errors
 /// Failures that are not a documented exit code.
 pub fn main() -> Result<i32> {
+    crate::interrupt::unblock_termination()?;
     // iceoryx2 logs at info level by default; keep stderr for what the user needs.
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     let cli = Cli::parse();
+    // The roles shut down on SIGINT/SIGTERM (the drivers `scale` and `mc` have their own
+    // `Interrupt`; the one-shot commands end on them as any tool does).
+    if cli.command.as_ref().is_none_or(Command::handles_termination) {
+        service::catch_termination()?;
+    }
     match cli.command {
         None => run::run(&RunArgs::default()),
         Some(Command::Run(a)) => run::run(&a),

@@ -11,6 +11,8 @@
 //!
 //! Deliberately not here: waiting strategies (the role shells own their loops).
 
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, LazyLock};
 use std::time::Duration;
 
 use iceoryx2::config::Config;
@@ -66,6 +68,14 @@ pub enum ServiceError {
         /// Node name.
         name: String,
         /// What iceoryx2 said.
+        reason: String,
+    },
+    /// A signal handler could not be installed.
+    #[error("handler of signal {signal}: {reason}")]
+    Signal {
+        /// Signal number.
+        signal: i32,
+        /// What the system said.
         reason: String,
     },
 }
@@ -567,6 +577,10 @@ fn agent_of_listener(name: &str) -> Option<usize> {
 /// A process's own wake-up inbox: a listener on its event service.
 pub struct Inbox {
     listener: Listener<Ipc>,
+    /// Whether a wait already answered [`Wake::Terminate`]: each inbox says it once, so that a
+    /// loop that goes on waiting after it (a launcher reaping its roles) is not woken at once
+    /// forever.
+    terminate_told: AtomicBool,
 }
 
 /// Why [`Inbox::wait`] returned.
@@ -593,7 +607,10 @@ impl Inbox {
             service: name.to_owned(),
             reason: format!("{e:?}"),
         })?;
-        Ok(Self { listener })
+        Ok(Self {
+            listener,
+            terminate_told: AtomicBool::new(false),
+        })
     }
 
     /// Like [`Inbox::new`], with the listener named `port` so that a notifier can wake it
@@ -621,11 +638,17 @@ impl Inbox {
             .name(&pname)
             .create()
             .map_err(|e| err(format!("{e:?}")))?;
-        Ok(Self { listener })
+        Ok(Self {
+            listener,
+            terminate_told: AtomicBool::new(false),
+        })
     }
 
     /// Blocks (no spinning) until a notification arrives or `timeout` passes, then consumes
     /// every pending notification (events coalesce, so callers must drain their subscribers).
+    /// The first wait that ends after SIGINT/SIGTERM reached the process
+    /// ([`termination_requested`]) answers [`Wake::Terminate`], whether the signal interrupted
+    /// it or came before it.
     pub fn wait(&self, timeout: Duration) -> Wake {
         let mut ignored = 0;
         self.wait_ids(timeout, &mut ignored)
@@ -649,8 +672,13 @@ impl Inbox {
             // Any signal interrupts the wait, and on Linux so does being stopped and continued
             // (SIGSTOP/SIGCONT: a `stop` fault), without any handler. Only SIGINT/SIGTERM, which
             // iceoryx2's handler records, mean "terminate"; anything else is a spurious wake-up.
-            Err(_) if SignalHandler::termination_requested() => return Wake::Terminate,
+            Err(_) if self.tell_terminate() => return Wake::Terminate,
             Err(_) => return Wake::Timeout,
+        }
+        // A signal that came before the wait (or during it, without interrupting it) is told
+        // here: one flag read per wait, after it, so at most one timeout late.
+        if self.tell_terminate() {
+            return Wake::Terminate;
         }
         // No second, non-blocking wait: `timed_wait` already consumed every pending event and
         // emptied the wake-up socket (iceoryx2-cal `drain_events`); what arrives later wakes the
@@ -663,13 +691,61 @@ impl Inbox {
             Wake::Timeout
         }
     }
+
+    /// True if termination was requested and this inbox has not said so yet.
+    fn tell_terminate(&self) -> bool {
+        termination_requested() && !self.terminate_told.swap(true, Ordering::Relaxed)
+    }
 }
 
-/// True once SIGINT or SIGTERM reached this process (the handler iceoryx2 installs for a node
-/// created with `HandleTerminationRequests` records it). A flag read, no system call: the
-/// world asks every step (`Node::wait(ZERO)` would add a `nanosleep` each time).
+/// Set by the signal handler of [`catch_termination`] when SIGINT or SIGTERM arrives.
+static TERMINATION: LazyLock<Arc<AtomicBool>> = LazyLock::new(|| Arc::new(AtomicBool::new(false)));
+/// Whether [`catch_termination`] installed that handler.
+static CAUGHT: AtomicBool = AtomicBool::new(false);
+
+/// True from the moment SIGINT or SIGTERM reached this process. A flag read, no system call:
+/// the world asks every step (`Node::wait(ZERO)` would add a `nanosleep` each time).
+///
+/// In a process that called [`catch_termination`] (every role) the flag is set by our own
+/// handler. Elsewhere (tools, tests) this falls back to iceoryx2's record, which says it once:
+/// iceoryx2 0.10 keeps only the last signal, clears it when it is read, and also clears it
+/// whenever it creates shared memory (`SignalHandler::call_and_fetch` around zeroing it), so
+/// a signal that comes while ports are being created is lost to it.
 pub fn termination_requested() -> bool {
-    SignalHandler::termination_requested()
+    if TERMINATION.load(Ordering::Relaxed) {
+        return true;
+    }
+    if CAUGHT.load(Ordering::Relaxed) {
+        return false;
+    }
+    let now = SignalHandler::termination_requested();
+    if now {
+        TERMINATION.store(true, Ordering::Relaxed);
+    }
+    now
+}
+
+/// From now on SIGINT and SIGTERM set the flag of [`termination_requested`] and no longer end
+/// the process. iceoryx2 installs its own handler only on the first look at its record, not
+/// when a node is created, so before this a role died of a signal that came early: a launcher
+/// terminated during its start-up left its roles running, a floor process missed a SIGTERM
+/// that came while it created its ports. Every role that shuts down on a termination request
+/// calls this first; tools and tests do not, so that Ctrl-C still ends them.
+///
+/// # Errors
+/// [`ServiceError::Signal`] when the handler cannot be installed.
+pub fn catch_termination() -> Result<(), ServiceError> {
+    // iceoryx2's handler first (installed on its first look), ours over it: ours then also
+    // calls iceoryx2's, so iceoryx2's own waits see the signal as before.
+    let _ = SignalHandler::termination_requested();
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&TERMINATION)).map_err(|e| ServiceError::Signal {
+            signal: sig,
+            reason: e.to_string(),
+        })?;
+    }
+    CAUGHT.store(true, Ordering::Relaxed);
+    Ok(())
 }
 
 /// Counts the iceoryx2 nodes of a run, as (alive, dead).
