@@ -5,6 +5,7 @@ pub mod cli;
 pub mod decimal;
 pub mod floor;
 pub mod floor_side;
+pub mod interrupt;
 pub mod mc;
 pub mod mcap_log;
 pub mod plot;

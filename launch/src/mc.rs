@@ -34,6 +34,7 @@ use standoff_core::sensor::{SensorModel, SensorNoise};
 use standoff_protocol::scenario::{FusionForm, Scenario};
 
 use crate::cli::{ScenarioArgs, code};
+use crate::interrupt::Interrupt;
 use crate::{recorder, report, run};
 
 /// Confidence of the NEES band.
@@ -1049,13 +1050,14 @@ fn scenario_passthrough(a: &ScenarioArgs) -> Vec<String> {
     v
 }
 
-/// Runs one seed as a child `standoff run`; `Err` is the reason it failed.
-fn run_one(exe: &Path, base: &[String], runs_dir: &Path, seed: u64) -> Result<(), String> {
+/// Runs one seed as a child `standoff run` (tracked by `interrupt`); `Err` is the reason it
+/// failed.
+fn run_one(exe: &Path, base: &[String], runs_dir: &Path, seed: u64, interrupt: &Interrupt) -> Result<(), String> {
     let dir = runs_dir.join(format!("seed-{seed}"));
     std::fs::create_dir_all(&dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
     let log = dir.join("stderr.log");
     let err = std::fs::File::create(&log).map_err(|e| format!("creating {}: {e}", log.display()))?;
-    let status = Command::new(exe)
+    let mut child = Command::new(exe)
         .arg("run")
         .args(base)
         .args(["--seed".into(), seed.to_string()])
@@ -1066,8 +1068,12 @@ fn run_one(exe: &Path, base: &[String], runs_dir: &Path, seed: u64) -> Result<()
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(err)
-        .status()
+        .spawn()
         .map_err(|e| format!("spawning {}: {e}", exe.display()))?;
+    interrupt.track(child.id());
+    let status = child.wait();
+    interrupt.untrack(child.id());
+    let status = status.map_err(|e| format!("waiting for the run: {e}"))?;
     if status.success() {
         Ok(())
     } else {
@@ -1076,27 +1082,48 @@ fn run_one(exe: &Path, base: &[String], runs_dir: &Path, seed: u64) -> Result<()
     }
 }
 
-/// Runs every seed, `jobs` at a time; returns the failures (unsorted).
-fn run_all(exe: &Path, base: &[String], runs_dir: &Path, seeds: &[u64], jobs: usize, pb: &ProgressBar) -> Vec<Failure> {
+/// Runs every seed, `jobs` at a time, until done or interrupted; returns the failures
+/// (unsorted) and how many runs finished. A run cut short by the interrupt is neither.
+fn run_all(
+    exe: &Path,
+    base: &[String],
+    runs_dir: &Path,
+    seeds: &[u64],
+    jobs: usize,
+    pb: &ProgressBar,
+    interrupt: &Interrupt,
+) -> (Vec<Failure>, usize) {
     let next = AtomicUsize::new(0);
+    let finished = AtomicUsize::new(0);
     let failures = Mutex::new(Vec::new());
     std::thread::scope(|scope| {
         for _ in 0..jobs.min(seeds.len()) {
             scope.spawn(|| {
                 while let Some(&seed) = seeds.get(next.fetch_add(1, Ordering::Relaxed)) {
-                    if let Err(reason) = run_one(exe, base, runs_dir, seed) {
+                    if interrupt.requested() {
+                        break;
+                    }
+                    let ran = run_one(exe, base, runs_dir, seed, interrupt);
+                    if interrupt.requested() {
+                        break;
+                    }
+                    if let Err(reason) = ran {
                         pb.suspend(|| eprintln!("standoff mc: seed {seed} failed: {reason}"));
                         failures
                             .lock()
                             .unwrap_or_else(PoisonError::into_inner)
                             .push(Failure { seed, reason });
                     }
+                    finished.fetch_add(1, Ordering::Relaxed);
                     pb.inc(1);
                 }
             });
         }
     });
-    failures.into_inner().unwrap_or_else(PoisonError::into_inner)
+    (
+        failures.into_inner().unwrap_or_else(PoisonError::into_inner),
+        finished.into_inner(),
+    )
 }
 
 /// `standoff mc`: runs the seeds, writes `mc.csv`, `report.md` and the figures into the output
@@ -1139,6 +1166,8 @@ pub fn mc(a: &McArgs) -> Result<i32> {
     let runs_dir = out.join("runs");
     std::fs::create_dir_all(&runs_dir).with_context(|| format!("creating {}", runs_dir.display()))?;
     let exe = std::env::current_exe().context("locating the standoff executable")?;
+    // Before any thread starts, so that every thread leaves SIGINT and SIGTERM to it.
+    let interrupt = Interrupt::install()?;
     let seeds: Vec<u64> = (a.seed0..=last_seed).collect();
     let base = scenario_passthrough(&a.scenario);
     let label = a.scenario.scenario.clone().unwrap_or_else(|| "paper".into());
@@ -1162,9 +1191,19 @@ pub fn mc(a: &McArgs) -> Result<i32> {
         pb.set_style(style.progress_chars("=> "));
     }
     let t_runs = Instant::now();
-    let mut failures = run_all(&exe, &base, &runs_dir, &seeds, a.jobs, &pb);
+    let (mut failures, finished) = run_all(&exe, &base, &runs_dir, &seeds, a.jobs, &pb, &interrupt);
     pb.finish_and_clear();
     let wall_runs = t_runs.elapsed().as_secs_f64();
+    if interrupt.requested() {
+        // Statistics over whichever seeds happened to finish would not be the experiment asked
+        // for; the finished runs stay on disk.
+        eprintln!(
+            "standoff mc: interrupted after {finished} of {} runs; no statistics written (the runs are in {})",
+            a.runs,
+            runs_dir.display()
+        );
+        return Ok(code::INTERRUPTED);
+    }
 
     failures.sort_by_key(|f| f.seed);
     let mut data = Vec::with_capacity(seeds.len());

@@ -63,6 +63,7 @@ use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, names, open_pubsu
 use standoff_protocol::timing::{self, StepTiming};
 
 use crate::cli::code;
+use crate::interrupt::Interrupt;
 
 /// What one run of the experiment measures.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, clap::ValueEnum)]
@@ -527,15 +528,18 @@ fn settle(dir: &Path) {
     }
 }
 
-fn spawn(exe: &Path, args: &[String], log: &std::fs::File, env: &[(&str, &str)]) -> Result<Child> {
-    Command::new(exe)
+/// Starts one child of a run and tracks it, so that an interrupt of the driver reaches it.
+fn spawn(p: &Plan, args: &[String], log: &std::fs::File, env: &[(&str, &str)]) -> Result<Child> {
+    let child = Command::new(p.exe)
         .args(args)
         .envs(env.iter().copied())
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(log.try_clone().context("duplicating the log file")?)
         .spawn()
-        .with_context(|| format!("spawning {} {}", exe.display(), args.join(" ")))
+        .with_context(|| format!("spawning {} {}", p.exe.display(), args.join(" ")))?;
+    p.interrupt.track(child.id());
+    Ok(child)
 }
 
 /// The last `n` lines of a run's `stderr.log`, joined, for a failure message.
@@ -555,17 +559,18 @@ struct Plan<'a> {
     dir: PathBuf,
     run: RunId,
     ts: f64,
+    interrupt: &'a Interrupt,
 }
 
-/// Starts the children of a plan; the first child is the one whose exit ends the run.
-fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
+/// Starts the children of a plan into `children`; the first child is the one whose exit ends
+/// the run. On an error the children started so far are in `children`, for the caller to stop.
+fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
     let log_path = p.dir.join("stderr.log");
     let log = std::fs::File::create(&log_path).with_context(|| format!("creating {}", log_path.display()))?;
     let rid = p.run.as_str().to_owned();
     let steps = p.a.steps.to_string();
     let n = p.n.to_string();
     let timing = p.dir.join("timing.csv").display().to_string();
-    let mut children = Vec::new();
     match p.mode {
         Mode::Swarm | Mode::SwarmTwoBarriers => {
             let mut args: Vec<String> = vec!["run".into()];
@@ -589,7 +594,7 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
             let barriers = if p.mode == Mode::SwarmTwoBarriers { "2" } else { "1" };
             children.push((
                 "launcher".to_owned(),
-                spawn(p.exe, &args, &log, &[(crate::roles::BARRIERS_ENV, barriers)])?,
+                spawn(p, &args, &log, &[(crate::roles::BARRIERS_ENV, barriers)])?,
             ));
         }
         Mode::IpcFloor | Mode::IpcBroadcast | Mode::IpcTwoBarriers => {
@@ -599,7 +604,6 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
                 _ => Vec::new(),
             };
             // Agents first, the world last, as the launcher does; the world leads the list.
-            let mut agents = Vec::with_capacity(p.n);
             for i in 0..p.n {
                 let mut args: Vec<String> = vec![
                     "floor-agent".into(),
@@ -611,7 +615,7 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
                     n.clone(),
                 ];
                 args.extend(pattern.iter().cloned());
-                agents.push(("floor-agent".to_owned(), spawn(p.exe, &args, &log, &[])?));
+                children.push(("floor-agent".to_owned(), spawn(p, &args, &log, &[])?));
             }
             // The relay floor carries the estimator's and recorder's traffic too, as the
             // launcher starts them: recorder and estimator before the agents.
@@ -619,7 +623,8 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
                 for role in ["floor-recorder", "floor-estimator"] {
                     let args: Vec<String> =
                         vec![role.into(), "--run".into(), rid.clone(), "--agents".into(), n.clone()];
-                    agents.insert(0, (role.to_owned(), spawn(p.exe, &args, &log, &[])?));
+                    let child = spawn(p, &args, &log, &[])?;
+                    children.insert(0, (role.to_owned(), child));
                 }
             }
             let mut args: Vec<String> = vec![
@@ -634,8 +639,8 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
                 timing,
             ];
             args.extend(pattern);
-            children.push(("floor-world".to_owned(), spawn(p.exe, &args, &log, &[])?));
-            children.extend(agents);
+            let world = spawn(p, &args, &log, &[])?;
+            children.insert(0, ("floor-world".to_owned(), world));
         }
         Mode::ComputeFloor => {
             let mut args: Vec<String> = vec!["floor-compute".into()];
@@ -651,10 +656,10 @@ fn start(p: &Plan) -> Result<Vec<(String, Child)>> {
                 "--timing-out".into(),
                 timing,
             ]);
-            children.push(("floor-compute".to_owned(), spawn(p.exe, &args, &log, &[])?));
+            children.push(("floor-compute".to_owned(), spawn(p, &args, &log, &[])?));
         }
     }
-    Ok(children)
+    Ok(())
 }
 
 /// The pids (and roles) a run consists of right now.
@@ -702,15 +707,25 @@ fn measure_into(p: &Plan, r: &mut RunResult) -> Result<()> {
         _ => Some(Watch::new(&p.run, p.n)?),
     };
     let t0 = Instant::now();
-    let children = start(p)?;
+    let mut children = Vec::new();
+    if let Err(e) = start(p, &mut children) {
+        for (_, c) in &mut children {
+            let _ = c.kill();
+            let _ = c.wait();
+            p.interrupt.untrack(c.id());
+        }
+        return Err(e);
+    }
     let own: Vec<(u32, String)> = children.iter().map(|(role, c)| (c.id(), role.clone())).collect();
     let lead = own[0].0;
     // One thread reaps the children in order and reports each exit, so the sampler below never
     // polls for them.
     let (tx, rx) = mpsc::channel::<(usize, ExitStatus)>();
+    let interrupt = p.interrupt.clone();
     let reaper = std::thread::spawn(move || {
         for (i, (_, mut c)) in children.into_iter().enumerate() {
             if let Ok(st) = c.wait() {
+                interrupt.untrack(c.id());
                 let _ = tx.send((i, st));
             }
         }
@@ -1280,7 +1295,15 @@ fn halves_table(s: &mut String, rows: &[Row], ns: &[usize]) {
 }
 
 /// `scale.md`: time per step and the ratios to the floors, the targets, the full table.
-fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> String {
+/// The Markdown report; `interrupted` is (runs complete, runs planned) when the driver was
+/// interrupted.
+fn markdown(
+    rows: &[Row],
+    a: &ScaleArgs,
+    failures: &[String],
+    interrupted: Option<(usize, usize)>,
+    machine: &str,
+) -> String {
     let mut s = String::new();
     let ns: Vec<usize> = {
         let mut v: Vec<usize> = rows.iter().map(|r| r.agents).collect();
@@ -1379,6 +1402,12 @@ fn markdown(rows: &[Row], a: &ScaleArgs, failures: &[String], machine: &str) -> 
             r.traffic.deliveries,
             r.traffic.wakeups,
             cell(r.startup_s, 2),
+        );
+    }
+    if let Some((done, total)) = interrupted {
+        let _ = writeln!(
+            s,
+            "\n## Interrupted\n\nThe driver was interrupted after {done} of {total} runs; the tables hold those."
         );
     }
     if !failures.is_empty() {
@@ -1624,6 +1653,8 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
         }
     };
     let ts = s.ts;
+    // Before any thread starts, so that every thread leaves SIGINT and SIGTERM to it.
+    let interrupt = Interrupt::install()?;
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join("scale"));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let exe = std::env::current_exe().context("locating the standoff executable")?;
@@ -1632,7 +1663,7 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
     let mut results = Vec::new();
     let total = a.repeats * ns.len() * modes.len();
     // Repeats outermost, so that slow drifts of a shared machine spread over every N and mode.
-    for repeat in 0..a.repeats {
+    'runs: for repeat in 0..a.repeats {
         for &n in &ns {
             for &mode in &modes {
                 let run = RunId::new(&format!("{tag}{}{n}r{repeat}", mode.tag()))?;
@@ -1646,8 +1677,18 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
                     dir,
                     run,
                     ts,
+                    interrupt: &interrupt,
                 };
                 let r = measure(&plan);
+                if interrupt.requested() {
+                    // The run in progress was cut short: not a measurement.
+                    eprintln!(
+                        "standoff scale: interrupted during {} N={n} repeat {repeat}; {} of {total} runs complete",
+                        mode.name(),
+                        results.len()
+                    );
+                    break 'runs;
+                }
                 settle(&plan.dir);
                 if !a.quiet {
                     let what = match (&r.error, r.steps_per_s()) {
@@ -1676,11 +1717,20 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
                 .map(|e| format!("{} N={} repeat {}: {e}", r.mode.map_or("?", Mode::name), r.n, r.repeat))
         })
         .collect();
+    let interrupted = interrupt.requested().then_some((results.len(), total));
     let rows = rows(&results);
     write_csv(&out.join("scale.csv"), &rows)?;
-    std::fs::write(out.join("scale.md"), markdown(&rows, a, &failures, &machine))
-        .with_context(|| format!("writing {}", out.join("scale.md").display()))?;
-    let files = plot(&out, &rows)?;
+    std::fs::write(
+        out.join("scale.md"),
+        markdown(&rows, a, &failures, interrupted, &machine),
+    )
+    .with_context(|| format!("writing {}", out.join("scale.md").display()))?;
+    // No complete run (interrupted early, or every run failed): the table says so, no figure.
+    let files = if rows.is_empty() {
+        Vec::new()
+    } else {
+        plot(&out, &rows)?
+    };
     if !a.quiet {
         eprintln!(
             "standoff scale: wrote {}, {} and {} figures",
@@ -1689,11 +1739,13 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
             files.len()
         );
     }
-    if failures.is_empty() {
-        Ok(code::OK)
+    Ok(if interrupted.is_some() {
+        code::INTERRUPTED
+    } else if failures.is_empty() {
+        code::OK
     } else {
-        Ok(code::ROLE_FAILED)
-    }
+        code::ROLE_FAILED
+    })
 }
 
 #[cfg(test)]
@@ -1772,7 +1824,7 @@ mod tests {
         assert_eq!((sw4.runs_ok, sw4.runs), (1, 2));
         assert!((sw4.steps_per_s - 1e6).abs() < 1e-6);
         assert!((sw4.latency_median_us - 1.0).abs() < 1e-9);
-        let md = markdown(&rs, &test_args(), &[], "test");
+        let md = markdown(&rs, &test_args(), &[], None, "test");
         assert!(md.contains("| 4 | 1.0 | 0.5 |"), "{md}");
     }
 
