@@ -1294,9 +1294,8 @@ fn halves_table(s: &mut String, rows: &[Row], ns: &[usize]) {
     }
 }
 
-/// `scale.md`: time per step and the ratios to the floors, the targets, the full table.
-/// The Markdown report; `interrupted` is (runs complete, runs planned) when the driver was
-/// interrupted.
+/// `scale.md`: time per step and the ratios to the floors, the targets, the full table;
+/// `interrupted` is (runs complete, runs planned) when the driver was interrupted.
 fn markdown(
     rows: &[Row],
     a: &ScaleArgs,

@@ -670,8 +670,8 @@ impl Inbox {
         match self.listener.timed_wait(|a| on(a.id.as_value()), timeout) {
             Ok(_) => {}
             // Any signal interrupts the wait, and on Linux so does being stopped and continued
-            // (SIGSTOP/SIGCONT: a `stop` fault), without any handler. Only SIGINT/SIGTERM, which
-            // iceoryx2's handler records, mean "terminate"; anything else is a spurious wake-up.
+            // (SIGSTOP/SIGCONT: a `stop` fault), without any handler. Only SIGINT/SIGTERM
+            // ([`termination_requested`]) mean "terminate"; anything else is a spurious wake-up.
             Err(_) if self.tell_terminate() => return Wake::Terminate,
             Err(_) => return Wake::Timeout,
         }

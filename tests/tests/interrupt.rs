@@ -11,27 +11,6 @@ use nix::unistd::Pid;
 
 mod common;
 
-/// Every descendant of `pid` (children first), from `/proc`.
-fn descendants(pid: u32) -> Vec<u32> {
-    let mut out = Vec::new();
-    let mut todo = vec![pid];
-    while let Some(p) = todo.pop() {
-        let Ok(tasks) = std::fs::read_dir(format!("/proc/{p}/task")) else {
-            continue;
-        };
-        for t in tasks.flatten() {
-            let Ok(text) = std::fs::read_to_string(t.path().join("children")) else {
-                continue;
-            };
-            for c in text.split_whitespace().filter_map(|c| c.parse::<u32>().ok()) {
-                out.push(c);
-                todo.push(c);
-            }
-        }
-    }
-    out
-}
-
 /// The command line of a live process (`None` once it is gone or a zombie).
 fn cmdline(pid: u32) -> Option<String> {
     let raw = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
@@ -54,7 +33,7 @@ fn terminate_driver(args: &[&str], procs: usize) -> String {
     let pid = child.id();
     let t0 = Instant::now();
     let family = loop {
-        let d = descendants(pid);
+        let d = common::descendants(pid);
         if d.len() >= procs {
             break d;
         }

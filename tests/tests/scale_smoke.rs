@@ -3,62 +3,10 @@
 //! shapes and consistency only, never a time (benchmarks measure time, tests do not).
 
 use std::collections::BTreeMap;
-use std::os::unix::process::CommandExt;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
-use std::time::{Duration, Instant};
+use std::path::Path;
+use std::time::Duration;
 
 mod common;
-
-/// The `standoff` binary: `$STANDOFF_BIN`, or `standoff` in the directory above this test's
-/// executable (tests run from `target/<profile>/deps/`).
-fn standoff_bin() -> PathBuf {
-    let bin = match std::env::var_os("STANDOFF_BIN") {
-        Some(p) => PathBuf::from(p),
-        None => {
-            let exe = std::env::current_exe().expect("the test executable's path");
-            exe.parent()
-                .and_then(Path::parent)
-                .expect("a target directory above deps/")
-                .join("standoff")
-        }
-    };
-    assert!(
-        bin.exists(),
-        "the standoff binary {} does not exist: build it first (`cargo build --release -p standoff`) or set STANDOFF_BIN",
-        bin.display()
-    );
-    bin
-}
-
-/// Runs `standoff ARGS` in its own process group; kills the group after `limit`.
-fn run_with_watchdog(args: &[&str], limit: Duration) -> Output {
-    let mut child = Command::new(standoff_bin())
-        .args(args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .process_group(0)
-        .spawn()
-        .expect("spawn standoff");
-    let t0 = Instant::now();
-    loop {
-        match child.try_wait().expect("wait for standoff") {
-            Some(_) => return child.wait_with_output().expect("collect output"),
-            None if t0.elapsed() > limit => {
-                let group = nix::unistd::Pid::from_raw(child.id() as i32);
-                let _ = nix::sys::signal::killpg(group, nix::sys::signal::Signal::SIGKILL);
-                let out = child.wait_with_output().expect("collect output");
-                panic!(
-                    "watchdog: `standoff {}` still running after {limit:?}; stderr:\n{}",
-                    args.join(" "),
-                    String::from_utf8_lossy(&out.stderr)
-                );
-            }
-            None => std::thread::sleep(Duration::from_millis(50)),
-        }
-    }
-}
 
 fn non_empty(p: &Path) {
     let len = std::fs::metadata(p)
@@ -73,7 +21,7 @@ fn run_scale(out: &Path, extra: &[&str]) -> String {
     let out_s = out.display().to_string();
     let mut args = vec!["scale", "--steps", "50", "--repeats", "1", "--out", &out_s];
     args.extend_from_slice(extra);
-    let res = run_with_watchdog(&args, Duration::from_secs(120));
+    let res = common::standoff(&args, Duration::from_secs(120));
     let stderr = String::from_utf8_lossy(&res.stderr).into_owned();
     assert!(
         res.status.success(),

@@ -41,16 +41,41 @@ pub fn run_id(tag: &str) -> String {
     )
 }
 
-/// Waits for a child with a watchdog: kills it (and fails the test) after `limit`.
+/// Every descendant of `pid` (children before grandchildren), from `/proc`.
+pub fn descendants(pid: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    let mut todo = vec![pid];
+    while let Some(p) = todo.pop() {
+        let Ok(tasks) = std::fs::read_dir(format!("/proc/{p}/task")) else {
+            continue;
+        };
+        for t in tasks.flatten() {
+            let Ok(text) = std::fs::read_to_string(t.path().join("children")) else {
+                continue;
+            };
+            for c in text.split_whitespace().filter_map(|c| c.parse::<u32>().ok()) {
+                out.push(c);
+                todo.push(c);
+            }
+        }
+    }
+    out
+}
+
+/// Waits for a child with a watchdog: after `limit` kills it and every process below it (a
+/// launcher's roles sit in a process group of their own, a driver's runs below the driver),
+/// then fails the test.
 pub fn wait_with_watchdog(mut child: Child, limit: Duration) -> Output {
     let t0 = Instant::now();
     loop {
         match child.try_wait() {
             Ok(Some(_)) => return child.wait_with_output().expect("collect output"),
             Ok(None) if t0.elapsed() > limit => {
-                // Kill the launcher's whole process group (its children) and the launcher.
-                let pid = child.id() as i32;
-                let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), nix::sys::signal::Signal::SIGKILL);
+                let pid = child.id();
+                for p in descendants(pid).into_iter().chain([pid]) {
+                    let _ =
+                        nix::sys::signal::kill(nix::unistd::Pid::from_raw(p as i32), nix::sys::signal::Signal::SIGKILL);
+                }
                 let out = child.wait_with_output().expect("collect output");
                 panic!(
                     "watchdog: standoff did not finish within {limit:?}; stderr:\n{}",
