@@ -16,15 +16,48 @@
 //! The driver then stops starting runs, keeps the results it has, and exits with
 //! [`crate::cli::code::INTERRUPTED`].
 //!
-//! A SIGKILL of the driver cannot be caught: its children then run to their end.
+//! A SIGKILL cannot be caught, so every child we spawn also asks the kernel for a SIGTERM when
+//! its parent dies ([`die_with_me`] on the spawning side, [`follow_parent`] in the child): a
+//! launcher or driver killed outright still takes its processes along, and they shut down as
+//! on any SIGTERM. The kernel ties that signal to the thread that spawned the child; ours spawn
+//! from a thread that outlives its children (the main thread, or a Monte Carlo worker that
+//! waits for its run). Roles started by hand have no such parent and are left alone.
 
 use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 
+use std::process::Command;
+
 use anyhow::{Context as _, Result};
-use nix::sys::signal::{SigSet, Signal, kill};
-use nix::unistd::Pid;
+use nix::sys::signal::{SigSet, Signal, kill, raise};
+use nix::unistd::{Pid, getppid};
+
+/// The variable through which a spawner of ours tells its child its own pid ([`die_with_me`]).
+pub const PARENT_ENV: &str = "STANDOFF_PARENT_PID";
+
+/// Makes the process `cmd` starts end (SIGTERM) when this one dies, of whatever cause. Each
+/// spawner sets its own pid, so a grandchild follows its own parent, not an inherited one.
+pub fn die_with_me(cmd: &mut Command) -> &mut Command {
+    cmd.env(PARENT_ENV, std::process::id().to_string())
+}
+
+/// In a process started with [`die_with_me`]: asks the kernel for SIGTERM when the parent dies,
+/// and raises it at once if the parent died before that (a role then shuts down at its first
+/// wait; a tool ends). Without the variable (started by hand) it does nothing.
+///
+/// # Errors
+/// When the kernel refuses the request.
+pub fn follow_parent() -> Result<()> {
+    let Some(parent) = std::env::var(PARENT_ENV).ok().and_then(|v| v.parse::<i32>().ok()) else {
+        return Ok(());
+    };
+    nix::sys::prctl::set_pdeathsig(Signal::SIGTERM).context("asking for a signal at the parent's death")?;
+    if getppid().as_raw() != parent {
+        raise(Signal::SIGTERM).context("raising SIGTERM for a parent already gone")?;
+    }
+    Ok(())
+}
 
 fn termination_signals() -> SigSet {
     let mut set = SigSet::empty();

@@ -1057,7 +1057,9 @@ fn run_one(exe: &Path, base: &[String], runs_dir: &Path, seed: u64, interrupt: &
     std::fs::create_dir_all(&dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
     let log = dir.join("stderr.log");
     let err = std::fs::File::create(&log).map_err(|e| format!("creating {}: {e}", log.display()))?;
-    let mut child = Command::new(exe)
+    let mut cmd = Command::new(exe);
+    crate::interrupt::die_with_me(&mut cmd);
+    let mut child = cmd
         .arg("run")
         .args(base)
         .args(["--seed".into(), seed.to_string()])

@@ -58,6 +58,7 @@ pub fn main() -> Result<i32> {
     if cli.command.as_ref().is_none_or(Command::handles_termination) {
         service::catch_termination()?;
     }
+    crate::interrupt::follow_parent()?;
     match cli.command {
         None => run::run(&RunArgs::default()),
         Some(Command::Run(a)) => run::run(&a),

@@ -106,6 +106,8 @@ impl Supervisor {
         // One process group for the whole swarm: Ctrl-C at the terminal reaches only the
         // launcher, which then stops the swarm in order; and one killpg reaches every role.
         cmd.process_group(self.pgid.unwrap_or(0));
+        // A launcher killed outright (SIGKILL) still takes the swarm along.
+        crate::interrupt::die_with_me(&mut cmd);
         let child = cmd.spawn().with_context(|| format!("spawning {name}"))?;
         let pid = child.id();
         if self.pgid.is_none() {

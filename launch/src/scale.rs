@@ -530,7 +530,9 @@ fn settle(dir: &Path) {
 
 /// Starts one child of a run and tracks it, so that an interrupt of the driver reaches it.
 fn spawn(p: &Plan, args: &[String], log: &std::fs::File, env: &[(&str, &str)]) -> Result<Child> {
-    let child = Command::new(p.exe)
+    let mut cmd = Command::new(p.exe);
+    crate::interrupt::die_with_me(&mut cmd);
+    let child = cmd
         .args(args)
         .envs(env.iter().copied())
         .stdin(Stdio::null())

@@ -176,3 +176,111 @@ fn a_launcher_terminated_during_its_start_up_stops_its_roles() {
         2,
     );
 }
+
+/// Starts `standoff ARGS`, waits until it has `procs` descendants and `ready` holds, kills it
+/// with SIGKILL (which it cannot catch) and checks that its descendants follow it within a
+/// minute (the kernel's parent-death signal). Returns the run ids of the descendants.
+fn kill_parent_outright(args: &[&str], procs: usize, ready: impl Fn() -> bool) -> Vec<String> {
+    let mut child = common::spawn(args);
+    let pid = child.id();
+    let t0 = Instant::now();
+    let family = loop {
+        let d = common::descendants(pid);
+        if d.len() >= procs && ready() {
+            break d;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "standoff {args:?} did not start {procs} processes"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let runs: std::collections::BTreeSet<String> = family
+        .iter()
+        .filter_map(|&p| cmdline(p))
+        .filter_map(|c| run_of(&c))
+        .collect();
+    kill(Pid::from_raw(pid as i32), Signal::SIGKILL).expect("SIGKILL to the parent");
+    let _ = child.wait();
+    let t1 = Instant::now();
+    loop {
+        let alive: Vec<(u32, String)> = family
+            .iter()
+            .filter_map(|&p| cmdline(p).filter(|c| c.contains("standoff")).map(|c| (p, c)))
+            .collect();
+        if alive.is_empty() {
+            break;
+        }
+        if t1.elapsed() > Duration::from_secs(60) {
+            for (p, _) in &alive {
+                let _ = kill(Pid::from_raw(*p as i32), Signal::SIGKILL);
+            }
+            panic!("processes outlived their parent's SIGKILL by a minute: {alive:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    runs.into_iter().collect()
+}
+
+#[test]
+fn a_launcher_killed_outright_takes_its_roles_along() {
+    let tmp = common::tempdir();
+    let out = tmp.path().join("run");
+    let out_s = out.display().to_string();
+    // Recorder, estimator, four agents and the world, stepping (the recorder has written rows).
+    let telemetry = out.join("telemetry.csv");
+    let runs = kill_parent_outright(
+        &[
+            "run",
+            "--agents",
+            "4",
+            "--duration",
+            "5000000",
+            "--out",
+            &out_s,
+            "--quiet",
+            "--no-plots",
+        ],
+        7,
+        || std::fs::metadata(&telemetry).is_ok_and(|m| m.len() > 0),
+    );
+    // The roles stopped as on any SIGTERM: the recorder kept what it had received.
+    let summary = std::fs::read_to_string(out.join("summary.json")).expect("the recorder wrote summary.json");
+    assert!(summary.contains("\"terminated\""), "{summary}");
+    for run in &runs {
+        // Only the launcher's own node, killed, can remain; iceoryx2's cleanup removes it.
+        let id = standoff_protocol::service::RunId::new(run).expect("run id");
+        let _ = standoff_protocol::service::cleanup_dead_nodes(&id);
+        common::assert_no_leftovers(run);
+    }
+}
+
+#[test]
+fn a_scale_driver_killed_outright_takes_its_run_along() {
+    let tmp = common::tempdir();
+    let out = tmp.path().join("scale");
+    let out_s = out.display().to_string();
+    let runs = kill_parent_outright(
+        &[
+            "scale",
+            "--agents",
+            "2",
+            "--modes",
+            "ipc_floor",
+            "--steps",
+            "5000000",
+            "--repeats",
+            "1",
+            "--out",
+            &out_s,
+            "--quiet",
+        ],
+        5,
+        || true,
+    );
+    for run in &runs {
+        let id = standoff_protocol::service::RunId::new(run).expect("run id");
+        let _ = standoff_protocol::service::cleanup_dead_nodes(&id);
+        common::assert_no_leftovers(run);
+    }
+}
