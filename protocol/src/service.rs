@@ -602,15 +602,7 @@ impl Inbox {
     /// # Errors
     /// [`ServiceError`] when the service or port cannot be opened.
     pub fn new(node: &Node<Ipc>, run: &RunId, name: &str, listeners: usize, qos: &Qos) -> Result<Self, ServiceError> {
-        let f = open_event(node, run, name, listeners, qos)?;
-        let listener = f.listener_builder().create().map_err(|e| ServiceError::Port {
-            service: name.to_owned(),
-            reason: format!("{e:?}"),
-        })?;
-        Ok(Self {
-            listener,
-            terminate_told: AtomicBool::new(false),
-        })
+        Self::create(node, run, name, None, listeners, qos)
     }
 
     /// Like [`Inbox::new`], with the listener named `port` so that a notifier can wake it
@@ -627,17 +619,28 @@ impl Inbox {
         listeners: usize,
         qos: &Qos,
     ) -> Result<Self, ServiceError> {
+        Self::create(node, run, name, Some(port), listeners, qos)
+    }
+
+    fn create(
+        node: &Node<Ipc>,
+        run: &RunId,
+        name: &str,
+        port: Option<&str>,
+        listeners: usize,
+        qos: &Qos,
+    ) -> Result<Self, ServiceError> {
         let f = open_event(node, run, name, listeners, qos)?;
         let err = |reason: String| ServiceError::Port {
             service: name.to_owned(),
             reason,
         };
-        let pname = PortName::new(port).map_err(|e| err(format!("port name {port:?}: {e:?}")))?;
-        let listener = f
-            .listener_builder()
-            .name(&pname)
-            .create()
-            .map_err(|e| err(format!("{e:?}")))?;
+        let mut builder = f.listener_builder();
+        if let Some(port) = port {
+            let pname = PortName::new(port).map_err(|e| err(format!("port name {port:?}: {e:?}")))?;
+            builder = builder.name(&pname);
+        }
+        let listener = builder.create().map_err(|e| err(format!("{e:?}")))?;
         Ok(Self {
             listener,
             terminate_told: AtomicBool::new(false),

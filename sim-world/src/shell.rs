@@ -328,8 +328,10 @@ struct Shell {
 struct Counters {
     /// Observations sent ahead of their step's MEASURE tick, each with a single wake-up.
     obs_ahead: u64,
-    /// MEASURE ticks that woke every listener (some live agent had no observation yet).
+    /// MEASURE ticks that woke every listener (no live agent had its observation yet).
     measure_fanouts: u64,
+    /// Agents the MEASURE tick woke alone (they had no observation yet, their peers had).
+    measure_singles: u64,
 }
 
 impl Shell {
@@ -425,6 +427,20 @@ impl Shell {
         if self.send_obs(i, self.world.step() + 1, pose, z) && self.p.wake_swarm.wake_one(key) {
             self.next_ahead |= 1 << i;
             self.counters.obs_ahead += 1;
+        }
+    }
+
+    /// Wakes the agents of `agents` each alone; wakes the whole swarm instead if one of them
+    /// has no listener key or its wake-up fails (the waiting agent must hear the tick).
+    fn wake_each(&mut self, agents: u64) {
+        let all_alone = (0..self.agents.len())
+            .filter(|i| agents & (1 << i) != 0)
+            .all(|i| matches!(self.keys.get(i), Some(Some(key)) if self.p.wake_swarm.wake_one(key)));
+        if all_alone {
+            self.counters.measure_singles += u64::from(agents.count_ones());
+        } else {
+            self.p.wake_swarm.wake();
+            self.counters.measure_fanouts += 1;
         }
     }
 
@@ -1034,11 +1050,16 @@ impl Shell {
                 }
             }
             let measure_t0 = Instant::now();
-            // Agents that have their observation are measuring already (or done): the tick
-            // wakes the swarm only if a live agent still waits for it.
-            let fan_out = mask & !ahead != 0;
-            self.counters.measure_fanouts += u64::from(fan_out);
+            // Agents that have their observation are measuring already (or done). The tick
+            // wakes the swarm when none has (the first steps, two barriers, a fault due), and
+            // otherwise only the agents still waiting for it (degraded ones), each alone.
+            let waiting = mask & !ahead;
+            let fan_out = waiting == mask;
             self.publish_tick(tick_kind::MEASURE, mask, 0, 0, fan_out);
+            if !fan_out && waiting != 0 {
+                self.wake_each(waiting);
+            }
+            self.counters.measure_fanouts += u64::from(fan_out);
             let budget = realtime.then(|| period / 3);
             let (contributors, term) = self.collect(mask, budget, Shell::drain_info);
             let measure_ns = measure_t0.elapsed().as_nanos() as u64;
@@ -1091,10 +1112,11 @@ impl Shell {
             let json = path.with_extension("json");
             let c = self.counters;
             let text = format!(
-                "{{\"steps\": {}, \"obs_ahead\": {}, \"measure_fanouts\": {}}}\n",
+                "{{\"steps\": {}, \"obs_ahead\": {}, \"measure_fanouts\": {}, \"measure_singles\": {}}}\n",
                 self.step_ns.len(),
                 c.obs_ahead,
-                c.measure_fanouts
+                c.measure_fanouts,
+                c.measure_singles
             );
             if let Err(e) = std::fs::write(&json, text) {
                 eprintln!("world: cannot write {}: {e}", json.display());

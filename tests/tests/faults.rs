@@ -578,10 +578,13 @@ fn one_barrier_and_two_barriers_give_the_same_bytes_through_faults() {
     assert_eq!(c2["measure_fanouts"], 151, "{c2}");
     // One barrier: the barrier stays in the first 10 steps (fresh agents are degraded), at the
     // five faults, while agent 1 loses messages (30-70 s) and while the rejoiners are
-    // degraded: 71 steps in this run, deterministic like the rest. The bounds leave room for
-    // a change of the degraded period; the rest sent observations ahead (6 agents, fewer
+    // degraded: 71 steps in this run, deterministic like the rest. Only in the first 10 and
+    // at the faults was no agent ahead, so only those 15 MEASURE ticks woke the swarm; in the
+    // others the tick woke the waiting agents alone (188 wake-ups). The bounds leave room
+    // for a change of the degraded period; the rest sent observations ahead (6 agents, fewer
     // while one is dead or stopped).
     let ahead = c1["obs_ahead"].as_u64().expect("obs_ahead");
     let fanouts = c1["measure_fanouts"].as_u64().expect("measure_fanouts");
-    assert!(ahead > 400 && fanouts < 100, "{c1}");
+    let singles = c1["measure_singles"].as_u64().expect("measure_singles");
+    assert!(ahead > 400 && fanouts <= 20 && singles > 0, "{c1}");
 }

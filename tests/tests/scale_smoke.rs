@@ -159,13 +159,19 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
                 assert_eq!(counters["single_wakeups"], 50 * n, "N={n}: {counters}");
             }
             if mode == "swarm" {
-                // The world's own counters: a step either sent every agent its observation
-                // ahead (and its MEASURE tick woke nobody) or none (the first steps, while the
-                // fresh agents are degraded and read their peers' tracks before they measure).
+                // The world's own counters: every agent of a step either got its observation
+                // ahead, or was woken by the MEASURE tick, alone or with the whole swarm (the
+                // first steps, while the fresh agents are degraded and read their peers' tracks
+                // before they measure).
                 let counters = common::world_counters(&timing);
                 let fanouts = counters["measure_fanouts"].as_u64().expect("measure_fanouts");
+                let singles = counters["measure_singles"].as_u64().expect("measure_singles");
                 assert_eq!(counters["steps"], 51, "N={n}: {counters}");
-                assert_eq!(counters["obs_ahead"], n * (51 - fanouts), "N={n}: {counters}");
+                assert_eq!(
+                    counters["obs_ahead"].as_u64().expect("obs_ahead") + singles,
+                    n * (51 - fanouts),
+                    "N={n}: {counters}"
+                );
                 assert!((1..=20).contains(&fanouts), "N={n}: {counters}");
             }
         }
