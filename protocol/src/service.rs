@@ -577,11 +577,11 @@ fn agent_of_listener(name: &str) -> Option<usize> {
 /// A process's own wake-up inbox: a listener on its event service.
 pub struct Inbox {
     listener: Listener<Ipc>,
-    /// Whether a wait already answered [`Wake::Terminate`]: each inbox says it once, so that a
-    /// loop that goes on waiting after it (a launcher reaping its roles) is not woken at once
-    /// forever.
-    terminate_told: AtomicBool,
 }
+
+/// Whether a wait of this process already answered [`Wake::Terminate`] for a signal that did
+/// not interrupt it ([`Inbox::wait`]).
+static TERMINATE_TOLD: AtomicBool = AtomicBool::new(false);
 
 /// Why [`Inbox::wait`] returned.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -641,17 +641,16 @@ impl Inbox {
             builder = builder.name(&pname);
         }
         let listener = builder.create().map_err(|e| err(format!("{e:?}")))?;
-        Ok(Self {
-            listener,
-            terminate_told: AtomicBool::new(false),
-        })
+        Ok(Self { listener })
     }
 
     /// Blocks (no spinning) until a notification arrives or `timeout` passes, then consumes
     /// every pending notification (events coalesce, so callers must drain their subscribers).
-    /// The first wait that ends after SIGINT/SIGTERM reached the process
-    /// ([`termination_requested`]) answers [`Wake::Terminate`], whether the signal interrupted
-    /// it or came before it.
+    /// A wait that SIGINT/SIGTERM interrupts answers [`Wake::Terminate`] ([`termination_requested`]);
+    /// so does, once in the process, the first wait to end after a signal that came outside
+    /// any wait. Not every later wait: a loop that goes on waiting after it (a launcher reaping
+    /// its roles, a world waiting for the recorder's last confirmation) must not be cut short,
+    /// while a second signal still interrupts it.
     pub fn wait(&self, timeout: Duration) -> Wake {
         let mut ignored = 0;
         self.wait_ids(timeout, &mut ignored)
@@ -675,12 +674,15 @@ impl Inbox {
             // Any signal interrupts the wait, and on Linux so does being stopped and continued
             // (SIGSTOP/SIGCONT: a `stop` fault), without any handler. Only SIGINT/SIGTERM
             // ([`termination_requested`]) mean "terminate"; anything else is a spurious wake-up.
-            Err(_) if self.tell_terminate() => return Wake::Terminate,
+            Err(_) if termination_requested() => {
+                TERMINATE_TOLD.store(true, Ordering::Relaxed);
+                return Wake::Terminate;
+            }
             Err(_) => return Wake::Timeout,
         }
         // A signal that came before the wait (or during it, without interrupting it) is told
         // here: one flag read per wait, after it, so at most one timeout late.
-        if self.tell_terminate() {
+        if termination_requested() && !TERMINATE_TOLD.swap(true, Ordering::Relaxed) {
             return Wake::Terminate;
         }
         // No second, non-blocking wait: `timed_wait` already consumed every pending event and
@@ -693,11 +695,6 @@ impl Inbox {
         } else {
             Wake::Timeout
         }
-    }
-
-    /// True if termination was requested and this inbox has not said so yet.
-    fn tell_terminate(&self) -> bool {
-        termination_requested() && !self.terminate_told.swap(true, Ordering::Relaxed)
     }
 }
 

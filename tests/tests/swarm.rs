@@ -170,5 +170,11 @@ fn ctrl_c_stops_the_swarm_and_leaves_nothing() {
     let s: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(s["outcome"], "terminated");
-    assert!(s["steps"].as_u64().unwrap() > 10);
+    let steps = s["steps"].as_u64().unwrap();
+    assert!(steps > 10);
+    // Nothing lost on the way out: a row of every agent for every step the summary counts.
+    let rows = RunResult::from_output(run, dir, &out).telemetry();
+    let agents = s["agents"].as_array().unwrap().len() as u64;
+    assert_eq!(rows.len() as u64, steps * agents, "telemetry rows of {steps} steps");
+    assert_eq!(rows.iter().map(|r| r["step"] as u64).max(), Some(steps - 1));
 }
