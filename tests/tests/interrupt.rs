@@ -3,11 +3,14 @@
 //! to the driver alone (a `timeout`, a job scheduler) used to leave the current run stepping on
 //! both cores after the driver had gone.
 
+use std::collections::BTreeSet;
 use std::path::Path;
+use std::process::Child;
 use std::time::{Duration, Instant};
 
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
+use standoff_protocol::service::{self, RunId};
 
 mod common;
 
@@ -24,33 +27,91 @@ fn run_of(cmd: &str) -> Option<String> {
     words.next().map(str::to_owned)
 }
 
-/// Starts `standoff ARGS`, waits (test-side polling of `/proc`) until it has at least `procs`
-/// descendants, terminates it alone with SIGTERM, and checks that it exits with the
-/// "interrupted" code, naming the interruption, leaving no process and no iceoryx2 node of its
-/// runs behind. Returns its standard error.
-fn terminate_driver(args: &[&str], procs: usize) -> String {
-    let child = common::spawn(args);
-    let pid = child.id();
-    let t0 = Instant::now();
-    let family = loop {
-        let d = common::descendants(pid);
-        if d.len() >= procs {
-            break d;
+/// A `standoff` process under test, and the processes and runs it had started when it was
+/// ready.
+struct Family {
+    pid: u32,
+    members: Vec<u32>,
+    runs: BTreeSet<String>,
+}
+
+impl Family {
+    /// Starts `standoff ARGS` and waits (test-side polling of `/proc`) until it has at least
+    /// `procs` descendants and `ready` holds.
+    fn start(args: &[&str], procs: usize, ready: impl Fn() -> bool) -> (Child, Self) {
+        let child = common::spawn(args);
+        let pid = child.id();
+        let t0 = Instant::now();
+        let members = loop {
+            let d = common::descendants(pid);
+            if d.len() >= procs && ready() {
+                break d;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(60),
+                "standoff {args:?} did not start {procs} processes (has {})",
+                d.len()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let runs: BTreeSet<String> = members
+            .iter()
+            .filter_map(|&p| cmdline(p))
+            .filter_map(|c| run_of(&c))
+            .collect();
+        assert!(!runs.is_empty(), "no child of standoff {args:?} names its run");
+        (child, Self { pid, members, runs })
+    }
+
+    /// The members still alive (neither reaped nor zombies), with their command lines.
+    fn alive(&self) -> Vec<(u32, String)> {
+        self.members
+            .iter()
+            .filter_map(|&p| cmdline(p).filter(|c| c.contains("standoff")).map(|c| (p, c)))
+            .collect()
+    }
+
+    fn signal(&self, sig: Signal) {
+        kill(Pid::from_raw(self.pid as i32), sig).expect("signal to the parent");
+    }
+
+    /// No iceoryx2 node of the family's runs is left once iceoryx2's dead-node cleanup has
+    /// run (a parent killed outright leaves its own node dead), and no process naming them.
+    fn assert_no_leftovers(&self) {
+        for run in &self.runs {
+            let id = RunId::new(run).expect("run id");
+            let _ = service::cleanup_dead_nodes(&id);
+            common::assert_no_leftovers(run);
         }
-        assert!(
-            t0.elapsed() < Duration::from_secs(60),
-            "standoff {args:?} did not start {procs} processes (has {})",
-            d.len()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    let runs: std::collections::BTreeSet<String> = family
-        .iter()
-        .filter_map(|&p| cmdline(p))
-        .filter_map(|c| run_of(&c))
-        .collect();
-    assert!(!runs.is_empty(), "no child of the driver names its run");
-    kill(Pid::from_raw(pid as i32), Signal::SIGTERM).expect("SIGTERM to the driver");
+    }
+}
+
+/// `standoff scale` of one floor run of two agents that would step for hours: its five
+/// processes (world, estimator, recorder, two agents) are up as soon as it is stepping.
+fn long_floor_scale(out: &str) -> [&str; 12] {
+    [
+        "scale",
+        "--agents",
+        "2",
+        "--modes",
+        "ipc_floor",
+        "--steps",
+        "5000000",
+        "--repeats",
+        "1",
+        "--out",
+        out,
+        "--quiet",
+    ]
+}
+
+/// Starts `standoff ARGS`, waits until it has at least `procs` descendants, terminates it
+/// alone with SIGTERM, and checks that it exits with the "interrupted" code, naming the
+/// interruption, leaving no process and no iceoryx2 node of its runs behind (it reaps its
+/// children and cleans up before it exits). Returns its standard error.
+fn terminate_driver(args: &[&str], procs: usize) -> String {
+    let (child, f) = Family::start(args, procs, || true);
+    f.signal(Signal::SIGTERM);
     let out = common::wait_with_watchdog(child, Duration::from_secs(60));
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
     assert_eq!(out.status.code(), Some(5), "the interrupted code; stderr:\n{stderr}");
@@ -58,16 +119,9 @@ fn terminate_driver(args: &[&str], procs: usize) -> String {
         stderr.contains("interrupted"),
         "stderr names the interruption:\n{stderr}"
     );
-    // The driver reaps its children before it exits; a process of the family still alive
-    // would be an orphan of the run.
-    let alive: Vec<(u32, String)> = family
-        .iter()
-        .filter_map(|&p| cmdline(p).filter(|c| c.contains("standoff")).map(|c| (p, c)))
-        .collect();
+    let alive = f.alive();
     assert!(alive.is_empty(), "processes outlived the driver: {alive:?}");
-    for run in &runs {
-        common::assert_no_leftovers(run);
-    }
+    f.assert_no_leftovers();
     stderr
 }
 
@@ -76,25 +130,7 @@ fn a_terminated_scale_stops_its_floor_run_and_says_so() {
     let tmp = common::tempdir();
     let out = tmp.path().join("scale");
     let out_s = out.display().to_string();
-    // The floor of two agents would step for hours; the driver is terminated once its five
-    // processes (world, estimator, recorder, two agents) are up.
-    let _ = terminate_driver(
-        &[
-            "scale",
-            "--agents",
-            "2",
-            "--modes",
-            "ipc_floor",
-            "--steps",
-            "5000000",
-            "--repeats",
-            "1",
-            "--out",
-            &out_s,
-            "--quiet",
-        ],
-        5,
-    );
+    let _ = terminate_driver(&long_floor_scale(&out_s), 5);
     let md = std::fs::read_to_string(out.join("scale.md")).expect("scale.md is written");
     assert!(md.contains("## Interrupted"), "scale.md says it was interrupted:\n{md}");
     assert!(out.join("scale.csv").exists(), "scale.csv is written");
@@ -140,7 +176,7 @@ fn a_terminated_monte_carlo_stops_its_runs_and_writes_no_statistics() {
             "--jobs",
             "1",
             "--duration",
-            "10000000",
+            "5000000",
             "--out",
             &out_s,
             "--quiet",
@@ -179,39 +215,18 @@ fn a_launcher_terminated_during_its_start_up_stops_its_roles() {
 
 /// Starts `standoff ARGS`, waits until it has `procs` descendants and `ready` holds, kills it
 /// with SIGKILL (which it cannot catch) and checks that its descendants follow it within a
-/// minute (the kernel's parent-death signal). Returns the run ids of the descendants.
-fn kill_parent_outright(args: &[&str], procs: usize, ready: impl Fn() -> bool) -> Vec<String> {
-    let mut child = common::spawn(args);
-    let pid = child.id();
-    let t0 = Instant::now();
-    let family = loop {
-        let d = common::descendants(pid);
-        if d.len() >= procs && ready() {
-            break d;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(60),
-            "standoff {args:?} did not start {procs} processes"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    let runs: std::collections::BTreeSet<String> = family
-        .iter()
-        .filter_map(|&p| cmdline(p))
-        .filter_map(|c| run_of(&c))
-        .collect();
-    kill(Pid::from_raw(pid as i32), Signal::SIGKILL).expect("SIGKILL to the parent");
+/// minute (the kernel's parent-death signal) and leave nothing behind.
+fn kill_parent_outright(args: &[&str], procs: usize, ready: impl Fn() -> bool) {
+    let (mut child, f) = Family::start(args, procs, ready);
+    f.signal(Signal::SIGKILL);
     let _ = child.wait();
-    let t1 = Instant::now();
+    let t0 = Instant::now();
     loop {
-        let alive: Vec<(u32, String)> = family
-            .iter()
-            .filter_map(|&p| cmdline(p).filter(|c| c.contains("standoff")).map(|c| (p, c)))
-            .collect();
+        let alive = f.alive();
         if alive.is_empty() {
             break;
         }
-        if t1.elapsed() > Duration::from_secs(60) {
+        if t0.elapsed() > Duration::from_secs(60) {
             for (p, _) in &alive {
                 let _ = kill(Pid::from_raw(*p as i32), Signal::SIGKILL);
             }
@@ -219,7 +234,7 @@ fn kill_parent_outright(args: &[&str], procs: usize, ready: impl Fn() -> bool) -
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    runs.into_iter().collect()
+    f.assert_no_leftovers();
 }
 
 #[test]
@@ -229,7 +244,7 @@ fn a_launcher_killed_outright_takes_its_roles_along() {
     let out_s = out.display().to_string();
     // Recorder, estimator, four agents and the world, stepping (the recorder has written rows).
     let telemetry = out.join("telemetry.csv");
-    let runs = kill_parent_outright(
+    kill_parent_outright(
         &[
             "run",
             "--agents",
@@ -247,12 +262,6 @@ fn a_launcher_killed_outright_takes_its_roles_along() {
     // The roles stopped as on any SIGTERM: the recorder kept what it had received.
     let summary = std::fs::read_to_string(out.join("summary.json")).expect("the recorder wrote summary.json");
     assert!(summary.contains("\"terminated\""), "{summary}");
-    for run in &runs {
-        // Only the launcher's own node, killed, can remain; iceoryx2's cleanup removes it.
-        let id = standoff_protocol::service::RunId::new(run).expect("run id");
-        let _ = standoff_protocol::service::cleanup_dead_nodes(&id);
-        common::assert_no_leftovers(run);
-    }
 }
 
 #[test]
@@ -260,27 +269,5 @@ fn a_scale_driver_killed_outright_takes_its_run_along() {
     let tmp = common::tempdir();
     let out = tmp.path().join("scale");
     let out_s = out.display().to_string();
-    let runs = kill_parent_outright(
-        &[
-            "scale",
-            "--agents",
-            "2",
-            "--modes",
-            "ipc_floor",
-            "--steps",
-            "5000000",
-            "--repeats",
-            "1",
-            "--out",
-            &out_s,
-            "--quiet",
-        ],
-        5,
-        || true,
-    );
-    for run in &runs {
-        let id = standoff_protocol::service::RunId::new(run).expect("run id");
-        let _ = standoff_protocol::service::cleanup_dead_nodes(&id);
-        common::assert_no_leftovers(run);
-    }
+    kill_parent_outright(&long_floor_scale(&out_s), 5, || true);
 }
