@@ -1,5 +1,6 @@
-//! Ctrl-C and SIGTERM for the drivers that run whole swarms as children (`standoff scale`,
-//! `standoff mc`): the children go with the driver.
+//! Ctrl-C, SIGTERM and SIGKILL of the processes that run others as children (the drivers
+//! `standoff scale` and `standoff mc`, and for SIGKILL also the launcher): the children go
+//! with them.
 //!
 //! Without this, a driver killed by SIGTERM (a `timeout`, a job scheduler, `kill`) died at once
 //! and left its current run behind: a swarm of up to 67 processes stepping on both cores for
@@ -24,10 +25,9 @@
 //! waits for its run). Roles started by hand have no such parent and are left alone.
 
 use std::collections::BTreeSet;
+use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
-
-use std::process::Command;
 
 use anyhow::{Context as _, Result};
 use nix::sys::signal::{SigSet, Signal, kill, raise};
