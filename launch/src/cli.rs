@@ -86,8 +86,14 @@ pub enum Command {
         wait_ms: u64,
     },
     /// Monte Carlo over seeds: statistics vs the PCRLB and NEES consistency.
+    ///
+    /// Ctrl-C or SIGTERM stops the runs in progress and writes no statistics (exit code 5); the
+    /// finished runs stay in the output directory's `runs/`.
     Mc(crate::mc::McArgs),
     /// Scaling experiment over N: the swarm against its IPC and compute floors.
+    ///
+    /// Ctrl-C or SIGTERM stops the run in progress and writes the tables and figures of the
+    /// complete runs (exit code 5).
     Scale(crate::scale::ScaleArgs),
     /// The IPC floor's world (spawned by `standoff scale`).
     #[command(hide = true, name = "floor-world")]
