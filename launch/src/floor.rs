@@ -57,6 +57,7 @@ use iceoryx2::port::notifier::ListenerKey;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::Node;
 use standoff_agents::agent::Agent;
 use standoff_agents::config;
 use standoff_agents::filter::{PeerTrack, TrackFilter};
@@ -101,25 +102,45 @@ pub struct FloorWorldArgs {
     /// How long one half-step may wait for the last answer before the floor fails, ms.
     #[arg(long, default_value_t = 10_000)]
     pub deadline_ms: u64,
-    /// All-to-all peer messages instead of the world's relay (see the module documentation).
-    #[arg(long)]
-    pub broadcast: bool,
-    /// Two barriers per step: every observation sent with its MEASURE tick (module
-    /// documentation).
-    #[arg(long, conflicts_with = "broadcast")]
-    pub two_barriers: bool,
+    /// Which message pattern to exchange (see the module documentation).
+    #[arg(long, value_enum, default_value_t = Pattern::Relay)]
+    pub pattern: Pattern,
 }
 
-impl FloorWorldArgs {
+/// The message pattern of an IPC floor (module documentation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Pattern {
+    /// The swarm's: the world's relays, one barrier per step, estimator and recorder traffic.
+    Relay,
+    /// The swarm's former step: every observation sent with the MEASURE tick.
+    TwoBarriers,
+    /// The swarm's former all-to-all peer messages, without estimator and recorder.
+    Broadcast,
+    /// The bare world → agents → world barrier of the reference figures: one tick that
+    /// wakes the swarm, one answer per agent; no observations, relays, estimator or recorder.
+    Barrier,
+}
+
+impl Pattern {
     /// Observations go out as the states come, each agent woken alone.
-    fn one_barrier(&self) -> bool {
-        one_barrier(self.broadcast, self.two_barriers)
+    fn one_barrier(self) -> bool {
+        self == Pattern::Relay
     }
-}
 
-/// The floor's default pattern, the swarm's: neither all-to-all nor two barriers.
-fn one_barrier(broadcast: bool, two_barriers: bool) -> bool {
-    !broadcast && !two_barriers
+    /// The world relays the peer messages and carries the estimator's and recorder's traffic.
+    fn relayed(self) -> bool {
+        matches!(self, Pattern::Relay | Pattern::TwoBarriers)
+    }
+
+    /// The name of the mode of `standoff scale` that runs this pattern.
+    fn mode_name(self) -> &'static str {
+        match self {
+            Pattern::Relay => "ipc_floor",
+            Pattern::TwoBarriers => "ipc_two_barriers",
+            Pattern::Broadcast => "ipc_broadcast",
+            Pattern::Barrier => "ipc_barrier",
+        }
+    }
 }
 
 /// `standoff floor-agent` (hidden): one IPC floor agent.
@@ -137,19 +158,9 @@ pub struct FloorAgentArgs {
     /// How long to wait without a tick before giving up, ms.
     #[arg(long, default_value_t = 60_000)]
     pub wait_ms: u64,
-    /// All-to-all peer messages instead of the world's relay (see the module documentation).
-    #[arg(long)]
-    pub broadcast: bool,
-    /// Two barriers per step: measure at the MEASURE tick (module documentation).
-    #[arg(long, conflicts_with = "broadcast")]
-    pub two_barriers: bool,
-}
-
-impl FloorAgentArgs {
-    /// Measure when the observation arrives, woken alone.
-    fn one_barrier(&self) -> bool {
-        one_barrier(self.broadcast, self.two_barriers)
-    }
+    /// Which message pattern to exchange (see the module documentation).
+    #[arg(long, value_enum, default_value_t = Pattern::Relay)]
+    pub pattern: Pattern,
 }
 
 /// `standoff floor-compute` (hidden): the compute floor.
@@ -538,15 +549,17 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         .create()
         .map_err(ipc("tick publisher"))?;
     let mut obs = Vec::with_capacity(n);
-    for i in 0..n as u32 {
+    // The bare barrier sends no observations.
+    for i in 0..if a.pattern == Pattern::Barrier { 0 } else { n as u32 } {
         let svc = open_pubsub::<Obs>(&node, &run, &names::obs(i), spec::obs(&qos), &qos)?;
         obs.push(svc.publisher_builder().create().map_err(ipc("obs publisher"))?);
     }
-    let info = open_pubsub::<Info>(&node, &run, names::INFO, peer_spec(&qos, a.broadcast), &qos)?
+    let broadcast = a.pattern == Pattern::Broadcast;
+    let info = open_pubsub::<Info>(&node, &run, names::INFO, peer_spec(&qos, broadcast), &qos)?
         .subscriber_builder()
         .create()
         .map_err(ipc("info subscriber"))?;
-    let state = open_pubsub::<State>(&node, &run, names::STATE, peer_spec(&qos, a.broadcast), &qos)?
+    let state = open_pubsub::<State>(&node, &run, names::STATE, peer_spec(&qos, broadcast), &qos)?
         .subscriber_builder()
         .create()
         .map_err(ipc("state subscriber"))?;
@@ -554,7 +567,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         .subscriber_builder()
         .create()
         .map_err(ipc("hello subscriber"))?;
-    let batches = if a.broadcast {
+    let batches = if !a.pattern.relayed() {
         None
     } else {
         let ip = open_pubsub_slice::<Info>(&node, &run, names::INFO_RELAY, spec::relay(&qos), &qos)?
@@ -569,7 +582,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
             .map_err(ipc("state relay publisher"))?;
         Some((ip, sp))
     };
-    let side = if a.broadcast {
+    let side = if !a.pattern.relayed() {
         None
     } else {
         Some(Side {
@@ -616,7 +629,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         peer_states_seen: 0,
     };
     w.startup(Duration::from_millis(a.startup_ms))?;
-    if a.one_barrier() {
+    if a.pattern.one_barrier() {
         // Every floor agent said hello, so its named listener exists.
         let keys = w.wake_swarm.agent_keys(n);
         if let Some(i) = keys.iter().position(Option::is_none) {
@@ -630,8 +643,21 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
     let mut step_ns = Vec::with_capacity(a.steps as usize + 1);
     for k in 0..=a.steps {
         let t0 = Instant::now();
+        if a.pattern == Pattern::Barrier {
+            // One tick wakes the swarm; every agent answers and wakes the world.
+            w.states.clear();
+            w.tick(k, tick_kind::FUSE, all_mask(n))?;
+            w.collect(k, true)?;
+            let wall_ns = t0.elapsed().as_nanos() as u64;
+            step_ns.push(StepTiming {
+                wall_ns,
+                measure_ns: 0,
+                fuse_ns: wall_ns,
+            });
+            continue;
+        }
         // One barrier: from step 1 on, every observation went out with its agent's state.
-        let sent_ahead = a.one_barrier() && k > 0;
+        let sent_ahead = a.pattern.one_barrier() && k > 0;
         if !sent_ahead {
             for i in 0..n {
                 w.send_obs(k, i)?;
@@ -680,7 +706,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
     if let Some(p) = &a.timing_out {
         let steps = a.steps + 1;
         let counters = serde_json::json!({
-            "mode": if a.broadcast { "ipc_broadcast" } else if a.two_barriers { "ipc_two_barriers" } else { "ipc_floor" },
+            "mode": a.pattern.mode_name(),
             "agents": n,
             "steps": steps,
             "world_wakeups": w.stats.wakeups,
@@ -760,8 +786,12 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
     let node = service::create_node(&run, &format!("agent-{id}"))?;
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let qos = Qos::for_swarm(a.agents);
+    if a.pattern == Pattern::Barrier {
+        return barrier_agent(&node, &run, id, &qos, a.wait_ms);
+    }
+    let broadcast = a.pattern == Pattern::Broadcast;
     // The same ports in the same order as the real agent (`agents::shell`).
-    let inbox = if a.one_barrier() {
+    let inbox = if a.pattern.one_barrier() {
         // The world wakes this agent alone when its observation is out.
         Inbox::named(
             &node,
@@ -778,10 +808,10 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
         .subscriber_builder()
         .create()
         .map_err(ipc("tick subscriber"))?;
-    let info_svc = open_pubsub::<Info>(&node, &run, names::INFO, peer_spec(&qos, a.broadcast), &qos)?;
-    let state_svc = open_pubsub::<State>(&node, &run, names::STATE, peer_spec(&qos, a.broadcast), &qos)?;
+    let info_svc = open_pubsub::<Info>(&node, &run, names::INFO, peer_spec(&qos, broadcast), &qos)?;
+    let state_svc = open_pubsub::<State>(&node, &run, names::STATE, peer_spec(&qos, broadcast), &qos)?;
     // Relay: every agent subscribes to the world's two relays only; broadcast: to every peer.
-    let (infos, states) = if a.broadcast {
+    let (infos, states) = if broadcast {
         (
             PeerFeed::Direct(info_svc.subscriber_builder().create().map_err(ipc("info subscriber"))?),
             PeerFeed::Direct(
@@ -851,7 +881,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
             ticks.push(*t);
         }
         let mut observed = false;
-        if a.one_barrier() {
+        if a.pattern.one_barrier() {
             let mut newest: Option<u64> = None;
             while let Ok(Some(o)) = obs_sub.receive() {
                 newest = newest.max(Some(o.step));
@@ -894,7 +924,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                     return Ok(exit::OK);
                 }
                 // One barrier: the observation, not the tick, starts the MEASURE half.
-                tick_kind::MEASURE if a.one_barrier() => {}
+                tick_kind::MEASURE if a.pattern.one_barrier() => {}
                 tick_kind::MEASURE if t.alive_mask & me != 0 => {
                     // Peers' states of the previous step, then the own observation, as the agent.
                     let mark = profile::now();
@@ -907,7 +937,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                 }
                 tick_kind::FUSE if t.alive_mask & me != 0 => {
                     let mark = profile::now();
-                    let mark = if a.one_barrier() {
+                    let mark = if a.pattern.one_barrier() {
                         // The peers' previous states were relayed before this tick, after the
                         // observation that started our MEASURE half.
                         states_seen = count_states(k);
@@ -941,6 +971,77 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                 }
                 _ => {}
             }
+        }
+    }
+}
+
+/// One agent of the bare barrier ([`Pattern::Barrier`]): at every tick it answers with one
+/// `State` on the uplink and wakes the world with its own event id, until STOP. Returns the
+/// process exit code.
+///
+/// # Errors
+/// iceoryx2 failures.
+fn barrier_agent(node: &Node<Ipc>, run: &RunId, id: u32, qos: &Qos, wait_ms: u64) -> Result<i32> {
+    let boot = Qos::for_swarm(msg::MAX_AGENTS);
+    let inbox = Inbox::new(node, run, names::EV_SWARM, boot.slots, &boot)?;
+    let tick = open_pubsub::<Tick>(node, run, names::TICK, spec::tick(qos), qos)?
+        .subscriber_builder()
+        .create()
+        .map_err(ipc("tick subscriber"))?;
+    let hello = open_pubsub::<Hello>(node, run, names::HELLO, spec::hello(qos), qos)?
+        .publisher_builder()
+        .create()
+        .map_err(ipc("hello publisher"))?;
+    let wake_world = Waker::new(node, run, names::EV_WORLD, boot.slots, &boot)?;
+    let answer = open_pubsub::<State>(node, run, names::STATE, peer_spec(qos, false), qos)?
+        .publisher_builder()
+        .create()
+        .map_err(ipc("state publisher"))?;
+    announce(&hello, &wake_world, role::AGENT, id);
+    let mut started = false;
+    let mut last_tick = Instant::now();
+    let idle = Duration::from_millis(wait_ms);
+    loop {
+        let mut ticked = false;
+        while let Ok(Some(t)) = tick.receive() {
+            ticked = true;
+            match t.kind {
+                tick_kind::STOP => return Ok(exit::OK),
+                tick_kind::FUSE => {
+                    let s = State {
+                        step: t.step,
+                        sender: id,
+                        flags: 0,
+                        u1: 0.0,
+                        u2: 0.0,
+                        phase: 0.0,
+                        m: [[0.0; 2]; 2],
+                        mean: [0.0; 4],
+                        cov: [[0.0; 4]; 4],
+                        rejected: 0,
+                        fused: 0,
+                    };
+                    answer.send_copy(s).map_err(ipc("state send"))?;
+                    wake_world.wake_as(id);
+                }
+                _ => {}
+            }
+        }
+        if ticked {
+            started = true;
+            last_tick = Instant::now();
+            continue;
+        }
+        let slice = if started { idle } else { Duration::from_millis(100) };
+        let mut ignored = 0;
+        match inbox.wait_ids(slice, &mut ignored) {
+            Wake::Terminate => return Ok(exit::TERMINATED),
+            Wake::Timeout | Wake::PeerDied if !started => announce(&hello, &wake_world, role::AGENT, id),
+            _ => {}
+        }
+        if last_tick.elapsed() > idle {
+            eprintln!("floor agent {id}: no tick for {} ms; exiting", idle.as_millis());
+            return Ok(EXIT_DEADLINE);
         }
     }
 }

@@ -13,6 +13,8 @@
 //! |                 | tick, two barriers per step (the former step, for comparison, on request)    |
 //! | `ipc_two_barriers` | the IPC floor with two barriers per step (observations sent with the     |
 //! |                 | MEASURE tick: the swarm's former pattern, for comparison, on request)        |
+//! | `ipc_barrier`   | the bare world → agents → world barrier the reference figures are    |
+//! |                 | for: one tick waking the swarm, one answer per agent (the host's speed)      |
 //!
 //! For every N, mode and repeat it spawns the run as a child of this executable, watches it
 //! from outside and reads what it wrote:
@@ -91,6 +93,11 @@ pub enum Mode {
     /// observation ahead; the same results), for comparison; not run unless asked for.
     #[value(name = "swarm_two_barriers")]
     SwarmTwoBarriers,
+    /// The bare barrier of the reference figures: one tick that wakes the swarm, one
+    /// answer per agent that wakes the world; no observations, relays, estimator or recorder.
+    /// It measures the host: how fast this machine wakes N processes and hears from them.
+    #[value(name = "ipc_barrier")]
+    IpcBarrier,
 }
 
 impl Mode {
@@ -103,6 +110,7 @@ impl Mode {
             Mode::IpcBroadcast => "ipc_broadcast",
             Mode::IpcTwoBarriers => "ipc_two_barriers",
             Mode::SwarmTwoBarriers => "swarm_two_barriers",
+            Mode::IpcBarrier => "ipc_barrier",
         }
     }
 
@@ -114,6 +122,7 @@ impl Mode {
             Mode::IpcBroadcast => "ib",
             Mode::IpcTwoBarriers => "i2",
             Mode::SwarmTwoBarriers => "s2",
+            Mode::IpcBarrier => "bb",
         }
     }
 }
@@ -133,7 +142,11 @@ pub struct ScaleArgs {
     #[arg(long, default_value_t = 3)]
     pub repeats: usize,
     /// Modes to run, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "swarm,ipc_floor,compute_floor")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "swarm,ipc_floor,compute_floor,ipc_barrier"
+    )]
     pub modes: Vec<Mode>,
     /// Output directory (default: runs/scale).
     #[arg(long)]
@@ -190,6 +203,9 @@ pub struct Traffic {
 ///   single wake-ups: N - 1 notifications fewer and one wake-up (the estimator's) more.
 /// - `ipc_broadcast`: every agent's `Info` and `State` go to every agent and the world directly
 ///   (no relay): 3N + 2 samples, 2N² + 5N deliveries.
+/// - `ipc_barrier`: one tick to N agents, one `State` from each to the world: N + 1 samples, 2N
+///   deliveries; N + 1 notifications, which send 2N datagrams (the tick's to N listeners, and
+///   each answer's to the world's).
 /// - `compute_floor`: nothing crosses a process boundary.
 pub fn traffic(mode: Mode, n: u64) -> Traffic {
     let sz = |s: usize| s as u64;
@@ -240,6 +256,14 @@ pub fn traffic(mode: Mode, n: u64) -> Traffic {
                 wakeups: 2 * n + 2 * n,
             }
         }
+        Mode::IpcBarrier => Traffic {
+            msgs: n + 1,
+            bytes: tick + n * state,
+            deliveries: 2 * n,
+            delivered_bytes: n * tick + n * state,
+            notifications: 1 + n,
+            wakeups: 2 * n,
+        },
         Mode::ComputeFloor => Traffic::default(),
     }
 }
@@ -599,10 +623,11 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
                 spawn(p, &args, &log, &[(crate::roles::BARRIERS_ENV, barriers)])?,
             ));
         }
-        Mode::IpcFloor | Mode::IpcBroadcast | Mode::IpcTwoBarriers => {
+        Mode::IpcFloor | Mode::IpcBroadcast | Mode::IpcTwoBarriers | Mode::IpcBarrier => {
             let pattern: Vec<String> = match p.mode {
-                Mode::IpcBroadcast => vec!["--broadcast".into()],
-                Mode::IpcTwoBarriers => vec!["--two-barriers".into()],
+                Mode::IpcBroadcast => vec!["--pattern".into(), "broadcast".into()],
+                Mode::IpcTwoBarriers => vec!["--pattern".into(), "two-barriers".into()],
+                Mode::IpcBarrier => vec!["--pattern".into(), "barrier".into()],
                 _ => Vec::new(),
             };
             // Agents first, the world last, as the launcher does; the world leads the list.
@@ -621,7 +646,7 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
             }
             // The relay floor carries the estimator's and recorder's traffic too, as the
             // launcher starts them: recorder and estimator before the agents.
-            if p.mode != Mode::IpcBroadcast {
+            if matches!(p.mode, Mode::IpcFloor | Mode::IpcTwoBarriers) {
                 for role in ["floor-recorder", "floor-estimator"] {
                     let args: Vec<String> =
                         vec![role.into(), "--run".into(), rid.clone(), "--agents".into(), n.clone()];
@@ -1262,6 +1287,49 @@ fn targets(rows: &[Row]) -> Vec<(String, String, String)> {
     out
 }
 
+/// The reference figures for the bare barrier on "this kind of machine", ticks/s, and
+/// the swarm's throughput targets at the same N.
+const BARRIER_REFERENCE: [(usize, f64, f64, f64); 2] = [(32, 2500.0, 3300.0, 1000.0), (64, 1000.0, 1900.0, 400.0)];
+
+/// `scale.md`'s comparison of this host with the machine of the reference figures: the
+/// bare barrier (`ipc_barrier`) measured here against the reference range, and the swarm's
+/// throughput as a share of the barrier's beside the share the target asks for on the
+/// reference machine (target / reference: from its fastest to its slowest end).
+fn host_table(s: &mut String, rows: &[Row]) {
+    let lines: Vec<String> = BARRIER_REFERENCE
+        .iter()
+        .filter_map(|&(n, lo, hi, target)| {
+            let b = find(rows, n, Mode::IpcBarrier)?;
+            let sw = find(rows, n, Mode::Swarm).map_or(f64::NAN, |r| r.steps_per_s);
+            let fl = find(rows, n, Mode::IpcFloor).map_or(f64::NAN, |r| r.steps_per_s);
+            Some(format!(
+                "| {n} | {} | {lo:.0}–{hi:.0} | {} | {} | {} | {:.2}–{:.2} |",
+                cell(b.steps_per_s, 0),
+                cell(fl / b.steps_per_s, 2),
+                cell(sw / b.steps_per_s, 2),
+                cell(sw, 0),
+                target / hi,
+                target / lo,
+            ))
+        })
+        .collect();
+    if lines.is_empty() {
+        return;
+    }
+    let _ = writeln!(s, "\n## The host against the issue's reference\n");
+    let _ = writeln!(
+        s,
+        "The bare barrier (`ipc_barrier`: one tick that wakes the swarm, one answer per agent) is what the issue's reference figures measured on its machine. Its steps/s here say how fast this host is at the moment; the shares are steps/s divided by the barrier's. The last column is the share the throughput target asks for on the reference machine: a swarm whose share reaches its upper end meets the target on any host as fast as the reference's slowest.\n"
+    );
+    let _ = writeln!(
+        s,
+        "| N | ipc_barrier steps/s | reference steps/s | ipc_floor share | swarm share | swarm steps/s | share the target needs |\n|---:|---:|---:|---:|---:|---:|---:|"
+    );
+    for l in lines {
+        let _ = writeln!(s, "{l}");
+    }
+}
+
 /// `scale.md`'s account of where a step goes: each half and the world's own share, per mode,
 /// and what the swarm spends beyond the IPC floor in each.
 fn halves_table(s: &mut String, rows: &[Row], ns: &[usize]) {
@@ -1319,10 +1387,15 @@ fn markdown(
     );
     let _ = writeln!(s, "## Time per step and the floors\n");
     // The on-request floors get a column each when they were run.
-    let extra_modes: Vec<Mode> = [Mode::IpcBroadcast, Mode::IpcTwoBarriers, Mode::SwarmTwoBarriers]
-        .into_iter()
-        .filter(|&m| rows.iter().any(|r| r.mode == m))
-        .collect();
+    let extra_modes: Vec<Mode> = [
+        Mode::IpcBarrier,
+        Mode::IpcBroadcast,
+        Mode::IpcTwoBarriers,
+        Mode::SwarmTwoBarriers,
+    ]
+    .into_iter()
+    .filter(|&m| rows.iter().any(|r| r.mode == m))
+    .collect();
     let _ = writeln!(
         s,
         "| N | swarm µs/step | ipc_floor µs/step | compute_floor µs/step | swarm / ipc_floor | swarm / compute_floor | swarm steps/s | swarm p99 µs |{}",
@@ -1368,6 +1441,7 @@ fn markdown(
             let _ = writeln!(s, "| {what} | {got} | {verdict} |");
         }
     }
+    host_table(&mut s, rows);
     let _ = writeln!(s, "\n## Every mode\n");
     let _ = writeln!(
         s,
@@ -1556,6 +1630,7 @@ fn plot(out: &Path, rows: &[Row]) -> Result<Vec<PathBuf>> {
         Mode::ComputeFloor,
         Mode::IpcTwoBarriers,
         Mode::SwarmTwoBarriers,
+        Mode::IpcBarrier,
     ];
     let line = |m: Mode, label: String, dashed: bool, f: &dyn Fn(&Row) -> f64| -> Option<Series> {
         let points: Vec<(f64, f64)> = rows
@@ -1784,6 +1859,47 @@ mod tests {
         assert_eq!(two.notifications, one.notifications - 63);
         assert_eq!(two.wakeups, one.wakeups + 1);
         assert_eq!(traffic(Mode::ComputeFloor, 64), Traffic::default());
+        // The bare barrier: one tick to every agent, one answer from each.
+        let bb = traffic(Mode::IpcBarrier, 4);
+        assert_eq!((bb.msgs, bb.deliveries, bb.notifications, bb.wakeups), (5, 8, 5, 8));
+        assert_eq!(bb.bytes, (size_of::<Tick>() + 4 * size_of::<State>()) as u64);
+    }
+
+    #[test]
+    fn the_host_table_compares_the_barrier_with_the_reference() {
+        let run = |n, mode, ns: u64| RunResult {
+            mode: Some(mode),
+            n,
+            halves: vec![
+                StepTiming {
+                    wall_ns: ns,
+                    measure_ns: 0,
+                    fuse_ns: ns,
+                };
+                10
+            ],
+            ..RunResult::default()
+        };
+        // N = 32: barrier 2 000 steps/s, floor 1 000, swarm 800; N = 64 has no barrier run.
+        let rs = rows(&[
+            run(32, Mode::Swarm, 1_250_000),
+            run(32, Mode::IpcFloor, 1_000_000),
+            run(32, Mode::IpcBarrier, 500_000),
+            run(64, Mode::Swarm, 2_500_000),
+        ]);
+        let md = markdown(&rs, &test_args(), &[], None, "test");
+        assert!(md.contains("## The host against the issue's reference"), "{md}");
+        assert!(
+            md.contains("| 32 | 2000 | 2500–3300 | 0.50 | 0.40 | 800 | 0.30–0.40 |"),
+            "{md}"
+        );
+        assert!(
+            !md.lines().any(|l| l.starts_with("| 64 | ") && l.contains("1000–1900")),
+            "{md}"
+        );
+        // Without a barrier run there is no such section.
+        let md = markdown(&rs[..1], &test_args(), &[], None, "test");
+        assert!(!md.contains("issue's reference"), "{md}");
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! Smoke test of `standoff scale`: a tiny experiment (N = 1 and 4, 50 steps, one repeat) runs
-//! every mode as real processes and writes a consistent table, report and plots. It checks
+//! every default mode as real processes and writes a consistent table, report and plots. It checks
 //! shapes and consistency only, never a time (benchmarks measure time, tests do not).
 
 use std::collections::BTreeMap;
@@ -97,7 +97,7 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             .unwrap_or_else(|_| panic!("{col} = {:?} is not a number", row[col]))
     };
     for n in [1u64, 4] {
-        for mode in ["swarm", "ipc_floor", "compute_floor"] {
+        for mode in ["swarm", "ipc_floor", "compute_floor", "ipc_barrier"] {
             let row = rows
                 .get(&(n, mode.to_owned()))
                 .unwrap_or_else(|| panic!("no row for N={n} {mode}"));
@@ -107,8 +107,10 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             let (med, p99) = (num(row, "latency_median_us"), num(row, "latency_p99_us"));
             assert!(med > 0.0 && p99 >= med, "N={n} {mode}: median {med} µs, p99 {p99} µs");
             let (measure, fuse) = (num(row, "measure_median_us"), num(row, "fuse_median_us"));
+            // The bare barrier has one half: the tick and its answers.
+            let bare = mode == "ipc_barrier";
             assert!(
-                measure > 0.0 && fuse > 0.0 && num(row, "world_median_us") >= 0.0,
+                (measure > 0.0 || bare && measure == 0.0) && fuse > 0.0 && num(row, "world_median_us") >= 0.0,
                 "N={n} {mode}: halves {measure} + {fuse} µs"
             );
             assert!(num(row, "rss_peak_kb") > 0.0, "N={n} {mode}: no RSS");
@@ -118,6 +120,7 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             // recorder's included.
             let (want, want_deliveries) = match mode {
                 "swarm" | "ipc_floor" => (3 * n + 6, 7 * n + 11),
+                "ipc_barrier" => (n + 1, 2 * n),
                 _ => (0, 0),
             };
             assert_eq!(msgs, want, "N={n} {mode}: messages per step");
@@ -137,11 +140,24 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
                 standoff_protocol::timing::from_csv(&text).unwrap_or_else(|e| panic!("{}: {e}", timing.display()));
             assert_eq!(steps.len(), 51, "{}", timing.display());
             for (k, st) in steps.iter().enumerate() {
+                let halves_ok = if bare {
+                    st.measure_ns == 0 && st.fuse_ns == st.wall_ns && st.wall_ns > 0
+                } else {
+                    st.measure_ns > 0 && st.fuse_ns > 0 && st.measure_ns + st.fuse_ns <= st.wall_ns
+                };
                 assert!(
-                    st.measure_ns > 0 && st.fuse_ns > 0 && st.measure_ns + st.fuse_ns <= st.wall_ns,
+                    halves_ok,
                     "{} step {k}: the halves {st:?} do not fit in the step",
                     timing.display()
                 );
+            }
+            if bare {
+                // Nobody is woken alone and no MEASURE tick wakes anyone: one fan-out per step.
+                let counters = common::world_counters(&timing);
+                assert_eq!(counters["mode"], "ipc_barrier", "N={n}: {counters}");
+                assert_eq!(counters["steps"], 51, "N={n}: {counters}");
+                assert_eq!(counters["single_wakeups"], 0, "N={n}: {counters}");
+                assert_eq!(counters["measure_fanouts"], 0, "N={n}: {counters}");
             }
             if mode == "ipc_floor" {
                 // The floor's agents found every peer message of the pattern.
@@ -178,8 +194,8 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
     }
     assert_eq!(
         rows.len(),
-        6,
-        "exactly 2 N x 3 modes: {:?}",
+        8,
+        "exactly 2 N x 4 modes: {:?}",
         rows.keys().collect::<Vec<_>>()
     );
 
