@@ -119,6 +119,12 @@ pub enum Pattern {
     /// The bare world → agents → world barrier of the reference figures: one tick that
     /// wakes the swarm, one answer per agent; no observations, relays, estimator or recorder.
     Barrier,
+    /// A protocol the swarm does not have, for comparison: one wake-up per agent and step. The
+    /// world relays every robot's raw observation as one slice with the states of the step
+    /// before and wakes the swarm once; each agent would compute every peer's information
+    /// itself and answers with its `State` alone. The relay's and estimator's and recorder's
+    /// traffic as in `Relay`.
+    OneWake,
 }
 
 impl Pattern {
@@ -129,7 +135,18 @@ impl Pattern {
 
     /// The world relays the peer messages and carries the estimator's and recorder's traffic.
     fn relayed(self) -> bool {
-        matches!(self, Pattern::Relay | Pattern::TwoBarriers)
+        matches!(self, Pattern::Relay | Pattern::TwoBarriers | Pattern::OneWake)
+    }
+
+    /// The world sends each agent its own observation (not the bare barrier, nor one wake-up,
+    /// whose observations travel in the relay).
+    fn sends_obs(self) -> bool {
+        !matches!(self, Pattern::Barrier | Pattern::OneWake)
+    }
+
+    /// The agents read the peers' previous states at the FUSE tick (not at MEASURE).
+    fn states_at_fuse(self) -> bool {
+        matches!(self, Pattern::Relay | Pattern::OneWake)
     }
 
     /// The name of the mode of `standoff scale` that runs this pattern.
@@ -139,6 +156,7 @@ impl Pattern {
             Pattern::TwoBarriers => "ipc_two_barriers",
             Pattern::Broadcast => "ipc_broadcast",
             Pattern::Barrier => "ipc_barrier",
+            Pattern::OneWake => "ipc_one_wake",
         }
     }
 }
@@ -549,8 +567,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         .create()
         .map_err(ipc("tick publisher"))?;
     let mut obs = Vec::with_capacity(n);
-    // The bare barrier sends no observations.
-    for i in 0..if a.pattern == Pattern::Barrier { 0 } else { n as u32 } {
+    for i in 0..if a.pattern.sends_obs() { n as u32 } else { 0 } {
         let svc = open_pubsub::<Obs>(&node, &run, &names::obs(i), spec::obs(&qos), &qos)?;
         obs.push(svc.publisher_builder().create().map_err(ipc("obs publisher"))?);
     }
@@ -658,7 +675,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         }
         // One barrier: from step 1 on, every observation went out with its agent's state.
         let sent_ahead = a.pattern.one_barrier() && k > 0;
-        if !sent_ahead {
+        if !sent_ahead && a.pattern.sends_obs() {
             for i in 0..n {
                 w.send_obs(k, i)?;
             }
@@ -667,10 +684,17 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         w.relay(true)?;
         w.states.clear();
         let measure_t0 = Instant::now();
-        w.publish_tick(k, tick_kind::MEASURE, 0, !sent_ahead)?;
-        w.measure_fanouts += u64::from(!sent_ahead);
         w.infos.clear();
-        let contributors = w.collect(k, false)?;
+        let contributors = if a.pattern == Pattern::OneWake {
+            // No MEASURE half: the world's slice of every robot's raw observation (an `Info`
+            // each, as large) goes out with the FUSE tick.
+            w.infos.extend((0..n as u32).map(|i| blank_info(k, i)));
+            all_mask(n)
+        } else {
+            w.publish_tick(k, tick_kind::MEASURE, 0, !sent_ahead)?;
+            w.measure_fanouts += u64::from(!sent_ahead);
+            w.collect(k, false)?
+        };
         let measure_ns = measure_t0.elapsed().as_nanos() as u64;
         w.relay(false)?;
         let fuse_t0 = Instant::now();
@@ -858,18 +882,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
         |k: u64| states.count(|m| m.step + 1 == k && m.sender != id && m.sender < 64 && m.phase.is_finite());
     // The agent's MEASURE half without math: its information for step k, and the world woken.
     let send_info = |k: u64| -> Result<()> {
-        let m = Info {
-            step: k,
-            sender: id,
-            valid: 1,
-            i: [0.0; 2],
-            info: [[1.0, 0.0], [0.0, 1.0]],
-            origin: [0.0; 2],
-            z: [300.0, 0.0],
-            zflags: msg::obs_flags::RANGE | msg::obs_flags::BEARING,
-            _pad: 0,
-        };
-        info_pub.send_copy(m).map_err(ipc("info send"))?;
+        info_pub.send_copy(blank_info(k, id)).map_err(ipc("info send"))?;
         wake_world.wake_as(id);
         Ok(())
     };
@@ -937,7 +950,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                 }
                 tick_kind::FUSE if t.alive_mask & me != 0 => {
                     let mark = profile::now();
-                    let mark = if a.pattern.one_barrier() {
+                    let mark = if a.pattern.states_at_fuse() {
                         // The peers' previous states were relayed before this tick, after the
                         // observation that started our MEASURE half.
                         states_seen = count_states(k);
@@ -1043,6 +1056,21 @@ fn barrier_agent(node: &Node<Ipc>, run: &RunId, id: u32, qos: &Qos, wait_ms: u64
             eprintln!("floor agent {id}: no tick for {} ms; exiting", idle.as_millis());
             return Ok(EXIT_DEADLINE);
         }
+    }
+}
+
+/// The floor's `Info` of agent `sender` at step k (a unit information, a constant measurement).
+fn blank_info(k: u64, sender: u32) -> Info {
+    Info {
+        step: k,
+        sender,
+        valid: 1,
+        i: [0.0; 2],
+        info: [[1.0, 0.0], [0.0, 1.0]],
+        origin: [0.0; 2],
+        z: [300.0, 0.0],
+        zflags: msg::obs_flags::RANGE | msg::obs_flags::BEARING,
+        _pad: 0,
     }
 }
 

@@ -14,7 +14,9 @@
 //! | `ipc_two_barriers` | the IPC floor with two barriers per step (observations sent with the     |
 //! |                 | MEASURE tick: the swarm's former pattern, for comparison, on request)        |
 //! | `ipc_barrier`   | the bare world → agents → world barrier the reference figures are    |
-//! |                 | for: one tick waking the swarm, one answer per agent (the host's speed)      |
+//! |                 | for: one tick waking the swarm, one answer per agent (the host, on request)  |
+//! | `ipc_one_wake`  | the IPC floor of a protocol with one wake-up per agent and step: the world   |
+//! |                 | relays every raw observation, no `Info` half (for comparison, on request)    |
 //!
 //! For every N, mode and repeat it spawns the run as a child of this executable, watches it
 //! from outside and reads what it wrote:
@@ -95,9 +97,15 @@ pub enum Mode {
     SwarmTwoBarriers,
     /// The bare barrier of the reference figures: one tick that wakes the swarm, one
     /// answer per agent that wakes the world; no observations, relays, estimator or recorder.
-    /// It measures the host: how fast this machine wakes N processes and hears from them.
+    /// It measures the host: how fast this machine wakes N processes and hears from them. Not
+    /// run unless asked for.
     #[value(name = "ipc_barrier")]
     IpcBarrier,
+    /// The IPC floor of a protocol the swarm does not have: the world relays every robot's raw
+    /// observation as one slice with the FUSE tick, so each agent is woken once per step and
+    /// answers with its `State` alone (no `Info` half); for comparison, not run unless asked for.
+    #[value(name = "ipc_one_wake")]
+    IpcOneWake,
 }
 
 impl Mode {
@@ -111,6 +119,7 @@ impl Mode {
             Mode::IpcTwoBarriers => "ipc_two_barriers",
             Mode::SwarmTwoBarriers => "swarm_two_barriers",
             Mode::IpcBarrier => "ipc_barrier",
+            Mode::IpcOneWake => "ipc_one_wake",
         }
     }
 
@@ -123,6 +132,7 @@ impl Mode {
             Mode::IpcTwoBarriers => "i2",
             Mode::SwarmTwoBarriers => "s2",
             Mode::IpcBarrier => "bb",
+            Mode::IpcOneWake => "i1",
         }
     }
 }
@@ -142,11 +152,7 @@ pub struct ScaleArgs {
     #[arg(long, default_value_t = 3)]
     pub repeats: usize,
     /// Modes to run, comma-separated.
-    #[arg(
-        long,
-        value_delimiter = ',',
-        default_value = "swarm,ipc_floor,compute_floor,ipc_barrier"
-    )]
+    #[arg(long, value_delimiter = ',', default_value = "swarm,ipc_floor,compute_floor")]
     pub modes: Vec<Mode>,
     /// Output directory (default: runs/scale).
     #[arg(long)]
@@ -206,6 +212,11 @@ pub struct Traffic {
 /// - `ipc_barrier`: one tick to N agents, one `State` from each to the world: N + 1 samples, 2N
 ///   deliveries; N + 1 notifications, which send 2N datagrams (the tick's to N listeners, and
 ///   each answer's to the world's).
+/// - `ipc_one_wake`: the world publishes one tick, the two relay slices (the N raw observations,
+///   an `Info` each in size, and the N `State`s of the step before) and the telemetry slice;
+///   every agent one `State`; the estimator one `Track`: N + 5 samples, 4N + 8 deliveries. One
+///   fan-out to the N agents and the estimator, N answers and the track to the world: N + 2
+///   notifications, 2N + 2 datagrams.
 /// - `compute_floor`: nothing crosses a process boundary.
 pub fn traffic(mode: Mode, n: u64) -> Traffic {
     let sz = |s: usize| s as u64;
@@ -254,6 +265,19 @@ pub fn traffic(mode: Mode, n: u64) -> Traffic {
                 delivered_bytes: n * obs + 2 * n * tick + n * peer_subs * (info + state),
                 notifications: 2 + 2 * n,
                 wakeups: 2 * n + 2 * n,
+            }
+        }
+        Mode::IpcOneWake => {
+            let (row, track) = (sz(size_of::<TelemetryRow>()), sz(size_of::<Track>()));
+            let tick_subs = n + 3;
+            let relay_subs = n + 1;
+            Traffic {
+                msgs: n + 5,
+                bytes: tick + n * (info + state) + n * state + n * row + track,
+                deliveries: tick_subs + 2 * relay_subs + n + 1 + 2,
+                delivered_bytes: tick_subs * tick + relay_subs * n * (info + state) + n * state + n * row + 2 * track,
+                notifications: 1 + n + 1,
+                wakeups: (n + 1) + n + 1,
             }
         }
         Mode::IpcBarrier => Traffic {
@@ -426,26 +450,33 @@ impl Watch {
         any
     }
 
-    /// Blocks (event-driven) until the first tick, the child's exit (`done`) or `limit`.
-    fn await_first_tick(&mut self, limit: Instant, done: &mpsc::Receiver<(usize, ExitStatus)>) -> bool {
+    /// Blocks (event-driven) until the first tick, a child's exit (`done`) or `limit`. Returns
+    /// whether a tick came, and the exit report it took from `done` if a child exited first
+    /// (the caller must still see it: it may be the lead's).
+    fn await_first_tick(
+        &mut self,
+        limit: Instant,
+        done: &mpsc::Receiver<(usize, ExitStatus)>,
+    ) -> (bool, Option<(usize, ExitStatus)>) {
         loop {
             if self.drain_ticks() {
                 // From now on the observer must not be woken with the swarm.
                 self.inbox = None;
-                return true;
+                return (true, None);
             }
             if Instant::now() >= limit {
-                return false;
+                return (false, None);
             }
             match done.try_recv() {
-                Ok(_) | Err(mpsc::TryRecvError::Disconnected) => return false,
+                Ok(exit) => return (false, Some(exit)),
+                Err(mpsc::TryRecvError::Disconnected) => return (false, None),
                 Err(mpsc::TryRecvError::Empty) => {}
             }
             match &self.inbox {
                 Some(inbox) => {
                     let _ = inbox.wait(Duration::from_millis(100));
                 }
-                None => return false,
+                None => return (false, None),
             }
         }
     }
@@ -623,11 +654,12 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
                 spawn(p, &args, &log, &[(crate::roles::BARRIERS_ENV, barriers)])?,
             ));
         }
-        Mode::IpcFloor | Mode::IpcBroadcast | Mode::IpcTwoBarriers | Mode::IpcBarrier => {
+        Mode::IpcFloor | Mode::IpcBroadcast | Mode::IpcTwoBarriers | Mode::IpcBarrier | Mode::IpcOneWake => {
             let pattern: Vec<String> = match p.mode {
                 Mode::IpcBroadcast => vec!["--pattern".into(), "broadcast".into()],
                 Mode::IpcTwoBarriers => vec!["--pattern".into(), "two-barriers".into()],
                 Mode::IpcBarrier => vec!["--pattern".into(), "barrier".into()],
+                Mode::IpcOneWake => vec!["--pattern".into(), "one-wake".into()],
                 _ => Vec::new(),
             };
             // Agents first, the world last, as the launcher does; the world leads the list.
@@ -646,7 +678,7 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
             }
             // The relay floor carries the estimator's and recorder's traffic too, as the
             // launcher starts them: recorder and estimator before the agents.
-            if matches!(p.mode, Mode::IpcFloor | Mode::IpcTwoBarriers) {
+            if matches!(p.mode, Mode::IpcFloor | Mode::IpcTwoBarriers | Mode::IpcOneWake) {
                 for role in ["floor-recorder", "floor-estimator"] {
                     let args: Vec<String> =
                         vec![role.into(), "--run".into(), rid.clone(), "--agents".into(), n.clone()];
@@ -764,14 +796,26 @@ fn measure_into(p: &Plan, r: &mut RunResult) -> Result<()> {
     let mut pids = own.clone();
     let mut n_samples = 0u64;
     let mut roles = Roles::new();
-    if let Some(w) = watch.as_mut()
-        && w.await_first_tick(limit, &rx)
-    {
-        r.startup_s = Some(t0.elapsed().as_secs_f64());
-        // At once, so that even a run shorter than one sampling interval has its memory figures.
-        pids = run_pids(p.mode, lead, &own, &mut roles);
-        w.sample(t0.elapsed(), &pids, true);
-        n_samples += 1;
+    // A child that exited before the first tick was seen: the rest of the run still gets its
+    // exit (it may be the lead's, which ends the run).
+    let mut exited_early = None;
+    if let Some(w) = watch.as_mut() {
+        let (ticked, exit) = w.await_first_tick(limit, &rx);
+        exited_early = exit;
+        if ticked {
+            r.startup_s = Some(t0.elapsed().as_secs_f64());
+            // At once, so that even a run shorter than one sampling interval has its memory
+            // figures.
+            pids = run_pids(p.mode, lead, &own, &mut roles);
+            w.sample(t0.elapsed(), &pids, true);
+            n_samples += 1;
+        }
+    }
+    let mut exited = 0;
+    match exited_early {
+        Some((0, st)) => lead_status = Some(st),
+        Some(_) => exited += 1,
+        None => {}
     }
     while lead_status.is_none() {
         match rx.recv_timeout(interval) {
@@ -803,7 +847,6 @@ fn measure_into(p: &Plan, r: &mut RunResult) -> Result<()> {
     // The lead is gone: give the rest a moment to follow, then make sure they did.
     let rest = own.len().saturating_sub(1);
     let grace = Instant::now() + Duration::from_secs(10);
-    let mut exited = 0;
     while exited < rest {
         match rx.recv_timeout(grace.saturating_duration_since(Instant::now())) {
             Ok(_) => exited += 1,
@@ -1389,6 +1432,7 @@ fn markdown(
     // The on-request floors get a column each when they were run.
     let extra_modes: Vec<Mode> = [
         Mode::IpcBarrier,
+        Mode::IpcOneWake,
         Mode::IpcBroadcast,
         Mode::IpcTwoBarriers,
         Mode::SwarmTwoBarriers,
@@ -1631,6 +1675,7 @@ fn plot(out: &Path, rows: &[Row]) -> Result<Vec<PathBuf>> {
         Mode::IpcTwoBarriers,
         Mode::SwarmTwoBarriers,
         Mode::IpcBarrier,
+        Mode::IpcOneWake,
     ];
     let line = |m: Mode, label: String, dashed: bool, f: &dyn Fn(&Row) -> f64| -> Option<Series> {
         let points: Vec<(f64, f64)> = rows
@@ -1863,6 +1908,16 @@ mod tests {
         let bb = traffic(Mode::IpcBarrier, 4);
         assert_eq!((bb.msgs, bb.deliveries, bb.notifications, bb.wakeups), (5, 8, 5, 8));
         assert_eq!(bb.bytes, (size_of::<Tick>() + 4 * size_of::<State>()) as u64);
+        // One wake-up per agent: the swarm's samples without the N observations, the N uplink
+        // `Info`s and the MEASURE tick; no single wake-ups, no `Info` notifications.
+        let (ow, sw) = (traffic(Mode::IpcOneWake, 4), traffic(Mode::Swarm, 4));
+        assert_eq!(ow.msgs, sw.msgs - 4 - 4 - 1);
+        assert_eq!(ow.deliveries, sw.deliveries - 4 - 4 - 7);
+        assert_eq!((ow.notifications, ow.wakeups), (6, 10));
+        assert_eq!(
+            sw.bytes - ow.bytes,
+            (4 * size_of::<Obs>() + 4 * size_of::<Info>() + size_of::<Tick>()) as u64
+        );
     }
 
     #[test]

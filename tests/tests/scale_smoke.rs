@@ -1,5 +1,5 @@
 //! Smoke test of `standoff scale`: a tiny experiment (N = 1 and 4, 50 steps, one repeat) runs
-//! every default mode as real processes and writes a consistent table, report and plots. It checks
+//! every mode as real processes and writes a consistent table, report and plots. It checks
 //! shapes and consistency only, never a time (benchmarks measure time, tests do not).
 
 use std::collections::BTreeMap;
@@ -97,7 +97,7 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             .unwrap_or_else(|_| panic!("{col} = {:?} is not a number", row[col]))
     };
     for n in [1u64, 4] {
-        for mode in ["swarm", "ipc_floor", "compute_floor", "ipc_barrier"] {
+        for mode in ["swarm", "ipc_floor", "compute_floor"] {
             let row = rows
                 .get(&(n, mode.to_owned()))
                 .unwrap_or_else(|| panic!("no row for N={n} {mode}"));
@@ -107,10 +107,8 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             let (med, p99) = (num(row, "latency_median_us"), num(row, "latency_p99_us"));
             assert!(med > 0.0 && p99 >= med, "N={n} {mode}: median {med} µs, p99 {p99} µs");
             let (measure, fuse) = (num(row, "measure_median_us"), num(row, "fuse_median_us"));
-            // The bare barrier has one half: the tick and its answers.
-            let bare = mode == "ipc_barrier";
             assert!(
-                (measure > 0.0 || bare && measure == 0.0) && fuse > 0.0 && num(row, "world_median_us") >= 0.0,
+                measure > 0.0 && fuse > 0.0 && num(row, "world_median_us") >= 0.0,
                 "N={n} {mode}: halves {measure} + {fuse} µs"
             );
             assert!(num(row, "rss_peak_kb") > 0.0, "N={n} {mode}: no RSS");
@@ -120,7 +118,6 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             // recorder's included.
             let (want, want_deliveries) = match mode {
                 "swarm" | "ipc_floor" => (3 * n + 6, 7 * n + 11),
-                "ipc_barrier" => (n + 1, 2 * n),
                 _ => (0, 0),
             };
             assert_eq!(msgs, want, "N={n} {mode}: messages per step");
@@ -140,24 +137,11 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
                 standoff_protocol::timing::from_csv(&text).unwrap_or_else(|e| panic!("{}: {e}", timing.display()));
             assert_eq!(steps.len(), 51, "{}", timing.display());
             for (k, st) in steps.iter().enumerate() {
-                let halves_ok = if bare {
-                    st.measure_ns == 0 && st.fuse_ns == st.wall_ns && st.wall_ns > 0
-                } else {
-                    st.measure_ns > 0 && st.fuse_ns > 0 && st.measure_ns + st.fuse_ns <= st.wall_ns
-                };
                 assert!(
-                    halves_ok,
+                    st.measure_ns > 0 && st.fuse_ns > 0 && st.measure_ns + st.fuse_ns <= st.wall_ns,
                     "{} step {k}: the halves {st:?} do not fit in the step",
                     timing.display()
                 );
-            }
-            if bare {
-                // Nobody is woken alone and no MEASURE tick wakes anyone: one fan-out per step.
-                let counters = common::world_counters(&timing);
-                assert_eq!(counters["mode"], "ipc_barrier", "N={n}: {counters}");
-                assert_eq!(counters["steps"], 51, "N={n}: {counters}");
-                assert_eq!(counters["single_wakeups"], 0, "N={n}: {counters}");
-                assert_eq!(counters["measure_fanouts"], 0, "N={n}: {counters}");
             }
             if mode == "ipc_floor" {
                 // The floor's agents found every peer message of the pattern.
@@ -194,8 +178,8 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
     }
     assert_eq!(
         rows.len(),
-        8,
-        "exactly 2 N x 4 modes: {:?}",
+        6,
+        "exactly 2 N x 3 modes: {:?}",
         rows.keys().collect::<Vec<_>>()
     );
 
@@ -259,6 +243,91 @@ fn two_barrier_floor_carries_every_message_of_the_floor() {
     // What the world did, counted: a MEASURE fan-out every step, nobody woken alone.
     assert_eq!(counters["single_wakeups"], 0, "{counters}");
     assert_eq!(counters["measure_fanouts"], 51, "{counters}");
+    for kind in ["peer_infos", "peer_states"] {
+        assert_eq!(
+            counters[format!("{kind}_seen")],
+            counters[format!("{kind}_expected")],
+            "{counters}"
+        );
+    }
+}
+
+/// The bare barrier (`ipc_barrier`, the reference): one half per step, nobody woken
+/// alone, no MEASURE fan-out, the design's traffic (one tick, N answers). 2 000 steps, so that
+/// the run outlasts the moment the observer needs to see its first tick on a loaded machine (a
+/// run of 50 bare steps can end within a few milliseconds, before the driver is scheduled).
+#[test]
+fn bare_barrier_has_one_half_and_the_designed_traffic() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let out = tmp.path().join("scale");
+    let out_s = out.display().to_string();
+    let args = [
+        "scale",
+        "--steps",
+        "2000",
+        "--repeats",
+        "1",
+        "--out",
+        &out_s,
+        "--agents",
+        "4",
+        "--modes",
+        "ipc_barrier",
+    ];
+    let res = common::standoff(&args, Duration::from_secs(120));
+    let stderr = String::from_utf8_lossy(&res.stderr).into_owned();
+    assert!(
+        res.status.success(),
+        "standoff scale failed ({}):\n{stderr}",
+        res.status
+    );
+    let rows = rows_by_mode(&out);
+    let row = &rows["ipc_barrier"];
+    assert_eq!(row["runs_ok"], "1", "{stderr}");
+    assert_eq!(row["msgs_per_step"], "5");
+    assert_eq!(row["deliveries_per_step"], "8");
+    let num = |c: &str| row[c].parse::<f64>().expect("a number");
+    assert!(
+        num("steps_per_s") > 0.0 && num("rss_peak_kb") > 0.0 && num("startup_s") > 0.0,
+        "{row:?}"
+    );
+    let timing = out.join("ipc_barrier-4-0").join("timing.csv");
+    let text = std::fs::read_to_string(&timing).expect("timing.csv");
+    let steps = standoff_protocol::timing::from_csv(&text).expect("timing");
+    assert_eq!(steps.len(), 2001);
+    assert!(
+        steps
+            .iter()
+            .all(|st| st.measure_ns == 0 && st.fuse_ns == st.wall_ns && st.wall_ns > 0),
+        "{}: a step with two halves",
+        timing.display()
+    );
+    let counters = common::world_counters(&timing);
+    assert_eq!(counters["mode"], "ipc_barrier");
+    assert_eq!(counters["single_wakeups"], 0, "{counters}");
+    assert_eq!(counters["measure_fanouts"], 0, "{counters}");
+}
+
+/// The one-wake-up floor (a protocol the swarm does not have, for comparison): its agents find
+/// every peer message in the world's two relays, nobody is woken alone, no MEASURE tick wakes
+/// anyone, and the design's traffic is that of the floor without the observations, the `Info`
+/// uplink and the MEASURE tick.
+#[test]
+fn one_wake_floor_carries_every_relayed_message() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let out = tmp.path().join("scale");
+    let stderr = run_scale(&out, &["--agents", "4", "--modes", "ipc_one_wake"]);
+    let rows = rows_by_mode(&out);
+    let row = &rows["ipc_one_wake"];
+    assert_eq!(row["runs_ok"], "1", "{stderr}");
+    assert_eq!(row["msgs_per_step"], "9");
+    assert_eq!(row["deliveries_per_step"], "24");
+    let timing = out.join("ipc_one_wake-4-0").join("timing.csv");
+    let counters = common::world_counters(&timing);
+    assert_eq!(counters["mode"], "ipc_one_wake");
+    assert_eq!(counters["steps"], 51, "{counters}");
+    assert_eq!(counters["single_wakeups"], 0, "{counters}");
+    assert_eq!(counters["measure_fanouts"], 0, "{counters}");
     for kind in ["peer_infos", "peer_states"] {
         assert_eq!(
             counters[format!("{kind}_seen")],
