@@ -169,6 +169,12 @@ pub struct ScaleArgs {
     /// Run nothing: draw the figures again from `OUT/scale.csv`.
     #[arg(long)]
     pub replot: bool,
+    /// Keep every swarm run's `telemetry.csv`, `track.csv` and `run.mcap` (by default they are
+    /// removed once the run is measured: 55 MB per 64-agent run of 1000 steps, 0.3 GB for the
+    /// default N = 1..64 with 3 repeats; the recorder still writes them, so their cost is
+    /// measured).
+    #[arg(long)]
+    pub keep_telemetry: bool,
 }
 
 /// Messages of one lockstep step, from the design (not counted at run time).
@@ -580,6 +586,18 @@ fn settle(dir: &Path) {
         {
             let _ = f.sync_all();
         }
+    }
+}
+
+/// The files of a swarm run that only a reader of its telemetry needs; `standoff scale` removes
+/// them once the run is measured unless `--keep-telemetry`.
+const TELEMETRY_FILES: [&str; 3] = ["telemetry.csv", "track.csv", "run.mcap"];
+
+/// Removes a measured swarm run's telemetry files (before [`settle`], so that their dirty
+/// pages are dropped instead of written back). Best effort, as `settle`.
+fn drop_telemetry(dir: &Path) {
+    for f in TELEMETRY_FILES {
+        let _ = std::fs::remove_file(dir.join(f));
     }
 }
 
@@ -1428,6 +1446,20 @@ fn markdown(
         "{} steady steps per run (step 0 excluded), {} repeat(s), medians over repeats; {machine}.\n",
         a.steps, a.repeats
     );
+    if rows
+        .iter()
+        .any(|r| matches!(r.mode, Mode::Swarm | Mode::SwarmTwoBarriers))
+    {
+        let _ = writeln!(
+            s,
+            "{}\n",
+            if a.keep_telemetry {
+                "The swarm runs' `telemetry.csv`, `track.csv` and `run.mcap` are kept in their run directories (`--keep-telemetry`)."
+            } else {
+                "The swarm runs' `telemetry.csv`, `track.csv` and `run.mcap` were written and then removed once each run was measured; `--keep-telemetry` keeps them."
+            }
+        );
+    }
     let _ = writeln!(s, "## Time per step and the floors\n");
     // The on-request floors get a column each when they were run.
     let extra_modes: Vec<Mode> = [
@@ -1810,6 +1842,9 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
                     );
                     break 'runs;
                 }
+                if matches!(mode, Mode::Swarm | Mode::SwarmTwoBarriers) && !a.keep_telemetry {
+                    drop_telemetry(&plan.dir);
+                }
                 settle(&plan.dir);
                 if !a.quiet {
                     let what = match (&r.error, r.steps_per_s()) {
@@ -2012,6 +2047,7 @@ mod tests {
             timeout_s: 10,
             quiet: true,
             replot: false,
+            keep_telemetry: false,
         }
     }
 }

@@ -183,8 +183,22 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
         rows.keys().collect::<Vec<_>>()
     );
 
+    // A swarm run keeps its summary and timing; its telemetry files were written (the run
+    // recorded them) and removed after measuring, as scale.md says.
+    for n in [1, 4] {
+        let dir = out.join(format!("swarm-{n}-0"));
+        non_empty(&dir.join("summary.json"));
+        for f in ["telemetry.csv", "track.csv", "run.mcap"] {
+            assert!(
+                !dir.join(f).exists(),
+                "{} was kept without --keep-telemetry",
+                dir.join(f).display()
+            );
+        }
+    }
     // scale.md: the ratio table with a row per N; the plots, as PNG and SVG.
     let md = std::fs::read_to_string(out.join("scale.md")).expect("scale.md");
+    assert!(md.contains("written and then removed"), "{md}");
     assert!(
         md.contains("swarm / ipc_floor") && md.contains("swarm / compute_floor"),
         "{md}"
@@ -344,7 +358,16 @@ fn one_wake_floor_carries_every_relayed_message() {
 fn two_barrier_swarm_records_the_same_telemetry() {
     let tmp = tempfile::tempdir().expect("temp dir");
     let out = tmp.path().join("scale");
-    let stderr = run_scale(&out, &["--agents", "4", "--modes", "swarm,swarm_two_barriers"]);
+    let stderr = run_scale(
+        &out,
+        &[
+            "--agents",
+            "4",
+            "--modes",
+            "swarm,swarm_two_barriers",
+            "--keep-telemetry",
+        ],
+    );
     let rows = rows_by_mode(&out);
     assert_eq!(rows["swarm_two_barriers"]["runs_ok"], "1", "{stderr}");
     let telemetry =
