@@ -914,16 +914,8 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                 last_tick = Instant::now();
                 continue;
             }
-            let slice = if started { idle } else { Duration::from_millis(100) };
-            let mut ignored = 0;
-            match inbox.wait_ids(slice, &mut ignored) {
-                Wake::Terminate => return Ok(exit::TERMINATED),
-                Wake::Timeout | Wake::PeerDied if !started => say_hello(),
-                _ => {}
-            }
-            if last_tick.elapsed() > idle {
-                eprintln!("floor agent {id}: no tick for {} ms; exiting", idle.as_millis());
-                return Ok(EXIT_DEADLINE);
+            if let Some(code) = await_tick(&inbox, id, started, last_tick, idle, say_hello) {
+                return Ok(code);
             }
             continue;
         }
@@ -1045,18 +1037,38 @@ fn barrier_agent(node: &Node<Ipc>, run: &RunId, id: u32, qos: &Qos, wait_ms: u64
             last_tick = Instant::now();
             continue;
         }
-        let slice = if started { idle } else { Duration::from_millis(100) };
-        let mut ignored = 0;
-        match inbox.wait_ids(slice, &mut ignored) {
-            Wake::Terminate => return Ok(exit::TERMINATED),
-            Wake::Timeout | Wake::PeerDied if !started => announce(&hello, &wake_world, role::AGENT, id),
-            _ => {}
-        }
-        if last_tick.elapsed() > idle {
-            eprintln!("floor agent {id}: no tick for {} ms; exiting", idle.as_millis());
-            return Ok(EXIT_DEADLINE);
+        if let Some(code) = await_tick(&inbox, id, started, last_tick, idle, || {
+            announce(&hello, &wake_world, role::AGENT, id)
+        }) {
+            return Ok(code);
         }
     }
+}
+
+/// One wait of a floor agent for its next tick: until a wake-up, or the `idle` limit once
+/// started (100 ms slices before, each followed by `say_hello`, as the real agent says hello
+/// until its first tick). Returns the exit code when the agent must stop: terminated, or no
+/// tick for `idle` since `last_tick`.
+fn await_tick(
+    inbox: &Inbox,
+    id: u32,
+    started: bool,
+    last_tick: Instant,
+    idle: Duration,
+    say_hello: impl Fn(),
+) -> Option<i32> {
+    let slice = if started { idle } else { Duration::from_millis(100) };
+    let mut ignored = 0;
+    match inbox.wait_ids(slice, &mut ignored) {
+        Wake::Terminate => return Some(exit::TERMINATED),
+        Wake::Timeout | Wake::PeerDied if !started => say_hello(),
+        _ => {}
+    }
+    if last_tick.elapsed() > idle {
+        eprintln!("floor agent {id}: no tick for {} ms; exiting", idle.as_millis());
+        return Some(EXIT_DEADLINE);
+    }
+    None
 }
 
 /// The floor's `Info` of agent `sender` at step k (a unit information, a constant measurement).

@@ -18,8 +18,14 @@ fn non_empty(p: &Path) {
 /// Runs `standoff scale --steps 50 --repeats 1 --out OUT EXTRA...` under the watchdog and
 /// asserts that it succeeded; returns its standard error.
 fn run_scale(out: &Path, extra: &[&str]) -> String {
+    run_scale_steps(out, 50, extra)
+}
+
+/// [`run_scale`] with `--steps STEPS`.
+fn run_scale_steps(out: &Path, steps: u64, extra: &[&str]) -> String {
     let out_s = out.display().to_string();
-    let mut args = vec!["scale", "--steps", "50", "--repeats", "1", "--out", &out_s];
+    let steps = steps.to_string();
+    let mut args = vec!["scale", "--steps", &steps, "--repeats", "1", "--out", &out_s];
     args.extend_from_slice(extra);
     let res = common::standoff(&args, Duration::from_secs(120));
     let stderr = String::from_utf8_lossy(&res.stderr).into_owned();
@@ -274,27 +280,7 @@ fn two_barrier_floor_carries_every_message_of_the_floor() {
 fn bare_barrier_has_one_half_and_the_designed_traffic() {
     let tmp = tempfile::tempdir().expect("temp dir");
     let out = tmp.path().join("scale");
-    let out_s = out.display().to_string();
-    let args = [
-        "scale",
-        "--steps",
-        "2000",
-        "--repeats",
-        "1",
-        "--out",
-        &out_s,
-        "--agents",
-        "4",
-        "--modes",
-        "ipc_barrier",
-    ];
-    let res = common::standoff(&args, Duration::from_secs(120));
-    let stderr = String::from_utf8_lossy(&res.stderr).into_owned();
-    assert!(
-        res.status.success(),
-        "standoff scale failed ({}):\n{stderr}",
-        res.status
-    );
+    let stderr = run_scale_steps(&out, 2000, &["--agents", "4", "--modes", "ipc_barrier"]);
     let rows = rows_by_mode(&out);
     let row = &rows["ipc_barrier"];
     assert_eq!(row["runs_ok"], "1", "{stderr}");
