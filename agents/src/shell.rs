@@ -16,6 +16,7 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use standoff_core::estimation::Contribution;
 use standoff_core::kinematics::Pose;
@@ -731,6 +732,14 @@ pub fn run_estimator(run: &RunId, wait: Duration) -> Result<i32, ShellError> {
         let hello = (!greeted).then_some((role::ESTIMATOR, None));
         if let Err(code) = c.next_ticks(&mut ticks, idle, hello, &mut || false) {
             return Ok(code);
+        }
+        if !greeted {
+            // The first tick comes after every role's hello, so every subscriber of the tracks
+            // (world, recorder) exists: connect to them before the first track goes out. A
+            // recorder that was starved while it started may not have connected its side yet,
+            // and iceoryx2 drops the samples sent before a connection exists (the first tracks
+            // were missing from track.csv on a loaded machine).
+            let _ = track_pub.update_connections();
         }
         greeted = true;
         std::mem::swap(&mut ticks, &mut batch);

@@ -16,6 +16,7 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
+use iceoryx2::port::update_connections::UpdateConnections;
 use standoff_agents::shell::exit;
 use standoff_protocol::msg::{self, Hello, Info, Progress, State, TelemetryRow, Tick, Track, role, tick_kind};
 use standoff_protocol::service::{self, Inbox, Qos, RunId, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec};
@@ -158,6 +159,10 @@ pub fn floor_recorder(a: &FloorSideArgs) -> Result<i32> {
         .map_err(ipc("hello publisher"))?;
     let wake_world = Waker::new(&node, &run, names::EV_WORLD, boot.slots, &boot)?;
     let wake_flow = Waker::new(&node, &run, names::EV_FLOW, boot.slots, &boot)?;
+    // As the recorder: our side connected before the hello, `SCHED_IDLE` from the first tick.
+    let _ = tele.update_connections();
+    let _ = track.update_connections();
+    let _ = tick.update_connections();
     announce(&hello_pub, &wake_world, role::RECORDER, msg::RECORDER_ID);
     let idle = Duration::from_millis(a.wait_ms);
     let (mut started, mut last_heard) = (false, Instant::now());
@@ -189,6 +194,9 @@ pub fn floor_recorder(a: &FloorSideArgs) -> Result<i32> {
             return Ok(exit::OK);
         }
         while let Ok(Some(t)) = tick.receive() {
+            if !started {
+                crate::sched::apply(crate::sched::Policy::Idle, "floor recorder");
+            }
             (any, started) = (true, true);
             if t.kind == tick_kind::STOP {
                 // What came before STOP is queued: one more round reads it.

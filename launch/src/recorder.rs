@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::update_connections::UpdateConnections;
 use standoff_agents::shell::fetch_scenario;
 use standoff_protocol::msg::{
     self, Hello, Progress, TelemetryRow, Tick, Track, WorldEvent, role, stop_reason, tick_kind,
@@ -140,15 +141,38 @@ impl RowFormatter {
         self.line.push(b'\n');
         &self.line
     }
+
+    /// The `track.csv` line of the estimator's track `tr` at simulated time `t`, in the order
+    /// of [`TRACK_HEADER`], with its `\n`.
+    pub fn format_track(&mut self, t: f64, tr: &Track) -> &[u8] {
+        self.line.clear();
+        self.push(t);
+        self.push(tr.step);
+        for v in &tr.mean {
+            self.push(v);
+        }
+        self.push(tr.cov[0][0]);
+        self.push(tr.cov[0][1]);
+        self.push(tr.cov[1][1]);
+        self.push(tr.fused);
+        self.line.pop();
+        self.line.push(b'\n');
+        &self.line
+    }
 }
+
+/// Columns of `track.csv`: the estimator's track, one row per step.
+pub const TRACK_HEADER: [&str; 10] = [
+    "t", "step", "est_x", "est_y", "est_vx", "est_vy", "p_xx", "p_xy", "p_yy", "fused",
+];
 
 /// Buffer of every recorder file: the recorder writes a batch of rows at a time.
 const FILE_BUFFER: usize = 1 << 20;
 
 struct Files {
-    /// Written line by line ([`RowFormatter`]).
+    /// Written line by line ([`RowFormatter`]), as `tracks`.
     telemetry: BufWriter<File>,
-    tracks: csv::Writer<BufWriter<File>>,
+    tracks: BufWriter<File>,
     events: csv::Writer<BufWriter<File>>,
 }
 
@@ -163,10 +187,8 @@ impl Files {
         let mut telemetry = create("telemetry.csv")?;
         // Plain names: what a CSV writer would write.
         writeln!(telemetry, "{}", TELEMETRY_HEADER.join(","))?;
-        let mut tracks = open("track.csv")?;
-        tracks.write_record([
-            "t", "step", "est_x", "est_y", "est_vx", "est_vy", "p_xx", "p_xy", "p_yy", "fused",
-        ])?;
+        let mut tracks = create("track.csv")?;
+        writeln!(tracks, "{}", TRACK_HEADER.join(","))?;
         let mut events = open("events.csv")?;
         events.write_record(["t", "step", "kind", "node", "fault", "detail"])?;
         Ok(Self {
@@ -248,6 +270,12 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
     let idle = Duration::from_millis(s.timing.deadline_ms.max(500) * 3);
     let mut last_heard = Instant::now();
     let say_hello = || {
+        // Connect our side to every publisher that exists now, before the world may start on
+        // our hello: iceoryx2 drops the samples a publisher sends before the connection exists.
+        let _ = tele.update_connections();
+        let _ = track.update_connections();
+        let _ = events.update_connections();
+        let _ = tick.update_connections();
         let _ = hello.send_copy(Hello {
             role: role::RECORDER,
             sender: msg::RECORDER_ID,
@@ -307,25 +335,18 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
             mcap.write("/track", t.step as f64 * s.ts, &*t)?;
             pending_tracks.push(*t);
         }
+        let mut track_written = Ok(());
         pending_tracks.retain(|t| {
             let Some(tr) = truth.get(t.step as usize).filter(|v| v[0].is_finite()) else {
                 return true;
             };
             acc.add_track([t.mean[0], t.mean[1]], [tr[0], tr[1]], tr[2]);
-            let _ = files.tracks.write_record([
-                tr[2].to_string(),
-                t.step.to_string(),
-                t.mean[0].to_string(),
-                t.mean[1].to_string(),
-                t.mean[2].to_string(),
-                t.mean[3].to_string(),
-                t.cov[0][0].to_string(),
-                t.cov[0][1].to_string(),
-                t.cov[1][1].to_string(),
-                t.fused.to_string(),
-            ]);
+            if track_written.is_ok() {
+                track_written = files.tracks.write_all(fmt.format_track(tr[2], t));
+            }
             false
         });
+        track_written.context("writing track.csv")?;
         while let Ok(Some(e)) = events.receive() {
             any = true;
             files.events.write_record([
@@ -345,6 +366,13 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
         }
         while let Ok(Some(t)) = tick.receive() {
             any = true;
+            if !started {
+                // Idle CPU time only from the first tick on: under the default policy until
+                // then, so that a busy machine cannot starve our start-up past the world's
+                // start-up limit (it did: 4 busy processes on 2 cores held a `SCHED_IDLE`
+                // recorder off its hello for 20 s).
+                crate::sched::apply(crate::sched::Policy::Idle, "recorder");
+            }
             started = true;
             mcap.write("/tick", t.t, &*t)?;
             if t.kind == tick_kind::STOP {

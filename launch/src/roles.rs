@@ -176,7 +176,7 @@ pub fn main() -> Result<i32> {
                 Ok(r) => r,
                 Err(c) => return Ok(c),
             };
-            crate::sched::apply(crate::sched::Policy::Idle, "recorder");
+            // `SCHED_IDLE` from its first tick on (`recorder::run`).
             recorder::run(&run, &out, Duration::from_millis(wait_ms))
         }
         Some(Command::Mc(a)) => crate::mc::mc(&a),
@@ -188,7 +188,7 @@ pub fn main() -> Result<i32> {
         }
         Some(Command::FloorEstimator(a)) => crate::floor_side::floor_estimator(&a),
         Some(Command::FloorRecorder(a)) => {
-            crate::sched::apply(crate::sched::Policy::Idle, "floor recorder");
+            // `SCHED_IDLE` from its first tick on, as the recorder.
             crate::floor_side::floor_recorder(&a)
         }
         Some(Command::FloorCompute(a)) => crate::floor::floor_compute(&a),

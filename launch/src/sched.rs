@@ -7,9 +7,11 @@
 //! - agents (and the IPC floor's agents, so that the floor keeps the swarm's pattern):
 //!   `SCHED_BATCH`: the same fair share (niceness unchanged), but a wake-up does not preempt a
 //!   running process, so each agent runs its half-step to the end;
-//! - the recorder: `SCHED_IDLE`: it runs on CPU time nobody else wants (the lockstep leaves
-//!   plenty: every barrier idles a core for a moment), and flow control (the world waits when
-//!   it is 64 steps behind, which frees the cores) guarantees it still gets every row;
+//! - the recorder: `SCHED_IDLE` from its first tick on (`recorder::run`; its start-up keeps the
+//!   default, which a busy machine cannot starve past the world's start-up limit): it runs on
+//!   CPU time nobody else wants (the lockstep leaves plenty: every barrier idles a core for a
+//!   moment), and flow control (the world waits when it is 64 steps behind, which frees the
+//!   cores) guarantees it still gets every row;
 //! - world and estimator keep the default: the world is the barrier everybody waits for, and
 //!   the estimator must stay within 3 steps of it.
 //!

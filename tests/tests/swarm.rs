@@ -48,6 +48,20 @@ fn same_seed_gives_byte_identical_telemetry() {
         b.telemetry_bytes(),
         "telemetry differs between two runs of seed 7"
     );
+    // The estimator's track too, and it is whole: a row for every step from 0 (its first rows
+    // were once lost when a starved recorder connected late).
+    let track = |r: &RunResult| std::fs::read_to_string(r.dir.join("track.csv")).expect("track.csv");
+    assert_eq!(track(&a), track(&b), "track.csv differs between two runs of seed 7");
+    let steps: Vec<u64> = track(&a)
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).and_then(|v| v.parse().ok()).expect("a step"))
+        .collect();
+    assert_eq!(
+        steps,
+        (0..=300).collect::<Vec<u64>>(),
+        "track.csv does not hold every step once"
+    );
     let c = run_swarm(tmp.path(), "detC", &["--seed", "8", "--quiet"]);
     c.assert_ok();
     assert_ne!(
