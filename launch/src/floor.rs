@@ -18,18 +18,26 @@
 //!   measures: in the paper scenario its first 10 steps). What the swarm costs beyond this is
 //!   its math, its files and its shells' bookkeeping. Its `timing.csv` halves mean less than
 //!   with two barriers: most `Info`s are in before the MEASURE tick is published.
-//! - **IPC broadcast** (`--broadcast`, mode `ipc_broadcast` of `standoff scale`): the swarm's
-//!   former pattern, for comparison. Every agent subscribes to every peer's `Info` and `State`
+//! - **IPC broadcast** (`--pattern broadcast`, mode `ipc_broadcast` of `standoff scale`): the
+//!   swarm's former pattern, for comparison. Every agent subscribes to every peer's `Info` and `State`
 //!   directly; the world waits for every sample *and* the sender's notification (sent after
 //!   `send()` returned, so the sample is in every peer's queue). Every agent then receives N-1
 //!   samples per kind instead of one slice, so deliveries grow as N^2, and every subscriber
 //!   scans N publisher connections per `receive` (iceoryx2 looks for data from the first
 //!   connection on, every call).
-//! - **IPC two barriers** (`--two-barriers`, mode `ipc_two_barriers` of `standoff scale`): the
-//!   swarm's pattern before it sent observations ahead, for comparison. Every step the world
+//! - **IPC two barriers** (`--pattern two-barriers`, mode `ipc_two_barriers` of `standoff
+//!   scale`): the swarm's pattern before it sent observations ahead, for comparison. Every step the world
 //!   sends the N observations with the MEASURE tick and wakes the swarm; the agents read the
 //!   state relay and measure at that tick. The same messages; per step two fan-outs instead of
 //!   one fan-out and N single wake-ups.
+//! - **Bare barrier** (`--pattern barrier`, mode `ipc_barrier`): the barrier the issue's
+//!   reference figures are for. Per step one tick wakes the swarm, and every agent answers with
+//!   one `State` and wakes the world with its own event id; no observations, relays, estimator
+//!   or recorder. It measures the host.
+//! - **One wake-up** (`--pattern one-wake`, mode `ipc_one_wake`): the floor of a protocol the
+//!   swarm does not have. The world relays a slice of every robot's raw observation (an `Info`
+//!   each) and the states of the step before with the FUSE tick, and wakes the swarm once; each
+//!   agent reads both relays and answers with its `State` alone. No MEASURE half.
 //! - **Compute floor** ([`floor_compute`]): the agents' and the estimator's step functions and
 //!   the world's truth in one process with no IPC: per step the world observes, every agent
 //!   validates its peers' previous states (`inbox::accept_state`), predicts and turns its

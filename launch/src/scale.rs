@@ -132,7 +132,7 @@ impl Mode {
             Mode::IpcTwoBarriers => "i2",
             Mode::SwarmTwoBarriers => "s2",
             Mode::IpcBarrier => "bb",
-            Mode::IpcOneWake => "i1",
+            Mode::IpcOneWake => "ow",
         }
     }
 }
