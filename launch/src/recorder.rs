@@ -442,3 +442,59 @@ pub fn read_summary(dir: &Path) -> Result<report::Summary> {
 pub fn scenario_of(dir: &Path) -> Result<Scenario> {
     Ok(read_summary(dir)?.scenario)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A `track.csv` line as the recorder wrote it before (`to_string` of every field, joined by
+    /// a CSV writer, which quotes no number): the second formulation the formatter must match.
+    fn display_line(t: f64, tr: &Track) -> String {
+        let fields = [
+            t.to_string(),
+            tr.step.to_string(),
+            tr.mean[0].to_string(),
+            tr.mean[1].to_string(),
+            tr.mean[2].to_string(),
+            tr.mean[3].to_string(),
+            tr.cov[0][0].to_string(),
+            tr.cov[0][1].to_string(),
+            tr.cov[1][1].to_string(),
+            tr.fused.to_string(),
+        ];
+        fields.join(",") + "\n"
+    }
+
+    #[test]
+    fn track_lines_have_display_digits() {
+        let values = [
+            0.0,
+            -0.0,
+            1.0,
+            -28.873388661932097,
+            0.00002043418036352811,
+            1e-7,
+            1e21,
+            1957.3967259275687,
+            f64::MIN_POSITIVE,
+        ];
+        let mut fmt = RowFormatter::default();
+        for (i, &v) in values.iter().enumerate() {
+            let w = values[(i + 3) % values.len()];
+            let tr = Track {
+                step: 17 + i as u64,
+                sender: msg::ESTIMATOR_ID,
+                fused: i as u32,
+                mean: [v, -w, w * 3.0, -v / 7.0],
+                cov: [[w, v, 0.0, 0.0], [v, w + 1.0, 0.0, 0.0], [0.0; 4], [0.0; 4]],
+            };
+            let t = v * 0.5;
+            let got = String::from_utf8(fmt.format_track(t, &tr).to_vec()).expect("utf-8");
+            assert_eq!(got, display_line(t, &tr), "value {v}");
+        }
+        assert_eq!(
+            TRACK_HEADER.join(","),
+            "t,step,est_x,est_y,est_vx,est_vy,p_xx,p_xy,p_yy,fused"
+        );
+    }
+}
