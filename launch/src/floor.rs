@@ -142,7 +142,7 @@ impl Pattern {
     }
 
     /// The world relays the peer messages and carries the estimator's and recorder's traffic.
-    fn relayed(self) -> bool {
+    pub(crate) fn relayed(self) -> bool {
         matches!(self, Pattern::Relay | Pattern::TwoBarriers | Pattern::OneWake)
     }
 
@@ -157,8 +157,13 @@ impl Pattern {
         matches!(self, Pattern::Relay | Pattern::OneWake)
     }
 
+    /// The value of `--pattern` that selects this pattern (clap's name of the variant).
+    pub(crate) fn arg(self) -> String {
+        clap::ValueEnum::to_possible_value(&self).map_or_else(String::new, |v| v.get_name().to_owned())
+    }
+
     /// The name of the mode of `standoff scale` that runs this pattern.
-    fn mode_name(self) -> &'static str {
+    pub(crate) fn mode_name(self) -> &'static str {
         match self {
             Pattern::Relay => "ipc_floor",
             Pattern::TwoBarriers => "ipc_two_barriers",

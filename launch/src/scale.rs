@@ -67,6 +67,7 @@ use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, names, open_pubsu
 use standoff_protocol::timing::{self, StepTiming};
 
 use crate::cli::code;
+use crate::floor::Pattern;
 use crate::interrupt::Interrupt;
 
 /// What one run of the experiment measures.
@@ -109,6 +110,23 @@ pub enum Mode {
 }
 
 impl Mode {
+    /// Whether the run is the real swarm (`standoff run`, with its run directory).
+    pub fn is_swarm(self) -> bool {
+        matches!(self, Mode::Swarm | Mode::SwarmTwoBarriers)
+    }
+
+    /// The message pattern of an IPC floor mode (`None`: the swarm or the compute floor).
+    pub fn floor_pattern(self) -> Option<Pattern> {
+        match self {
+            Mode::IpcFloor => Some(Pattern::Relay),
+            Mode::IpcBroadcast => Some(Pattern::Broadcast),
+            Mode::IpcTwoBarriers => Some(Pattern::TwoBarriers),
+            Mode::IpcBarrier => Some(Pattern::Barrier),
+            Mode::IpcOneWake => Some(Pattern::OneWake),
+            Mode::Swarm | Mode::SwarmTwoBarriers | Mode::ComputeFloor => None,
+        }
+    }
+
     /// The name used on the command line and in the tables.
     pub fn name(self) -> &'static str {
         match self {
@@ -673,13 +691,8 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
             ));
         }
         Mode::IpcFloor | Mode::IpcBroadcast | Mode::IpcTwoBarriers | Mode::IpcBarrier | Mode::IpcOneWake => {
-            let pattern: Vec<String> = match p.mode {
-                Mode::IpcBroadcast => vec!["--pattern".into(), "broadcast".into()],
-                Mode::IpcTwoBarriers => vec!["--pattern".into(), "two-barriers".into()],
-                Mode::IpcBarrier => vec!["--pattern".into(), "barrier".into()],
-                Mode::IpcOneWake => vec!["--pattern".into(), "one-wake".into()],
-                _ => Vec::new(),
-            };
+            let pattern = p.mode.floor_pattern().unwrap_or(Pattern::Relay);
+            let pattern: Vec<String> = vec!["--pattern".into(), pattern.arg()];
             // Agents first, the world last, as the launcher does; the world leads the list.
             for i in 0..p.n {
                 let mut args: Vec<String> = vec![
@@ -696,7 +709,7 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
             }
             // The relay floor carries the estimator's and recorder's traffic too, as the
             // launcher starts them: recorder and estimator before the agents.
-            if matches!(p.mode, Mode::IpcFloor | Mode::IpcTwoBarriers | Mode::IpcOneWake) {
+            if p.mode.floor_pattern().is_some_and(Pattern::relayed) {
                 for role in ["floor-recorder", "floor-estimator"] {
                     let args: Vec<String> =
                         vec![role.into(), "--run".into(), rid.clone(), "--agents".into(), n.clone()];
@@ -884,7 +897,7 @@ fn measure_into(p: &Plan, r: &mut RunResult) -> Result<()> {
         );
     }
     r.halves = read_timing(&p.dir.join("timing.csv"))?;
-    if matches!(p.mode, Mode::Swarm | Mode::SwarmTwoBarriers) {
+    if p.mode.is_swarm() {
         let j: serde_json::Value = serde_json::from_str(
             &std::fs::read_to_string(p.dir.join("launcher.json")).context("reading launcher.json")?,
         )?;
@@ -1446,10 +1459,7 @@ fn markdown(
         "{} steady steps per run (step 0 excluded), {} repeat(s), medians over repeats; {machine}.\n",
         a.steps, a.repeats
     );
-    if rows
-        .iter()
-        .any(|r| matches!(r.mode, Mode::Swarm | Mode::SwarmTwoBarriers))
-    {
+    if rows.iter().any(|r| r.mode.is_swarm()) {
         let _ = writeln!(
             s,
             "{}\n",
@@ -1842,7 +1852,7 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
                     );
                     break 'runs;
                 }
-                if matches!(mode, Mode::Swarm | Mode::SwarmTwoBarriers) && !a.keep_telemetry {
+                if mode.is_swarm() && !a.keep_telemetry {
                     drop_telemetry(&plan.dir);
                 }
                 settle(&plan.dir);
@@ -1990,6 +2000,31 @@ mod tests {
         // Without a barrier run there is no such section.
         let md = markdown(&rs[..1], &test_args(), &[], None, "test");
         assert!(!md.contains("issue's reference"), "{md}");
+    }
+
+    #[test]
+    fn every_floor_mode_runs_the_pattern_named_after_it() {
+        let modes = [
+            Mode::Swarm,
+            Mode::IpcFloor,
+            Mode::ComputeFloor,
+            Mode::IpcBroadcast,
+            Mode::IpcTwoBarriers,
+            Mode::SwarmTwoBarriers,
+            Mode::IpcBarrier,
+            Mode::IpcOneWake,
+        ];
+        for m in modes {
+            match m.floor_pattern() {
+                // The floor world writes this name into its timing.json.
+                Some(p) => {
+                    assert_eq!(p.mode_name(), m.name());
+                    // The floor processes parse back what the driver passes.
+                    assert_eq!(<Pattern as clap::ValueEnum>::from_str(&p.arg(), false), Ok(p));
+                }
+                None => assert!(m.is_swarm() || m == Mode::ComputeFloor, "{m:?}"),
+            }
+        }
     }
 
     #[test]
