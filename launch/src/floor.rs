@@ -967,21 +967,9 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
                     let listed = t.contributor_mask;
                     let fused = infos
                         .count(|m| m.step == k && m.sender != id && m.sender < 64 && listed & (1 << m.sender) != 0);
-                    let s = State {
-                        step: k,
-                        sender: id,
-                        flags: 0,
-                        u1: 0.0,
-                        u2: 0.0,
-                        // The floor's own bookkeeping: the peer states of the previous step it
-                        // found.
-                        phase: f64::from(states_seen),
-                        m: [[0.0; 2]; 2],
-                        mean: [0.0; 4],
-                        cov: [[0.0; 4]; 4],
-                        rejected: 0,
-                        fused,
-                    };
+                    // The floor's own bookkeeping in the phase: the peer states of the previous
+                    // step it found.
+                    let s = blank_state(k, id, f64::from(states_seen), fused);
                     let mark = profile::add(Part::InfoRelay, mark);
                     state_pub.send_copy(s).map_err(ipc("state send"))?;
                     wake_world.wake_as(id);
@@ -1026,20 +1014,9 @@ fn barrier_agent(node: &Node<Ipc>, run: &RunId, id: u32, qos: &Qos, wait_ms: u64
             match t.kind {
                 tick_kind::STOP => return Ok(exit::OK),
                 tick_kind::FUSE => {
-                    let s = State {
-                        step: t.step,
-                        sender: id,
-                        flags: 0,
-                        u1: 0.0,
-                        u2: 0.0,
-                        phase: 0.0,
-                        m: [[0.0; 2]; 2],
-                        mean: [0.0; 4],
-                        cov: [[0.0; 4]; 4],
-                        rejected: 0,
-                        fused: 0,
-                    };
-                    answer.send_copy(s).map_err(ipc("state send"))?;
+                    answer
+                        .send_copy(blank_state(t.step, id, 0.0, 0))
+                        .map_err(ipc("state send"))?;
                     wake_world.wake_as(id);
                 }
                 _ => {}
@@ -1096,6 +1073,24 @@ fn blank_info(k: u64, sender: u32) -> Info {
         z: [300.0, 0.0],
         zflags: msg::obs_flags::RANGE | msg::obs_flags::BEARING,
         _pad: 0,
+    }
+}
+
+/// The floor's `State` of agent `sender` at step k: no command, track or ellipse; `phase` and
+/// `fused` carry what the floor agent counted.
+fn blank_state(k: u64, sender: u32, phase: f64, fused: u32) -> State {
+    State {
+        step: k,
+        sender,
+        flags: 0,
+        u1: 0.0,
+        u2: 0.0,
+        phase,
+        m: [[0.0; 2]; 2],
+        mean: [0.0; 4],
+        cov: [[0.0; 4]; 4],
+        rejected: 0,
+        fused,
     }
 }
 

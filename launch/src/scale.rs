@@ -691,8 +691,9 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
             ));
         }
         Mode::IpcFloor | Mode::IpcBroadcast | Mode::IpcTwoBarriers | Mode::IpcBarrier | Mode::IpcOneWake => {
+            // Every mode of this arm names its pattern (a unit test holds them to it).
             let pattern = p.mode.floor_pattern().unwrap_or(Pattern::Relay);
-            let pattern: Vec<String> = vec!["--pattern".into(), pattern.arg()];
+            let pattern_args: Vec<String> = vec!["--pattern".into(), pattern.arg()];
             // Agents first, the world last, as the launcher does; the world leads the list.
             for i in 0..p.n {
                 let mut args: Vec<String> = vec![
@@ -704,12 +705,12 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
                     "--agents".into(),
                     n.clone(),
                 ];
-                args.extend(pattern.iter().cloned());
+                args.extend(pattern_args.iter().cloned());
                 children.push(("floor-agent".to_owned(), spawn(p, &args, &log, &[])?));
             }
             // The relay floor carries the estimator's and recorder's traffic too, as the
             // launcher starts them: recorder and estimator before the agents.
-            if p.mode.floor_pattern().is_some_and(Pattern::relayed) {
+            if pattern.relayed() {
                 for role in ["floor-recorder", "floor-estimator"] {
                     let args: Vec<String> =
                         vec![role.into(), "--run".into(), rid.clone(), "--agents".into(), n.clone()];
@@ -728,7 +729,7 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
                 "--timing-out".into(),
                 timing,
             ];
-            args.extend(pattern);
+            args.extend(pattern_args);
             let world = spawn(p, &args, &log, &[])?;
             children.insert(0, ("floor-world".to_owned(), world));
         }
@@ -2004,17 +2005,7 @@ mod tests {
 
     #[test]
     fn every_floor_mode_runs_the_pattern_named_after_it() {
-        let modes = [
-            Mode::Swarm,
-            Mode::IpcFloor,
-            Mode::ComputeFloor,
-            Mode::IpcBroadcast,
-            Mode::IpcTwoBarriers,
-            Mode::SwarmTwoBarriers,
-            Mode::IpcBarrier,
-            Mode::IpcOneWake,
-        ];
-        for m in modes {
+        for &m in <Mode as clap::ValueEnum>::value_variants() {
             match m.floor_pattern() {
                 // The floor world writes this name into its timing.json.
                 Some(p) => {

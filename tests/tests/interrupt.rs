@@ -86,15 +86,14 @@ impl Family {
     }
 }
 
-/// `standoff scale` of one floor run of two agents that would step for hours: its five
-/// processes (world, estimator, recorder, two agents) are up as soon as it is stepping.
-fn long_floor_scale(out: &str) -> [&str; 12] {
+/// `standoff scale` of one run of `mode` with two agents that would step for hours.
+fn long_scale<'a>(mode: &'a str, out: &'a str) -> [&'a str; 12] {
     [
         "scale",
         "--agents",
         "2",
         "--modes",
-        "ipc_floor",
+        mode,
         "--steps",
         "5000000",
         "--repeats",
@@ -130,7 +129,9 @@ fn a_terminated_scale_stops_its_floor_run_and_says_so() {
     let tmp = common::tempdir();
     let out = tmp.path().join("scale");
     let out_s = out.display().to_string();
-    let _ = terminate_driver(&long_floor_scale(&out_s), 5);
+    // The floor's five processes (world, estimator, recorder, two agents) are up as soon as it
+    // is stepping.
+    let _ = terminate_driver(&long_scale("ipc_floor", &out_s), 5);
     let md = std::fs::read_to_string(out.join("scale.md")).expect("scale.md is written");
     assert!(md.contains("## Interrupted"), "scale.md says it was interrupted:\n{md}");
     assert!(out.join("scale.csv").exists(), "scale.csv is written");
@@ -143,23 +144,7 @@ fn a_terminated_scale_stops_a_swarm_run() {
     let out_s = out.display().to_string();
     // The swarm mode's child is a launcher: SIGTERM reaches it, and it stops its own roles
     // (launcher, world, estimator, recorder and two agents: six processes).
-    let _ = terminate_driver(
-        &[
-            "scale",
-            "--agents",
-            "2",
-            "--modes",
-            "swarm",
-            "--steps",
-            "5000000",
-            "--repeats",
-            "1",
-            "--out",
-            &out_s,
-            "--quiet",
-        ],
-        6,
-    );
+    let _ = terminate_driver(&long_scale("swarm", &out_s), 6);
     assert!(Path::new(&out).join("scale.md").exists(), "scale.md is written");
 }
 
@@ -197,20 +182,23 @@ fn a_launcher_terminated_during_its_start_up_stops_its_roles() {
     let out_s = out.display().to_string();
     // Terminated as soon as its first two roles are up, while it still spawns the others: it
     // used to die of the signal then (iceoryx2's handler was not installed yet) and leave them.
-    let _ = terminate_driver(
-        &[
-            "run",
-            "--agents",
-            "8",
-            "--duration",
-            "5000000",
-            "--out",
-            &out_s,
-            "--quiet",
-            "--no-plots",
-        ],
-        2,
-    );
+    let _ = terminate_driver(&endless_run("8", &out_s), 2);
+}
+
+/// `standoff run` of `agents` agents into `out`, quiet, without figures, for longer than any
+/// test waits (it is always stopped).
+fn endless_run<'a>(agents: &'a str, out: &'a str) -> [&'a str; 9] {
+    [
+        "run",
+        "--agents",
+        agents,
+        "--duration",
+        "5000000",
+        "--out",
+        out,
+        "--quiet",
+        "--no-plots",
+    ]
 }
 
 /// Starts `standoff ARGS`, waits until it has `procs` descendants and `ready` holds, kills it
@@ -244,21 +232,9 @@ fn a_launcher_killed_outright_takes_its_roles_along() {
     let out_s = out.display().to_string();
     // Recorder, estimator, four agents and the world, stepping (the recorder has written rows).
     let telemetry = out.join("telemetry.csv");
-    kill_parent_outright(
-        &[
-            "run",
-            "--agents",
-            "4",
-            "--duration",
-            "5000000",
-            "--out",
-            &out_s,
-            "--quiet",
-            "--no-plots",
-        ],
-        7,
-        || std::fs::metadata(&telemetry).is_ok_and(|m| m.len() > 0),
-    );
+    kill_parent_outright(&endless_run("4", &out_s), 7, || {
+        std::fs::metadata(&telemetry).is_ok_and(|m| m.len() > 0)
+    });
     // The roles stopped as on any SIGTERM: the recorder kept what it had received.
     let summary = std::fs::read_to_string(out.join("summary.json")).expect("the recorder wrote summary.json");
     assert!(summary.contains("\"terminated\""), "{summary}");
@@ -269,5 +245,5 @@ fn a_scale_driver_killed_outright_takes_its_run_along() {
     let tmp = common::tempdir();
     let out = tmp.path().join("scale");
     let out_s = out.display().to_string();
-    kill_parent_outright(&long_floor_scale(&out_s), 5, || true);
+    kill_parent_outright(&long_scale("ipc_floor", &out_s), 5, || true);
 }

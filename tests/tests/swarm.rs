@@ -51,8 +51,9 @@ fn same_seed_gives_byte_identical_telemetry() {
     // The estimator's track too, and it is whole: a row for every step from 0 (its first rows
     // were once lost when a starved recorder connected late).
     let track = |r: &RunResult| std::fs::read_to_string(r.dir.join("track.csv")).expect("track.csv");
-    assert_eq!(track(&a), track(&b), "track.csv differs between two runs of seed 7");
-    let steps: Vec<u64> = track(&a)
+    let track_a = track(&a);
+    assert_eq!(track_a, track(&b), "track.csv differs between two runs of seed 7");
+    let steps: Vec<u64> = track_a
         .lines()
         .skip(1)
         .map(|l| l.split(',').nth(1).and_then(|v| v.parse().ok()).expect("a step"))
