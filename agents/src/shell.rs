@@ -345,6 +345,7 @@ impl Common {
             role: role_id,
             sender: self.id,
             pid: std::process::id(),
+            flags: 0,
             last_step: last_step.unwrap_or(u64::MAX),
         };
         let _ = self.hello.send_copy(h);

@@ -804,6 +804,7 @@ pub(crate) fn announce(p: &Publisher<Ipc, Hello, ()>, wake_world: &Waker, role: 
         role,
         sender,
         pid: std::process::id(),
+        flags: 0,
         last_step: u64::MAX,
     });
     wake_world.wake();

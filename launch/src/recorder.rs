@@ -280,6 +280,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
             role: role::RECORDER,
             sender: msg::RECORDER_ID,
             pid: std::process::id(),
+            flags: 0,
             last_step: u64::MAX,
         });
         wake_world.wake();

@@ -3,6 +3,7 @@
 //! on names, types and limits.
 #![forbid(unsafe_code)]
 
+pub mod exit;
 pub mod msg;
 pub mod scenario;
 pub mod service;

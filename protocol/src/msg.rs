@@ -194,12 +194,20 @@ pub mod role {
     pub const LAUNCHER: u32 = 4;
 }
 
+/// Bits of [`Hello::flags`].
+pub mod hello_flags {
+    /// The sender runs its role's null step (`--null-step`): the protocol without the math,
+    /// the IPC floor of `standoff scale`. The world admits only roles whose null step matches
+    /// its own, so a floor never mixes with a swarm.
+    pub const NULL_STEP: u32 = 1;
+}
+
 /// "I am here and subscribed": sent by a role after all its ports exist, repeated until the
 /// world acknowledges it by including the sender in a tick's alive mask (agents) or until the
 /// first tick (others).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("standoff::Hello/v1")]
+#[type_name("standoff::Hello/v2")]
 pub struct Hello {
     /// One of [`role`].
     pub role: u32,
@@ -207,6 +215,8 @@ pub struct Hello {
     pub sender: u32,
     /// OS process id, for fault injection and dead-node identification.
     pub pid: u32,
+    /// What the sender runs: [`hello_flags`].
+    pub flags: u32,
     /// Last step the sender has processed (`u64::MAX` for none): a restarted or resumed agent
     /// says hello again with it.
     pub last_step: u64,
