@@ -202,6 +202,37 @@ pub mod hello_flags {
     pub const NULL_STEP: u32 = 1;
 }
 
+/// What a role's step computes: the full step, or the null step of the IPC floor (the same
+/// services, messages, sizes and wake-ups with the math taken out).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum StepKind {
+    /// The role's real step.
+    #[default]
+    Full,
+    /// The protocol without the math (`--null-step`): the IPC floor `standoff scale` measures.
+    Null,
+}
+
+impl StepKind {
+    /// The [`Hello::flags`] bits that announce this kind.
+    pub const fn hello_flags(self) -> u32 {
+        match self {
+            StepKind::Full => 0,
+            StepKind::Null => hello_flags::NULL_STEP,
+        }
+    }
+
+    /// The kind a [`Hello`] announces.
+    pub const fn of_hello(h: &Hello) -> StepKind {
+        if h.flags & hello_flags::NULL_STEP != 0 { StepKind::Null } else { StepKind::Full }
+    }
+
+    /// `Null` for `true` (a role's `--null-step` flag).
+    pub const fn null_if(null: bool) -> StepKind {
+        if null { StepKind::Null } else { StepKind::Full }
+    }
+}
+
 /// "I am here and subscribed": sent by a role after all its ports exist, repeated until the
 /// world acknowledges it by including the sender in a tick's alive mask (agents) or until the
 /// first tick (others).
