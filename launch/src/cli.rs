@@ -2,39 +2,13 @@
 
 use std::path::PathBuf;
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Subcommand};
 
-/// Exit codes of `standoff` (also listed in `docs/cli.md`).
-pub mod code {
-    /// Success.
-    pub const OK: i32 = 0;
-    /// Unexpected internal failure.
-    pub const FAILURE: i32 = 1;
-    /// Invalid scenario or command line; nothing was spawned.
-    pub const INVALID: i32 = 2;
-    /// iceoryx2 failure.
-    pub const IPC: i32 = 3;
-    /// A role did not start or announce itself in time.
-    pub const STARTUP: i32 = 4;
-    /// Interrupted (Ctrl-C / SIGTERM).
-    pub const INTERRUPTED: i32 = 5;
-    /// Every agent was lost.
-    pub const NO_AGENTS: i32 = 6;
-    /// A role crashed or the world vanished before the end.
-    pub const ROLE_FAILED: i32 = 7;
-}
+/// Exit codes of `standoff`: the one table every process shares (`docs/cli.md` lists it).
+pub use standoff_protocol::exit::Exit;
 
-/// Cooperative standoff tracking of an uncertain moving target by a swarm of robot processes
-/// over iceoryx2 shared memory.
-#[derive(Debug, Parser)]
-#[command(name = "standoff", version, about, long_about = None)]
-pub struct Cli {
-    /// What to do (default: `run` on the embedded paper scenario).
-    #[command(subcommand)]
-    pub command: Option<Command>,
-}
-
-/// Subcommands.
+/// The product's subcommands: the swarm, its roles, and the tools on a recorded run. The
+/// `standoff` binary adds the lab's (`standoff-lab`) beside them.
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Run the whole swarm (world, agents, estimator, recorder), then report.
@@ -63,6 +37,10 @@ pub enum Command {
         /// How long to wait for the world's scenario, ms.
         #[arg(long, default_value_t = 60_000)]
         wait_ms: u64,
+        /// Run the role's null step: the same services, messages, sizes and wake-ups with
+        /// the math taken out (the IPC floor `standoff scale` measures).
+        #[arg(long)]
+        null_step: bool,
     },
     /// The estimator role (the agents' filter without a body).
     Estimator {
@@ -72,6 +50,10 @@ pub enum Command {
         /// How long to wait for the world's scenario, ms.
         #[arg(long, default_value_t = 60_000)]
         wait_ms: u64,
+        /// Run the role's null step: the same services, messages, sizes and wake-ups with
+        /// the math taken out (the IPC floor `standoff scale` measures).
+        #[arg(long)]
+        null_step: bool,
     },
     /// The recorder role (telemetry.csv, summary.json).
     Record {
@@ -84,32 +66,11 @@ pub enum Command {
         /// How long to wait for the world's scenario, ms.
         #[arg(long, default_value_t = 60_000)]
         wait_ms: u64,
+        /// Run the role's null step: the same services, messages, sizes and wake-ups with
+        /// the math taken out (the IPC floor `standoff scale` measures).
+        #[arg(long)]
+        null_step: bool,
     },
-    /// Monte Carlo over seeds: statistics vs the PCRLB and NEES consistency.
-    ///
-    /// Ctrl-C or SIGTERM stops the runs in progress and writes no statistics (exit code 5); the
-    /// finished runs stay in the output directory's `runs/`.
-    Mc(crate::mc::McArgs),
-    /// Scaling experiment over N: the swarm against its IPC and compute floors.
-    ///
-    /// Ctrl-C or SIGTERM stops the run in progress and writes the tables and figures of the
-    /// complete runs (exit code 5).
-    Scale(crate::scale::ScaleArgs),
-    /// The IPC floor's world (spawned by `standoff scale`).
-    #[command(hide = true, name = "floor-world")]
-    FloorWorld(crate::floor::FloorWorldArgs),
-    /// One IPC floor agent (spawned by `standoff scale`).
-    #[command(hide = true, name = "floor-agent")]
-    FloorAgent(crate::floor::FloorAgentArgs),
-    /// The IPC floor's estimator (spawned by `standoff scale`).
-    #[command(hide = true, name = "floor-estimator")]
-    FloorEstimator(crate::floor_side::FloorSideArgs),
-    /// The IPC floor's recorder (spawned by `standoff scale`).
-    #[command(hide = true, name = "floor-recorder")]
-    FloorRecorder(crate::floor_side::FloorSideArgs),
-    /// The compute floor (spawned by `standoff scale`).
-    #[command(hide = true, name = "floor-compute")]
-    FloorCompute(crate::floor::FloorComputeArgs),
     /// Draw the figures of a recorded run again.
     Plot {
         /// Run directory (with telemetry.csv).
@@ -128,15 +89,7 @@ impl Command {
     pub fn handles_termination(&self) -> bool {
         matches!(
             self,
-            Self::Run(_)
-                | Self::World(_)
-                | Self::Agent { .. }
-                | Self::Estimator { .. }
-                | Self::Record { .. }
-                | Self::FloorWorld(_)
-                | Self::FloorAgent(_)
-                | Self::FloorEstimator(_)
-                | Self::FloorRecorder(_)
+            Self::Run(_) | Self::World(_) | Self::Agent { .. } | Self::Estimator { .. } | Self::Record { .. }
         )
     }
 }
@@ -188,6 +141,10 @@ pub struct RunArgs {
     /// times in RUN_DIR/launcher.json (used by `standoff scale`).
     #[arg(long, hide = true)]
     pub timing: bool,
+    /// Run every role's null step: the swarm's protocol with the math taken out, and no
+    /// telemetry files, report or figures (the IPC floor of `standoff scale`).
+    #[arg(long)]
+    pub null_step: bool,
 }
 
 /// `standoff world`.
@@ -211,4 +168,8 @@ pub struct WorldArgs {
     /// Write each step's wall-clock duration to this CSV (for `standoff scale`).
     #[arg(long)]
     pub timing_out: Option<PathBuf>,
+    /// Run the world's null step: the same protocol with no truth, sensors or integration
+    /// (the IPC floor `standoff scale` measures); it admits only roles that run theirs.
+    #[arg(long)]
+    pub null_step: bool,
 }

@@ -15,7 +15,7 @@
 //! reset it), so every role unblocks the two signals first thing ([`unblock_termination`]) and
 //! shuts down as it does on a Ctrl-C: a `standoff run` stops its roles and writes what it has.
 //! The driver then stops starting runs, keeps the results it has, and exits with
-//! [`crate::cli::code::INTERRUPTED`].
+//! [`crate::cli::Exit::Interrupted`].
 //!
 //! A SIGKILL cannot be caught, so every child we spawn also asks the kernel for a SIGTERM when
 //! its parent dies ([`die_with_me`] on the spawning side, [`follow_parent`] in the child): a

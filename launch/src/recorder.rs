@@ -11,8 +11,9 @@ use anyhow::{Context, Result};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;
 use standoff_agents::shell::fetch_scenario;
+use standoff_protocol::exit::Exit;
 use standoff_protocol::msg::{
-    self, Hello, Progress, TelemetryRow, Tick, Track, WorldEvent, role, stop_reason, tick_kind,
+    self, Hello, Progress, StepKind, TelemetryRow, Tick, Track, WorldEvent, role, stop_reason, tick_kind,
 };
 use standoff_protocol::scenario::Scenario;
 use standoff_protocol::service::{
@@ -210,7 +211,7 @@ impl Files {
 ///
 /// # Errors
 /// iceoryx2 and file errors.
-pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
+pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i32> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let node = service::create_node(run, "recorder")?;
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
@@ -220,7 +221,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
             "recorder: no world published a scenario for run {run} within {} ms",
             wait.as_millis()
         );
-        return Ok(4);
+        return Ok(Exit::WorldLost.code());
     };
     let qos = Qos::for_swarm(s.agents.len());
     let tele = open_pubsub_slice::<TelemetryRow>(&node, run, names::TELEMETRY, spec::telemetry(&qos), &qos)?
@@ -254,14 +255,10 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
     let wake_world = Waker::new(&node, run, names::EV_WORLD, boot.slots, &boot)?;
     let wake_flow = Waker::new(&node, run, names::EV_FLOW, boot.slots, &boot)?;
 
-    let mut files = Files::create(out)?;
-    let mut fmt = RowFormatter::default();
-    let mut mcap = crate::mcap_log::McapLog::create(out)?;
-    mcap.write("/scenario", 0.0, &s)?;
-    let mut acc = Accumulator::new(&s);
-    // Truth per step, for scoring the estimator's track (which may arrive before its row).
-    let mut truth: Vec<[f64; 3]> = Vec::new();
-    let mut pending_tracks: Vec<Track> = Vec::new();
+    let mut sink: Box<dyn Sink> = match step {
+        StepKind::Full => Box::new(Recording::create(out, &s)?),
+        StepKind::Null => Box::new(NullSink),
+    };
     let mut started = false;
     // STOP seen: one more round reads what came before it (`stopping`), then we are done.
     let mut stopping = false;
@@ -280,7 +277,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
             role: role::RECORDER,
             sender: msg::RECORDER_ID,
             pid: std::process::id(),
-            flags: 0,
+            flags: step.hello_flags(),
             last_step: u64::MAX,
         });
         wake_world.wake();
@@ -314,56 +311,19 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
         while let Ok(Some(sample)) = tele.receive() {
             any = true;
             let rows: &[TelemetryRow] = sample.payload();
-            for r in rows {
-                files.telemetry.write_all(fmt.format(r))?;
-                mcap.write_telemetry(r)?;
-            }
-            if let Some(r) = rows.first() {
-                let k = r.step as usize;
-                if truth.len() <= k {
-                    truth.resize(k + 1, [f64::NAN; 3]);
-                }
-                truth[k] = [r.target[0], r.target[1], r.t];
-                acc.add_step(rows);
-                done_step = Some(r.step);
-            }
+            sink.rows(rows)?;
+            done_step = rows.first().map(|r| r.step).or(done_step);
         }
         if let Some(step) = done_step {
             report_progress(&progress, &wake_flow, step);
         }
         while let Ok(Some(t)) = track.receive() {
             any = true;
-            mcap.write("/track", t.step as f64 * s.ts, &*t)?;
-            pending_tracks.push(*t);
+            sink.track(&t)?;
         }
-        let mut track_written = Ok(());
-        pending_tracks.retain(|t| {
-            let Some(tr) = truth.get(t.step as usize).filter(|v| v[0].is_finite()) else {
-                return true;
-            };
-            acc.add_track([t.mean[0], t.mean[1]], [tr[0], tr[1]], tr[2]);
-            if track_written.is_ok() {
-                track_written = files.tracks.write_all(fmt.format_track(tr[2], t));
-            }
-            false
-        });
-        track_written.context("writing track.csv")?;
         while let Ok(Some(e)) = events.receive() {
             any = true;
-            files.events.write_record([
-                e.t.to_string(),
-                e.step.to_string(),
-                report::event_name(e.kind).to_string(),
-                report::node_name(e.node),
-                if e.fault == u32::MAX {
-                    String::new()
-                } else {
-                    e.fault.to_string()
-                },
-                e.detail.to_string(),
-            ])?;
-            mcap.write("/events", e.t, &*e)?;
-            acc.add_event(*e);
+            sink.event(&e)?;
         }
         while let Ok(Some(t)) = tick.receive() {
             any = true;
@@ -375,7 +335,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
                 crate::sched::apply(crate::sched::Policy::Idle, "recorder");
             }
             started = true;
-            mcap.write("/tick", t.t, &*t)?;
+            sink.tick(&t)?;
             if t.kind == tick_kind::STOP {
                 outcome = match t.reason {
                     stop_reason::FINISHED => "finished",
@@ -397,10 +357,144 @@ pub fn run(run: &RunId, out: &Path, wait: Duration) -> Result<i32> {
             break;
         }
     }
-    files.flush()?;
-    mcap.finish()?;
-    write_summary(out, &acc.finish(run.as_str(), outcome, &s))?;
-    Ok(0)
+    sink.finish(run, outcome, &s)?;
+    Ok(Exit::Ok.code())
+}
+
+/// Where the recorder puts what it receives: the run's files, or nowhere (the null step).
+trait Sink {
+    /// One step's telemetry slice.
+    fn rows(&mut self, rows: &[TelemetryRow]) -> Result<()>;
+    /// One estimator track.
+    fn track(&mut self, t: &Track) -> Result<()>;
+    /// One world event.
+    fn event(&mut self, e: &WorldEvent) -> Result<()>;
+    /// One tick of the world's clock.
+    fn tick(&mut self, t: &Tick) -> Result<()>;
+    /// The end of the run: flush, finalize, summarize.
+    fn finish(self: Box<Self>, run: &RunId, outcome: &str, s: &Scenario) -> Result<()>;
+}
+
+/// The null step's sink: the recorder reads and acknowledges everything as the real one does
+/// and writes nothing (the IPC floor measures the protocol, not the files).
+struct NullSink;
+
+impl Sink for NullSink {
+    fn rows(&mut self, _: &[TelemetryRow]) -> Result<()> {
+        Ok(())
+    }
+    fn track(&mut self, _: &Track) -> Result<()> {
+        Ok(())
+    }
+    fn event(&mut self, _: &WorldEvent) -> Result<()> {
+        Ok(())
+    }
+    fn tick(&mut self, _: &Tick) -> Result<()> {
+        Ok(())
+    }
+    fn finish(self: Box<Self>, _: &RunId, _: &str, _: &Scenario) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// The real sink: `telemetry.csv`, `track.csv`, `events.csv`, `run.mcap` and `summary.json`.
+struct Recording {
+    out: PathBuf,
+    files: Files,
+    fmt: RowFormatter,
+    mcap: crate::mcap_log::McapLog,
+    acc: Accumulator,
+    ts: f64,
+    /// Truth per step, for scoring the estimator's track (which may arrive before its row).
+    truth: Vec<[f64; 3]>,
+    pending_tracks: Vec<Track>,
+}
+
+impl Recording {
+    fn create(out: &Path, s: &Scenario) -> Result<Self> {
+        let mut mcap = crate::mcap_log::McapLog::create(out)?;
+        mcap.write("/scenario", 0.0, s)?;
+        Ok(Self {
+            out: out.to_path_buf(),
+            files: Files::create(out)?,
+            fmt: RowFormatter::default(),
+            mcap,
+            acc: Accumulator::new(s),
+            ts: s.ts,
+            truth: Vec::new(),
+            pending_tracks: Vec::new(),
+        })
+    }
+
+    /// Scores and writes the tracks whose step's truth has arrived.
+    fn settle_tracks(&mut self) -> Result<()> {
+        let mut written = Ok(());
+        let (truth, acc, files, fmt) = (&self.truth, &mut self.acc, &mut self.files, &mut self.fmt);
+        self.pending_tracks.retain(|t| {
+            let Some(tr) = truth.get(t.step as usize).filter(|v| v[0].is_finite()) else {
+                return true;
+            };
+            acc.add_track([t.mean[0], t.mean[1]], [tr[0], tr[1]], tr[2]);
+            if written.is_ok() {
+                written = files.tracks.write_all(fmt.format_track(tr[2], t));
+            }
+            false
+        });
+        written.context("writing track.csv")
+    }
+}
+
+impl Sink for Recording {
+    fn rows(&mut self, rows: &[TelemetryRow]) -> Result<()> {
+        for r in rows {
+            self.files.telemetry.write_all(self.fmt.format(r))?;
+            self.mcap.write_telemetry(r)?;
+        }
+        if let Some(r) = rows.first() {
+            let k = r.step as usize;
+            if self.truth.len() <= k {
+                self.truth.resize(k + 1, [f64::NAN; 3]);
+            }
+            self.truth[k] = [r.target[0], r.target[1], r.t];
+            self.acc.add_step(rows);
+        }
+        self.settle_tracks()
+    }
+
+    fn track(&mut self, t: &Track) -> Result<()> {
+        self.mcap.write("/track", t.step as f64 * self.ts, t)?;
+        self.pending_tracks.push(*t);
+        self.settle_tracks()
+    }
+
+    fn event(&mut self, e: &WorldEvent) -> Result<()> {
+        self.files.events.write_record([
+            e.t.to_string(),
+            e.step.to_string(),
+            report::event_name(e.kind).to_string(),
+            report::node_name(e.node),
+            if e.fault == u32::MAX {
+                String::new()
+            } else {
+                e.fault.to_string()
+            },
+            e.detail.to_string(),
+        ])?;
+        self.mcap.write("/events", e.t, e)?;
+        self.acc.add_event(*e);
+        Ok(())
+    }
+
+    fn tick(&mut self, t: &Tick) -> Result<()> {
+        self.mcap.write("/tick", t.t, t)
+    }
+
+    fn finish(mut self: Box<Self>, run: &RunId, outcome: &str, s: &Scenario) -> Result<()> {
+        self.files.flush()?;
+        self.mcap.finish()?;
+        write_summary(&self.out, &self.acc.finish(run.as_str(), outcome, s))?;
+        Ok(())
+    }
 }
 
 /// Tells the world that every row up to `step` is read: one report per batch, on the flow

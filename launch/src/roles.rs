@@ -4,12 +4,12 @@ use std::io::Write;
 use std::time::Duration;
 
 use anyhow::Result;
-use clap::Parser;
+use standoff_protocol::msg::StepKind;
 use standoff_protocol::scenario;
 use standoff_protocol::service::{self, RunId};
 use standoff_world::shell::{self as world, Expect};
 
-use crate::cli::{Cli, Command, RunArgs, ScenarioArgs, code};
+use crate::cli::{Command, Exit, RunArgs, ScenarioArgs};
 use crate::{recorder, report, run};
 
 /// Environment variable: `2` makes the world keep both barriers of the step, sending no
@@ -37,29 +37,39 @@ fn two_barriers_from_env() -> bool {
 fn run_id(text: &str) -> Result<RunId, i32> {
     RunId::new(text).map_err(|e| {
         eprintln!("standoff: {e}");
-        code::INVALID
+        Exit::Invalid.code()
     })
 }
 
-/// Parses the command line and runs what it names; returns the process exit code.
+/// What every `standoff` process does before its command: termination signals unblocked
+/// (and, for a command that [`handles`](Command::handles_termination) them, caught into the
+/// flag the roles watch), iceoryx2's log quieted, and the process tied to its parent's life.
+///
+/// # Errors
+/// A signal mask or handler that cannot be set.
+pub fn prepare(handles_termination: bool) -> Result<()> {
+    crate::interrupt::unblock_termination()?;
+    // iceoryx2 logs at info level by default; keep stderr for what the user needs.
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+    // The roles shut down on SIGINT/SIGTERM (the lab's drivers have their own `Interrupt`; the
+    // one-shot commands end on them as any tool does).
+    if handles_termination {
+        service::catch_termination()?;
+    }
+    crate::interrupt::follow_parent()?;
+    Ok(())
+}
+
+/// Runs a product command (`None`: `run` on the embedded paper scenario); returns the process
+/// exit code. Call [`prepare`] first.
 ///
 /// Every role returns from its loop (never `process::exit` inside), so its iceoryx2 node is
 /// dropped and cleaned before the process ends.
 ///
 /// # Errors
 /// Failures that are not a documented exit code.
-pub fn main() -> Result<i32> {
-    crate::interrupt::unblock_termination()?;
-    // iceoryx2 logs at info level by default; keep stderr for what the user needs.
-    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
-    let cli = Cli::parse();
-    // The roles shut down on SIGINT/SIGTERM (the drivers `scale` and `mc` have their own
-    // `Interrupt`; the one-shot commands end on them as any tool does).
-    if cli.command.as_ref().is_none_or(Command::handles_termination) {
-        service::catch_termination()?;
-    }
-    crate::interrupt::follow_parent()?;
-    match cli.command {
+pub fn dispatch(command: Option<Command>) -> Result<i32> {
+    match command {
         None => run::run(&RunArgs::default()),
         Some(Command::Run(a)) => run::run(&a),
         Some(Command::Scenario { name }) => match scenario::embedded(&name) {
@@ -67,12 +77,12 @@ pub fn main() -> Result<i32> {
                 let mut out = std::io::stdout().lock();
                 // A closed pipe (`| head`) is not an error worth a message.
                 let _ = out.write_all(text.as_bytes());
-                Ok(code::OK)
+                Ok(Exit::Ok.code())
             }
             None => {
                 let names: Vec<&str> = scenario::EMBEDDED.iter().map(|(n, _)| *n).collect();
                 eprintln!("standoff: no embedded scenario {name:?}; known: {}", names.join(", "));
-                Ok(code::INVALID)
+                Ok(Exit::Invalid.code())
             }
         },
         Some(Command::Check { file }) => {
@@ -89,13 +99,13 @@ pub fn main() -> Result<i32> {
                         s.steps(),
                         s.faults.len()
                     );
-                    Ok(code::OK)
+                    Ok(Exit::Ok.code())
                 }
                 Err(lines) => {
                     for l in lines {
                         eprintln!("standoff: {l}");
                     }
-                    Ok(code::INVALID)
+                    Ok(Exit::Invalid.code())
                 }
             }
         }
@@ -112,7 +122,7 @@ pub fn main() -> Result<i32> {
                         for i in e.issues {
                             eprintln!("standoff: {}: {i}", p.display());
                         }
-                        return Ok(code::INVALID);
+                        return Ok(Exit::Invalid.code());
                     }
                     s
                 }
@@ -122,7 +132,7 @@ pub fn main() -> Result<i32> {
                         for l in lines {
                             eprintln!("standoff: {l}");
                         }
-                        return Ok(code::INVALID);
+                        return Ok(Exit::Invalid.code());
                     }
                 },
             };
@@ -144,7 +154,12 @@ pub fn main() -> Result<i32> {
                 }
             }
         }
-        Some(Command::Agent { run, id, wait_ms }) => {
+        Some(Command::Agent {
+            run,
+            id,
+            wait_ms,
+            null_step: _null_step,
+        }) => {
             let run = match run_id(&run) {
                 Ok(r) => r,
                 Err(c) => return Ok(c),
@@ -158,7 +173,11 @@ pub fn main() -> Result<i32> {
                 }
             }
         }
-        Some(Command::Estimator { run, wait_ms }) => {
+        Some(Command::Estimator {
+            run,
+            wait_ms,
+            null_step: _null_step,
+        }) => {
             let run = match run_id(&run) {
                 Ok(r) => r,
                 Err(c) => return Ok(c),
@@ -171,37 +190,29 @@ pub fn main() -> Result<i32> {
                 }
             }
         }
-        Some(Command::Record { run, out, wait_ms }) => {
+        Some(Command::Record {
+            run,
+            out,
+            wait_ms,
+            null_step,
+        }) => {
             let run = match run_id(&run) {
                 Ok(r) => r,
                 Err(c) => return Ok(c),
             };
             // `SCHED_IDLE` from its first tick on (`recorder::run`).
-            recorder::run(&run, &out, Duration::from_millis(wait_ms))
+            recorder::run(&run, &out, Duration::from_millis(wait_ms), StepKind::null_if(null_step))
         }
-        Some(Command::Mc(a)) => crate::mc::mc(&a),
-        Some(Command::Scale(a)) => crate::scale::scale(&a),
-        Some(Command::FloorWorld(a)) => crate::floor::floor_world(&a),
-        Some(Command::FloorAgent(a)) => {
-            crate::sched::apply(crate::sched::Policy::Batch, &format!("floor agent {}", a.id));
-            crate::floor::floor_agent(&a)
-        }
-        Some(Command::FloorEstimator(a)) => crate::floor_side::floor_estimator(&a),
-        Some(Command::FloorRecorder(a)) => {
-            // `SCHED_IDLE` from its first tick on, as the recorder.
-            crate::floor_side::floor_recorder(&a)
-        }
-        Some(Command::FloorCompute(a)) => crate::floor::floor_compute(&a),
         Some(Command::Plot { dir }) => {
             for p in crate::plot::plot_run(&dir)? {
                 println!("{}", p.display());
             }
-            Ok(code::OK)
+            Ok(Exit::Ok.code())
         }
         Some(Command::Report { dir }) => {
             let s = recorder::read_summary(&dir)?;
             print!("{}", report::table(&s, f64::NAN));
-            Ok(code::OK)
+            Ok(Exit::Ok.code())
         }
     }
 }

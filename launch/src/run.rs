@@ -15,7 +15,7 @@ use standoff_protocol::msg::{self, SupervisorRequest, Tick, WorldEvent, tick_kin
 use standoff_protocol::scenario::{self, Scenario};
 use standoff_protocol::service::{self, Inbox, Qos, RunId, Wake, names, open_pubsub, spec};
 
-use crate::cli::{RunArgs, ScenarioArgs, code};
+use crate::cli::{Exit, RunArgs, ScenarioArgs};
 use crate::recorder;
 use crate::report;
 
@@ -196,7 +196,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
             for l in lines {
                 eprintln!("standoff: {l}");
             }
-            return Ok(code::INVALID);
+            return Ok(Exit::Invalid.code());
         }
     };
     let run_text = a.run.clone().unwrap_or_else(fresh_run_id);
@@ -204,7 +204,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
         Ok(r) => r,
         Err(e) => {
             eprintln!("standoff: {e}");
-            return Ok(code::INVALID);
+            return Ok(Exit::Invalid.code());
         }
     };
     let out = a
@@ -242,19 +242,35 @@ pub fn run(a: &RunArgs) -> Result<i32> {
         roles: Vec::new(),
     };
     let out_s = out.display().to_string();
+    // Every role runs the same step kind; the world admits no other.
+    let with_step = |mut args: Vec<String>| {
+        if a.null_step {
+            args.push("--null-step".into());
+        }
+        args
+    };
     sv.spawn(
         "recorder",
-        &["record".into(), "--run".into(), rid.clone(), "--out".into(), out_s],
+        &with_step(vec![
+            "record".into(),
+            "--run".into(),
+            rid.clone(),
+            "--out".into(),
+            out_s,
+        ]),
     )?;
-    sv.spawn("estimator", &["estimator".into(), "--run".into(), rid.clone()])?;
+    sv.spawn(
+        "estimator",
+        &with_step(vec!["estimator".into(), "--run".into(), rid.clone()]),
+    )?;
     let agent_args = |i: usize| {
-        vec![
+        with_step(vec![
             "agent".to_string(),
             "--run".into(),
             rid.clone(),
             "--id".into(),
             i.to_string(),
-        ]
+        ])
     };
     for i in 0..s.agents.len() {
         sv.spawn(&format!("agent:{i}"), &agent_args(i))?;
@@ -272,7 +288,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
         world_args.push("--timing-out".into());
         world_args.push(out.join("timing.csv").display().to_string());
     }
-    sv.spawn("world", &world_args)?;
+    sv.spawn("world", &with_step(world_args))?;
     let spawned = t0.elapsed();
     let mut first_tick: Option<Duration> = None;
     if !a.quiet {
@@ -358,6 +374,18 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     drop(node);
     let _ = service::cleanup_dead_nodes(&run);
 
+    if a.null_step {
+        // The null step records nothing: its figures are the world's timing files.
+        return finish_null(
+            a,
+            &out,
+            world,
+            spawned,
+            first_tick,
+            t0.elapsed().as_secs_f64(),
+            interrupted,
+        );
+    }
     let summary = recorder::read_summary(&out);
     if summary.is_ok()
         && !a.no_plots
@@ -367,12 +395,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     }
     let wall = t0.elapsed().as_secs_f64();
     if a.timing {
-        let j = serde_json::json!({
-            "spawned_s": spawned.as_secs_f64(),
-            "startup_s": first_tick.map(|d| d.as_secs_f64()),
-            "wall_s": wall,
-        });
-        std::fs::write(out.join("launcher.json"), j.to_string() + "\n")?;
+        write_launcher_json(&out, spawned, first_tick, wall)?;
     }
     match &summary {
         Ok(sum) => {
@@ -385,20 +408,50 @@ pub fn run(a: &RunArgs) -> Result<i32> {
         }
         Err(e) => eprintln!("standoff: no summary: {e:#} (recorder {})", exit_text(recorder)),
     }
-    let code = match world.and_then(|w| w.code()) {
-        _ if interrupted => code::INTERRUPTED,
-        Some(0) => code::OK,
-        Some(4) => code::STARTUP,
-        Some(5) => code::INTERRUPTED,
-        Some(6) => code::NO_AGENTS,
-        Some(3) => code::IPC,
-        _ => {
-            eprintln!("standoff: the world ended with {}", exit_text(world));
-            code::ROLE_FAILED
-        }
-    };
-    if summary.is_err() && code == code::OK {
-        return Ok(code::ROLE_FAILED);
+    let code = run_code(world, interrupted);
+    if summary.is_err() && code == Exit::Ok.code() {
+        return Ok(Exit::RoleFailed.code());
     }
     Ok(code)
+}
+
+/// The launcher's timing file (`launcher.json`, for `standoff scale`): spawn and start-up
+/// times, and the whole wall time.
+fn write_launcher_json(out: &Path, spawned: Duration, first_tick: Option<Duration>, wall: f64) -> Result<()> {
+    let j = serde_json::json!({
+        "spawned_s": spawned.as_secs_f64(),
+        "startup_s": first_tick.map(|d| d.as_secs_f64()),
+        "wall_s": wall,
+    });
+    std::fs::write(out.join("launcher.json"), j.to_string() + "\n")?;
+    Ok(())
+}
+
+/// The run's exit code from the world's: its code means what it means for the run, by name;
+/// anything else (a signal, a code the table does not have) is a crash.
+fn run_code(world: Option<ExitStatus>, interrupted: bool) -> i32 {
+    match world.and_then(|w| w.code()).and_then(Exit::from_code) {
+        _ if interrupted => Exit::Interrupted.code(),
+        Some(e @ (Exit::Ok | Exit::Startup | Exit::Interrupted | Exit::NoAgents | Exit::Ipc)) => e.code(),
+        _ => {
+            eprintln!("standoff: the world ended with {}", exit_text(world));
+            Exit::RoleFailed.code()
+        }
+    }
+}
+
+/// The end of a null-step run: no summary, report or figures, only the timing files.
+fn finish_null(
+    a: &RunArgs,
+    out: &Path,
+    world: Option<ExitStatus>,
+    spawned: Duration,
+    first_tick: Option<Duration>,
+    wall: f64,
+    interrupted: bool,
+) -> Result<i32> {
+    if a.timing {
+        write_launcher_json(out, spawned, first_tick, wall)?;
+    }
+    Ok(run_code(world, interrupted))
 }

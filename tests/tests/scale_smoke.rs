@@ -77,8 +77,8 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
         "rss_peak_kb",
         "cpu_us_per_agent_step",
         "shm_bytes",
-        "msgs_per_step",
-        "bytes_per_step",
+        "model_msgs_per_step",
+        "model_bytes_per_step",
         "startup_s",
         "measure_median_us",
         "fuse_median_us",
@@ -118,7 +118,7 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
                 "N={n} {mode}: halves {measure} + {fuse} µs"
             );
             assert!(num(row, "rss_peak_kb") > 0.0, "N={n} {mode}: no RSS");
-            let msgs = num(row, "msgs_per_step") as u64;
+            let msgs = num(row, "model_msgs_per_step") as u64;
             // The world relays peer messages: both grow as N (docs/performance.md).
             // The relay floor carries every message of the swarm, the estimator's and the
             // recorder's included.
@@ -128,7 +128,7 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             };
             assert_eq!(msgs, want, "N={n} {mode}: messages per step");
             assert_eq!(
-                num(row, "deliveries_per_step") as u64,
+                num(row, "model_deliveries_per_step") as u64,
                 want_deliveries,
                 "N={n} {mode}: deliveries per step"
             );
@@ -231,49 +231,8 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
     }
 }
 
-/// The two-barrier IPC floor (the swarm's former pattern, for comparison) runs beside the
-/// floor and its agents still find every peer message (the peers' states, read at MEASURE
-/// instead of FUSE, included); its world's own counters show the pattern: a MEASURE fan-out
-/// every step and nobody woken alone. (The per-step traffic columns come from the design
-/// model, so comparing them only checks the model.)
-#[test]
-fn two_barrier_floor_carries_every_message_of_the_floor() {
-    let tmp = tempfile::tempdir().expect("temp dir");
-    let out = tmp.path().join("scale");
-    let stderr = run_scale(&out, &["--agents", "4", "--modes", "ipc_floor,ipc_two_barriers"]);
-    let rows = rows_by_mode(&out);
-    let (one, two) = (&rows["ipc_floor"], &rows["ipc_two_barriers"]);
-    assert_eq!(two["runs_ok"], "1", "{stderr}");
-    for col in ["msgs_per_step", "bytes_per_step", "deliveries_per_step"] {
-        assert_eq!(one[col], two[col], "{col}");
-    }
-    let num = |r: &BTreeMap<String, String>, c: &str| r[c].parse::<f64>().expect("a number");
-    // One fan-out (to the 4 agents and the estimator) more; no single wake-ups.
-    assert_eq!(
-        num(two, "notifications_per_step"),
-        num(one, "notifications_per_step") - 3.0
-    );
-    assert_eq!(num(two, "wakeups_per_step"), num(one, "wakeups_per_step") + 1.0);
-    assert!(num(two, "steps_per_s") > 0.0);
-    let timing = out.join("ipc_two_barriers-4-0").join("timing.csv");
-    let text = std::fs::read_to_string(&timing).expect("timing.csv");
-    assert_eq!(standoff_protocol::timing::from_csv(&text).expect("timing").len(), 51);
-    let counters = common::world_counters(&timing);
-    assert_eq!(counters["mode"], "ipc_two_barriers");
-    // What the world did, counted: a MEASURE fan-out every step, nobody woken alone.
-    assert_eq!(counters["single_wakeups"], 0, "{counters}");
-    assert_eq!(counters["measure_fanouts"], 51, "{counters}");
-    for kind in ["peer_infos", "peer_states"] {
-        assert_eq!(
-            counters[format!("{kind}_seen")],
-            counters[format!("{kind}_expected")],
-            "{counters}"
-        );
-    }
-}
-
-/// The bare barrier (`ipc_barrier`, the reference): one half per step, nobody woken
-/// alone, no MEASURE fan-out, the design's traffic (one tick, N answers). 2 000 steps, so that
+/// The bare barrier (`ipc_barrier`, the host's yardstick): one half per step and the design's
+/// traffic model (one tick, N answers). 2 000 steps, so that
 /// the run outlasts the moment the observer needs to see its first tick on a loaded machine (a
 /// run of 50 bare steps can end within a few milliseconds, before the driver is scheduled).
 #[test]
@@ -284,8 +243,8 @@ fn bare_barrier_has_one_half_and_the_designed_traffic() {
     let rows = rows_by_mode(&out);
     let row = &rows["ipc_barrier"];
     assert_eq!(row["runs_ok"], "1", "{stderr}");
-    assert_eq!(row["msgs_per_step"], "5");
-    assert_eq!(row["deliveries_per_step"], "8");
+    assert_eq!(row["model_msgs_per_step"], "5");
+    assert_eq!(row["model_deliveries_per_step"], "8");
     let num = |c: &str| row[c].parse::<f64>().expect("a number");
     assert!(
         num("steps_per_s") > 0.0 && num("rss_peak_kb") > 0.0 && num("startup_s") > 0.0,
@@ -304,72 +263,5 @@ fn bare_barrier_has_one_half_and_the_designed_traffic() {
     );
     let counters = common::world_counters(&timing);
     assert_eq!(counters["mode"], "ipc_barrier");
-    assert_eq!(counters["single_wakeups"], 0, "{counters}");
-    assert_eq!(counters["measure_fanouts"], 0, "{counters}");
-}
-
-/// The one-wake-up floor (a protocol the swarm does not have, for comparison): its agents find
-/// every peer message in the world's two relays, nobody is woken alone, no MEASURE tick wakes
-/// anyone, and the design's traffic is that of the floor without the observations, the `Info`
-/// uplink and the MEASURE tick.
-#[test]
-fn one_wake_floor_carries_every_relayed_message() {
-    let tmp = tempfile::tempdir().expect("temp dir");
-    let out = tmp.path().join("scale");
-    let stderr = run_scale(&out, &["--agents", "4", "--modes", "ipc_one_wake"]);
-    let rows = rows_by_mode(&out);
-    let row = &rows["ipc_one_wake"];
-    assert_eq!(row["runs_ok"], "1", "{stderr}");
-    assert_eq!(row["msgs_per_step"], "9");
-    assert_eq!(row["deliveries_per_step"], "24");
-    let timing = out.join("ipc_one_wake-4-0").join("timing.csv");
-    let counters = common::world_counters(&timing);
-    assert_eq!(counters["mode"], "ipc_one_wake");
-    assert_eq!(counters["steps"], 51, "{counters}");
-    assert_eq!(counters["single_wakeups"], 0, "{counters}");
-    assert_eq!(counters["measure_fanouts"], 0, "{counters}");
-    for kind in ["peer_infos", "peer_states"] {
-        assert_eq!(
-            counters[format!("{kind}_seen")],
-            counters[format!("{kind}_expected")],
-            "{counters}"
-        );
-    }
-}
-
-/// The swarm with two barriers per step (`swarm_two_barriers`) runs beside the swarm: the same
-/// telemetry to the byte, and the worlds' counters show the two patterns (no observation sent
-/// ahead and a MEASURE fan-out every step, against observations ahead in most steps).
-#[test]
-fn two_barrier_swarm_records_the_same_telemetry() {
-    let tmp = tempfile::tempdir().expect("temp dir");
-    let out = tmp.path().join("scale");
-    let stderr = run_scale(
-        &out,
-        &[
-            "--agents",
-            "4",
-            "--modes",
-            "swarm,swarm_two_barriers",
-            "--keep-telemetry",
-        ],
-    );
-    let rows = rows_by_mode(&out);
-    assert_eq!(rows["swarm_two_barriers"]["runs_ok"], "1", "{stderr}");
-    let telemetry =
-        |mode: &str| std::fs::read(out.join(format!("{mode}-4-0")).join("telemetry.csv")).expect("telemetry");
-    assert!(
-        telemetry("swarm") == telemetry("swarm_two_barriers"),
-        "one and two barriers recorded different telemetry"
-    );
-    let counters = |mode: &str| common::world_counters(&out.join(format!("{mode}-4-0")).join("timing.csv"));
-    let (one, two) = (counters("swarm"), counters("swarm_two_barriers"));
-    assert_eq!(
-        (two["obs_ahead"].as_u64(), two["measure_fanouts"].as_u64()),
-        (Some(0), Some(51)),
-        "{two}"
-    );
-    assert!(one["obs_ahead"].as_u64().is_some_and(|a| a >= 4 * 30), "{one}");
-    let md = std::fs::read_to_string(out.join("scale.md")).expect("scale.md");
-    assert!(md.contains("swarm_two_barriers µs/step"), "{md}");
+    assert_eq!(counters["steps"], 2001, "{counters}");
 }

@@ -1,11 +1,13 @@
 //! The command line without a swarm: scenarios print and check, bad input gets one clear line
 //! per problem naming the TOML key, and the documented exit code; nothing is spawned.
 
+mod common;
+
 use std::io::Write;
 use std::process::{Command, Output, Stdio};
 
 fn standoff(args: &[&str], stdin: Option<&str>) -> Output {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_standoff"))
+    let mut child = Command::new(common::standoff_bin())
         .args(args)
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())

@@ -1,22 +1,15 @@
 //! `standoff scale`: how the lockstep swarm scales with the number of agents N, against two
-//! floors (see [`crate::floor`] and `docs/performance.md`):
+//! floors (see `docs/performance.md`):
 //!
 //! | mode            | what runs                                                                   |
 //! |-----------------|-----------------------------------------------------------------------------|
 //! | `swarm`         | `standoff run --agents N --timing`: world, N agents, estimator, recorder     |
-//! | `ipc_floor`     | `floor-world`, N `floor-agent`s, `floor-estimator`, `floor-recorder`: every |
-//! |                 | message and wake-up of the swarm (one barrier per step), no math             |
-//! | `compute_floor` | `floor-compute`: every agent's step functions in one process, no IPC         |
-//! | `ipc_broadcast` | the IPC floor with all-to-all peer messages instead of the world's relay (the |
-//! |                 | swarm's former pattern, for comparison, on request)                          |
-//! | `swarm_two_barriers` | the swarm with `STANDOFF_BARRIERS=2`: observations sent with the MEASURE |
-//! |                 | tick, two barriers per step (the former step, for comparison, on request)    |
-//! | `ipc_two_barriers` | the IPC floor with two barriers per step (observations sent with the     |
-//! |                 | MEASURE tick: the swarm's former pattern, for comparison, on request)        |
-//! | `ipc_barrier`   | the bare world → agents → world barrier the issue's reference figures are    |
-//! |                 | for: one tick waking the swarm, one answer per agent (the host, on request)  |
-//! | `ipc_one_wake`  | the IPC floor of a protocol with one wake-up per agent and step: the world   |
-//! |                 | relays every raw observation, no `Info` half (for comparison, on request)    |
+//! | `ipc_floor`     | `standoff run --agents N --timing --null-step`: the same roles and protocol  |
+//! |                 | (services, messages, sizes, wake-ups) with the math taken out                |
+//! | `compute_floor` | `floor-compute`: the real step functions in one process, no IPC              |
+//! |                 | ([`crate::harness`])                                                        |
+//! | `ipc_barrier`   | the bare world → agents → world barrier ([`crate::barrier`]): one tick      |
+//! |                 | waking the swarm, one answer per agent (the host's yardstick, on request)    |
 //!
 //! For every N, mode and repeat it spawns the run as a child of this executable, watches it
 //! from outside and reads what it wrote:
@@ -66,9 +59,10 @@ use standoff_protocol::msg::{self, Info, Obs, State, TelemetryRow, Tick, Track, 
 use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, names, open_pubsub, spec};
 use standoff_protocol::timing::{self, StepTiming};
 
-use crate::cli::code;
-use crate::floor::Pattern;
-use crate::interrupt::Interrupt;
+use standoff_launch::cli::Exit;
+
+use crate::stats::{median, percentile};
+use standoff_launch::interrupt::Interrupt;
 
 /// What one run of the experiment measures.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, clap::ValueEnum)]
@@ -76,55 +70,24 @@ pub enum Mode {
     /// The real multi-process swarm (`standoff run`).
     #[value(name = "swarm")]
     Swarm,
-    /// Bare iceoryx2 processes with every message and wake-up of the swarm (agents, estimator,
-    /// recorder; one barrier per step), no math.
+    /// The same roles running their null step (`standoff run --null-step`): every message and
+    /// wake-up of the swarm, no math.
     #[value(name = "ipc_floor")]
     IpcFloor,
-    /// The step functions in one process, no IPC.
+    /// The real step functions in one process, no IPC.
     #[value(name = "compute_floor")]
     ComputeFloor,
-    /// The IPC floor with every agent broadcasting to every peer instead of the world's relay
-    /// (the swarm's former pattern, for comparison; not run unless asked for).
-    #[value(name = "ipc_broadcast")]
-    IpcBroadcast,
-    /// The IPC floor with two barriers per step: every observation sent with the MEASURE tick,
-    /// which wakes the swarm (the swarm's former pattern, for comparison; not run unless asked
-    /// for).
-    #[value(name = "ipc_two_barriers")]
-    IpcTwoBarriers,
-    /// The swarm with two barriers per step (`STANDOFF_BARRIERS=2`: the world sends no
-    /// observation ahead; the same results), for comparison; not run unless asked for.
-    #[value(name = "swarm_two_barriers")]
-    SwarmTwoBarriers,
-    /// The bare barrier of the issue's reference figures: one tick that wakes the swarm, one
-    /// answer per agent that wakes the world; no observations, relays, estimator or recorder.
-    /// It measures the host: how fast this machine wakes N processes and hears from them. Not
-    /// run unless asked for.
+    /// The bare barrier: one tick that wakes the swarm, one answer per agent that wakes the
+    /// world; no observations, relays, estimator or recorder. It measures the host: how fast
+    /// this machine wakes N processes and hears from them. Not run unless asked for.
     #[value(name = "ipc_barrier")]
     IpcBarrier,
-    /// The IPC floor of a protocol the swarm does not have: the world relays every robot's raw
-    /// observation as one slice with the FUSE tick, so each agent is woken once per step and
-    /// answers with its `State` alone (no `Info` half); for comparison, not run unless asked for.
-    #[value(name = "ipc_one_wake")]
-    IpcOneWake,
 }
 
 impl Mode {
-    /// Whether the run is the real swarm (`standoff run`, with its run directory).
-    pub fn is_swarm(self) -> bool {
-        matches!(self, Mode::Swarm | Mode::SwarmTwoBarriers)
-    }
-
-    /// The message pattern of an IPC floor mode (`None`: the swarm or the compute floor).
-    pub fn floor_pattern(self) -> Option<Pattern> {
-        match self {
-            Mode::IpcFloor => Some(Pattern::Relay),
-            Mode::IpcBroadcast => Some(Pattern::Broadcast),
-            Mode::IpcTwoBarriers => Some(Pattern::TwoBarriers),
-            Mode::IpcBarrier => Some(Pattern::Barrier),
-            Mode::IpcOneWake => Some(Pattern::OneWake),
-            Mode::Swarm | Mode::SwarmTwoBarriers | Mode::ComputeFloor => None,
-        }
+    /// Whether the run goes through the launcher (`standoff run`, with its run directory).
+    pub fn is_launched(self) -> bool {
+        matches!(self, Mode::Swarm | Mode::IpcFloor)
     }
 
     /// The name used on the command line and in the tables.
@@ -133,11 +96,7 @@ impl Mode {
             Mode::Swarm => "swarm",
             Mode::IpcFloor => "ipc_floor",
             Mode::ComputeFloor => "compute_floor",
-            Mode::IpcBroadcast => "ipc_broadcast",
-            Mode::IpcTwoBarriers => "ipc_two_barriers",
-            Mode::SwarmTwoBarriers => "swarm_two_barriers",
             Mode::IpcBarrier => "ipc_barrier",
-            Mode::IpcOneWake => "ipc_one_wake",
         }
     }
 
@@ -146,11 +105,7 @@ impl Mode {
             Mode::Swarm => "sw",
             Mode::IpcFloor => "ip",
             Mode::ComputeFloor => "cp",
-            Mode::IpcBroadcast => "ib",
-            Mode::IpcTwoBarriers => "i2",
-            Mode::SwarmTwoBarriers => "s2",
             Mode::IpcBarrier => "bb",
-            Mode::IpcOneWake => "ow",
         }
     }
 }
@@ -213,34 +168,25 @@ pub struct Traffic {
     pub wakeups: u64,
 }
 
-/// The traffic of one step of `mode` with `n` agents (`docs/performance.md` derives it):
+/// The traffic of one step of `mode` with `n` agents, from the design (a model, not counted at
+/// run time; `docs/performance.md` derives it):
 ///
-/// - `swarm`: the world publishes N `Obs`, 2 `Tick`s (MEASURE, FUSE), the two relay slices (every
-///   `Info`, every `State` of the step) and one telemetry slice of N `TelemetryRow`s; every agent
-///   publishes one `Info` and one `State` on the uplink; the estimator one `Track`: 3N + 6
-///   samples. Ticks reach N agents, the estimator, the recorder and the launcher; the uplink
-///   reaches the world only; each relay reaches N agents and the estimator; the track reaches
-///   world and recorder: 7N + 11 deliveries. The world wakes the swarm (N agents + estimator
-///   listen) once, at FUSE, and each agent alone once, with its next observation; the MEASURE
-///   tick wakes nobody (`standoff_world::shell`, a steady step without degraded agents); every
-///   agent notifies the world twice, the estimator the world's flow channel once: 3N + 2
-///   notifications, 4N + 2 wake-ups. Only what happens every step is counted: the recorder
-///   reads in batches, so its `Progress` sample and notification, and the world's wake-up of
-///   it, come once every `Qos::recorder_wake_every` steps (16) and are left out.
-/// - `ipc_floor`: the same messages and wake-ups (`floor_side`: a floor estimator and recorder
-///   beside the floor agents): 3N + 6 samples, 7N + 11 deliveries.
-/// - `ipc_two_barriers`: the same samples; the MEASURE tick wakes the swarm instead of the N
-///   single wake-ups: N - 1 notifications fewer and one wake-up (the estimator's) more.
-/// - `ipc_broadcast`: every agent's `Info` and `State` go to every agent and the world directly
-///   (no relay): 3N + 2 samples, 2N² + 5N deliveries.
+/// - `swarm` and `ipc_floor` (the same roles, the null step's messages as large): the world
+///   publishes N `Obs`, 2 `Tick`s (MEASURE, FUSE), the two relay slices (every `Info`, every
+///   `State` of the step) and one telemetry slice of N `TelemetryRow`s; every agent publishes
+///   one `Info` and one `State` on the uplink; the estimator one `Track`: 3N + 6 samples. Ticks
+///   reach N agents, the estimator, the recorder and the launcher; the uplink reaches the world
+///   only; each relay reaches N agents and the estimator; the track reaches world and recorder:
+///   7N + 11 deliveries. The world wakes the swarm (N agents + estimator listen) once, at FUSE,
+///   and each agent alone once, with its next observation; the MEASURE tick wakes nobody (a
+///   steady step without degraded agents); every agent notifies the world twice, the estimator
+///   the world's flow channel once: 3N + 2 notifications, 4N + 2 wake-ups. Only what happens
+///   every step is counted: the recorder reads in batches, so its `Progress` sample and
+///   notification, and the world's wake-up of it, come once every `Qos::recorder_wake_every`
+///   steps (16) and are left out.
 /// - `ipc_barrier`: one tick to N agents, one `State` from each to the world: N + 1 samples, 2N
 ///   deliveries; N + 1 notifications, which send 2N datagrams (the tick's to N listeners, and
 ///   each answer's to the world's).
-/// - `ipc_one_wake`: the world publishes one tick, the two relay slices (the N raw observations,
-///   an `Info` each in size, and the N `State`s of the step before) and the telemetry slice;
-///   every agent one `State`; the estimator one `Track`: N + 5 samples, 4N + 8 deliveries. One
-///   fan-out to the N agents and the estimator, N answers and the track to the world: N + 2
-///   notifications, 2N + 2 datagrams.
 /// - `compute_floor`: nothing crosses a process boundary.
 pub fn traffic(mode: Mode, n: u64) -> Traffic {
     let sz = |s: usize| s as u64;
@@ -251,17 +197,7 @@ pub fn traffic(mode: Mode, n: u64) -> Traffic {
         sz(size_of::<State>()),
     );
     match mode {
-        // The relay floor carries every message of the swarm (`floor_side`).
         Mode::Swarm | Mode::IpcFloor => {
-            let two = traffic(Mode::IpcTwoBarriers, n);
-            Traffic {
-                notifications: two.notifications - 1 + n,
-                wakeups: two.wakeups - 1,
-                ..two
-            }
-        }
-        // Two barriers: two fan-outs to N agents and the estimator per step.
-        Mode::IpcTwoBarriers | Mode::SwarmTwoBarriers => {
             let (row, track) = (sz(size_of::<TelemetryRow>()), sz(size_of::<Track>()));
             let tick_subs = n + 3;
             let relay_subs = n + 1;
@@ -275,33 +211,10 @@ pub fn traffic(mode: Mode, n: u64) -> Traffic {
                     + relay_subs * n * (info + state)
                     + n * row
                     + 2 * track,
-                // Ticks (MEASURE, FUSE), the agents' two answers, the estimator's track.
-                notifications: 2 + 2 * n + 1,
-                wakeups: 2 * (n + 1) + 2 * n + 1,
-            }
-        }
-        Mode::IpcBroadcast => {
-            let peer_subs = n + 1;
-            Traffic {
-                msgs: 3 * n + 2,
-                bytes: n * obs + 2 * tick + n * info + n * state,
-                deliveries: n + 2 * n + 2 * n * peer_subs,
-                delivered_bytes: n * obs + 2 * n * tick + n * peer_subs * (info + state),
-                notifications: 2 + 2 * n,
-                wakeups: 2 * n + 2 * n,
-            }
-        }
-        Mode::IpcOneWake => {
-            let (row, track) = (sz(size_of::<TelemetryRow>()), sz(size_of::<Track>()));
-            let tick_subs = n + 3;
-            let relay_subs = n + 1;
-            Traffic {
-                msgs: n + 5,
-                bytes: tick + n * (info + state) + n * state + n * row + track,
-                deliveries: tick_subs + 2 * relay_subs + n + 1 + 2,
-                delivered_bytes: tick_subs * tick + relay_subs * n * (info + state) + n * state + n * row + 2 * track,
-                notifications: 1 + n + 1,
-                wakeups: (n + 1) + n + 1,
+                // The FUSE tick's fan-out, N single wake-ups, the agents' two answers, the
+                // estimator's track.
+                notifications: 1 + n + 2 * n + 1,
+                wakeups: (n + 1) + n + 2 * n + 1,
             }
         }
         Mode::IpcBarrier => Traffic {
@@ -379,11 +292,11 @@ fn role_of(pid: u32) -> String {
 }
 
 fn is_agent(role: &str) -> bool {
-    role == "agent" || role == "floor-agent"
+    role == "agent" || role == "barrier-agent"
 }
 
 fn is_world(role: &str) -> bool {
-    role == "world" || role == "floor-world" || role == "floor-compute"
+    role == "world" || role == "barrier-world" || role == "floor-compute"
 }
 
 /// Sum of the apparent and allocated sizes of the `/dev/shm` objects whose name starts with
@@ -622,7 +535,7 @@ fn drop_telemetry(dir: &Path) {
 /// Starts one child of a run and tracks it, so that an interrupt of the driver reaches it.
 fn spawn(p: &Plan, args: &[String], log: &std::fs::File, env: &[(&str, &str)]) -> Result<Child> {
     let mut cmd = Command::new(p.exe);
-    crate::interrupt::die_with_me(&mut cmd);
+    standoff_launch::interrupt::die_with_me(&mut cmd);
     let child = cmd
         .args(args)
         .envs(env.iter().copied())
@@ -665,7 +578,7 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
     let n = p.n.to_string();
     let timing = p.dir.join("timing.csv").display().to_string();
     match p.mode {
-        Mode::Swarm | Mode::SwarmTwoBarriers => {
+        Mode::Swarm | Mode::IpcFloor => {
             let mut args: Vec<String> = vec!["run".into()];
             args.extend(p.a.scenario.iter().cloned());
             if let Some(seed) = p.a.seed {
@@ -684,20 +597,16 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
                 "--run".into(),
                 rid,
             ]);
-            let barriers = if p.mode == Mode::SwarmTwoBarriers { "2" } else { "1" };
-            children.push((
-                "launcher".to_owned(),
-                spawn(p, &args, &log, &[(crate::roles::BARRIERS_ENV, barriers)])?,
-            ));
+            if p.mode == Mode::IpcFloor {
+                args.push("--null-step".into());
+            }
+            children.push(("launcher".to_owned(), spawn(p, &args, &log, &[])?));
         }
-        Mode::IpcFloor | Mode::IpcBroadcast | Mode::IpcTwoBarriers | Mode::IpcBarrier | Mode::IpcOneWake => {
-            // Every mode of this arm names its pattern (a unit test holds them to it).
-            let pattern = p.mode.floor_pattern().unwrap_or(Pattern::Relay);
-            let pattern_args: Vec<String> = vec!["--pattern".into(), pattern.arg()];
+        Mode::IpcBarrier => {
             // Agents first, the world last, as the launcher does; the world leads the list.
             for i in 0..p.n {
-                let mut args: Vec<String> = vec![
-                    "floor-agent".into(),
+                let args: Vec<String> = vec![
+                    "barrier-agent".into(),
                     "--run".into(),
                     rid.clone(),
                     "--id".into(),
@@ -705,21 +614,10 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
                     "--agents".into(),
                     n.clone(),
                 ];
-                args.extend(pattern_args.iter().cloned());
-                children.push(("floor-agent".to_owned(), spawn(p, &args, &log, &[])?));
+                children.push(("barrier-agent".to_owned(), spawn(p, &args, &log, &[])?));
             }
-            // The relay floor carries the estimator's and recorder's traffic too, as the
-            // launcher starts them: recorder and estimator before the agents.
-            if pattern.relayed() {
-                for role in ["floor-recorder", "floor-estimator"] {
-                    let args: Vec<String> =
-                        vec![role.into(), "--run".into(), rid.clone(), "--agents".into(), n.clone()];
-                    let child = spawn(p, &args, &log, &[])?;
-                    children.insert(0, (role.to_owned(), child));
-                }
-            }
-            let mut args: Vec<String> = vec![
-                "floor-world".into(),
+            let args: Vec<String> = vec![
+                "barrier-world".into(),
                 "--run".into(),
                 rid,
                 "--agents".into(),
@@ -729,9 +627,8 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
                 "--timing-out".into(),
                 timing,
             ];
-            args.extend(pattern_args);
             let world = spawn(p, &args, &log, &[])?;
-            children.insert(0, ("floor-world".to_owned(), world));
+            children.insert(0, ("barrier-world".to_owned(), world));
         }
         Mode::ComputeFloor => {
             let mut args: Vec<String> = vec!["floor-compute".into()];
@@ -759,7 +656,7 @@ type Roles = BTreeMap<u32, String>;
 
 fn run_pids(mode: Mode, lead: u32, own: &[(u32, String)], roles: &mut Roles) -> Vec<(u32, String)> {
     match mode {
-        Mode::Swarm | Mode::SwarmTwoBarriers => {
+        Mode::Swarm | Mode::IpcFloor => {
             let mut v: Vec<(u32, String)> = children_of(lead)
                 .into_iter()
                 .map(|p| (p, roles.entry(p).or_insert_with(|| role_of(p)).clone()))
@@ -898,7 +795,7 @@ fn measure_into(p: &Plan, r: &mut RunResult) -> Result<()> {
         );
     }
     r.halves = read_timing(&p.dir.join("timing.csv"))?;
-    if p.mode.is_swarm() {
+    if p.mode.is_launched() {
         let j: serde_json::Value = serde_json::from_str(
             &std::fs::read_to_string(p.dir.join("launcher.json")).context("reading launcher.json")?,
         )?;
@@ -1002,30 +899,6 @@ fn write_proc_report(path: &Path, w: &Watch) -> Result<()> {
     std::fs::write(path, serde_json::to_string_pretty(&j)? + "\n")
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
-}
-
-/// Nearest-rank percentile of sorted values (`p` in 0..=1).
-pub fn percentile(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let rank = (p * sorted.len() as f64).ceil() as usize;
-    sorted[rank.clamp(1, sorted.len()) - 1]
-}
-
-/// Median of values (NaN for none); the mean of the middle two for an even count.
-pub fn median(values: &[f64]) -> f64 {
-    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let m = v.len() / 2;
-    if v.len() % 2 == 1 {
-        v[m]
-    } else {
-        0.5 * (v[m - 1] + v[m])
-    }
 }
 
 /// One row of `scale.csv`: the statistics of one (N, mode) over its repeats.
@@ -1175,12 +1048,12 @@ pub const CSV_HEADER: &[&str] = &[
     "shm_bytes",
     "shm_alloc_bytes",
     "shm_objects",
-    "msgs_per_step",
-    "bytes_per_step",
-    "deliveries_per_step",
-    "delivered_bytes_per_step",
-    "notifications_per_step",
-    "wakeups_per_step",
+    "model_msgs_per_step",
+    "model_bytes_per_step",
+    "model_deliveries_per_step",
+    "model_delivered_bytes_per_step",
+    "model_notifications_per_step",
+    "model_wakeups_per_step",
     "startup_s",
     "startup_launcher_s",
     "measure_median_us",
@@ -1323,7 +1196,7 @@ fn cell(v: f64, digits: usize) -> String {
     }
 }
 
-/// The targets of issue 5, checked against the rows that exist.
+/// The throughput targets (`docs/performance.md`), checked against the rows that exist.
 fn targets(rows: &[Row]) -> Vec<(String, String, String)> {
     let mut out = Vec::new();
     let sw = |n| find(rows, n, Mode::Swarm);
@@ -1362,11 +1235,11 @@ fn targets(rows: &[Row]) -> Vec<(String, String, String)> {
     out
 }
 
-/// The issue's reference figures for the bare barrier on "this kind of machine", ticks/s, and
+/// The reference figures of the bare barrier on the 2-core reference host, ticks/s, and
 /// the swarm's throughput targets at the same N.
 const BARRIER_REFERENCE: [(usize, f64, f64, f64); 2] = [(32, 2500.0, 3300.0, 1000.0), (64, 1000.0, 1900.0, 400.0)];
 
-/// `scale.md`'s comparison of this host with the machine of the issue's reference figures: the
+/// `scale.md`'s comparison of this host with the reference host: the
 /// bare barrier (`ipc_barrier`) measured here against the reference range, and the swarm's
 /// throughput as a share of the barrier's beside the share the target asks for on the
 /// reference machine (target / reference: from its fastest to its slowest end).
@@ -1391,10 +1264,10 @@ fn host_table(s: &mut String, rows: &[Row]) {
     if lines.is_empty() {
         return;
     }
-    let _ = writeln!(s, "\n## The host against the issue's reference\n");
+    let _ = writeln!(s, "\n## The host's yardstick\n");
     let _ = writeln!(
         s,
-        "The bare barrier (`ipc_barrier`: one tick that wakes the swarm, one answer per agent) is what the issue's reference figures measured on its machine. Its steps/s here say how fast this host is at the moment; the shares are steps/s divided by the barrier's. The last column is the share the throughput target asks for on the reference machine: a swarm whose share reaches its upper end meets the target on any host as fast as the reference's slowest.\n"
+        "The bare barrier (`ipc_barrier`: one tick that wakes the swarm, one answer per agent) is the host's yardstick; the reference steps/s are what it made on the project's 2-core reference host. Its steps/s here say how fast this host is at the moment; the shares are steps/s divided by the barrier's. The last column is the share the throughput target asks for on the reference machine: a swarm whose share reaches its upper end meets the target on any host as fast as the reference's slowest.\n"
     );
     let _ = writeln!(
         s,
@@ -1460,7 +1333,7 @@ fn markdown(
         "{} steady steps per run (step 0 excluded), {} repeat(s), medians over repeats; {machine}.\n",
         a.steps, a.repeats
     );
-    if rows.iter().any(|r| r.mode.is_swarm()) {
+    if rows.iter().any(|r| r.mode.is_launched()) {
         let _ = writeln!(
             s,
             "{}\n",
@@ -1473,16 +1346,10 @@ fn markdown(
     }
     let _ = writeln!(s, "## Time per step and the floors\n");
     // The on-request floors get a column each when they were run.
-    let extra_modes: Vec<Mode> = [
-        Mode::IpcBarrier,
-        Mode::IpcOneWake,
-        Mode::IpcBroadcast,
-        Mode::IpcTwoBarriers,
-        Mode::SwarmTwoBarriers,
-    ]
-    .into_iter()
-    .filter(|&m| rows.iter().any(|r| r.mode == m))
-    .collect();
+    let extra_modes: Vec<Mode> = [Mode::IpcBarrier]
+        .into_iter()
+        .filter(|&m| rows.iter().any(|r| r.mode == m))
+        .collect();
     let _ = writeln!(
         s,
         "| N | swarm µs/step | ipc_floor µs/step | compute_floor µs/step | swarm / ipc_floor | swarm / compute_floor | swarm steps/s | swarm p99 µs |{}",
@@ -1586,7 +1453,7 @@ fn markdown(
 }
 
 /// One log-log chart: `series` as lines with markers, `hlines` as dashed horizontal lines.
-/// `crate::plot::line_chart` draws linear axes only; steps/s and latency span three to five
+/// `standoff_launch::plot::line_chart` draws linear axes only; steps/s and latency span three to five
 /// decades over N = 1..64, so these two charts are drawn here on log axes (same font, same
 /// palette).
 fn log_chart<DB: DrawingBackend>(
@@ -1638,7 +1505,7 @@ where
         .label_style(("sans-serif", 15))
         .draw()?;
     for sr in series {
-        let color = crate::plot::series_color(sr.color);
+        let color = standoff_launch::plot::series_color(sr.color);
         let style = color.stroke_width(2);
         let p: Vec<(f64, f64)> = sr
             .points
@@ -1677,7 +1544,7 @@ where
 /// One line of a [`log_chart`].
 struct Series {
     label: String,
-    /// Index into the project palette (`crate::plot::series_color`).
+    /// Index into the project palette (`standoff_launch::plot::series_color`).
     color: usize,
     dashed: bool,
     points: Vec<(f64, f64)>,
@@ -1691,7 +1558,7 @@ fn log_chart_files(
     series: &[Series],
     hlines: &[(String, f64)],
 ) -> Result<Vec<PathBuf>> {
-    crate::plot::register_font();
+    standoff_launch::plot::register_font();
     let png = stem.with_extension("png");
     let svg = stem.with_extension("svg");
     let size = (1200, 700);
@@ -1710,16 +1577,7 @@ fn log_chart_files(
 
 /// Draws steps/s and latency against N (log-log); a mode has one colour in both charts.
 fn plot(out: &Path, rows: &[Row]) -> Result<Vec<PathBuf>> {
-    let modes = [
-        Mode::Swarm,
-        Mode::IpcFloor,
-        Mode::IpcBroadcast,
-        Mode::ComputeFloor,
-        Mode::IpcTwoBarriers,
-        Mode::SwarmTwoBarriers,
-        Mode::IpcBarrier,
-        Mode::IpcOneWake,
-    ];
+    let modes = [Mode::Swarm, Mode::IpcFloor, Mode::ComputeFloor, Mode::IpcBarrier];
     let line = |m: Mode, label: String, dashed: bool, f: &dyn Fn(&Row) -> f64| -> Option<Series> {
         let points: Vec<(f64, f64)> = rows
             .iter()
@@ -1780,7 +1638,7 @@ fn machine() -> String {
 /// Runs the scaling experiment; returns the exit code of `standoff scale`.
 ///
 /// # Errors
-/// An unusable scenario is reported and returns [`code::INVALID`]; file, plotting and spawning
+/// An unusable scenario is reported and returns [`Exit::Invalid.code()`]; file, plotting and spawning
 /// errors of the driver itself are errors.
 pub fn scale(a: &ScaleArgs) -> Result<i32> {
     if a.replot {
@@ -1789,7 +1647,7 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
         for f in plot(&out, &rows)? {
             println!("{}", f.display());
         }
-        return Ok(code::OK);
+        return Ok(Exit::Ok.code());
     }
     let mut ns = a.agents.clone();
     ns.sort_unstable();
@@ -1800,20 +1658,20 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
             a.agents,
             msg::MAX_AGENTS
         );
-        return Ok(code::INVALID);
+        return Ok(Exit::Invalid.code());
     }
     if a.steps == 0 || a.repeats == 0 || a.modes.is_empty() {
         eprintln!("standoff: --steps, --repeats and --modes must be positive");
-        return Ok(code::INVALID);
+        return Ok(Exit::Invalid.code());
     }
     let mut modes = a.modes.clone();
     modes.sort_unstable();
     modes.dedup();
-    let s = match crate::floor::floor_scenario(a.scenario.as_deref(), a.seed, 1, a.steps) {
+    let s = match crate::compute::floor_scenario(a.scenario.as_deref(), a.seed, 1, a.steps) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("standoff: {e:#}");
-            return Ok(code::INVALID);
+            return Ok(Exit::Invalid.code());
         }
     };
     let ts = s.ts;
@@ -1823,7 +1681,7 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let exe = std::env::current_exe().context("locating the standoff executable")?;
     let machine = machine();
-    let tag = crate::run::fresh_run_id();
+    let tag = standoff_launch::run::fresh_run_id();
     let mut results = Vec::new();
     let total = a.repeats * ns.len() * modes.len();
     // Repeats outermost, so that slow drifts of a shared machine spread over every N and mode.
@@ -1853,7 +1711,7 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
                     );
                     break 'runs;
                 }
-                if mode.is_swarm() && !a.keep_telemetry {
+                if mode.is_launched() && !a.keep_telemetry {
                     drop_telemetry(&plan.dir);
                 }
                 settle(&plan.dir);
@@ -1907,11 +1765,11 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
         );
     }
     Ok(if interrupted.is_some() {
-        code::INTERRUPTED
+        Exit::Interrupted.code()
     } else if failures.is_empty() {
-        code::OK
+        Exit::Ok.code()
     } else {
-        code::ROLE_FAILED
+        Exit::RoleFailed.code()
     })
 }
 
@@ -1929,41 +1787,15 @@ mod tests {
         assert_eq!(t.deliveries, 39);
         assert_eq!(t.notifications, 14);
         assert_eq!(t.wakeups, 5 + 4 + 8 + 1);
-        let b = traffic(Mode::IpcBroadcast, 4);
-        assert_eq!(b.msgs, 14);
-        assert_eq!(
-            b.bytes,
-            4 * (size_of::<Obs>() + size_of::<Info>() + size_of::<State>()) as u64 + 2 * size_of::<Tick>() as u64
-        );
-        // All-to-all broadcast: deliveries grow with N^2 (8x the agents, > 32x the deliveries);
-        // the relay (swarm and its floor) grows with N.
-        assert!(traffic(Mode::IpcBroadcast, 64).deliveries > 32 * traffic(Mode::IpcBroadcast, 8).deliveries);
+        // Through the world's relay the swarm (and its floor) grows with N.
         assert!(traffic(Mode::Swarm, 64).deliveries < 8 * traffic(Mode::Swarm, 8).deliveries);
-        // The relay floor carries exactly the swarm's messages.
+        // The null step carries exactly the swarm's messages.
         assert_eq!(traffic(Mode::IpcFloor, 64), traffic(Mode::Swarm, 64));
-        // Two barriers: the same samples, N single wake-ups fewer, one fan-out more.
-        let (two, one) = (traffic(Mode::IpcTwoBarriers, 64), traffic(Mode::IpcFloor, 64));
-        assert_eq!(
-            (two.msgs, two.bytes, two.deliveries),
-            (one.msgs, one.bytes, one.deliveries)
-        );
-        assert_eq!(two.notifications, one.notifications - 63);
-        assert_eq!(two.wakeups, one.wakeups + 1);
         assert_eq!(traffic(Mode::ComputeFloor, 64), Traffic::default());
         // The bare barrier: one tick to every agent, one answer from each.
         let bb = traffic(Mode::IpcBarrier, 4);
         assert_eq!((bb.msgs, bb.deliveries, bb.notifications, bb.wakeups), (5, 8, 5, 8));
         assert_eq!(bb.bytes, (size_of::<Tick>() + 4 * size_of::<State>()) as u64);
-        // One wake-up per agent: the swarm's samples without the N observations, the N uplink
-        // `Info`s and the MEASURE tick; no single wake-ups, no `Info` notifications.
-        let (ow, sw) = (traffic(Mode::IpcOneWake, 4), traffic(Mode::Swarm, 4));
-        assert_eq!(ow.msgs, sw.msgs - 4 - 4 - 1);
-        assert_eq!(ow.deliveries, sw.deliveries - 4 - 4 - 7);
-        assert_eq!((ow.notifications, ow.wakeups), (6, 10));
-        assert_eq!(
-            sw.bytes - ow.bytes,
-            (4 * size_of::<Obs>() + 4 * size_of::<Info>() + size_of::<Tick>()) as u64
-        );
     }
 
     #[test]
@@ -1989,7 +1821,7 @@ mod tests {
             run(64, Mode::Swarm, 2_500_000),
         ]);
         let md = markdown(&rs, &test_args(), &[], None, "test");
-        assert!(md.contains("## The host against the issue's reference"), "{md}");
+        assert!(md.contains("## The host's yardstick"), "{md}");
         assert!(
             md.contains("| 32 | 2000 | 2500–3300 | 0.50 | 0.40 | 800 | 0.30–0.40 |"),
             "{md}"
@@ -2000,32 +1832,14 @@ mod tests {
         );
         // Without a barrier run there is no such section.
         let md = markdown(&rs[..1], &test_args(), &[], None, "test");
-        assert!(!md.contains("issue's reference"), "{md}");
+        assert!(!md.contains("yardstick"), "{md}");
     }
 
     #[test]
-    fn every_floor_mode_runs_the_pattern_named_after_it() {
+    fn the_ipc_floor_is_the_launcher_with_the_null_step() {
         for &m in <Mode as clap::ValueEnum>::value_variants() {
-            match m.floor_pattern() {
-                // The floor world writes this name into its timing.json.
-                Some(p) => {
-                    assert_eq!(p.mode_name(), m.name());
-                    // The floor processes parse back what the driver passes.
-                    assert_eq!(<Pattern as clap::ValueEnum>::from_str(&p.arg(), false), Ok(p));
-                }
-                None => assert!(m.is_swarm() || m == Mode::ComputeFloor, "{m:?}"),
-            }
+            assert_eq!(m.is_launched(), matches!(m, Mode::Swarm | Mode::IpcFloor), "{m:?}");
         }
-    }
-
-    #[test]
-    fn percentiles_are_nearest_rank() {
-        let v: Vec<f64> = (1..=100).map(f64::from).collect();
-        assert_eq!(percentile(&v, 0.5), 50.0);
-        assert_eq!(percentile(&v, 0.99), 99.0);
-        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
-        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
-        assert!(median(&[]).is_nan());
     }
 
     #[test]

@@ -1,6 +1,8 @@
 //! A run's MCAP recording reads back with the mcap crate and holds every message type; its
 //! telemetry rows (CDR) carry what `telemetry.csv` does.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::process::Command;
 
@@ -9,7 +11,7 @@ fn mcap_recording_has_every_channel() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
     let run = format!("mcap{}", std::process::id());
-    let st = Command::new(env!("CARGO_BIN_EXE_standoff"))
+    let st = Command::new(common::standoff_bin())
         .args([
             "run",
             "--quiet",
@@ -38,8 +40,8 @@ fn mcap_recording_has_every_channel() {
             assert_eq!(m.channel.message_encoding, "cdr");
             assert_eq!(schema.encoding, "omgidl");
             assert_eq!(schema.name, "standoff::TelemetryRow");
-            assert_eq!(&schema.data[..], standoff::mcap_log::TELEMETRY_IDL.as_bytes());
-            assert_eq!(m.data.len(), standoff::mcap_log::TELEMETRY_CDR_LEN);
+            assert_eq!(&schema.data[..], standoff_launch::mcap_log::TELEMETRY_IDL.as_bytes());
+            assert_eq!(m.data.len(), standoff_launch::mcap_log::TELEMETRY_CDR_LEN);
             // Little-endian CDR: step at 0, t at 8, agent at 16, alive at 20, pose[0] at 24,
             // after the 4-byte encapsulation header.
             let d = &m.data[4..];

@@ -1,7 +1,7 @@
 //! Wall time of `standoff run` on the embedded paper scenario, from process start to report:
 //! 300 simulated seconds, six processes (launcher, world, two agents, estimator, recorder).
 //!
-//! `cargo bench -p standoff --bench run_wall` (criterion prints the median of the samples).
+//! `cargo bench --bench run_wall` (criterion prints the median of the samples).
 //! A benchmark, not a test: these machines are shared and noisy, so no threshold is asserted.
 
 use std::process::{Command, Stdio};

@@ -33,9 +33,11 @@ use standoff_core::phase;
 use standoff_core::sensor::{SensorModel, SensorNoise};
 use standoff_protocol::scenario::{FusionForm, Scenario};
 
-use crate::cli::{ScenarioArgs, code};
-use crate::interrupt::Interrupt;
-use crate::{recorder, report, run};
+use standoff_launch::cli::{Exit, ScenarioArgs};
+use standoff_launch::interrupt::Interrupt;
+
+use crate::stats::{mean_of_sum, percentile, rms_of_sum};
+use standoff_launch::{recorder, report, run};
 
 /// Confidence of the NEES band.
 pub const NEES_CONFIDENCE: f64 = 0.95;
@@ -391,23 +393,6 @@ fn bound_along(cfg: &McConfig, run: &RunData, start: BoundStart) -> (Vec<Option<
     (out, None)
 }
 
-fn ratio(num: f64, n: usize) -> f64 {
-    if n > 0 { num / n as f64 } else { f64::NAN }
-}
-
-fn rms(se: f64, n: usize) -> f64 {
-    ratio(se, n).sqrt()
-}
-
-/// Nearest-rank percentile of sorted values (NaN when empty).
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let rank = (p * sorted.len() as f64).ceil() as usize;
-    sorted[rank.clamp(1, sorted.len()) - 1]
-}
-
 /// The Monte Carlo statistics of parsed runs (pure: no IO). The runs are ordered by seed here,
 /// so the caller's order does not matter.
 pub fn statistics(cfg: &McConfig, runs: &[RunData]) -> McStats {
@@ -519,19 +504,19 @@ pub fn statistics(cfg: &McConfig, runs: &[RunData]) -> McStats {
                 step,
                 t: a.t,
                 runs: a.n0,
-                rmse_pos: rms(a.sp0, a.n0),
-                rmse_vel: rms(a.sv0, a.n0),
-                rmse_pos_all: rms(a.sp_all, a.n_all),
-                rmse_vel_all: rms(a.sv_all, a.n_all),
-                pcrlb_pos: rms(a.bp, a.nb),
-                pcrlb_vel: rms(a.bv, a.nb),
-                pcrlb_pos_post: rms(a.bp_post, a.nb_post),
-                pcrlb_vel_post: rms(a.bv_post, a.nb_post),
-                nees: ratio(a.nees, a.nn),
+                rmse_pos: rms_of_sum(a.sp0, a.n0),
+                rmse_vel: rms_of_sum(a.sv0, a.n0),
+                rmse_pos_all: rms_of_sum(a.sp_all, a.n_all),
+                rmse_vel_all: rms_of_sum(a.sv_all, a.n_all),
+                pcrlb_pos: rms_of_sum(a.bp, a.nb),
+                pcrlb_vel: rms_of_sum(a.bv, a.nb),
+                pcrlb_pos_post: rms_of_sum(a.bp_post, a.nb_post),
+                pcrlb_vel_post: rms_of_sum(a.bv_post, a.nb_post),
+                nees: mean_of_sum(a.nees, a.nn),
                 nees_lo: lo,
                 nees_hi: hi,
                 nees_runs: a.nn,
-                spacing_err_deg: ratio(a.sp_deg, a.nsp),
+                spacing_err_deg: mean_of_sum(a.sp_deg, a.nsp),
             }
         })
         .collect();
@@ -566,19 +551,19 @@ pub fn statistics(cfg: &McConfig, runs: &[RunData]) -> McStats {
     }
     let (lo, hi) = band(order.len());
     let settled = Settled {
-        rmse_pos: rms(tot.sp0, tot.n0),
-        rmse_vel: rms(tot.sv0, tot.n0),
-        rmse_pos_all: rms(tot.sp_all, tot.n_all),
-        rmse_vel_all: rms(tot.sv_all, tot.n_all),
-        pcrlb_pos: rms(tot.bp, tot.nb),
-        pcrlb_vel: rms(tot.bv, tot.nb),
-        pcrlb_pos_post: rms(tot.bp_post, tot.nb_post),
-        pcrlb_vel_post: rms(tot.bv_post, tot.nb_post),
-        nees: ratio(tot.nees, tot.nn),
+        rmse_pos: rms_of_sum(tot.sp0, tot.n0),
+        rmse_vel: rms_of_sum(tot.sv0, tot.n0),
+        rmse_pos_all: rms_of_sum(tot.sp_all, tot.n_all),
+        rmse_vel_all: rms_of_sum(tot.sv_all, tot.n_all),
+        pcrlb_pos: rms_of_sum(tot.bp, tot.nb),
+        pcrlb_vel: rms_of_sum(tot.bv, tot.nb),
+        pcrlb_pos_post: rms_of_sum(tot.bp_post, tot.nb_post),
+        pcrlb_vel_post: rms_of_sum(tot.bv_post, tot.nb_post),
+        nees: mean_of_sum(tot.nees, tot.nn),
         nees_lo: lo,
         nees_hi: hi,
-        nees_share_inside: ratio(settled_inside as f64, settled_steps),
-        nees_early: ratio(early_nees, early_n),
+        nees_share_inside: mean_of_sum(settled_inside as f64, settled_steps),
+        nees_early: mean_of_sum(early_nees, early_n),
         nees_first: steps.first().map_or(f64::NAN, |s| s.nees),
     };
     phase_settled.sort_by(f64::total_cmp);
@@ -588,15 +573,15 @@ pub fn statistics(cfg: &McConfig, runs: &[RunData]) -> McStats {
         steps,
         settled,
         standoff: StandoffStats {
-            runs_inside: ratio(runs_in as f64, n),
-            runs_inside_settled: ratio(runs_in_settled as f64, n),
-            time_inside: ratio(rows_in as f64, rows_total),
+            runs_inside: mean_of_sum(runs_in as f64, n),
+            runs_inside_settled: mean_of_sum(runs_in_settled as f64, n),
+            time_inside: mean_of_sum(rows_in as f64, rows_total),
             worst_separation: if worst.0.is_finite() { worst.0 } else { f64::NAN },
             worst_seed: worst.1,
-            mean_min_separation: ratio(min_sep_sum, min_sep_n),
+            mean_min_separation: mean_of_sum(min_sep_sum, min_sep_n),
         },
         phase: PhaseStats {
-            mean_deg: ratio(phase_settled.iter().sum(), phase_settled.len()),
+            mean_deg: mean_of_sum(phase_settled.iter().sum(), phase_settled.len()),
             p95_deg: percentile(&phase_settled, 0.95),
             samples: phase_settled.len(),
         },
@@ -957,7 +942,7 @@ pub fn report_markdown(info: &ReportInfo, st: &McStats) -> String {
 /// Drawing and file errors.
 pub fn plot(out: &Path, st: &McStats) -> Result<Vec<PathBuf>> {
     let pick = |f: &dyn Fn(&StepStats) -> f64| -> Vec<(f64, f64)> { st.steps.iter().map(|s| (s.t, f(s))).collect() };
-    let mut files = crate::plot::line_chart(
+    let mut files = standoff_launch::plot::line_chart(
         &out.join("mc_position"),
         &format!("Position RMSE vs PCRLB ({} runs)", st.runs),
         "t [s]",
@@ -969,7 +954,7 @@ pub fn plot(out: &Path, st: &McStats) -> Result<Vec<PathBuf>> {
         ],
         &[],
     )?;
-    files.extend(crate::plot::line_chart(
+    files.extend(standoff_launch::plot::line_chart(
         &out.join("mc_velocity"),
         &format!("Velocity RMSE vs PCRLB ({} runs)", st.runs),
         "t [s]",
@@ -1000,7 +985,7 @@ pub fn plot(out: &Path, st: &McStats) -> Result<Vec<PathBuf>> {
             String::new()
         }
     );
-    files.extend(crate::plot::line_chart(
+    files.extend(standoff_launch::plot::line_chart(
         &out.join("mc_nees"),
         &title,
         "t [s]",
@@ -1058,7 +1043,7 @@ fn run_one(exe: &Path, base: &[String], runs_dir: &Path, seed: u64, interrupt: &
     let log = dir.join("stderr.log");
     let err = std::fs::File::create(&log).map_err(|e| format!("creating {}: {e}", log.display()))?;
     let mut cmd = Command::new(exe);
-    crate::interrupt::die_with_me(&mut cmd);
+    standoff_launch::interrupt::die_with_me(&mut cmd);
     let mut child = cmd
         .arg("run")
         .args(base)
@@ -1137,15 +1122,15 @@ pub fn mc(a: &McArgs) -> Result<i32> {
     let t0 = Instant::now();
     if a.scenario.seed.is_some() {
         eprintln!("standoff mc: --seed does not apply; the seeds are --seed0 .. --seed0 + --runs");
-        return Ok(code::INVALID);
+        return Ok(Exit::Invalid.code());
     }
     if a.scenario.scenario.as_deref() == Some("-") {
         eprintln!("standoff mc: the scenario must be a file or an embedded name, not stdin");
-        return Ok(code::INVALID);
+        return Ok(Exit::Invalid.code());
     }
     if a.runs == 0 || a.jobs == 0 {
         eprintln!("standoff mc: --runs and --jobs must be at least 1");
-        return Ok(code::INVALID);
+        return Ok(Exit::Invalid.code());
     }
     let s = match run::load_scenario(&a.scenario) {
         Ok(s) => s,
@@ -1153,12 +1138,12 @@ pub fn mc(a: &McArgs) -> Result<i32> {
             for l in lines {
                 eprintln!("standoff: {l}");
             }
-            return Ok(code::INVALID);
+            return Ok(Exit::Invalid.code());
         }
     };
     let Some(last_seed) = a.seed0.checked_add(a.runs as u64 - 1) else {
         eprintln!("standoff mc: --seed0 + --runs overflows");
-        return Ok(code::INVALID);
+        return Ok(Exit::Invalid.code());
     };
     let cfg = McConfig::from_scenario(&s).context("filter model of the scenario")?;
     let out = a
@@ -1204,7 +1189,7 @@ pub fn mc(a: &McArgs) -> Result<i32> {
             a.runs,
             runs_dir.display()
         );
-        return Ok(code::INTERRUPTED);
+        return Ok(Exit::Interrupted.code());
     }
 
     failures.sort_by_key(|f| f.seed);
@@ -1239,7 +1224,7 @@ pub fn mc(a: &McArgs) -> Result<i32> {
     let too_many = failures.len() as f64 > MAX_FAILED_SHARE * a.runs as f64;
     if data.is_empty() {
         eprintln!("standoff mc: no run succeeded");
-        return Ok(code::ROLE_FAILED);
+        return Ok(Exit::RoleFailed.code());
     }
 
     let mut stats = statistics(&cfg, &data);
@@ -1276,9 +1261,9 @@ pub fn mc(a: &McArgs) -> Result<i32> {
             a.runs,
             100.0 * MAX_FAILED_SHARE
         );
-        return Ok(code::ROLE_FAILED);
+        return Ok(Exit::RoleFailed.code());
     }
-    Ok(code::OK)
+    Ok(Exit::Ok.code())
 }
 
 #[cfg(test)]
@@ -1421,13 +1406,5 @@ mod tests {
         assert!((st.phase.mean_deg - 60.0).abs() < 1e-9);
         assert!((st.phase.p95_deg - 90.0).abs() < 1e-9);
         assert!(st.settled.pcrlb_pos.is_finite() && st.settled.pcrlb_pos > 0.0);
-    }
-
-    #[test]
-    fn percentile_is_nearest_rank() {
-        let v: Vec<f64> = (1..=20).map(f64::from).collect();
-        assert_eq!(percentile(&v, 0.95), 19.0);
-        assert_eq!(percentile(&v, 1.0), 20.0);
-        assert!(percentile(&[], 0.5).is_nan());
     }
 }
