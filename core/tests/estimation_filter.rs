@@ -276,11 +276,11 @@ fn covariance_intersection_of_identical_tracks_is_identity() {
     assert!(close(&ci.cov(), &P, 1e-12, 0.0));
 }
 
-/// The PCRLB of the nonlinear problem (information at the true positions of a moving target
-/// seen by two robots) is positive definite at every step and, once measurements have arrived,
-/// below the prior.
-#[test]
-fn pcrlb_positive_definite_for_moving_target() {
+/// The PCRLB recursion for a target moving at 10 m/s (the paper's CV model with q = 1) seen by
+/// two robots at 330 m, 90 degrees apart, the pair turning at 0.02 rad/s, with the paper's
+/// noise (200 m, 5 deg), over 300 steps; `each` sees the information matrix and the bound after
+/// every step. Returns the final bound.
+fn pcrlb_two_robots_at_330_m(mut each: impl FnMut(usize, &Matrix4<f64>, &Matrix4<f64>)) -> Matrix4<f64> {
     let noise = SensorNoise::from_degrees(200.0, 5.0);
     let model = CvModel::new(1.0, 1.0).unwrap();
     let P0 = Matrix4::from_diagonal(&Vector4::new(1e4, 1e4, 400.0, 400.0));
@@ -296,13 +296,41 @@ fn pcrlb_positive_definite_for_moving_target() {
         ];
         let I = measurement_information(SensorModel::RangeBearing, &noise, &robots, p).unwrap();
         J = pcrlb_step(&J, &model, &I).unwrap();
-        let B = pcrlb_bound(&J).unwrap();
-        assert!(min_eigenvalue4(&J) > 0.0 && min_eigenvalue4(&B) > 0.0, "step {k}");
-        assert_eq!(B, B.transpose());
+        each(k, &J, &pcrlb_bound(&J).unwrap());
     }
-    let B = pcrlb_bound(&J).unwrap();
+    pcrlb_bound(&J).unwrap()
+}
+
+/// The PCRLB of the nonlinear problem (information at the true positions of a moving target
+/// seen by two robots) is positive definite at every step and, once measurements have arrived,
+/// below the prior.
+#[test]
+fn pcrlb_positive_definite_for_moving_target() {
+    let B = pcrlb_two_robots_at_330_m(|k, J, B| {
+        assert!(min_eigenvalue4(J) > 0.0 && min_eigenvalue4(B) > 0.0, "step {k}");
+        assert_eq!(*B, B.transpose());
+    });
     let pos_rms = (B[(0, 0)] + B[(1, 1)]).sqrt();
     let vel_rms = (B[(2, 2)] + B[(3, 3)]).sqrt();
-    println!("steady PCRLB at 330 m, paper noise, q = 1: position {pos_rms:.1} m, velocity {vel_rms:.2} m/s");
     assert!(pos_rms < 100.0 && vel_rms < 20.0);
+}
+
+/// The steady bound `docs/reproduction.md` and `docs/paper-errata.md` (erratum 13) cite: with
+/// the paper's Q_t = 1 and noise, two robots at the standoff range cannot be beaten below
+/// 19.4 m and 3.76 m/s (RMS), so the paper's "< 10 m, < 0.5 m/s" does not follow from its own
+/// parameters. The recursion is deterministic; the tolerance is the documented rounding.
+#[test]
+fn steady_pcrlb_at_330_m_is_19_4_m_and_3_76_m_per_s() {
+    let B = pcrlb_two_robots_at_330_m(|_, _, _| {});
+    let pos_rms = (B[(0, 0)] + B[(1, 1)]).sqrt();
+    let vel_rms = (B[(2, 2)] + B[(3, 3)]).sqrt();
+    println!("steady PCRLB at 330 m, paper noise, q = 1: position {pos_rms:.2} m, velocity {vel_rms:.3} m/s");
+    assert!(
+        (pos_rms - 19.4).abs() <= 0.05,
+        "position bound {pos_rms} m, documented 19.4 m"
+    );
+    assert!(
+        (vel_rms - 3.76).abs() <= 0.005,
+        "velocity bound {vel_rms} m/s, documented 3.76 m/s"
+    );
 }
