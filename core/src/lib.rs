@@ -1,5 +1,6 @@
-//! Pure mathematics of cooperative standoff tracking (the method of the paper in
-//! `shared/reference/standoff-tracking-paper.md`, read with the errata in DESIGN.md).
+//! Pure mathematics of cooperative standoff tracking (the method of *Cooperative Standoff
+//! Tracking of Uncertain Moving Targets using Active Robot Networks*, read with the errata in
+//! `docs/paper-errata.md`).
 //!
 //! Invariants of this crate: no IO, no clock, no RNG construction, no `unsafe`, no iceoryx2.
 //! Randomness enters only as caller-supplied standard-normal draws; time only as `dt`/`ts`

@@ -2,7 +2,7 @@
 //! noisy simulated sensor, the Fisher information H^T R^-1 H, the inversion h^-1 (eq. 23) and the
 //! Cramer-Rao bound (eq. 24).
 //!
-//! Conventions (DESIGN.md errata 1, 6, 10, 11):
+//! Conventions (errata 1, 6, 10, 11 in `docs/paper-errata.md`):
 //! - Range and bearing go **from the robot to the target**; the bearing is the inertial angle
 //!   `atan2(y_t - y_r, x_t - x_r)` (erratum 1). Bearings are reported in `[0, 2pi)`, the range
 //!   of headings and phases in this crate; residuals are formed with [`crate::angle::wrap_pi`].
@@ -280,7 +280,7 @@ fn finite_row(H: RowVector2<f64>) -> Result<RowVector2<f64>, SensorError> {
 /// R is diagonal, so the information is the sum of the range part
 /// `H_r^T H_r / sigma_R^2` and the bearing part `H_b^T H_b / sigma_theta^2`, only those of
 /// `model` included. Eigenvalues for range-bearing: `1/sigma_R^2` along the line of sight and
-/// `1/(r sigma_theta)^2` across it. Matches `vectors.json` key `range_bearing_information`.
+/// `1/(r sigma_theta)^2` across it. Matches `core/tests/data/vectors.json` key `range_bearing_information`.
 ///
 /// # Errors
 /// [`SensorError::InvalidNoise`] if a used standard deviation is not finite and positive;

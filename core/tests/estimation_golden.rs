@@ -1,5 +1,5 @@
-//! Golden values for the sensor information `H^T R^-1 H` from the independent reimplementation
-//! in `shared/reference/vectors.json` (key `range_bearing_information`: range and bearing of
+//! Golden values for the sensor information `H^T R^-1 H` from an independent reimplementation
+//! of the paper, in `tests/data/vectors.json` (key `range_bearing_information`: range and bearing of
 //! eq. 6 with respect to the target position, evaluated at the target, sigma_range in metres and
 //! sigma_bearing in degrees).
 #![allow(non_snake_case)]
@@ -8,7 +8,7 @@ use nalgebra::{Matrix2, Vector2};
 use serde_json::Value;
 use standoff_core::sensor::{self, SensorModel, SensorNoise};
 
-/// A verbatim copy of the design material's `shared/reference/vectors.json`, kept in the repository
+/// The golden vectors, an independent reimplementation's output kept verbatim in the repository
 /// so that a clean clone tests itself.
 const VECTORS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/vectors.json");
 

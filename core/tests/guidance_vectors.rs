@@ -1,5 +1,4 @@
-//! Golden vectors from an independent reimplementation (`tests/data/vectors.json`, a copy of
-//! `shared/reference/vectors.json`):
+//! Golden vectors from an independent reimplementation of the paper (`tests/data/vectors.json`):
 //! the elliptical field, speed scale, desired heading and its exact rate (keys `field`), and the
 //! loiter transform from a covariance (key `ellipse_from_covariance`).
 //!
@@ -17,7 +16,7 @@ use standoff_core::field::{
 };
 use standoff_core::nalgebra::{Matrix2, Vector2};
 
-/// A verbatim copy of the design material's `shared/reference/vectors.json`, kept in the repository
+/// The golden vectors, an independent reimplementation's output kept verbatim in the repository
 /// so that a clean clone tests itself.
 const VECTORS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/vectors.json");
 

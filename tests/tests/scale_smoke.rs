@@ -272,7 +272,7 @@ fn two_barrier_floor_carries_every_message_of_the_floor() {
     }
 }
 
-/// The bare barrier (`ipc_barrier`, the reference): one half per step, nobody woken
+/// The bare barrier (`ipc_barrier`, the host's yardstick, `docs/performance.md`): one half per step, nobody woken
 /// alone, no MEASURE fan-out, the design's traffic (one tick, N answers). 2 000 steps, so that
 /// the run outlasts the moment the observer needs to see its first tick on a loaded machine (a
 /// run of 50 bare steps can end within a few milliseconds, before the driver is scheduled).
