@@ -119,9 +119,11 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             );
             assert!(num(row, "rss_peak_kb") > 0.0, "N={n} {mode}: no RSS");
             let msgs = num(row, "msgs_per_step") as u64;
-            // The world relays peer messages: both grow as N (docs/performance.md).
-            // The relay floor carries every message of the swarm, the estimator's and the
-            // recorder's included.
+            // These columns are the traffic model's (the driver's `traffic`), not counted at
+            // run time, so this checks that the table reports the model: through the world's
+            // relay both grow as N, and the IPC floor carries every message of the swarm, the
+            // estimator's and the recorder's included (docs/performance.md, "How it is
+            // measured").
             let (want, want_deliveries) = match mode {
                 "swarm" | "ipc_floor" => (3 * n + 6, 7 * n + 11),
                 _ => (0, 0),
