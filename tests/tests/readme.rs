@@ -20,7 +20,10 @@ fn readme_sample() -> Vec<String> {
     let mut lines = text.lines().skip_while(|l| !l.starts_with(MARKER));
     assert!(lines.next().is_some(), "README.md has no line starting with {MARKER:?}");
     let fence = lines.next().unwrap_or_default();
-    assert_eq!(fence, "```", "README.md: the sample's fenced block must follow {MARKER:?}");
+    assert_eq!(
+        fence, "```",
+        "README.md: the sample's fenced block must follow {MARKER:?}"
+    );
     let sample: Vec<String> = lines.take_while(|l| *l != "```").map(str::to_owned).collect();
     assert!(!sample.is_empty(), "README.md: the sample after {MARKER:?} is empty");
     sample
@@ -81,8 +84,7 @@ fn readme_sample_is_what_the_paper_run_prints() {
     let printed: Vec<String> = res.stderr.lines().map(mask).collect();
     let expected: Vec<String> = sample.iter().map(|l| mask(l)).collect();
     assert_eq!(
-        printed,
-        expected,
+        printed, expected,
         "README.md's sample differs from what `standoff run` prints; the run printed:\n{}",
         res.stderr
     );
