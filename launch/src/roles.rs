@@ -93,11 +93,11 @@ pub fn dispatch(command: Option<Command>) -> Result<i32> {
             match run::load_scenario(&args) {
                 Ok(s) => {
                     println!(
-                        "{}: ok ({} agents, {} steps, {} faults)",
+                        "{}: ok ({}, {}, {})",
                         file.display(),
-                        s.agents.len(),
-                        s.steps(),
-                        s.faults.len()
+                        run::count(s.agents.len(), "agent"),
+                        run::count(s.steps() as usize + 1, "step"),
+                        run::count(s.faults.len(), "fault")
                     );
                     Ok(Exit::Ok.code())
                 }

@@ -293,9 +293,9 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     let mut first_tick: Option<Duration> = None;
     if !a.quiet {
         eprintln!(
-            "standoff: run {rid}: {} ({} agents, {} s simulated) -> {}",
+            "standoff: run {rid}: {} ({}, {} s simulated) -> {}",
             s.name,
-            s.agents.len(),
+            count(s.agents.len(), "agent"),
             s.duration,
             out.display()
         );
@@ -454,4 +454,25 @@ fn finish_null(
         write_launcher_json(out, spawned, first_tick, wall)?;
     }
     Ok(run_code(world, interrupted))
+}
+
+/// `n` and the noun, plural unless `n` is 1: "1 agent", "4 agents".
+pub fn count(n: usize, noun: &str) -> String {
+    if n == 1 {
+        format!("1 {noun}")
+    } else {
+        format!("{n} {noun}s")
+    }
+}
+
+#[cfg(test)]
+mod count_tests {
+    use super::count;
+
+    #[test]
+    fn one_is_singular() {
+        assert_eq!(count(1, "agent"), "1 agent");
+        assert_eq!(count(0, "fault"), "0 faults");
+        assert_eq!(count(301, "step"), "301 steps");
+    }
 }

@@ -139,3 +139,20 @@ fn bad_command_lines_are_refused() {
     let out = standoff(&["check", "/nonexistent/x.toml"], None);
     assert_eq!(out.status.code(), Some(INVALID));
 }
+
+/// `docs/cli.md` lists exactly the one exit-code table every process uses.
+#[test]
+fn the_exit_code_table_of_the_docs_is_the_code_s() {
+    use standoff_protocol::exit::Exit;
+    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/cli.md")).expect("docs/cli.md");
+    let section = doc.split("## Exit codes").nth(1).expect("an exit-code section");
+    let rows: Vec<(i32, String)> = section
+        .lines()
+        .filter_map(|l| {
+            let cells: Vec<&str> = l.split('|').map(str::trim).collect();
+            (cells.len() == 4).then(|| cells[1].parse().ok().map(|c| (c, cells[2].to_owned())))?
+        })
+        .collect();
+    let want: Vec<(i32, String)> = Exit::ALL.iter().map(|e| (e.code(), e.meaning().to_owned())).collect();
+    assert_eq!(rows, want);
+}
