@@ -8,3 +8,4 @@ pub mod msg;
 pub mod scenario;
 pub mod service;
 pub mod timing;
+pub mod topic;
