@@ -12,28 +12,6 @@ use standoff_world::shell::{self as world, Expect};
 use crate::cli::{Cli, Command, RunArgs, ScenarioArgs, code};
 use crate::{recorder, report, run};
 
-/// Environment variable: `2` makes the world keep both barriers of the step, sending no
-/// observation ahead (for comparisons; the results are the same), `1` (the default) lets it
-/// send them ahead (`docs/architecture.md`, "One barrier per step").
-pub const BARRIERS_ENV: &str = "STANDOFF_BARRIERS";
-
-/// Whether [`BARRIERS_ENV`] asks for two barriers; any value but `1` and `2` is reported and
-/// taken as `1`.
-fn two_barriers_from_env() -> bool {
-    match std::env::var(BARRIERS_ENV).as_deref() {
-        Ok("2") => true,
-        Ok("1") | Err(std::env::VarError::NotPresent) => false,
-        Ok(other) => {
-            eprintln!("world: {BARRIERS_ENV}={other:?} is neither 1 nor 2; using 1");
-            false
-        }
-        Err(e) => {
-            eprintln!("world: {BARRIERS_ENV}: {e}; using 1");
-            false
-        }
-    }
-}
-
 fn run_id(text: &str) -> Result<RunId, i32> {
     RunId::new(text).map_err(|e| {
         eprintln!("standoff: {e}");
@@ -130,17 +108,17 @@ pub fn main() -> Result<i32> {
                 estimator: a.expect_estimator,
                 recorder: a.expect_recorder,
                 timing: a.timing_out.clone(),
-                two_barriers: two_barriers_from_env(),
+                step: standoff_protocol::msg::StepKind::Full,
             };
             match world::run(&run, &s, expect) {
-                Ok(c) => Ok(c),
+                Ok(c) => Ok(c.code()),
                 Err(world::WorldError::Startup(m)) => {
                     eprintln!("world: {m}");
-                    Ok(world::exit::STARTUP)
+                    Ok(standoff_protocol::exit::Exit::Startup.code())
                 }
                 Err(e) => {
                     eprintln!("world: {e}");
-                    Ok(world::exit::IPC)
+                    Ok(standoff_protocol::exit::Exit::Ipc.code())
                 }
             }
         }

@@ -665,7 +665,10 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
     let n = p.n.to_string();
     let timing = p.dir.join("timing.csv").display().to_string();
     match p.mode {
-        Mode::Swarm | Mode::SwarmTwoBarriers => {
+        // The world has one barrier per step and no knob for a second (`STANDOFF_BARRIERS` is
+        // gone): the mode stays parseable until the lab drops it, but runs nothing.
+        Mode::SwarmTwoBarriers => anyhow::bail!("swarm_two_barriers is gone: the world keeps one barrier per step"),
+        Mode::Swarm => {
             let mut args: Vec<String> = vec!["run".into()];
             args.extend(p.a.scenario.iter().cloned());
             if let Some(seed) = p.a.seed {
@@ -684,11 +687,7 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
                 "--run".into(),
                 rid,
             ]);
-            let barriers = if p.mode == Mode::SwarmTwoBarriers { "2" } else { "1" };
-            children.push((
-                "launcher".to_owned(),
-                spawn(p, &args, &log, &[(crate::roles::BARRIERS_ENV, barriers)])?,
-            ));
+            children.push(("launcher".to_owned(), spawn(p, &args, &log, &[])?));
         }
         Mode::IpcFloor | Mode::IpcBroadcast | Mode::IpcTwoBarriers | Mode::IpcBarrier | Mode::IpcOneWake => {
             // Every mode of this arm names its pattern (a unit test holds them to it).
