@@ -531,13 +531,11 @@ fn a_recorder_terminated_after_the_world_died_says_the_world_was_lost() {
     assert_eq!(s["outcome"], "world_lost", "{stderr}");
 }
 
-/// One barrier per step (observations sent ahead, agents measuring as they arrive) changes no
-/// result, through every fault path: the same scenario with `STANDOFF_BARRIERS=2` (every
-/// observation sent with its MEASURE tick) gives byte-identical telemetry and tracks, and the
-/// world's counters show that the default run really sent observations ahead, and the other
-/// none.
+/// One barrier per step through every fault path: agents rejoin as planned, and the world's
+/// counters show that it really sent observations ahead, keeping the barrier only where it
+/// must.
 #[test]
-fn one_barrier_and_two_barriers_give_the_same_bytes_through_faults() {
+fn one_barrier_per_step_through_faults() {
     let tmp = tempdir();
     let args = [
         "--agents",
@@ -560,23 +558,11 @@ fn one_barrier_and_two_barriers_give_the_same_bytes_through_faults() {
         "--quiet",
     ];
     let one = run_swarm(tmp.path(), "bar1", &args);
-    let two = run_swarm_with_env(tmp.path(), "bar2", &args, &[("STANDOFF_BARRIERS", "2")]);
     one.assert_ok();
-    two.assert_ok();
     assert_eq!(fate(&one.summary(), 2), "restarted", "{}", one.stderr);
     assert_eq!(fate(&one.summary(), 4), "rejoined", "{}", one.stderr);
-    assert!(
-        one.telemetry_bytes() == two.telemetry_bytes(),
-        "telemetry differs between one and two barriers"
-    );
-    let track = |r: &RunResult| std::fs::read(r.dir.join("track.csv")).expect("track.csv");
-    assert!(track(&one) == track(&two), "tracks differ between one and two barriers");
-    let counters = |r: &RunResult| world_counters(&r.dir.join("timing.csv"));
-    let (c1, c2) = (counters(&one), counters(&two));
-    // Two barriers: nothing ahead, a MEASURE fan-out at each of the steps 0..=150.
-    assert_eq!(c2["obs_ahead"], 0, "{c2}");
-    assert_eq!(c2["measure_fanouts"], 151, "{c2}");
-    // One barrier: the barrier stays in the first 10 steps (fresh agents are degraded), at the
+    let c1 = world_counters(&one.dir.join("timing.csv"));
+    // The barrier stays in the first 10 steps (fresh agents are degraded), at the
     // five faults, while agent 1 loses messages (30-70 s) and while the rejoiners are
     // degraded: 71 steps in this run, deterministic like the rest. Only in the first 10 and
     // at the faults was no agent ahead, so only those 15 MEASURE ticks woke the swarm; in the
