@@ -78,7 +78,8 @@ pub struct Expect {
     /// time never enters the simulation.
     pub timing: Option<std::path::PathBuf>,
     /// The full step (the truth) or the null step (the IPC floor: the same protocol, no
-    /// math). Only roles whose hello announces the same kind are admitted.
+    /// math). Only roles whose hello announces the same kind are admitted, so in a floor the
+    /// estimator and the recorder the world waits for must announce the null step too.
     pub step: StepKind,
 }
 
@@ -672,5 +673,48 @@ impl<P: Physics> Shell<P> {
         for a in actions {
             self.execute(a);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::membership::RoleCounts;
+
+    /// `timing.json` keeps the keys `standoff scale` and the tests read, and says which step
+    /// ran and who said hello with which.
+    #[test]
+    fn the_timing_summary_is_json_with_its_keys() {
+        let s = TimingSummary {
+            steps: 51,
+            step: step_name(StepKind::Null),
+            counters: Counters {
+                obs_ahead: 7,
+                measure_fanouts: 2,
+                measure_singles: 3,
+            },
+            hellos: HelloCounts {
+                full: RoleCounts::default(),
+                null: RoleCounts {
+                    agents: 4,
+                    estimators: 1,
+                    recorders: 1,
+                },
+            },
+        };
+        let v: serde_json::Value = serde_json::from_str(&serde_json::to_string(&s).unwrap()).unwrap();
+        assert_eq!(v["steps"], 51);
+        assert_eq!(v["step"], "null");
+        assert_eq!(
+            (
+                v["obs_ahead"].as_u64(),
+                v["measure_fanouts"].as_u64(),
+                v["measure_singles"].as_u64()
+            ),
+            (Some(7), Some(2), Some(3))
+        );
+        assert_eq!(v["hellos"]["null"]["agents"], 4);
+        assert_eq!(v["hellos"]["full"]["recorders"], 0);
+        assert_eq!(step_name(StepKind::Full), "full");
     }
 }
