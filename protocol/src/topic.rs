@@ -114,7 +114,12 @@ impl<M: std::fmt::Debug + ZeroCopySend + 'static> Topic<[M]> {
     ///
     /// # Errors
     /// [`ServiceError`] when the service or the port cannot be opened.
-    pub fn subscriber(&self, node: &Node<Ipc>, run: &RunId, qos: &Qos) -> Result<Subscriber<Ipc, [M], ()>, ServiceError> {
+    pub fn subscriber(
+        &self,
+        node: &Node<Ipc>,
+        run: &RunId,
+        qos: &Qos,
+    ) -> Result<Subscriber<Ipc, [M], ()>, ServiceError> {
         open_pubsub_slice::<M>(node, run, &self.name, (self.spec)(qos), qos)?
             .subscriber_builder()
             .create()

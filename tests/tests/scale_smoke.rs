@@ -152,26 +152,32 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
                 );
             }
             if mode == "ipc_floor" {
-                // The floor's agents found every peer message of the pattern.
+                // The IPC floor is the real roles running their null step: the world ran its
+                // null step and admitted only roles that said hello with theirs (the N agents,
+                // the estimator and the recorder the launcher started).
                 let counters = common::world_counters(&timing);
-                for kind in ["peer_infos", "peer_states"] {
-                    assert_eq!(
-                        counters[format!("{kind}_seen")],
-                        counters[format!("{kind}_expected")],
-                        "N={n}: {counters}"
-                    );
-                }
-                // One barrier: the MEASURE tick wakes the swarm at step 0 only; every agent is
-                // woken alone after each of its states but the last step's.
-                assert_eq!(counters["measure_fanouts"], 1, "N={n}: {counters}");
-                assert_eq!(counters["single_wakeups"], 50 * n, "N={n}: {counters}");
+                assert_eq!(counters["step"], "null", "N={n}: {counters}");
+                let hellos = &counters["hellos"];
+                assert_eq!(hellos["null"]["agents"], n, "N={n}: {counters}");
+                assert_eq!(hellos["null"]["estimators"], 1, "N={n}: {counters}");
+                assert_eq!(hellos["null"]["recorders"], 1, "N={n}: {counters}");
+                assert_eq!(hellos["full"]["agents"], 0, "N={n}: {counters}");
+                // Its processes are the product's roles, started by the real launcher.
+                let procs = common::proc_roles(&out.join(format!("{mode}-{n}-0")));
+                assert_eq!(procs.get("world"), Some(&1), "N={n}: {procs:?}");
+                assert_eq!(procs.get("agent"), Some(&(n as usize)), "N={n}: {procs:?}");
+                assert_eq!(procs.get("estimator"), Some(&1), "N={n}: {procs:?}");
+                assert_eq!(procs.get("record"), Some(&1), "N={n}: {procs:?}");
             }
-            if mode == "swarm" {
+            if mode == "swarm" || mode == "ipc_floor" {
+                let counters = common::world_counters(&timing);
+                if mode == "swarm" {
+                    assert_eq!(counters["step"], "full", "N={n}: {counters}");
+                }
                 // The world's own counters: every agent of a step either got its observation
                 // ahead, or was woken by the MEASURE tick, alone or with the whole swarm (the
                 // first steps, while the fresh agents are degraded and read their peers' tracks
                 // before they measure).
-                let counters = common::world_counters(&timing);
                 let fanouts = counters["measure_fanouts"].as_u64().expect("measure_fanouts");
                 let singles = counters["measure_singles"].as_u64().expect("measure_singles");
                 assert_eq!(counters["steps"], 51, "N={n}: {counters}");

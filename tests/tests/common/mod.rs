@@ -317,3 +317,16 @@ pub fn world_counters(timing_csv: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     serde_json::from_str(&text).expect("the world's counters are JSON")
 }
+
+/// How many processes of each role (`standoff ROLE ...`, the word after the executable) the
+/// scale driver saw in a run, from the run directory's `procs.json`.
+pub fn proc_roles(run_dir: &Path) -> BTreeMap<String, usize> {
+    let p = run_dir.join("procs.json");
+    let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    let j: serde_json::Value = serde_json::from_str(&text).expect("procs.json is JSON");
+    let mut roles = BTreeMap::new();
+    for proc in j["procs"].as_array().expect("procs is an array") {
+        *roles.entry(proc["role"].as_str().unwrap_or("").to_owned()).or_default() += 1;
+    }
+    roles
+}
