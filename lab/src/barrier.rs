@@ -16,7 +16,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, anyhow, bail};
 use standoff_protocol::exit::Exit;
 use standoff_protocol::msg::{self, Hello, State, StepKind, Tick, role, tick_kind};
-use standoff_protocol::service::{self, Inbox, Qos, RunId, Wake, Waker, names, open_pubsub, spec};
+use standoff_protocol::topic;
+use standoff_protocol::service::{self, Inbox, Qos, RunId, Wake, Waker, names};
 use standoff_protocol::timing::{self, StepTiming};
 
 /// `standoff barrier-world` (hidden): the barrier's clock.
@@ -114,18 +115,9 @@ pub fn barrier_world(a: &BarrierWorldArgs) -> Result<i32> {
     let qos = Qos::for_swarm(n);
     let inbox = Inbox::new(&node, &run, names::EV_WORLD, boot.slots, &boot)?;
     let wake_swarm = Waker::new(&node, &run, names::EV_SWARM, boot.slots, &boot)?;
-    let tick = open_pubsub::<Tick>(&node, &run, names::TICK, spec::tick(&qos), &qos)?
-        .publisher_builder()
-        .create()
-        .map_err(ipc("tick publisher"))?;
-    let state = open_pubsub::<State>(&node, &run, names::STATE, spec::state(&qos), &qos)?
-        .subscriber_builder()
-        .create()
-        .map_err(ipc("state subscriber"))?;
-    let hello = open_pubsub::<Hello>(&node, &run, names::HELLO, spec::hello(&qos), &qos)?
-        .subscriber_builder()
-        .create()
-        .map_err(ipc("hello subscriber"))?;
+    let tick = topic::TICK.publisher(&node, &run, &qos)?;
+    let state = topic::STATE.subscriber(&node, &run, &qos)?;
+    let hello = topic::HELLO.subscriber(&node, &run, &qos)?;
     let want = all_mask(n);
     let send_tick = |step: u64, kind: u32| -> Result<()> {
         tick.send_copy(Tick {
@@ -236,19 +228,10 @@ pub fn barrier_agent(a: &BarrierAgentArgs) -> Result<i32> {
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let qos = Qos::for_swarm(a.agents);
     let inbox = Inbox::new(&node, &run, names::EV_SWARM, boot.slots, &boot)?;
-    let tick = open_pubsub::<Tick>(&node, &run, names::TICK, spec::tick(&qos), &qos)?
-        .subscriber_builder()
-        .create()
-        .map_err(ipc("tick subscriber"))?;
-    let hello = open_pubsub::<Hello>(&node, &run, names::HELLO, spec::hello(&qos), &qos)?
-        .publisher_builder()
-        .create()
-        .map_err(ipc("hello publisher"))?;
+    let tick = topic::TICK.subscriber(&node, &run, &qos)?;
+    let hello = topic::HELLO.publisher(&node, &run, &qos)?;
     let wake_world = Waker::new(&node, &run, names::EV_WORLD, boot.slots, &boot)?;
-    let answer = open_pubsub::<State>(&node, &run, names::STATE, spec::state(&qos), &qos)?
-        .publisher_builder()
-        .create()
-        .map_err(ipc("state publisher"))?;
+    let answer = topic::STATE.publisher(&node, &run, &qos)?;
     let say_hello = || {
         let _ = hello.send_copy(Hello {
             role: role::AGENT,

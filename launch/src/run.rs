@@ -11,9 +11,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use nix::sys::signal::{Signal, kill, killpg};
 use nix::unistd::Pid;
-use standoff_protocol::msg::{self, SupervisorRequest, Tick, WorldEvent, tick_kind};
+use standoff_protocol::msg::{self, tick_kind};
 use standoff_protocol::scenario::{self, Scenario};
-use standoff_protocol::service::{self, Inbox, Qos, RunId, Wake, names, open_pubsub, spec};
+use standoff_protocol::service::{self, Inbox, Qos, RunId, Wake, names};
+use standoff_protocol::topic;
 
 use crate::cli::{Exit, RunArgs, ScenarioArgs};
 use crate::recorder;
@@ -221,18 +222,9 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let qos = Qos::for_swarm(s.agents.len());
     let inbox = Inbox::new(&node, &run, names::EV_LAUNCHER, boot.slots, &boot)?;
-    let sup = open_pubsub::<SupervisorRequest>(&node, &run, names::SUPERVISOR, spec::supervisor(&qos), &qos)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("supervisor subscriber: {e:?}"))?;
-    let events = open_pubsub::<WorldEvent>(&node, &run, names::EVENTS, spec::events(&qos), &qos)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("events subscriber: {e:?}"))?;
-    let ticks = open_pubsub::<Tick>(&node, &run, names::TICK, spec::tick(&qos), &qos)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("tick subscriber: {e:?}"))?;
+    let sup = topic::SUPERVISOR.subscriber(&node, &run, &qos)?;
+    let events = topic::EVENTS.subscriber(&node, &run, &qos)?;
+    let ticks = topic::TICK.subscriber(&node, &run, &qos)?;
 
     let rid = run.as_str().to_owned();
     let mut sv = Supervisor {

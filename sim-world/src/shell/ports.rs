@@ -8,7 +8,8 @@ use standoff_protocol::msg::{
     self, Hello, Info, Obs, Progress, State, SupervisorRequest, TelemetryRow, Tick, Track, WorldEvent,
 };
 use standoff_protocol::scenario::Scenario;
-use standoff_protocol::service::{Inbox, Ipc, Qos, RunId, Waker, names, open_pubsub, open_pubsub_slice, spec};
+use standoff_protocol::service::{Inbox, Ipc, Qos, RunId, Waker, names};
+use standoff_protocol::topic;
 
 use super::WorldError;
 
@@ -50,75 +51,28 @@ impl Ports {
         let boot = Qos::for_swarm(msg::MAX_AGENTS);
         let qos = Qos::for_swarm(n);
         // The scenario goes out first (history 1) so that roles started by hand need only the run id.
-        let scen_svc = open_pubsub_slice::<u8>(node, run, names::SCENARIO, spec::scenario(&boot), &boot)?;
         let blob = scenario.to_blob();
-        let scen_pub = scen_svc
-            .publisher_builder()
-            .initial_max_slice_len(blob.len())
-            .create()
-            .map_err(port("scenario publisher"))?;
+        let scenario_pub = topic::SCENARIO.publisher(node, run, &boot, blob.len())?;
         let inbox = Inbox::new(node, run, names::EV_WORLD, boot.slots, &boot)?;
         let wake_swarm = Waker::new(node, run, names::EV_SWARM, boot.slots, &boot)?;
-        let tick_svc = open_pubsub::<Tick>(node, run, names::TICK, spec::tick(&qos), &qos)?;
-        let mut obs = Vec::with_capacity(n);
-        for i in 0..n as u32 {
-            let svc = open_pubsub::<Obs>(node, run, &names::obs(i), spec::obs(&qos), &qos)?;
-            obs.push(svc.publisher_builder().create().map_err(port("obs publisher"))?);
-        }
-        let info_svc = open_pubsub::<Info>(node, run, names::INFO, spec::info(&qos), &qos)?;
-        let state_svc = open_pubsub::<State>(node, run, names::STATE, spec::state(&qos), &qos)?;
-        let info_relay_svc = open_pubsub_slice::<Info>(node, run, names::INFO_RELAY, spec::relay(&qos), &qos)?;
-        let state_relay_svc = open_pubsub_slice::<State>(node, run, names::STATE_RELAY, spec::relay(&qos), &qos)?;
-        let hello_svc = open_pubsub::<Hello>(node, run, names::HELLO, spec::hello(&qos), &qos)?;
-        let tele_svc = open_pubsub_slice::<TelemetryRow>(node, run, names::TELEMETRY, spec::telemetry(&qos), &qos)?;
-        let ev_svc = open_pubsub::<WorldEvent>(node, run, names::EVENTS, spec::events(&qos), &qos)?;
-        let sup_svc = open_pubsub::<SupervisorRequest>(node, run, names::SUPERVISOR, spec::supervisor(&qos), &qos)?;
-        let prog_svc = open_pubsub::<Progress>(node, run, names::PROGRESS, spec::progress(&qos), &qos)?;
-        let track_svc = open_pubsub::<Track>(node, run, names::TRACK, spec::track(&qos), &qos)?;
+        let tick = topic::TICK.publisher(node, run, &qos)?;
+        let obs = (0..n as u32)
+            .map(|i| topic::obs(i).publisher(node, run, &qos))
+            .collect::<Result<Vec<_>, _>>()?;
         let p = Ports {
-            scenario: scen_pub,
-            tick: tick_svc.publisher_builder().create().map_err(port("tick publisher"))?,
+            scenario: scenario_pub,
+            tick,
             obs,
-            info: info_svc
-                .subscriber_builder()
-                .create()
-                .map_err(port("info subscriber"))?,
-            state: state_svc
-                .subscriber_builder()
-                .create()
-                .map_err(port("state subscriber"))?,
-            info_relay: info_relay_svc
-                .publisher_builder()
-                .initial_max_slice_len(qos.relay_capacity())
-                .create()
-                .map_err(port("info relay publisher"))?,
-            state_relay: state_relay_svc
-                .publisher_builder()
-                .initial_max_slice_len(qos.relay_capacity())
-                .create()
-                .map_err(port("state relay publisher"))?,
-            hello: hello_svc
-                .subscriber_builder()
-                .create()
-                .map_err(port("hello subscriber"))?,
-            telemetry: tele_svc
-                .publisher_builder()
-                .initial_max_slice_len(n)
-                .create()
-                .map_err(port("telemetry publisher"))?,
-            events: ev_svc.publisher_builder().create().map_err(port("events publisher"))?,
-            supervisor: sup_svc
-                .publisher_builder()
-                .create()
-                .map_err(port("supervisor publisher"))?,
-            progress: prog_svc
-                .subscriber_builder()
-                .create()
-                .map_err(port("progress subscriber"))?,
-            track: track_svc
-                .subscriber_builder()
-                .create()
-                .map_err(port("track subscriber"))?,
+            info: topic::INFO.subscriber(node, run, &qos)?,
+            state: topic::STATE.subscriber(node, run, &qos)?,
+            info_relay: topic::INFO_RELAY.publisher(node, run, &qos, qos.relay_capacity())?,
+            state_relay: topic::STATE_RELAY.publisher(node, run, &qos, qos.relay_capacity())?,
+            hello: topic::HELLO.subscriber(node, run, &qos)?,
+            telemetry: topic::TELEMETRY.publisher(node, run, &qos, n)?,
+            events: topic::EVENTS.publisher(node, run, &qos)?,
+            supervisor: topic::SUPERVISOR.publisher(node, run, &qos)?,
+            progress: topic::PROGRESS.subscriber(node, run, &qos)?,
+            track: topic::TRACK.subscriber(node, run, &qos)?,
             wake_swarm,
             wake_recorder: Waker::new(node, run, names::EV_RECORDER, boot.slots, &boot)?,
             wake_launcher: Waker::new(node, run, names::EV_LAUNCHER, boot.slots, &boot)?,
