@@ -171,9 +171,13 @@ mod tests {
             .map(|c| format!("{:?}", crlb_point(c)))
             .into();
         assert_eq!(points.len(), 3);
-        let ffs: BTreeSet<_> = [FeedForwardKind::Analytic, FeedForwardKind::Numeric, FeedForwardKind::None]
-            .map(|f| format!("{:?}", feedforward(f)))
-            .into();
+        let ffs: BTreeSet<_> = [
+            FeedForwardKind::Analytic,
+            FeedForwardKind::Numeric,
+            FeedForwardKind::None,
+        ]
+        .map(|f| format!("{:?}", feedforward(f)))
+        .into();
         assert_eq!(ffs.len(), 3);
     }
 }

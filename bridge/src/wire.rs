@@ -163,7 +163,10 @@ pub fn contribution_from_wire(m: &Info) -> Result<Contribution, EstimationError>
 /// The robot position and raw measurement of an `Info` message, unchecked; the other half of
 /// [`info_from_wire`].
 pub fn raw_from_wire(m: &Info) -> (Vector2<f64>, Measurement) {
-    (Vector2::new(m.origin[0], m.origin[1]), measurement_from_wire(&m.z, m.zflags))
+    (
+        Vector2::new(m.origin[0], m.origin[1]),
+        measurement_from_wire(&m.z, m.zflags),
+    )
 }
 
 /// The content of an `Info` message, `None` when it carries no measurement; the inverse of
@@ -177,7 +180,11 @@ pub fn info_from_wire(m: &Info) -> Result<Option<InfoContent>, EstimationError> 
     }
     let contribution = contribution_from_wire(m)?;
     let (origin, z) = raw_from_wire(m);
-    Ok(Some(InfoContent { contribution, origin, z }))
+    Ok(Some(InfoContent {
+        contribution,
+        origin,
+        z,
+    }))
 }
 
 /// An agent's answer for one step in core values: what its `State` message carries.
@@ -445,16 +452,38 @@ mod tests {
 
     #[test]
     fn a_non_finite_observation_component_is_absent() {
-        let pose = Pose { x: 1.0, y: 2.0, psi: 0.5 };
-        let mut o = obs_message(1, 0, &pose, &Measurement { range: Some(300.0), bearing: Some(0.1) });
+        let pose = Pose {
+            x: 1.0,
+            y: 2.0,
+            psi: 0.5,
+        };
+        let mut o = obs_message(
+            1,
+            0,
+            &pose,
+            &Measurement {
+                range: Some(300.0),
+                bearing: Some(0.1),
+            },
+        );
         o.range = f64::INFINITY;
-        assert_eq!(obs_from_wire(&o).1, Measurement { range: None, bearing: Some(0.1) });
+        assert_eq!(
+            obs_from_wire(&o).1,
+            Measurement {
+                range: None,
+                bearing: Some(0.1)
+            }
+        );
     }
 
     #[test]
     fn telemetry_rows_carry_the_truth_and_the_state() {
         let truth = Truth {
-            pose: Pose { x: 10.0, y: -3.0, psi: 1.0 },
+            pose: Pose {
+                x: 10.0,
+                y: -3.0,
+                psi: 1.0,
+            },
             command: (20.0, 0.05),
             target: Vector4::new(1.0, 2.0, 3.0, 4.0),
         };

@@ -7,4 +7,5 @@ pub mod exit;
 pub mod msg;
 pub mod scenario;
 pub mod service;
+pub mod startup;
 pub mod timing;

@@ -224,7 +224,11 @@ impl StepKind {
 
     /// The kind a [`Hello`] announces.
     pub const fn of_hello(h: &Hello) -> StepKind {
-        if h.flags & hello_flags::NULL_STEP != 0 { StepKind::Null } else { StepKind::Full }
+        if h.flags & hello_flags::NULL_STEP != 0 {
+            StepKind::Null
+        } else {
+            StepKind::Full
+        }
     }
 
     /// `Null` for `true` (a role's `--null-step` flag).

@@ -1,0 +1,202 @@
+//! A role's start-up, written once for every role (agent, estimator, recorder): fetch the run's
+//! scenario from the world, then announce itself with a [`Hello`] until the world takes it in.
+//!
+//! Invariants: every wait is on the role's own [`Inbox`] (no spinning, no sleep-polling), and
+//! ends at the caller's limit or on SIGINT/SIGTERM; the scenario is read from the world's
+//! history (a role started late still gets it); a hello says which step the sender runs
+//! ([`StepKind`]), so the world can refuse to mix a floor with a swarm.
+//!
+//! Deliberately not here: when to say hello again (each role's loop knows when it is not yet
+//! taken in) and what to connect before it (the recorder connects its subscribers first).
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::prelude::*;
+
+use crate::msg::{self, Hello, StepKind};
+use crate::scenario::{BlobError, Scenario};
+use crate::service::{Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec};
+
+/// Errors of a role's start-up.
+#[derive(Debug, thiserror::Error)]
+pub enum StartupError {
+    /// iceoryx2 refused a service.
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    /// iceoryx2 refused a port.
+    #[error("{what}: {reason}")]
+    Port {
+        /// Which port.
+        what: &'static str,
+        /// What iceoryx2 said.
+        reason: String,
+    },
+    /// The world's scenario blob is unreadable.
+    #[error("the scenario the world published: {0}")]
+    Scenario(#[from] BlobError),
+}
+
+/// Reads the run's scenario from the world (which publishes it with history 1), waiting on
+/// `inbox` up to `wait`. `None` when no world published one in time, or SIGINT/SIGTERM came.
+///
+/// # Errors
+/// [`StartupError`] when iceoryx2 fails or the blob is malformed.
+pub fn fetch_scenario(
+    node: &Node<Ipc>,
+    run: &RunId,
+    inbox: &Inbox,
+    wait: Duration,
+) -> Result<Option<Scenario>, StartupError> {
+    // The swarm's size is in the scenario: open with the largest QoS, which the world's
+    // service (created with the same function) grants.
+    let boot = Qos::for_swarm(msg::MAX_AGENTS);
+    let svc = open_pubsub_slice::<u8>(node, run, names::SCENARIO, spec::scenario(&boot), &boot)?;
+    let sub = svc
+        .subscriber_builder()
+        .history_request(1)
+        .create()
+        .map_err(|e| StartupError::Port {
+            what: "scenario subscriber",
+            reason: format!("{e:?}"),
+        })?;
+    let t0 = Instant::now();
+    loop {
+        if let Ok(Some(s)) = sub.receive() {
+            return Ok(Some(Scenario::from_blob(s.payload())?));
+        }
+        if t0.elapsed() > wait {
+            return Ok(None);
+        }
+        // The world wakes nobody when it publishes the scenario: 100 ms slices bound the delay.
+        if inbox.wait(Duration::from_millis(100)) == Wake::Terminate {
+            return Ok(None);
+        }
+    }
+}
+
+/// A role's announcement to the world: its hello publisher, the world's wake-up, and what it
+/// says about itself.
+pub struct Greeter {
+    hello: Publisher<Ipc, Hello, ()>,
+    world: Waker,
+    role: u32,
+    sender: u32,
+    flags: u32,
+}
+
+impl Greeter {
+    /// Opens the hello service (with the run's `qos`) and the world's wake-up for role `role`
+    /// ([`msg::role`]) with sender id `sender`, running `step`.
+    ///
+    /// # Errors
+    /// [`StartupError`] when a service or port cannot be opened.
+    pub fn open(
+        node: &Node<Ipc>,
+        run: &RunId,
+        qos: &Qos,
+        role: u32,
+        sender: u32,
+        step: StepKind,
+    ) -> Result<Self, StartupError> {
+        let hello = open_pubsub::<Hello>(node, run, names::HELLO, spec::hello(qos), qos)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| StartupError::Port {
+                what: "hello publisher",
+                reason: format!("{e:?}"),
+            })?;
+        // Event services are opened with the largest QoS by every role (`Qos::for_swarm`).
+        let boot = Qos::for_swarm(msg::MAX_AGENTS);
+        let world = Waker::new(node, run, names::EV_WORLD, boot.slots, &boot)?;
+        Ok(Self {
+            hello,
+            world,
+            role,
+            sender,
+            flags: step.hello_flags(),
+        })
+    }
+
+    /// The hello this greeter sends; `last_step` is the newest step the sender processed
+    /// (`None`: none, as a fresh process).
+    pub fn hello(&self, last_step: Option<u64>) -> Hello {
+        Hello {
+            role: self.role,
+            sender: self.sender,
+            pid: std::process::id(),
+            flags: self.flags,
+            last_step: last_step.unwrap_or(u64::MAX),
+        }
+    }
+
+    /// Says hello and wakes the world. A failed send is not fatal: the role says hello again
+    /// until it is taken in.
+    pub fn say(&self, last_step: Option<u64>) {
+        let _ = self.hello.send_copy(self.hello(last_step));
+        self.world.wake();
+    }
+
+    /// The world's wake-up, for the role's other answers.
+    pub fn world(&self) -> &Waker {
+        &self.world
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::{embedded, load};
+    use crate::service::create_node;
+
+    /// The scenario published with history reaches a role that starts later (the world's side
+    /// connects it, as the world does while it waits for hellos), and its hello says who it is
+    /// and what it runs.
+    #[test]
+    fn a_late_role_fetches_the_scenario_and_says_hello() {
+        let run = RunId::new(&format!("t{}startup", std::process::id())).expect("run id");
+        let s = load(embedded("paper").expect("paper")).expect("valid");
+        let boot = Qos::for_swarm(msg::MAX_AGENTS);
+        let (published, done) = (std::sync::mpsc::channel(), std::sync::mpsc::channel::<()>());
+        let world = {
+            let (run, blob) = (run.clone(), s.to_blob());
+            std::thread::spawn(move || {
+                let node = create_node(&run, "world").expect("node");
+                let publisher = open_pubsub_slice::<u8>(&node, &run, names::SCENARIO, spec::scenario(&boot), &boot)
+                    .expect("scenario service")
+                    .publisher_builder()
+                    .initial_max_slice_len(blob.len())
+                    .create()
+                    .expect("scenario publisher");
+                let sample = publisher.loan_slice_uninit(blob.len()).expect("loan");
+                sample.write_from_slice(&blob).send().expect("send");
+                published.0.send(()).expect("main thread");
+                while done.1.recv_timeout(Duration::from_millis(10)).is_err() {
+                    let _ = iceoryx2::port::update_connections::UpdateConnections::update_connections(&publisher);
+                }
+            })
+        };
+        published.1.recv().expect("world thread");
+        let qos = Qos::for_swarm(s.agents.len());
+        let node = create_node(&run, "agent-1").expect("node");
+        let hellos = open_pubsub::<Hello>(&node, &run, names::HELLO, spec::hello(&qos), &qos)
+            .expect("hello service")
+            .subscriber_builder()
+            .create()
+            .expect("hello subscriber");
+        let inbox = Inbox::new(&node, &run, names::EV_SWARM, boot.slots, &boot).expect("inbox");
+        let got = fetch_scenario(&node, &run, &inbox, Duration::from_secs(10)).expect("fetch");
+        done.0.send(()).expect("world thread");
+        world.join().expect("world thread");
+        assert_eq!(got, Some(s));
+        let g = Greeter::open(&node, &run, &qos, msg::role::AGENT, 1, StepKind::Null).expect("greeter");
+        g.say(Some(41));
+        let h = *hellos.receive().expect("receive").expect("a hello");
+        assert_eq!(
+            (h.role, h.sender, h.pid, h.last_step),
+            (msg::role::AGENT, 1, std::process::id(), 41)
+        );
+        assert_eq!(StepKind::of_hello(&h), StepKind::Null);
+        assert_eq!(g.hello(None).last_step, u64::MAX);
+    }
+}
