@@ -14,6 +14,7 @@
 //! `MAX_AGENTS` slots: the step's work is linear in the messages received.
 #![allow(non_snake_case)]
 
+use standoff_bridge::wire;
 use standoff_core::ellipse;
 use standoff_core::estimation::{Contribution, EstimationError, Gaussian};
 use standoff_core::field::{self, GuidanceParams};
@@ -21,10 +22,10 @@ use standoff_core::kinematics::{Limits, Pose};
 use standoff_core::nalgebra::{Matrix2, Vector2};
 use standoff_core::phase::{self, PhaseParams};
 use standoff_core::sensor::Measurement;
-use standoff_protocol::msg::{MAX_AGENTS, State, state_flags};
+use standoff_protocol::msg::{MAX_AGENTS, State};
 
 use crate::filter::{BeginReport, PeerTrack, TrackFilter};
-use crate::inbox::{self, PeerState};
+use crate::inbox::PeerState;
 use crate::peers::PeerBook;
 
 /// Which loiter pattern the agent builds.
@@ -87,32 +88,24 @@ pub struct Decision {
 
 impl Decision {
     /// The `State` message an agent publishes with this decision for `step` (the inverse of
-    /// [`inbox::accept_state`]); `rejected` is the sender's count of refused peer messages.
+    /// [`crate::inbox::accept_state`], by way of [`wire::state_message`]); `rejected` is the sender's
+    /// count of refused peer messages.
     pub fn to_wire(&self, step: u64, sender: u32, rejected: u32) -> State {
-        let (mean, cov) = self
-            .posterior
-            .as_ref()
-            .map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), inbox::gaussian_to_wire);
-        let flags = self.posterior.map_or(0, |_| state_flags::HAS_TRACK)
-            | if self.degraded { state_flags::DEGRADED } else { 0 }
-            | if self.reads_peer_tracks {
-                state_flags::READS_PEER_TRACKS
-            } else {
-                0
-            };
-        let M = &self.M;
-        State {
-            step,
-            sender,
-            flags,
+        wire::state_message(step, sender, &self.answer(rejected))
+    }
+
+    /// What the `State` message carries of this decision ([`wire::Answer`]).
+    pub fn answer(&self, rejected: u32) -> wire::Answer {
+        wire::Answer {
             u1: self.u1,
             u2: self.u2,
             phase: self.phase,
-            m: [[M[(0, 0)], M[(0, 1)]], [M[(1, 0)], M[(1, 1)]]],
-            mean,
-            cov,
-            rejected,
+            M: self.M,
+            posterior: self.posterior,
+            degraded: self.degraded,
+            reads_peer_tracks: self.reads_peer_tracks,
             fused: self.fused,
+            rejected,
         }
     }
 

@@ -6,11 +6,12 @@
 //! already accepted for that step, or names a sender that is not an agent of the scenario.
 //! Receivers sort accepted contributions by sender id, so the fused sum never depends on
 //! arrival order.
-#![allow(non_snake_case)]
+//!
+//! The checks are here; the conversions of what passed them to core values are
+//! `standoff_bridge::wire`'s, the inverses of the encoders the senders use.
 
-use standoff_core::estimation::{Contribution, Gaussian};
-use standoff_core::nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
-use standoff_core::sensor::Measurement;
+use standoff_bridge::wire;
+use standoff_core::estimation::Gaussian;
 use standoff_protocol::msg::{self, Info, State};
 
 /// Why a peer message was refused.
@@ -89,17 +90,11 @@ pub fn accept_info(m: &Info, step: u64, n_agents: u32, seen: &mut u64) -> Result
         *seen |= bit;
         return Ok(None);
     }
-    let flat = msg::flat2(&m.info);
-    if !flat.iter().chain(m.i.iter()).all(|v| v.is_finite()) {
+    if !m.i.iter().chain(m.info.iter().flatten()).all(|v| v.is_finite()) {
         return Err(Reject::NonFinite);
     }
-    let c =
-        Contribution::new(Vector2::new(m.i[0], m.i[1]), Matrix2::from_row_slice(&flat)).map_err(|_| Reject::NotPsd)?;
-    let origin = Vector2::new(m.origin[0], m.origin[1]);
-    let z = Measurement {
-        range: (m.zflags & msg::obs_flags::RANGE != 0).then_some(m.z[0]),
-        bearing: (m.zflags & msg::obs_flags::BEARING != 0).then_some(m.z[1]),
-    };
+    let contribution = wire::contribution_from_wire(m).map_err(|_| Reject::NotPsd)?;
+    let (origin, z) = wire::raw_from_wire(m);
     let raw_ok = origin.iter().all(|v| v.is_finite())
         && z.range.is_none_or(f64::is_finite)
         && z.bearing.is_none_or(f64::is_finite);
@@ -108,22 +103,15 @@ pub fn accept_info(m: &Info, step: u64, n_agents: u32, seen: &mut u64) -> Result
     }
     *seen |= bit;
     Ok(Some(Accepted {
-        contribution: c,
+        contribution,
         origin,
         z,
     }))
 }
 
-/// An accepted peer contribution with the raw measurement behind it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Accepted {
-    /// The information.
-    pub contribution: Contribution,
-    /// Where the robot was.
-    pub origin: Vector2<f64>,
-    /// What it measured.
-    pub z: Measurement,
-}
+/// An accepted peer contribution with the raw measurement behind it: an `Info`'s content
+/// ([`wire::InfoContent`]) once it passed [`accept_info`].
+pub type Accepted = wire::InfoContent;
 
 /// What a receiver keeps of a peer's `State`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -159,17 +147,13 @@ impl PeerTrackWire {
     /// # Errors
     /// [`Reject::NotPsd`] when the covariance is not symmetric positive definite.
     pub fn gaussian(&self) -> Result<Gaussian, Reject> {
-        Gaussian::new(
-            Vector4::from_row_slice(&self.mean),
-            Matrix4::from_row_slice(&msg::flat4(&self.cov)),
-        )
-        .map_err(|_| Reject::NotPsd)
+        wire::gaussian_from_wire(&self.mean, &self.cov).map_err(|_| Reject::NotPsd)
     }
 }
 
 impl From<Gaussian> for PeerTrackWire {
     fn from(g: Gaussian) -> Self {
-        let (mean, cov) = gaussian_to_wire(&g);
+        let (mean, cov) = wire::gaussian_to_wire(&g);
         Self { mean, cov }
     }
 }
@@ -190,7 +174,7 @@ pub fn accept_state(m: &State, latest_step: u64, n_agents: u32, with_track: bool
     if !m.phase.is_finite() {
         return Err(Reject::NonFinite);
     }
-    let track = if with_track && m.flags & msg::state_flags::HAS_TRACK != 0 {
+    let track = if with_track && wire::has_track(m) {
         if !m.mean.iter().chain(m.cov.iter().flatten()).all(|v| v.is_finite()) {
             return Err(Reject::NonFinite);
         }
@@ -206,7 +190,7 @@ pub fn accept_state(m: &State, latest_step: u64, n_agents: u32, with_track: bool
         step: m.step,
         phase: standoff_core::angle::wrap_2pi(m.phase),
         track,
-        degraded: m.flags & msg::state_flags::DEGRADED != 0,
+        degraded: wire::is_degraded(m),
     })
 }
 
@@ -226,49 +210,13 @@ fn check_step(got: u64, want: u64) -> Result<(), Reject> {
     }
 }
 
-/// The `Info` message an agent broadcasts for step `step` (the inverse of [`accept_info`]);
-/// `None` says "no measurement this step".
-pub fn info_message(step: u64, sender: u32, mine: Option<Accepted>) -> Info {
-    let mut m = Info {
-        step,
-        sender,
-        valid: 0,
-        i: [0.0; 2],
-        info: [[0.0; 2]; 2],
-        origin: [f64::NAN; 2],
-        z: [f64::NAN; 2],
-        zflags: 0,
-        _pad: 0,
-    };
-    if let Some(a) = mine {
-        let iv = a.contribution.i();
-        let im = a.contribution.I();
-        m.valid = 1;
-        m.i = [iv[0], iv[1]];
-        m.info = [[im[(0, 0)], im[(0, 1)]], [im[(1, 0)], im[(1, 1)]]];
-        m.origin = [a.origin[0], a.origin[1]];
-        m.z = [a.z.range.unwrap_or(f64::NAN), a.z.bearing.unwrap_or(f64::NAN)];
-        m.zflags = a.z.range.map_or(0, |_| msg::obs_flags::RANGE) | a.z.bearing.map_or(0, |_| msg::obs_flags::BEARING);
-    }
-    m
-}
-
-/// A track as the wire's plain arrays `(mean, row-major covariance)`.
-pub fn gaussian_to_wire(g: &Gaussian) -> ([f64; 4], [[f64; 4]; 4]) {
-    let m = g.mean();
-    let c = g.cov();
-    let mut cov = [[0.0; 4]; 4];
-    for (r, row) in cov.iter_mut().enumerate() {
-        for (col, v) in row.iter_mut().enumerate() {
-            *v = c[(r, col)];
-        }
-    }
-    ([m[0], m[1], m[2], m[3]], cov)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use standoff_bridge::wire::info_message;
+    use standoff_core::estimation::Contribution;
+    use standoff_core::nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
+    use standoff_core::sensor::Measurement;
 
     fn info(sender: u32, step: u64, i: [f64; 2], m: [[f64; 2]; 2]) -> Info {
         Info {

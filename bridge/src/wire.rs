@@ -375,7 +375,7 @@ mod tests {
 
     proptest! {
         #[test]
-        fn obs_round_trips(x in finite(), y in finite(), psi in 0.0..6.28_f64, z in measurement(), k: u64, a: u32) {
+        fn obs_round_trips(x in finite(), y in finite(), psi in 0.0..std::f64::consts::TAU, z in measurement(), k: u64, a: u32) {
             let pose = Pose { x, y, psi };
             let o = obs_message(k, a, &pose, &z);
             prop_assert_eq!((o.step, o.agent), (k, a));
@@ -406,7 +406,7 @@ mod tests {
 
         #[test]
         fn answers_round_trip(
-            u1 in finite(), u2 in -1.0..1.0_f64, phase in 0.0..6.28_f64,
+            u1 in finite(), u2 in -1.0..1.0_f64, phase in 0.0..std::f64::consts::TAU,
             m in proptest::array::uniform4(finite()),
             posterior in proptest::option::of(gaussian()),
             degraded: bool, reads_peer_tracks: bool, fused: u32, rejected: u32,

@@ -72,11 +72,11 @@ use standoff_agents::filter::{PeerTrack, TrackFilter};
 use standoff_agents::inbox::{self, Accepted};
 use standoff_agents::peers::PeerBook;
 use standoff_agents::profile::{self, Part};
-use standoff_agents::shell::exit;
 use standoff_core::estimation::Contribution;
 use standoff_core::kinematics::Pose;
 use standoff_core::nalgebra::Vector2;
 use standoff_core::sensor::Measurement;
+use standoff_protocol::exit::Exit;
 use standoff_protocol::msg::{self, Hello, Info, Obs, Progress, State, TelemetryRow, Tick, Track, role, tick_kind};
 use standoff_protocol::scenario::Scenario;
 use standoff_protocol::service::{
@@ -757,7 +757,7 @@ pub fn floor_world(a: &FloorWorldArgs) -> Result<i32> {
         });
         write_timing(p, &step_ns, &counters)?;
     }
-    Ok(exit::OK)
+    Ok(Exit::Ok.code())
 }
 
 /// How a floor agent receives one kind of peer message.
@@ -940,7 +940,7 @@ pub fn floor_agent(a: &FloorAgentArgs) -> Result<i32> {
             match t.kind {
                 tick_kind::STOP => {
                     profile::report(&format!("floor agent:{id}"), k + 1);
-                    return Ok(exit::OK);
+                    return Ok(Exit::Ok.code());
                 }
                 // One barrier: the observation, not the tick, starts the MEASURE half.
                 tick_kind::MEASURE if a.pattern.one_barrier() => {}
@@ -1013,7 +1013,7 @@ fn barrier_agent(node: &Node<Ipc>, run: &RunId, id: u32, qos: &Qos, wait_ms: u64
         while let Ok(Some(t)) = tick.receive() {
             ticked = true;
             match t.kind {
-                tick_kind::STOP => return Ok(exit::OK),
+                tick_kind::STOP => return Ok(Exit::Ok.code()),
                 tick_kind::FUSE => {
                     answer
                         .send_copy(blank_state(t.step, id, 0.0, 0))
@@ -1051,7 +1051,7 @@ fn await_tick(
     let slice = if started { idle } else { Duration::from_millis(100) };
     let mut ignored = 0;
     match inbox.wait_ids(slice, &mut ignored) {
-        Wake::Terminate => return Some(exit::TERMINATED),
+        Wake::Terminate => return Some(Exit::Interrupted.code()),
         Wake::Timeout | Wake::PeerDied if !started => say_hello(),
         _ => {}
     }
@@ -1170,7 +1170,7 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<StepTiming>> {
                 origin: pose.position(),
                 z: z[i],
             });
-            infos.push(standoff_agents::inbox::info_message(k, i as u32, own[i]));
+            infos.push(standoff_bridge::wire::info_message(k, i as u32, own[i]));
         }
         let with_tracks = estimator.wants_peer_tracks(k);
         for st in states.iter().flatten() {
@@ -1254,7 +1254,7 @@ pub fn floor_compute(a: &FloorComputeArgs) -> Result<i32> {
         });
         write_timing(p, &step_ns, &counters)?;
     }
-    Ok(exit::OK)
+    Ok(Exit::Ok.code())
 }
 
 #[cfg(test)]

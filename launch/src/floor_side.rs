@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
 use iceoryx2::port::update_connections::UpdateConnections;
-use standoff_agents::shell::exit;
+use standoff_protocol::exit::Exit;
 use standoff_protocol::msg::{self, Hello, Info, Progress, State, TelemetryRow, Tick, Track, role, tick_kind};
 use standoff_protocol::service::{self, Inbox, Qos, RunId, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec};
 
@@ -83,7 +83,7 @@ pub fn floor_estimator(a: &FloorSideArgs) -> Result<i32> {
         }
         if ticks.is_empty() {
             match inbox.wait(if started { idle } else { Duration::from_millis(100) }) {
-                Wake::Terminate => return Ok(exit::TERMINATED),
+                Wake::Terminate => return Ok(Exit::Interrupted.code()),
                 Wake::Timeout | Wake::PeerDied if !started => {
                     announce(&hello_pub, &wake_world, role::ESTIMATOR, msg::ESTIMATOR_ID);
                 }
@@ -99,7 +99,7 @@ pub fn floor_estimator(a: &FloorSideArgs) -> Result<i32> {
         for t in &ticks {
             let k = t.step;
             match t.kind {
-                tick_kind::STOP => return Ok(exit::OK),
+                tick_kind::STOP => return Ok(Exit::Ok.code()),
                 tick_kind::MEASURE => {
                     count_relayed(&states, |m| m.step + 1 == k && m.phase.is_finite());
                 }
@@ -174,7 +174,7 @@ pub fn floor_recorder(a: &FloorSideArgs) -> Result<i32> {
             inbox.wait(Duration::from_millis(if started { 500 } else { 100 }))
         };
         if wake == Wake::Terminate {
-            return Ok(exit::TERMINATED);
+            return Ok(Exit::Interrupted.code());
         }
         let mut any = false;
         let mut done_step = None;
@@ -191,7 +191,7 @@ pub fn floor_recorder(a: &FloorSideArgs) -> Result<i32> {
         }
         if stopping {
             wake_flow.wake();
-            return Ok(exit::OK);
+            return Ok(Exit::Ok.code());
         }
         while let Ok(Some(t)) = tick.receive() {
             if !started {

@@ -26,7 +26,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use standoff_agents::config::{sensor_model, sensor_noise};
+use standoff_bridge::scenario::{sensor_model, sensor_noise};
 use standoff_core::estimation::{self, CvModel, EstimationError, Gaussian};
 use standoff_core::nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
 use standoff_core::phase;

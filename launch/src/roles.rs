@@ -5,6 +5,7 @@ use std::time::Duration;
 
 use anyhow::Result;
 use clap::Parser;
+use standoff_protocol::msg::StepKind;
 use standoff_protocol::scenario;
 use standoff_protocol::service::{self, RunId};
 use standoff_world::shell::{self as world, Expect};
@@ -150,11 +151,11 @@ pub fn main() -> Result<i32> {
                 Err(c) => return Ok(c),
             };
             crate::sched::apply(crate::sched::Policy::Batch, &format!("agent:{id}"));
-            match standoff_agents::shell::run_agent(&run, id, Duration::from_millis(wait_ms)) {
-                Ok(c) => Ok(c),
+            match standoff_agents::shell::run_agent(&run, id, Duration::from_millis(wait_ms), StepKind::Full) {
+                Ok(c) => Ok(c.code()),
                 Err(e) => {
                     eprintln!("agent:{id}: {e}");
-                    Ok(standoff_agents::shell::exit::IPC)
+                    Ok(e.exit().code())
                 }
             }
         }
@@ -163,11 +164,11 @@ pub fn main() -> Result<i32> {
                 Ok(r) => r,
                 Err(c) => return Ok(c),
             };
-            match standoff_agents::shell::run_estimator(&run, Duration::from_millis(wait_ms)) {
-                Ok(c) => Ok(c),
+            match standoff_agents::shell::run_estimator(&run, Duration::from_millis(wait_ms), StepKind::Full) {
+                Ok(c) => Ok(c.code()),
                 Err(e) => {
                     eprintln!("estimator: {e}");
-                    Ok(standoff_agents::shell::exit::IPC)
+                    Ok(e.exit().code())
                 }
             }
         }

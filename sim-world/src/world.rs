@@ -16,10 +16,12 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
+// The scenario's sensor means to the world what it means to the agents: one mapping.
+use standoff_bridge::scenario::{negative_range, sensor_model, sensor_noise};
 use standoff_core::kinematics::{self, Pose};
 use standoff_core::nalgebra::{Vector2, Vector4};
 use standoff_core::sensor::{self, Measurement, NegativeRange, SensorModel, SensorNoise};
-use standoff_protocol::scenario::{NegativeRangePolicy, Scenario, SensorKind};
+use standoff_protocol::scenario::Scenario;
 
 /// Stream id of the target's process noise.
 pub const STREAM_TARGET: u64 = 1;
@@ -34,28 +36,6 @@ fn stream(seed: u64, id: u64) -> ChaCha8Rng {
 
 fn normal2<R: Rng>(r: &mut R) -> [f64; 2] {
     [StandardNormal.sample(r), StandardNormal.sample(r)]
-}
-
-// The scenario-to-core mapping of the sensor; the agents crate has its own (the world may not
-// depend on the agents, and the orphan rule keeps `From` impls out of both).
-fn sensor_model(k: SensorKind) -> SensorModel {
-    match k {
-        SensorKind::RangeBearing => SensorModel::RangeBearing,
-        SensorKind::Bearing => SensorModel::Bearing,
-        SensorKind::Range => SensorModel::Range,
-    }
-}
-
-fn negative_range(p: NegativeRangePolicy) -> NegativeRange {
-    match p {
-        NegativeRangePolicy::Keep => NegativeRange::Keep,
-        NegativeRangePolicy::Clamp => NegativeRange::Clamp,
-        NegativeRangePolicy::DropRange => NegativeRange::DropRange,
-    }
-}
-
-fn sensor_noise(s: &Scenario) -> SensorNoise {
-    SensorNoise::from_degrees(s.sensor.sigma_range, s.sensor.sigma_bearing_deg)
 }
 
 /// The truth of one run.

@@ -1,0 +1,199 @@
+//! The agent's loop: its observation and its two answers per step, around any [`AgentStep`].
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use standoff_bridge::wire;
+use standoff_protocol::exit::Exit;
+use standoff_protocol::msg::{Info, Obs, State, Tick, tick_kind};
+use standoff_protocol::scenario::Scenario;
+use standoff_protocol::service::{Ipc, Qos, RunId, names, open_pubsub, spec};
+
+use super::ShellError;
+use super::common::{Common, port};
+use crate::inbox::Accepted;
+use crate::profile::{self, Part};
+use crate::step::AgentStep;
+
+/// The agent's own ports beside the common ones.
+struct Ports {
+    obs: Subscriber<Ipc, Obs, ()>,
+    state: Publisher<Ipc, State, ()>,
+    info: Publisher<Ipc, Info, ()>,
+}
+
+impl Ports {
+    fn open(c: &Common, run: &RunId, s: &Scenario) -> Result<Self, ShellError> {
+        let qos = Qos::for_swarm(s.agents.len());
+        let (id, node) = (c.id, &c.node);
+        let obs = open_pubsub::<Obs>(node, run, &names::obs(id), spec::obs(&qos), &qos)?;
+        let state = open_pubsub::<State>(node, run, names::STATE, spec::state(&qos), &qos)?;
+        let info = open_pubsub::<Info>(node, run, names::INFO, spec::info(&qos), &qos)?;
+        Ok(Self {
+            obs: obs.subscriber_builder().create().map_err(port("obs subscriber"))?,
+            state: state.publisher_builder().create().map_err(port("state publisher"))?,
+            info: info.publisher_builder().create().map_err(port("info publisher"))?,
+        })
+    }
+}
+
+/// What the agent's loop keeps between wake-ups.
+struct Progress {
+    /// The newest step answered.
+    last_step: Option<u64>,
+    /// The step measured and its own contribution.
+    own: Option<(u64, Option<Accepted>)>,
+    /// Taken in by the world (in the last tick's alive mask).
+    participating: bool,
+    /// The newest observation received and not measured yet.
+    obs: Option<Obs>,
+}
+
+/// Runs agent `id` with the step `S` until the world stops.
+pub(super) fn run<S: AgentStep>(mut c: Common, s: &Scenario, run: &RunId) -> Result<Exit, ShellError> {
+    let id = c.id;
+    let mut step = S::build(s, id)?;
+    let p = Ports::open(&c, run, s)?;
+    let mut at = Progress {
+        last_step: None,
+        own: None,
+        participating: false,
+        obs: None,
+    };
+    c.greeter.say(None);
+    loop {
+        let hello = (!at.participating).then_some(at.last_step);
+        let mut arrived = || receive_newest(&p.obs, &mut at.obs);
+        let batch = match c.next_batch(hello, &mut arrived) {
+            Ok(b) => b,
+            Err(exit) => return Ok(exit),
+        };
+        for t in &batch {
+            if let Some(exit) = on_tick(&mut c, &p, &mut step, &mut at, t) {
+                return Ok(exit);
+            }
+        }
+        c.recycle(batch);
+        // The observation of the step after the one just answered, sent ahead of its MEASURE
+        // tick: measure now unless the measurement reads peer tracks (then the tick, after the
+        // world's state relay, starts it).
+        if let Some(o) = at.obs
+            && at.participating
+            && at.last_step.is_some_and(|s| s + 1 == o.step)
+            && at.own.is_none_or(|(s, _)| s < o.step)
+            && !step.wants_peer_tracks(o.step)
+        {
+            at.obs = None;
+            at.own = Some((o.step, measure(&mut step, &mut c, &p, &o)));
+        }
+    }
+}
+
+/// Acts on one tick; `Some` with the exit when the agent is done.
+fn on_tick<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Progress, t: &Tick) -> Option<Exit> {
+    let (k, id) = (t.step, c.id);
+    let me = t.alive_mask & (1u64 << id) != 0;
+    match t.kind {
+        tick_kind::STOP => {
+            profile::report(&format!("agent:{id}"), at.last_step.map_or(0, |s| s + 1));
+            return Some(Exit::Ok);
+        }
+        // Measured when its observation arrived (`run`).
+        tick_kind::MEASURE if me && at.own.is_some_and(|(s, _)| s == k) => {}
+        tick_kind::MEASURE if me => {
+            at.participating = true;
+            let mark = profile::now();
+            // Peer tracks matter only to a degraded agent: read them only then.
+            let with_tracks = step.wants_peer_tracks(k);
+            c.drain_states(k, with_tracks, |s| step.observe_peer(s));
+            profile::add(Part::StateRelay, mark);
+            // The world publishes a step's observation before its tick.
+            receive_newest(&p.obs, &mut at.obs);
+            // An observation of a later step (a lagging agent in realtime mode) is kept for its
+            // own step.
+            match at.obs.filter(|o| o.step == k) {
+                Some(o) => {
+                    at.obs = None;
+                    at.own = Some((k, measure(step, c, p, &o)));
+                }
+                None => {
+                    at.obs = at.obs.filter(|o| o.step > k);
+                    eprintln!("agent:{id}: no observation for step {k}");
+                    at.own = Some((k, None));
+                    send_info(p, c, k, None);
+                }
+            }
+        }
+        tick_kind::FUSE if me => {
+            let mine = match at.own {
+                Some((s, ctr)) if s == k => ctr,
+                _ => None,
+            };
+            let mark = profile::now();
+            // The peers' states of k - 1 (their phases), if not read at MEASURE: the state
+            // relay went out before the MEASURE tick, so this reads the same.
+            c.drain_states(k, false, |s| step.observe_peer(s));
+            let mark = profile::add(Part::StateRelay, mark);
+            let with_raw = step.wants_raw();
+            let missed = c.take_contributions(k, t.contributor_mask, Some((id, mine)), with_raw);
+            let mark = profile::add(Part::InfoRelay, mark);
+            let rejected = c.rej.counts.total();
+            let st = step.answer(k, t.alive_mask, &c.contributions, &c.raw, missed, rejected);
+            let mark = profile::add(Part::Decide, mark);
+            if let Err(e) = p.state.send_copy(st) {
+                eprintln!("agent:{id}: state for step {k} not sent: {e:?}");
+            }
+            c.greeter.world().wake_as(id);
+            profile::add(Part::SendState, mark);
+            at.last_step = Some(k);
+        }
+        tick_kind::MEASURE | tick_kind::FUSE => {
+            // Not (or no longer) a participant: ask to (re)join.
+            if at.participating {
+                at.participating = false;
+                eprintln!("agent:{id}: excluded at step {k}; asking to rejoin");
+            }
+            c.discard_info();
+        }
+        _ => {}
+    }
+    None
+}
+
+/// Reads every queued observation into `newest`, keeping the one of the latest step (an older
+/// one is never measured). Returns whether one arrived.
+fn receive_newest(sub: &Subscriber<Ipc, Obs, ()>, newest: &mut Option<Obs>) -> bool {
+    let mut any = false;
+    while let Ok(Some(o)) = sub.receive() {
+        if newest.is_none_or(|p| p.step <= o.step) {
+            *newest = Some(*o);
+            any = true;
+        }
+    }
+    any
+}
+
+/// The MEASURE half of one step from its observation: the step's own information, published.
+/// Returns the own contribution (`None` when it carries none).
+fn measure<S: AgentStep>(step: &mut S, c: &mut Common, p: &Ports, o: &Obs) -> Option<Accepted> {
+    let (k, id) = (o.step, c.id);
+    let mark = profile::now();
+    let mine = match step.measure_obs(o) {
+        Ok(mine) => mine,
+        Err(e) => {
+            c.note(format_args!("agent:{id}: step {k}: {e}"));
+            None
+        }
+    };
+    let mark = profile::add(Part::Measure, mark);
+    send_info(p, c, k, mine);
+    profile::add(Part::SendInfo, mark);
+    mine
+}
+
+fn send_info(p: &Ports, c: &Common, k: u64, mine: Option<Accepted>) {
+    let id = c.id;
+    if let Err(e) = p.info.send_copy(wire::info_message(k, id, mine)) {
+        eprintln!("agent:{id}: info for step {k} not sent: {e:?}");
+    }
+    c.greeter.world().wake_as(id);
+}

@@ -1,0 +1,316 @@
+//! What the agent and the estimator shells share: their node, wake-up inbox, the world's clock
+//! and relays, the hello, the reading of relayed peer messages, and the wait for the next ticks.
+//!
+//! Invariants: after construction nothing here allocates in a steady step (every buffer is
+//! sized for [`AHEAD`] steps of full relays and reused); every wait is on the role's own inbox,
+//! with a timeout only to say hello again or to notice that the world is gone.
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use standoff_core::estimation::Contribution;
+use standoff_core::nalgebra::Vector2;
+use standoff_core::sensor::Measurement;
+use standoff_protocol::exit::Exit;
+use standoff_protocol::msg::{self, Info, State, StepKind, Tick};
+use standoff_protocol::scenario::Scenario;
+use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, Wake, names, open_pubsub, open_pubsub_slice, spec};
+use standoff_protocol::startup::{Greeter, fetch_scenario};
+
+use super::ShellError;
+use super::relay::{AHEAD, Rejections, TakeInfo, drain_relay};
+use crate::inbox::{self, Accepted, PeerState, Reject};
+use crate::link::{Channel, LinkModel};
+
+/// A port error of the shells, named by what was being created.
+pub(super) fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ShellError {
+    move |e| ShellError::Port {
+        what,
+        reason: format!("{e:?}"),
+    }
+}
+
+/// Who a role is, for its node, its hello and its logs.
+pub(super) struct Identity<'a> {
+    /// Its iceoryx2 node name.
+    pub node: &'a str,
+    /// Its sender id.
+    pub id: u32,
+    /// Its [`msg::role`].
+    pub role: u32,
+    /// The name of its wake-up listener, when the world must be able to wake it alone
+    /// (agents: [`service::agent_listener_name`]).
+    pub listener: Option<&'a str>,
+    /// The step it runs, announced in every hello.
+    pub step: StepKind,
+}
+
+/// The ports, buffers and counters of one role's shell.
+pub(super) struct Common {
+    run: RunId,
+    pub id: u32,
+    /// Agents in the scenario.
+    pub n: u32,
+    link: LinkModel,
+    pub node: Node<Ipc>,
+    inbox: Inbox,
+    /// The hello and the world's wake-up.
+    pub greeter: Greeter,
+    tick: Subscriber<Ipc, Tick, ()>,
+    /// The world's relay of every `Info` of a step (one slice per step).
+    info: Subscriber<Ipc, [Info], ()>,
+    /// The world's relay of every `State` of a step.
+    state: Subscriber<Ipc, [State], ()>,
+    pub rej: Rejections,
+    /// How long a role waits without a tick before it checks that the world is alive.
+    idle: Duration,
+    /// The ticks of one wake-up ([`Common::next_batch`]); our side of the hot loop never
+    /// allocates (iceoryx2's `send_copy` does, 48 bytes per sample: docs/performance.md).
+    ticks: Vec<Tick>,
+    /// Relayed `Info`s not fused yet (their step has not come, or they are being sorted).
+    pending_info: Vec<Info>,
+    /// Relayed `State`s of steps not processed yet (an estimator that lags behind the world).
+    pending_states: Vec<State>,
+    /// Most messages of one kind kept pending: [`AHEAD`] steps of full relays.
+    pending_cap: usize,
+    // Scratch buffers, reused every step so the hot path does not allocate.
+    info_earlier: Vec<Info>,
+    state_earlier: Vec<State>,
+    info_scratch: Vec<Info>,
+    state_scratch: Vec<State>,
+    /// The contributions of the last [`Common::take_contributions`], in sender order.
+    pub contributions: Vec<Contribution>,
+    /// Their raw measurements, when asked for.
+    pub raw: Vec<(Vector2<f64>, Measurement)>,
+    notes: u64,
+    /// Newest step of any tick received: peer messages beyond it cannot be genuine.
+    latest_tick: u64,
+}
+
+impl Common {
+    /// Creates the role's node and inbox, fetches the scenario (waiting up to `wait`), and
+    /// opens the common ports. `None` (logged) when no world published a scenario in time.
+    ///
+    /// # Errors
+    /// [`ShellError`] when iceoryx2 fails or the scenario is unreadable.
+    pub fn open(run: &RunId, who: &Identity<'_>, wait: Duration) -> Result<Option<(Self, Scenario)>, ShellError> {
+        let node = service::create_node(run, who.node)?;
+        let boot = Qos::for_swarm(msg::MAX_AGENTS);
+        let inbox = match who.listener {
+            Some(port) => Inbox::named(&node, run, names::EV_SWARM, port, boot.slots, &boot)?,
+            None => Inbox::new(&node, run, names::EV_SWARM, boot.slots, &boot)?,
+        };
+        let Some(s) = fetch_scenario(&node, run, &inbox, wait)? else {
+            eprintln!(
+                "{}: no world published a scenario for run {run} within {} ms",
+                who.node,
+                wait.as_millis()
+            );
+            return Ok(None);
+        };
+        let qos = Qos::for_swarm(s.agents.len());
+        let tick = open_pubsub::<Tick>(&node, run, names::TICK, spec::tick(&qos), &qos)?;
+        let info = open_pubsub_slice::<Info>(&node, run, names::INFO_RELAY, spec::relay(&qos), &qos)?;
+        let state = open_pubsub_slice::<State>(&node, run, names::STATE_RELAY, spec::relay(&qos), &qos)?;
+        let greeter = Greeter::open(&node, run, &qos, who.role, who.id, who.step)?;
+        let cap = qos.relay_capacity();
+        let pending_cap = cap * (AHEAD as usize + 1);
+        let c = Common {
+            run: run.clone(),
+            id: who.id,
+            n: s.agents.len() as u32,
+            link: LinkModel::new(&s),
+            greeter,
+            tick: tick
+                .subscriber_builder()
+                .buffer_size(service::TICKS_PER_ROLE)
+                .create()
+                .map_err(port("tick subscriber"))?,
+            info: info
+                .subscriber_builder()
+                .create()
+                .map_err(port("info relay subscriber"))?,
+            state: state
+                .subscriber_builder()
+                .create()
+                .map_err(port("state relay subscriber"))?,
+            node,
+            inbox,
+            rej: Rejections::new(who.id),
+            idle: Duration::from_millis(s.timing.deadline_ms.max(500) * 2),
+            ticks: Vec::with_capacity(service::TICKS_PER_ROLE),
+            pending_info: Vec::with_capacity(pending_cap),
+            pending_states: Vec::with_capacity(pending_cap),
+            pending_cap,
+            info_earlier: Vec::with_capacity(pending_cap),
+            state_earlier: Vec::with_capacity(pending_cap),
+            info_scratch: Vec::with_capacity(2 * pending_cap),
+            state_scratch: Vec::with_capacity(2 * pending_cap),
+            contributions: Vec::with_capacity(cap),
+            raw: Vec::with_capacity(cap),
+            notes: 0,
+            latest_tick: 0,
+        };
+        Ok(Some((c, s)))
+    }
+
+    /// Logs a per-step problem: the first 10, then every 100th, so a persistent fault cannot
+    /// flood stderr.
+    pub fn note(&mut self, text: std::fmt::Arguments<'_>) {
+        self.notes += 1;
+        if self.notes <= 10 || self.notes.is_multiple_of(100) {
+            eprintln!("{text} [{} so far]", self.notes);
+        }
+    }
+
+    /// Throws away the relayed information of steps this node does not take part in (it is
+    /// excluded and asks to rejoin): nothing of it will be fused here.
+    pub fn discard_info(&mut self) {
+        while let Ok(Some(_)) = self.info.receive() {}
+        self.pending_info.clear();
+    }
+
+    /// Accepted contributions of step k from the listed contributors, in sender id order, into
+    /// `self.contributions` and, `with_raw`, `self.raw` (else left empty). Returns whether a
+    /// listed contributor's message is missing here.
+    pub fn take_contributions(
+        &mut self,
+        k: u64,
+        contributors: u64,
+        own: Option<(u32, Option<Accepted>)>,
+        with_raw: bool,
+    ) -> bool {
+        // What waited from earlier calls goes in front of this call's relays; new arrivals for
+        // later steps collect in the (now empty) pending list.
+        std::mem::swap(&mut self.pending_info, &mut self.info_earlier);
+        let earlier = &mut self.info_earlier;
+        self.contributions.clear();
+        self.raw.clear();
+        let mut take = TakeInfo {
+            k,
+            contributors,
+            own,
+            own_waiting: own.and_then(|(me, c)| c.map(|c| (me, c))),
+            horizon: self.latest_tick + AHEAD,
+            n: self.n,
+            id: self.id,
+            link: &self.link,
+            seen: own.map_or(0, |(me, _)| 1 << me),
+            contributions: &mut self.contributions,
+            raw: with_raw.then_some(&mut self.raw),
+            pending: &mut self.pending_info,
+            rej: &mut self.rej,
+        };
+        let by_key = |m: &Info| (m.step, m.sender);
+        drain_relay(
+            &self.info,
+            &mut self.info_scratch,
+            by_key,
+            |m| take.one(m),
+            |scratch| {
+                scratch.append(earlier);
+            },
+        );
+        take.finish();
+        contributors & !take.seen != 0
+    }
+
+    /// Drains the state relay and hands every accepted peer state of a step before `before` to
+    /// `sink`, in (step, sender) order, applying the link model and validation. States of
+    /// later steps (a lagging estimator sees the world's next relays early) wait for a later
+    /// call, up to [`AHEAD`] steps beyond the newest tick; beyond that they cannot be genuine.
+    pub fn drain_states<F: FnMut(PeerState)>(&mut self, before: u64, with_tracks: bool, mut sink: F) {
+        let horizon = self.latest_tick + AHEAD;
+        let (id, n, cap) = (self.id, self.n, self.pending_cap);
+        // As in `take_contributions`: the earlier ones first, new later-step ones collect anew.
+        std::mem::swap(&mut self.pending_states, &mut self.state_earlier);
+        let earlier = &mut self.state_earlier;
+        let (link, pending, rej) = (&self.link, &mut self.pending_states, &mut self.rej);
+        let mut one = |m: &State, pending: &mut Vec<State>| {
+            if m.sender == id {
+                return;
+            }
+            if m.step >= before {
+                if m.step <= horizon && pending.len() < cap {
+                    pending.push(*m);
+                } else {
+                    rej.reject(m.sender, "state", Reject::Future);
+                }
+                return;
+            }
+            if m.sender < n && link.lost(m.sender, id, m.step, Channel::State) {
+                return;
+            }
+            match inbox::accept_state(m, before - 1, n, with_tracks) {
+                Ok(s) => sink(s),
+                Err(r) => rej.reject(m.sender, "state", r),
+            }
+        };
+        let by_key = |m: &State| (m.step, m.sender);
+        drain_relay(
+            &self.state,
+            &mut self.state_scratch,
+            by_key,
+            |m| one(m, pending),
+            |scratch| {
+                scratch.append(earlier);
+            },
+        );
+    }
+
+    /// Waits for the next batch of ticks, or until `ready` (asked after every wake-up) says
+    /// there is other work, and returns the batch (empty in the second case), to be handed
+    /// back with [`Common::recycle`]. While `hello` is `Some(last step)` the role is not taken
+    /// in yet and says hello again every 100 ms. `Err` with the exit when the process should
+    /// exit: terminated, or the world is gone.
+    pub fn next_batch(
+        &mut self,
+        hello: Option<Option<u64>>,
+        ready: &mut dyn FnMut() -> bool,
+    ) -> Result<Vec<Tick>, Exit> {
+        let mut ticks = std::mem::take(&mut self.ticks);
+        let t0 = Instant::now();
+        loop {
+            ticks.clear();
+            while let Ok(Some(t)) = self.tick.receive() {
+                self.latest_tick = self.latest_tick.max(t.step);
+                ticks.push(*t);
+            }
+            if ready() || !ticks.is_empty() {
+                return Ok(ticks);
+            }
+            let slice = if hello.is_some() {
+                Duration::from_millis(100)
+            } else {
+                self.idle
+            };
+            let exit = match self.inbox.wait(slice) {
+                Wake::Terminate => Some(Exit::Interrupted),
+                Wake::Notified => None,
+                Wake::Timeout | Wake::PeerDied => {
+                    if let Some(last) = hello {
+                        self.greeter.say(last);
+                    }
+                    if service::termination_requested() {
+                        Some(Exit::Interrupted)
+                    } else if t0.elapsed() >= self.idle && !service::node_alive(&self.run, "world") {
+                        eprintln!("node {}: the world is gone; exiting", self.id);
+                        Some(Exit::WorldLost)
+                    } else {
+                        None
+                    }
+                }
+            };
+            if let Some(exit) = exit {
+                self.ticks = ticks;
+                return Err(exit);
+            }
+        }
+    }
+
+    /// Takes back the buffer of [`Common::next_batch`] (so the next batch does not allocate).
+    pub fn recycle(&mut self, batch: Vec<Tick>) {
+        self.ticks = batch;
+    }
+}
