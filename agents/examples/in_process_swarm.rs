@@ -40,14 +40,14 @@ fn main() {
         let mut line = Vec::new();
         for (i, a) in agents.iter_mut().enumerate() {
             let d = a.decide(k, mask, &parts, &raw, false);
-            if let Some(g) = d.posterior {
+            if let Some(g) = d.answer.posterior {
                 let t = world.target();
                 line.push(format!(
                     "{:6.1}",
                     (g.position()[0] - t[0]).hypot(g.position()[1] - t[1])
                 ));
             }
-            world.set_command(i, d.u1, d.u2);
+            world.set_command(i, d.answer.u1, d.answer.u2);
             states.push(d.as_peer_state(i as u32, k));
         }
         for a in agents.iter_mut() {

@@ -14,9 +14,9 @@
 //! `MAX_AGENTS` slots: the step's work is linear in the messages received.
 #![allow(non_snake_case)]
 
-use standoff_bridge::wire;
+use standoff_bridge::wire::{self, Answer};
 use standoff_core::ellipse;
-use standoff_core::estimation::{Contribution, EstimationError, Gaussian};
+use standoff_core::estimation::{Contribution, EstimationError};
 use standoff_core::field::{self, GuidanceParams};
 use standoff_core::kinematics::{Limits, Pose};
 use standoff_core::nalgebra::{Matrix2, Vector2};
@@ -65,48 +65,18 @@ pub struct AgentParams {
 /// The agent's answer for one step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Decision {
-    /// Airspeed command.
-    pub u1: f64,
-    /// Turn-rate command.
-    pub u2: f64,
-    /// Own phase angle on the own ellipse (NaN without a track).
-    pub phase: f64,
-    /// Ellipse transform (zero without a track).
-    pub M: Matrix2<f64>,
-    /// Posterior after this step's update.
-    pub posterior: Option<Gaussian>,
-    /// Whether the track is degraded.
-    pub degraded: bool,
-    /// Whether the next step's measurement will merge the peers' tracks of this step
-    /// ([`TrackFilter::wants_peer_tracks`]): it must then wait for their states.
-    pub reads_peer_tracks: bool,
-    /// Contributions fused.
-    pub fused: u32,
+    /// What the `State` message carries: command, phase, ellipse, posterior, flags.
+    pub answer: Answer,
     /// A guidance failure that forced the fallback command (hold heading at v0).
     pub guidance_error: Option<String>,
 }
 
 impl Decision {
     /// The `State` message an agent publishes with this decision for `step` (the inverse of
-    /// [`crate::inbox::accept_state`], by way of [`wire::state_message`]); `rejected` is the sender's
-    /// count of refused peer messages.
+    /// [`crate::inbox::accept_state`], by way of [`wire::state_message`]); `rejected` is the
+    /// sender's count of refused peer messages.
     pub fn to_wire(&self, step: u64, sender: u32, rejected: u32) -> State {
-        wire::state_message(step, sender, &self.answer(rejected))
-    }
-
-    /// What the `State` message carries of this decision ([`wire::Answer`]).
-    pub fn answer(&self, rejected: u32) -> wire::Answer {
-        wire::Answer {
-            u1: self.u1,
-            u2: self.u2,
-            phase: self.phase,
-            M: self.M,
-            posterior: self.posterior,
-            degraded: self.degraded,
-            reads_peer_tracks: self.reads_peer_tracks,
-            fused: self.fused,
-            rejected,
-        }
+        wire::state_message(step, sender, &self.answer, rejected)
     }
 
     /// What a peer keeps of this decision when it receives it intact (in-process swarms and
@@ -115,9 +85,9 @@ impl Decision {
         PeerState {
             sender,
             step,
-            phase: self.phase,
-            track: self.posterior.map(Into::into),
-            degraded: self.degraded,
+            phase: self.answer.phase,
+            track: self.answer.posterior.map(Into::into),
+            degraded: self.answer.degraded,
         }
     }
 }
@@ -219,15 +189,18 @@ impl Agent {
         let degraded = self.filter.degraded(step + 1);
         let reads_peer_tracks = self.filter.wants_peer_tracks(step + 1);
         let p = &self.params;
-        let hold = |why: String, phase: f64, M: Matrix2<f64>| Decision {
-            u1: p.v0,
-            u2: 0.0,
+        let answer = |u1: f64, u2: f64, phase: f64, M: Matrix2<f64>| Answer {
+            u1,
+            u2,
             phase,
             M,
             posterior: post,
             degraded,
             reads_peer_tracks,
             fused,
+        };
+        let hold = |why: String, phase: f64, M: Matrix2<f64>| Decision {
+            answer: answer(p.v0, 0.0, phase, M),
             guidance_error: Some(why),
         };
         let (Some(pose), Some(g)) = (self.pose, post) else {
@@ -264,14 +237,7 @@ impl Agent {
             p.ts,
         ) {
             Ok(c) => Decision {
-                u1: c.u1,
-                u2: c.u2,
-                phase: own_phase,
-                M,
-                posterior: post,
-                degraded,
-                reads_peer_tracks,
-                fused,
+                answer: answer(c.u1, c.u2, own_phase, M),
                 guidance_error: None,
             },
             Err(e) => hold(format!("guidance: {e}"), own_phase, M),

@@ -257,14 +257,16 @@ mod tests {
         )
         .unwrap();
         let d = crate::agent::Decision {
-            u1: 20.0,
-            u2: 0.1,
-            phase: 1.25,
-            M: Matrix2::new(300.0, 10.0, 10.0, 150.0),
-            posterior: Some(posterior),
-            degraded: true,
-            reads_peer_tracks: true,
-            fused: 2,
+            answer: standoff_bridge::wire::Answer {
+                u1: 20.0,
+                u2: 0.1,
+                phase: 1.25,
+                M: Matrix2::new(300.0, 10.0, 10.0, 150.0),
+                posterior: Some(posterior),
+                degraded: true,
+                reads_peer_tracks: true,
+                fused: 2,
+            },
             guidance_error: None,
         };
         let wire = d.to_wire(7, 1, 3);

@@ -4,11 +4,11 @@
 //! The shells (`shell/`) are generic over these traits and monomorphised, so the kind is chosen
 //! once, when the process starts ([`standoff_protocol::msg::StepKind`]), and no step pays for a
 //! branch on it. The real steps are [`Agent`] (measure, fuse, ellipse, phase, guidance) and
-//! [`Estimator`] (the same filter without a body). The null steps ([`NullAgent`],
-//! [`NullEstimator`]) are the IPC floor of `standoff scale`: the same shell, services, QoS,
-//! messages (same types and sizes), wake-ups and waits, with the math taken out. They answer
+//! [`Estimator`] (the same filter without a body). The null step ([`NullStep`], one for both
+//! roles) is the IPC floor of `standoff scale`: the same shell, services, QoS,
+//! messages (same types and sizes), wake-ups and waits, with the math taken out. It answers
 //! every step with zero content of the real shape (a zero information, a state without a track,
-//! a zero track), never read peer tracks or raw measurements, and check nothing: whatever the
+//! a zero track), never reads peer tracks or raw measurements, and checks nothing: whatever the
 //! shell validates (the inbox's trust boundary) it validates for both kinds alike.
 //!
 //! Invariants: a null step never asks the shell for work the real step would not (it never
@@ -45,6 +45,23 @@ pub enum StepError {
     Filter(#[from] EstimationError),
 }
 
+/// What the FUSE half of a step gets from its shell.
+#[derive(Debug, Clone, Copy)]
+pub struct FuseInput<'a> {
+    /// The step k.
+    pub step: u64,
+    /// The agents taking part in step k (the FUSE tick's alive mask).
+    pub alive_mask: u64,
+    /// The accepted contributions of the listed contributors, in sender order.
+    pub parts: &'a [Contribution],
+    /// Their raw measurements, filled only when [`Step::wants_raw`].
+    pub raw: &'a [(Vector2<f64>, Measurement)],
+    /// A listed contributor's message did not arrive.
+    pub missed: bool,
+    /// The shell's count of refused peer messages so far.
+    pub rejected: u32,
+}
+
 /// What the agent and the estimator shells both ask of their step.
 pub trait Step {
     /// The kind every hello of the role announces.
@@ -77,18 +94,8 @@ pub trait AgentStep: Step + Sized {
     /// [`EstimationError`] from the prediction; the agent then broadcasts no information.
     fn measure_obs(&mut self, o: &Obs) -> Result<Option<InfoContent>, EstimationError>;
 
-    /// The FUSE half of `step`: fuse the listed contributions (sender order; `raw` filled only
-    /// when [`Step::wants_raw`]), decide, and answer. `missed` says a listed contributor's
-    /// message did not arrive; `rejected` is the shell's count of refused peer messages.
-    fn answer(
-        &mut self,
-        step: u64,
-        alive_mask: u64,
-        parts: &[Contribution],
-        raw: &[(Vector2<f64>, Measurement)],
-        missed: bool,
-        rejected: u32,
-    ) -> State;
+    /// The FUSE half: fuse the listed contributions, decide, and answer.
+    fn answer(&mut self, f: &FuseInput<'_>) -> State;
 }
 
 /// The estimator's step: predict at MEASURE, fuse into the published track at FUSE.
@@ -106,17 +113,11 @@ pub trait EstimatorStep: Step + Sized {
     /// [`EstimationError`] from the prediction or the merge.
     fn predict(&mut self, step: u64, refused: impl FnMut(u32)) -> Result<(), EstimationError>;
 
-    /// The FUSE half of `step`: the track after fusing the listed contributions.
+    /// The FUSE half: the track after fusing the listed contributions.
     ///
     /// # Errors
     /// [`EstimationError`] when there is no track to publish.
-    fn track(
-        &mut self,
-        step: u64,
-        parts: &[Contribution],
-        raw: &[(Vector2<f64>, Measurement)],
-        missed: bool,
-    ) -> Result<Track, EstimationError>;
+    fn track(&mut self, f: &FuseInput<'_>) -> Result<Track, EstimationError>;
 }
 
 impl Step for Agent {
@@ -154,17 +155,9 @@ impl AgentStep for Agent {
         }))
     }
 
-    fn answer(
-        &mut self,
-        step: u64,
-        alive_mask: u64,
-        parts: &[Contribution],
-        raw: &[(Vector2<f64>, Measurement)],
-        missed: bool,
-        rejected: u32,
-    ) -> State {
-        let d = self.decide(step, alive_mask, parts, raw, missed);
-        d.to_wire(step, self.params().id, rejected + self.bad_tracks())
+    fn answer(&mut self, f: &FuseInput<'_>) -> State {
+        let d = self.decide(f.step, f.alive_mask, f.parts, f.raw, f.missed);
+        d.to_wire(f.step, self.params().id, f.rejected + self.bad_tracks())
     }
 }
 
@@ -222,22 +215,17 @@ impl EstimatorStep for Estimator {
         self.filter.begin_step(step, &self.tracks).map(|_| ())
     }
 
-    fn track(
-        &mut self,
-        step: u64,
-        parts: &[Contribution],
-        raw: &[(Vector2<f64>, Measurement)],
-        missed: bool,
-    ) -> Result<Track, EstimationError> {
-        let g = self.filter.fuse(step, parts, raw, missed)?;
-        Ok(wire::track_message(step, parts.len() as u32, &g))
+    fn track(&mut self, f: &FuseInput<'_>) -> Result<Track, EstimationError> {
+        let g = self.filter.fuse(f.step, f.parts, f.raw, f.missed)?;
+        Ok(wire::track_message(f.step, f.parts.len() as u32, &g))
     }
 }
 
-/// The agent's null step: a zero information for every observation, a state without a track
-/// (command, phase and ellipse zero) for every FUSE.
+/// The null step of both roles: for an agent a zero information for every observation and
+/// a state without a track (command, phase and ellipse zero) for every FUSE; for the estimator
+/// a zero track of every step.
 #[derive(Debug, Clone, Copy)]
-pub struct NullAgent {
+pub struct NullStep {
     /// The information it broadcasts: zero, which passes every receiver's checks as a real
     /// one does (finite, symmetric PSD), with no raw measurement.
     info: InfoContent,
@@ -245,8 +233,8 @@ pub struct NullAgent {
     blank: State,
 }
 
-impl NullAgent {
-    /// Agent `id`'s null step.
+impl NullStep {
+    /// The null step of the node with sender id `id`.
     pub fn new(id: u32) -> Self {
         let blank = Answer {
             u1: 0.0,
@@ -257,7 +245,6 @@ impl NullAgent {
             degraded: false,
             reads_peer_tracks: false,
             fused: 0,
-            rejected: 0,
         };
         Self {
             info: InfoContent {
@@ -268,12 +255,12 @@ impl NullAgent {
                     bearing: None,
                 },
             },
-            blank: wire::state_message(0, id, &blank),
+            blank: wire::state_message(0, id, &blank, 0),
         }
     }
 }
 
-impl Step for NullAgent {
+impl Step for NullStep {
     const KIND: StepKind = StepKind::Null;
 
     fn wants_peer_tracks(&self, _step: u64) -> bool {
@@ -287,73 +274,41 @@ impl Step for NullAgent {
     fn observe_peer(&mut self, _s: PeerState) {}
 }
 
-impl AgentStep for NullAgent {
+impl AgentStep for NullStep {
     fn build(_s: &Scenario, id: u32) -> Result<Self, StepError> {
-        Ok(NullAgent::new(id))
+        Ok(NullStep::new(id))
     }
 
     fn measure_obs(&mut self, _o: &Obs) -> Result<Option<InfoContent>, EstimationError> {
         Ok(Some(self.info))
     }
 
-    fn answer(
-        &mut self,
-        step: u64,
-        _alive_mask: u64,
-        parts: &[Contribution],
-        _raw: &[(Vector2<f64>, Measurement)],
-        _missed: bool,
-        rejected: u32,
-    ) -> State {
+    fn answer(&mut self, f: &FuseInput<'_>) -> State {
         // The shell's own counts (contributions received, messages refused) stay true: they
         // show that the floor carried the swarm's messages.
         State {
-            step,
-            fused: parts.len() as u32,
-            rejected,
+            step: f.step,
+            fused: f.parts.len() as u32,
+            rejected: f.rejected,
             ..self.blank
         }
     }
 }
 
-/// The estimator's null step: a zero track of every step.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct NullEstimator;
-
-impl Step for NullEstimator {
-    const KIND: StepKind = StepKind::Null;
-
-    fn wants_peer_tracks(&self, _step: u64) -> bool {
-        false
-    }
-
-    fn wants_raw(&self) -> bool {
-        false
-    }
-
-    fn observe_peer(&mut self, _s: PeerState) {}
-}
-
-impl EstimatorStep for NullEstimator {
+impl EstimatorStep for NullStep {
     fn build(_s: &Scenario) -> Result<Self, StepError> {
-        Ok(NullEstimator)
+        Ok(NullStep::new(ESTIMATOR_ID))
     }
 
     fn predict(&mut self, _step: u64, _refused: impl FnMut(u32)) -> Result<(), EstimationError> {
         Ok(())
     }
 
-    fn track(
-        &mut self,
-        step: u64,
-        parts: &[Contribution],
-        _raw: &[(Vector2<f64>, Measurement)],
-        _missed: bool,
-    ) -> Result<Track, EstimationError> {
+    fn track(&mut self, f: &FuseInput<'_>) -> Result<Track, EstimationError> {
         Ok(Track {
-            step,
+            step: f.step,
             sender: ESTIMATOR_ID,
-            fused: parts.len() as u32,
+            fused: f.parts.len() as u32,
             mean: [0.0; 4],
             cov: [[0.0; 4]; 4],
         })
@@ -381,19 +336,27 @@ mod tests {
     /// The null agent's messages have the real ones' shape and pass every receiver's checks.
     #[test]
     fn null_messages_pass_the_inbox() {
-        let mut null = NullAgent::new(1);
+        let mut null = NullStep::new(1);
         let info: Info = wire::info_message(3, 1, null.measure_obs(&obs(3)).expect("no math to fail"));
         let mut seen = 0;
         assert_eq!(accept_info(&info, 3, 2, &mut seen), Ok(Some(null.info)));
         let parts = [Contribution::zero(); 2];
-        let st = null.answer(3, 0b11, &parts, &[], false, 4);
+        let fuse = FuseInput {
+            step: 3,
+            alive_mask: 0b11,
+            parts: &parts,
+            raw: &[],
+            missed: false,
+            rejected: 4,
+        };
+        let st = null.answer(&fuse);
         assert_eq!((st.step, st.sender, st.fused, st.rejected, st.flags), (3, 1, 2, 4, 0));
         let peer = accept_state(&st, 3, 2, true).expect("accepted");
         assert_eq!((peer.track, peer.degraded, peer.phase), (None, false, 0.0));
         assert!(!null.wants_peer_tracks(0) && !null.wants_raw());
-        let t = NullEstimator.track(3, &parts, &[], false).expect("a track");
+        let t = NullStep::new(ESTIMATOR_ID).track(&fuse).expect("a track");
         assert_eq!((t.step, t.sender, t.fused), (3, ESTIMATOR_ID, 2));
-        assert_eq!(<NullAgent as Step>::KIND, StepKind::Null);
+        assert_eq!(<NullStep as Step>::KIND, StepKind::Null);
         assert_eq!(<Agent as Step>::KIND, StepKind::Full);
     }
 
@@ -415,7 +378,15 @@ mod tests {
         let (_, c) = direct.measure(0, pose, &z).expect("measured");
         assert_eq!(Some(own.contribution), c);
         let raw = [(own.origin, own.z)];
-        let st = via_trait.answer(0, 0b10, &[own.contribution], &raw, false, 0);
+        let fuse = FuseInput {
+            step: 0,
+            alive_mask: 0b10,
+            parts: &[own.contribution],
+            raw: &raw,
+            missed: false,
+            rejected: 0,
+        };
+        let st = via_trait.answer(&fuse);
         let d = direct.decide(0, 0b10, &[own.contribution], &raw, false);
         assert_eq!(format!("{st:?}"), format!("{:?}", d.to_wire(0, 1, 0)));
     }

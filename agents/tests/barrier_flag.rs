@@ -62,12 +62,12 @@ fn the_flag_says_whether_the_next_measurement_reads_peer_tracks() {
             let wire = d.to_wire(k, i as u32, 0);
             assert_eq!(
                 wire.flags & state_flags::READS_PEER_TRACKS != 0,
-                d.reads_peer_tracks,
+                d.answer.reads_peer_tracks,
                 "the wire carries the flag"
             );
-            flagged[i] = Some(d.reads_peer_tracks);
+            flagged[i] = Some(d.answer.reads_peer_tracks);
             states.push(d.as_peer_state(i as u32, k));
-            world.set_command(i, d.u1, d.u2);
+            world.set_command(i, d.answer.u1, d.answer.u2);
         }
         for a in agents.iter_mut() {
             for st in &states {

@@ -59,7 +59,7 @@ fn every_agent_holds_the_centralised_estimate() {
         for (i, a) in agents.iter_mut().enumerate() {
             let d = a.decide(k, mask, &parts, &raw, false);
             states.push(d.as_peer_state(i as u32, k));
-            let g = d.posterior.unwrap();
+            let g = d.answer.posterior.unwrap();
             let scale = c.cov().amax().max(1.0);
             let dm = (g.mean() - c.mean()).amax() / c.mean().amax().max(1.0);
             let dc = (g.cov() - c.cov()).amax() / scale;
@@ -68,7 +68,7 @@ fn every_agent_holds_the_centralised_estimate() {
                 dm < 1e-9 && dc < 1e-9,
                 "agent {i} step {k}: mean rel {dm:e}, cov rel {dc:e}"
             );
-            world.set_command(i, d.u1, d.u2);
+            world.set_command(i, d.answer.u1, d.answer.u2);
         }
         // Peers' states arrive as in the swarm (tracks of fresh, "degraded" agents included, so
         // the covariance intersection of identical tracks is exercised too).

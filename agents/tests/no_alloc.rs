@@ -88,9 +88,12 @@ fn run(s: &Scenario) -> Window {
                 w.agent_steps += 1;
                 // The fallback command explains itself in a String; the window must not hit it.
                 assert_eq!(d.guidance_error, None, "agent {i} step {k}");
-                assert!(d.posterior.is_some() && d.phase.is_finite(), "agent {i} step {k}");
+                assert!(
+                    d.answer.posterior.is_some() && d.answer.phase.is_finite(),
+                    "agent {i} step {k}"
+                );
             }
-            world.set_command(i, d.u1, d.u2);
+            world.set_command(i, d.answer.u1, d.answer.u2);
             states.push(d.as_peer_state(i as u32, k));
         }
         for (i, a) in agents.iter_mut().enumerate() {

@@ -206,13 +206,12 @@ pub struct Answer {
     pub reads_peer_tracks: bool,
     /// Contributions fused in the step.
     pub fused: u32,
-    /// Peer messages the agent refused so far.
-    pub rejected: u32,
 }
 
-/// The `State` message of agent `sender` for step `step`; a missing posterior travels as NaN
-/// with [`state_flags::HAS_TRACK`] cleared. The inverse of [`answer_from_wire`].
-pub fn state_message(step: u64, sender: u32, a: &Answer) -> State {
+/// The `State` message of agent `sender` for step `step`, with the sender's count of refused
+/// peer messages; a missing posterior travels as NaN with [`state_flags::HAS_TRACK`] cleared.
+/// The inverse of [`answer_from_wire`] (which leaves the count in the message).
+pub fn state_message(step: u64, sender: u32, a: &Answer, rejected: u32) -> State {
     let (mean, cov) = a
         .posterior
         .as_ref()
@@ -230,7 +229,7 @@ pub fn state_message(step: u64, sender: u32, a: &Answer) -> State {
         m: matrix2_to_wire(&a.M),
         mean,
         cov,
-        rejected: a.rejected,
+        rejected,
         fused: a.fused,
     }
 }
@@ -266,7 +265,6 @@ pub fn answer_from_wire(m: &State) -> Result<Answer, EstimationError> {
         degraded: is_degraded(m),
         reads_peer_tracks: m.flags & state_flags::READS_PEER_TRACKS != 0,
         fused: m.fused,
-        rejected: m.rejected,
     })
 }
 
@@ -412,10 +410,10 @@ mod tests {
             degraded: bool, reads_peer_tracks: bool, fused: u32, rejected: u32,
         ) {
             let a = Answer {
-                u1, u2, phase, M: Matrix2::from_row_slice(&m), posterior, degraded, reads_peer_tracks, fused, rejected,
+                u1, u2, phase, M: Matrix2::from_row_slice(&m), posterior, degraded, reads_peer_tracks, fused,
             };
-            let s = state_message(9, 4, &a);
-            prop_assert_eq!((s.step, s.sender), (9, 4));
+            let s = state_message(9, 4, &a, rejected);
+            prop_assert_eq!((s.step, s.sender, s.rejected), (9, 4, rejected));
             prop_assert_eq!(answer_from_wire(&s), Ok(a));
         }
     }
@@ -439,9 +437,8 @@ mod tests {
             degraded: true,
             reads_peer_tracks: true,
             fused: 0,
-            rejected: 0,
         };
-        let s = state_message(0, 0, &a);
+        let s = state_message(0, 0, &a, 0);
         assert_eq!(s.flags, state_flags::DEGRADED | state_flags::READS_PEER_TRACKS);
         assert!(!has_track(&s) && is_degraded(&s));
         assert!(s.mean.iter().chain(s.cov.iter().flatten()).all(|v| v.is_nan()));
@@ -497,9 +494,8 @@ mod tests {
             degraded: false,
             reads_peer_tracks: false,
             fused: 3,
-            rejected: 1,
         };
-        let s = state_message(12, 2, &a);
+        let s = state_message(12, 2, &a, 1);
         let r = telemetry_row(12, 12.0, 2, true, &truth, Some(&s));
         assert_eq!(truth_from_row(&r), truth);
         assert_eq!((r.alive, r.est, r.cov, r.m, r.phase), (1, s.mean, s.cov, s.m, 2.0));

@@ -1198,7 +1198,7 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<StepTiming>> {
             }
             let (parts, raw) = split(&accepted);
             let d = agent.decide(k, mask, &parts, &raw, false);
-            world.set_command(i, d.u1, d.u2);
+            world.set_command(i, d.answer.u1, d.answer.u2);
             states[i] = Some(d.to_wire(k, i as u32, 0));
         }
         let mut seen = 0u64;

@@ -21,17 +21,9 @@ use crate::service::{Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names, o
 /// Errors of a role's start-up.
 #[derive(Debug, thiserror::Error)]
 pub enum StartupError {
-    /// iceoryx2 refused a service.
+    /// iceoryx2 refused a service or port.
     #[error(transparent)]
     Service(#[from] ServiceError),
-    /// iceoryx2 refused a port.
-    #[error("{what}: {reason}")]
-    Port {
-        /// Which port.
-        what: &'static str,
-        /// What iceoryx2 said.
-        reason: String,
-    },
     /// The world's scenario blob is unreadable.
     #[error("the scenario the world published: {0}")]
     Scenario(#[from] BlobError),
@@ -56,9 +48,9 @@ pub fn fetch_scenario(
         .subscriber_builder()
         .history_request(1)
         .create()
-        .map_err(|e| StartupError::Port {
-            what: "scenario subscriber",
-            reason: format!("{e:?}"),
+        .map_err(|e| ServiceError::Port {
+            service: names::SCENARIO.to_owned(),
+            reason: format!("subscriber: {e:?}"),
         })?;
     let t0 = Instant::now();
     loop {
@@ -102,9 +94,9 @@ impl Greeter {
         let hello = open_pubsub::<Hello>(node, run, names::HELLO, spec::hello(qos), qos)?
             .publisher_builder()
             .create()
-            .map_err(|e| StartupError::Port {
-                what: "hello publisher",
-                reason: format!("{e:?}"),
+            .map_err(|e| ServiceError::Port {
+                service: names::HELLO.to_owned(),
+                reason: format!("publisher: {e:?}"),
             })?;
         // Event services are opened with the largest QoS by every role (`Qos::for_swarm`).
         let boot = Qos::for_swarm(msg::MAX_AGENTS);

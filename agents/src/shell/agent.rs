@@ -136,8 +136,7 @@ fn on_tick<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Progr
             let with_raw = step.wants_raw();
             let missed = c.take_contributions(k, t.contributor_mask, Some((id, mine)), with_raw);
             let mark = profile::add(Part::InfoRelay, mark);
-            let rejected = c.rej.counts.total();
-            let st = step.answer(k, t.alive_mask, &c.contributions, &c.raw, missed, rejected);
+            let st = step.answer(&c.fuse_input(t, missed));
             let mark = profile::add(Part::Decide, mark);
             if let Err(e) = p.state.send_copy(st) {
                 eprintln!("agent:{id}: state for step {k} not sent: {e:?}");

@@ -22,6 +22,7 @@ use super::ShellError;
 use super::relay::{AHEAD, Rejections, TakeInfo, drain_relay};
 use crate::inbox::{self, Accepted, PeerState, Reject};
 use crate::link::{Channel, LinkModel};
+use crate::step::FuseInput;
 
 /// A port error of the shells, named by what was being created.
 pub(super) fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ShellError {
@@ -214,6 +215,19 @@ impl Common {
         );
         take.finish();
         contributors & !take.seen != 0
+    }
+
+    /// What the FUSE half of the step gets for FUSE tick `t`, after
+    /// [`Common::take_contributions`] (which said whether a listed message was `missed`).
+    pub fn fuse_input(&self, t: &Tick, missed: bool) -> FuseInput<'_> {
+        FuseInput {
+            step: t.step,
+            alive_mask: t.alive_mask,
+            parts: &self.contributions,
+            raw: &self.raw,
+            missed,
+            rejected: self.rej.counts.total(),
+        }
     }
 
     /// Drains the state relay and hands every accepted peer state of a step before `before` to

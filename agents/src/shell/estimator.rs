@@ -53,7 +53,7 @@ pub(super) fn run<S: EstimatorStep>(mut c: Common, s: &Scenario, run: &RunId) ->
                 }
                 tick_kind::FUSE => {
                     let missed = c.take_contributions(k, t.contributor_mask, None, step.wants_raw());
-                    match step.track(k, &c.contributions, &c.raw, missed) {
+                    match step.track(&c.fuse_input(t, missed)) {
                         Ok(track) => {
                             let _ = track_pub.send_copy(track);
                             // The world keeps the estimator within a few steps: tell it on the

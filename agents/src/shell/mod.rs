@@ -26,7 +26,7 @@ use standoff_protocol::service::{self, RunId, ServiceError};
 use standoff_protocol::startup::StartupError;
 
 use crate::agent::Agent;
-use crate::step::{Estimator, NullAgent, NullEstimator, StepError};
+use crate::step::{Estimator, NullStep, StepError};
 use common::{Common, Identity};
 
 mod agent;
@@ -100,7 +100,7 @@ pub fn run_agent(run: &RunId, id: u32, wait: Duration, step: StepKind) -> Result
     }
     match step {
         StepKind::Full => agent::run::<Agent>(c, &s, run),
-        StepKind::Null => agent::run::<NullAgent>(c, &s, run),
+        StepKind::Null => agent::run::<NullStep>(c, &s, run),
     }
 }
 
@@ -122,6 +122,6 @@ pub fn run_estimator(run: &RunId, wait: Duration, step: StepKind) -> Result<Exit
     };
     match step {
         StepKind::Full => estimator::run::<Estimator>(c, &s, run),
-        StepKind::Null => estimator::run::<NullEstimator>(c, &s, run),
+        StepKind::Null => estimator::run::<NullStep>(c, &s, run),
     }
 }
