@@ -152,3 +152,40 @@ fn steady_state_steps_do_not_allocate_with_the_guaranteed_pattern() {
     s.guidance.pattern = PatternKind::Guaranteed;
     assert_allocation_free("paper, 8 agents, guaranteed pattern", &run(&s));
 }
+
+/// The null step of the IPC floor allocates nothing either: whatever the floor measures is the
+/// shells' and iceoryx2's.
+#[test]
+fn null_steps_do_not_allocate() {
+    use standoff_agents::step::{AgentStep, EstimatorStep, FuseInput, NullStep};
+    use standoff_protocol::msg::{ESTIMATOR_ID, Obs};
+    let s = paper(8);
+    let mut agent = <NullStep as AgentStep>::build(&s, 3).unwrap();
+    let mut estimator = <NullStep as EstimatorStep>::build(&s).unwrap();
+    let parts = vec![Contribution::zero(); 8];
+    let o = Obs {
+        step: 0,
+        agent: 3,
+        flags: 3,
+        pose: [0.0; 3],
+        range: 300.0,
+        bearing: 0.0,
+    };
+    let ((), c) = allocations(|| {
+        for k in 0..WINDOW {
+            let mine = agent.measure_obs(&Obs { step: k, ..o }).unwrap();
+            let f = FuseInput {
+                step: k,
+                alive_mask: 0xff,
+                parts: &parts,
+                raw: &[],
+                missed: false,
+                rejected: 0,
+            };
+            let st = agent.answer(&f);
+            let tr = estimator.track(&f).unwrap();
+            assert!(mine.is_some() && st.step == k && tr.sender == ESTIMATOR_ID);
+        }
+    });
+    assert_eq!(c, 0, "allocations of the null step over {WINDOW} steps");
+}

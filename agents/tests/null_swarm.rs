@@ -1,0 +1,90 @@
+//! The real shells with the null step, in one process: the world's shell, three agents and the
+//! estimator, each on its own thread with its own iceoryx2 node (as separate processes would
+//! have), run a short scenario to its end. Every role exits `Exit::Ok`, every hello announces
+//! the null step, and every track the estimator publishes is the null one with all three
+//! agents' (zero) contributions fused: the floor carries the swarm's messages through the same
+//! services, relays and inbox checks.
+
+use std::time::Duration;
+
+use standoff_agents::shell::{run_agent, run_estimator};
+use standoff_protocol::exit::Exit;
+use standoff_protocol::msg::{self, Hello, StepKind, Track};
+use standoff_protocol::scenario::{embedded, load};
+use standoff_protocol::service::{self, Qos, RunId, names, open_pubsub, spec};
+use standoff_world::shell::Expect;
+
+#[test]
+fn a_null_swarm_runs_through_the_real_shells() {
+    let run = RunId::new(&format!("t{}nullswarm", std::process::id())).unwrap();
+    let mut s = load(embedded("paper").unwrap()).unwrap().with_agent_count(3);
+    s.duration = 20.0 * s.ts;
+    let steps = s.steps();
+    let qos = Qos::for_swarm(s.agents.len());
+    let node = service::create_node(&run, "observer").unwrap();
+    let hellos = open_pubsub::<Hello>(&node, &run, names::HELLO, spec::hello(&qos), &qos)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let tracks = open_pubsub::<Track>(&node, &run, names::TRACK, spec::track(&qos), &qos)
+        .unwrap()
+        .subscriber_builder()
+        .buffer_size(qos.telemetry_buffer())
+        .create()
+        .unwrap();
+    let wait = Duration::from_secs(30);
+    let world = {
+        let (run, s) = (run.clone(), s.clone());
+        let expect = Expect {
+            estimator: true,
+            ..Expect::default()
+        };
+        std::thread::spawn(move || standoff_world::shell::run(&run, &s, expect).unwrap())
+    };
+    let agents: Vec<_> = (0..3)
+        .map(|i| {
+            let run = run.clone();
+            std::thread::spawn(move || run_agent(&run, i, wait, StepKind::Null).unwrap())
+        })
+        .collect();
+    let estimator = {
+        let run = run.clone();
+        std::thread::spawn(move || run_estimator(&run, wait, StepKind::Null).unwrap())
+    };
+    // Read while the roles run: the samples of a publisher that is gone are gone with it.
+    let (mut heard, mut seen) = (0u64, Vec::new());
+    let mut read = || {
+        while let Ok(Some(h)) = hellos.receive() {
+            assert_eq!(
+                StepKind::of_hello(&h),
+                StepKind::Null,
+                "hello of role {} sender {}",
+                h.role,
+                h.sender
+            );
+            heard |= 1u64 << if h.role == msg::role::ESTIMATOR { 63 } else { h.sender };
+        }
+        while let Ok(Some(t)) = tracks.receive() {
+            assert_eq!(
+                (t.fused, t.mean, t.cov),
+                (3, [0.0; 4], [[0.0; 4]; 4]),
+                "step {}",
+                t.step
+            );
+            seen.push(t.step);
+        }
+    };
+    while !world.is_finished() {
+        read();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    read();
+    assert_eq!(world.join().unwrap(), 0, "the world ran the scenario to its end");
+    for a in agents {
+        assert_eq!(a.join().unwrap(), Exit::Ok);
+    }
+    assert_eq!(estimator.join().unwrap(), Exit::Ok);
+    assert_eq!(heard, 0b111 | 1 << 63, "every role said hello");
+    assert_eq!(seen, (0..=steps).collect::<Vec<_>>(), "a track of every step");
+}
