@@ -15,7 +15,7 @@
 //! MEASURE tick, after the world's state relay. Both read the same messages as at the tick, so
 //! the results do not depend on which path was taken (`docs/architecture.md`).
 //!
-//! Parts: [`common`] (ports, relays, the wait for ticks, shared by both roles), `relay` (the
+//! Parts: `common` (ports, relays, the wait for ticks, shared by both roles), `relay` (the
 //! ordered reading of the world's relays), `agent` and `estimator` (each role's loop).
 
 use std::time::Duration;

@@ -105,7 +105,7 @@ pub(super) struct TakeInfo<'a> {
     pub(super) link: &'a LinkModel,
     pub(super) seen: u64,
     pub(super) contributions: &'a mut Vec<Contribution>,
-    /// Filled only when the filter will read it ([`TrackFilter::wants_raw`]).
+    /// Filled only when the filter will read it ([`crate::step::Step::wants_raw`]).
     pub(super) raw: Option<&'a mut Vec<(Vector2<f64>, Measurement)>>,
     pub(super) pending: &'a mut Vec<Info>,
     pub(super) rej: &'a mut Rejections,
