@@ -14,17 +14,18 @@
 //! `MAX_AGENTS` slots: the step's work is linear in the messages received.
 #![allow(non_snake_case)]
 
+use standoff_bridge::wire::{self, Answer};
 use standoff_core::ellipse;
-use standoff_core::estimation::{Contribution, EstimationError, Gaussian};
+use standoff_core::estimation::{Contribution, EstimationError};
 use standoff_core::field::{self, GuidanceParams};
 use standoff_core::kinematics::{Limits, Pose};
 use standoff_core::nalgebra::{Matrix2, Vector2};
 use standoff_core::phase::{self, PhaseParams};
 use standoff_core::sensor::Measurement;
-use standoff_protocol::msg::{MAX_AGENTS, State, state_flags};
+use standoff_protocol::msg::{MAX_AGENTS, State};
 
 use crate::filter::{BeginReport, PeerTrack, TrackFilter};
-use crate::inbox::{self, PeerState};
+use crate::inbox::PeerState;
 use crate::peers::PeerBook;
 
 /// Which loiter pattern the agent builds.
@@ -64,56 +65,18 @@ pub struct AgentParams {
 /// The agent's answer for one step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Decision {
-    /// Airspeed command.
-    pub u1: f64,
-    /// Turn-rate command.
-    pub u2: f64,
-    /// Own phase angle on the own ellipse (NaN without a track).
-    pub phase: f64,
-    /// Ellipse transform (zero without a track).
-    pub M: Matrix2<f64>,
-    /// Posterior after this step's update.
-    pub posterior: Option<Gaussian>,
-    /// Whether the track is degraded.
-    pub degraded: bool,
-    /// Whether the next step's measurement will merge the peers' tracks of this step
-    /// ([`TrackFilter::wants_peer_tracks`]): it must then wait for their states.
-    pub reads_peer_tracks: bool,
-    /// Contributions fused.
-    pub fused: u32,
+    /// What the `State` message carries: command, phase, ellipse, posterior, flags.
+    pub answer: Answer,
     /// A guidance failure that forced the fallback command (hold heading at v0).
     pub guidance_error: Option<String>,
 }
 
 impl Decision {
     /// The `State` message an agent publishes with this decision for `step` (the inverse of
-    /// [`inbox::accept_state`]); `rejected` is the sender's count of refused peer messages.
+    /// [`crate::inbox::accept_state`], by way of [`wire::state_message`]); `rejected` is the
+    /// sender's count of refused peer messages.
     pub fn to_wire(&self, step: u64, sender: u32, rejected: u32) -> State {
-        let (mean, cov) = self
-            .posterior
-            .as_ref()
-            .map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), inbox::gaussian_to_wire);
-        let flags = self.posterior.map_or(0, |_| state_flags::HAS_TRACK)
-            | if self.degraded { state_flags::DEGRADED } else { 0 }
-            | if self.reads_peer_tracks {
-                state_flags::READS_PEER_TRACKS
-            } else {
-                0
-            };
-        let M = &self.M;
-        State {
-            step,
-            sender,
-            flags,
-            u1: self.u1,
-            u2: self.u2,
-            phase: self.phase,
-            m: [[M[(0, 0)], M[(0, 1)]], [M[(1, 0)], M[(1, 1)]]],
-            mean,
-            cov,
-            rejected,
-            fused: self.fused,
-        }
+        wire::state_message(step, sender, &self.answer, rejected)
     }
 
     /// What a peer keeps of this decision when it receives it intact (in-process swarms and
@@ -122,9 +85,9 @@ impl Decision {
         PeerState {
             sender,
             step,
-            phase: self.phase,
-            track: self.posterior.map(Into::into),
-            degraded: self.degraded,
+            phase: self.answer.phase,
+            track: self.answer.posterior.map(Into::into),
+            degraded: self.answer.degraded,
         }
     }
 }
@@ -226,15 +189,18 @@ impl Agent {
         let degraded = self.filter.degraded(step + 1);
         let reads_peer_tracks = self.filter.wants_peer_tracks(step + 1);
         let p = &self.params;
-        let hold = |why: String, phase: f64, M: Matrix2<f64>| Decision {
-            u1: p.v0,
-            u2: 0.0,
+        let answer = |u1: f64, u2: f64, phase: f64, M: Matrix2<f64>| Answer {
+            u1,
+            u2,
             phase,
             M,
             posterior: post,
             degraded,
             reads_peer_tracks,
             fused,
+        };
+        let hold = |why: String, phase: f64, M: Matrix2<f64>| Decision {
+            answer: answer(p.v0, 0.0, phase, M),
             guidance_error: Some(why),
         };
         let (Some(pose), Some(g)) = (self.pose, post) else {
@@ -271,14 +237,7 @@ impl Agent {
             p.ts,
         ) {
             Ok(c) => Decision {
-                u1: c.u1,
-                u2: c.u2,
-                phase: own_phase,
-                M,
-                posterior: post,
-                degraded,
-                reads_peer_tracks,
-                fused,
+                answer: answer(c.u1, c.u2, own_phase, M),
                 guidance_error: None,
             },
             Err(e) => hold(format!("guidance: {e}"), own_phase, M),

@@ -28,10 +28,14 @@ fn main() {
             let decisions: Vec<_> = (0..h.len()).filter_map(|i| h.decision(i)).collect();
             let errors: Vec<String> = decisions
                 .iter()
-                .filter_map(|d| d.posterior.as_ref())
+                .filter_map(|d| d.answer.posterior.as_ref())
                 .map(|g| format!("{:6.1}", (g.position()[0] - t[0]).hypot(g.position()[1] - t[1])))
                 .collect();
-            let phases: Vec<f64> = decisions.iter().map(|d| d.phase).filter(|p| p.is_finite()).collect();
+            let phases: Vec<f64> = decisions
+                .iter()
+                .map(|d| d.answer.phase)
+                .filter(|p| p.is_finite())
+                .collect();
             let gap = phase::spacing_error(&phases).to_degrees();
             println!(
                 "t = {:5.0} s  errors [m] {}  gap error {gap:5.1} deg",

@@ -16,9 +16,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, anyhow, bail};
 use standoff_protocol::exit::Exit;
 use standoff_protocol::msg::{self, Hello, State, StepKind, Tick, role, tick_kind};
-use standoff_protocol::topic;
 use standoff_protocol::service::{self, Inbox, Qos, RunId, Wake, Waker, names};
 use standoff_protocol::timing::{self, StepTiming};
+use standoff_protocol::topic;
 
 /// `standoff barrier-world` (hidden): the barrier's clock.
 #[derive(Debug, Clone, clap::Args)]

@@ -110,7 +110,8 @@ impl Harness {
                 origin: pose.position(),
                 z: self.z[i],
             });
-            self.infos.push(inbox::info_message(k, i as u32, self.own[i]));
+            self.infos
+                .push(standoff_bridge::wire::info_message(k, i as u32, self.own[i]));
         }
         let with_tracks = self.estimator.wants_peer_tracks(k);
         for st in self.states.iter().flatten() {
@@ -144,7 +145,7 @@ impl Harness {
             }
             let (parts, raw) = split(&accepted);
             let d = agent.decide(k, mask, &parts, &raw, false);
-            self.world.set_command(i, d.u1, d.u2);
+            self.world.set_command(i, d.answer.u1, d.answer.u2);
             self.states[i] = Some(d.to_wire(k, i as u32, 0));
             self.decisions[i] = Some(d);
         }

@@ -42,7 +42,7 @@ fn every_agent_holds_the_centralised_estimate() {
         h.fuse(k);
         let c = central.unwrap();
         for i in 0..h.len() {
-            let g = h.decision(i).and_then(|d| d.posterior.as_ref()).unwrap();
+            let g = h.decision(i).and_then(|d| d.answer.posterior.as_ref()).unwrap();
             let scale = c.cov().amax().max(1.0);
             let dm = (g.mean() - c.mean()).amax() / c.mean().amax().max(1.0);
             let dc = (g.cov() - c.cov()).amax() / scale;

@@ -136,35 +136,44 @@ pub fn dispatch(command: Option<Command>) -> Result<i32> {
             run,
             id,
             wait_ms,
-            null_step: _null_step,
+            null_step,
         }) => {
             let run = match run_id(&run) {
                 Ok(r) => r,
                 Err(c) => return Ok(c),
             };
             crate::sched::apply(crate::sched::Policy::Batch, &format!("agent:{id}"));
-            match standoff_agents::shell::run_agent(&run, id, Duration::from_millis(wait_ms)) {
-                Ok(c) => Ok(c),
+            match standoff_agents::shell::run_agent(
+                &run,
+                id,
+                Duration::from_millis(wait_ms),
+                StepKind::null_if(null_step),
+            ) {
+                Ok(c) => Ok(c.code()),
                 Err(e) => {
                     eprintln!("agent:{id}: {e}");
-                    Ok(standoff_agents::shell::exit::IPC)
+                    Ok(e.exit().code())
                 }
             }
         }
         Some(Command::Estimator {
             run,
             wait_ms,
-            null_step: _null_step,
+            null_step,
         }) => {
             let run = match run_id(&run) {
                 Ok(r) => r,
                 Err(c) => return Ok(c),
             };
-            match standoff_agents::shell::run_estimator(&run, Duration::from_millis(wait_ms)) {
-                Ok(c) => Ok(c),
+            match standoff_agents::shell::run_estimator(
+                &run,
+                Duration::from_millis(wait_ms),
+                StepKind::null_if(null_step),
+            ) {
+                Ok(c) => Ok(c.code()),
                 Err(e) => {
                     eprintln!("estimator: {e}");
-                    Ok(standoff_agents::shell::exit::IPC)
+                    Ok(e.exit().code())
                 }
             }
         }

@@ -7,5 +7,6 @@ pub mod exit;
 pub mod msg;
 pub mod scenario;
 pub mod service;
+pub mod startup;
 pub mod timing;
 pub mod topic;
