@@ -180,7 +180,7 @@ fn killing_the_estimator_changes_nothing_for_the_agents() {
 #[test]
 fn an_unplanned_kill_minus_9_is_noticed_and_the_run_goes_on() {
     let tmp = tempdir();
-    let Started { run, dir, child } = start_swarm(tmp.path(), "kill9", &["--agents", "4", "--duration", "4000"]);
+    let Started { run, dir, child } = start_swarm(tmp.path(), "kill9", &["--agents", "4", "--duration", "12000"]);
     let t0 = Instant::now();
     let mut victim = None;
     while victim.is_none() && t0.elapsed() < Duration::from_secs(30) {
