@@ -16,7 +16,8 @@ use iceoryx2::prelude::*;
 
 use crate::msg::{self, Hello, StepKind};
 use crate::scenario::{BlobError, Scenario};
-use crate::service::{Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec};
+use crate::service::{Inbox, Ipc, Qos, RunId, ServiceError, Wake, Waker, names};
+use crate::topic;
 
 /// Errors of a role's start-up.
 #[derive(Debug, thiserror::Error)]
@@ -43,15 +44,7 @@ pub fn fetch_scenario(
     // The swarm's size is in the scenario: open with the largest QoS, which the world's
     // service (created with the same function) grants.
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
-    let svc = open_pubsub_slice::<u8>(node, run, names::SCENARIO, spec::scenario(&boot), &boot)?;
-    let sub = svc
-        .subscriber_builder()
-        .history_request(1)
-        .create()
-        .map_err(|e| ServiceError::Port {
-            service: names::SCENARIO.to_owned(),
-            reason: format!("subscriber: {e:?}"),
-        })?;
+    let sub = topic::SCENARIO.subscriber_with_history(node, run, &boot, 1)?;
     let t0 = Instant::now();
     loop {
         if let Ok(Some(s)) = sub.receive() {
@@ -91,13 +84,7 @@ impl Greeter {
         sender: u32,
         step: StepKind,
     ) -> Result<Self, StartupError> {
-        let hello = open_pubsub::<Hello>(node, run, names::HELLO, spec::hello(qos), qos)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| ServiceError::Port {
-                service: names::HELLO.to_owned(),
-                reason: format!("publisher: {e:?}"),
-            })?;
+        let hello = topic::HELLO.publisher(node, run, qos)?;
         // Event services are opened with the largest QoS by every role (`Qos::for_swarm`).
         let boot = Qos::for_swarm(msg::MAX_AGENTS);
         let world = Waker::new(node, run, names::EV_WORLD, boot.slots, &boot)?;
@@ -154,11 +141,8 @@ mod tests {
             let (run, blob) = (run.clone(), s.to_blob());
             std::thread::spawn(move || {
                 let node = create_node(&run, "world").expect("node");
-                let publisher = open_pubsub_slice::<u8>(&node, &run, names::SCENARIO, spec::scenario(&boot), &boot)
-                    .expect("scenario service")
-                    .publisher_builder()
-                    .initial_max_slice_len(blob.len())
-                    .create()
+                let publisher = topic::SCENARIO
+                    .publisher(&node, &run, &boot, blob.len())
                     .expect("scenario publisher");
                 let sample = publisher.loan_slice_uninit(blob.len()).expect("loan");
                 sample.write_from_slice(&blob).send().expect("send");
@@ -171,11 +155,7 @@ mod tests {
         published.1.recv().expect("world thread");
         let qos = Qos::for_swarm(s.agents.len());
         let node = create_node(&run, "agent-1").expect("node");
-        let hellos = open_pubsub::<Hello>(&node, &run, names::HELLO, spec::hello(&qos), &qos)
-            .expect("hello service")
-            .subscriber_builder()
-            .create()
-            .expect("hello subscriber");
+        let hellos = topic::HELLO.subscriber(&node, &run, &qos).expect("hello subscriber");
         let inbox = Inbox::new(&node, &run, names::EV_SWARM, boot.slots, &boot).expect("inbox");
         let got = fetch_scenario(&node, &run, &inbox, Duration::from_secs(10)).expect("fetch");
         done.0.send(()).expect("world thread");

@@ -126,6 +126,25 @@ impl<M: std::fmt::Debug + ZeroCopySend + 'static> Topic<[M]> {
             .map_err(self.port_error("subscriber"))
     }
 
+    /// A subscriber that also receives up to `history` slices published before it connected
+    /// (at most the service's history: the scenario blob for a role that starts late).
+    ///
+    /// # Errors
+    /// [`ServiceError`] when the service or the port cannot be opened.
+    pub fn subscriber_with_history(
+        &self,
+        node: &Node<Ipc>,
+        run: &RunId,
+        qos: &Qos,
+        history: usize,
+    ) -> Result<Subscriber<Ipc, [M], ()>, ServiceError> {
+        open_pubsub_slice::<M>(node, run, &self.name, (self.spec)(qos), qos)?
+            .subscriber_builder()
+            .history_request(history)
+            .create()
+            .map_err(self.port_error("subscriber"))
+    }
+
     /// A subscriber that may hold `buffer` slices per publisher (at most the service's).
     ///
     /// # Errors

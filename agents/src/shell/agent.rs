@@ -6,10 +6,11 @@ use standoff_bridge::wire;
 use standoff_protocol::exit::Exit;
 use standoff_protocol::msg::{Info, Obs, State, Tick, tick_kind};
 use standoff_protocol::scenario::Scenario;
-use standoff_protocol::service::{Ipc, Qos, RunId, names, open_pubsub, spec};
+use standoff_protocol::service::{Ipc, Qos, RunId};
+use standoff_protocol::topic;
 
 use super::ShellError;
-use super::common::{Common, port};
+use super::common::Common;
 use crate::inbox::Accepted;
 use crate::profile::{self, Part};
 use crate::step::AgentStep;
@@ -25,13 +26,10 @@ impl Ports {
     fn open(c: &Common, run: &RunId, s: &Scenario) -> Result<Self, ShellError> {
         let qos = Qos::for_swarm(s.agents.len());
         let (id, node) = (c.id, &c.node);
-        let obs = open_pubsub::<Obs>(node, run, &names::obs(id), spec::obs(&qos), &qos)?;
-        let state = open_pubsub::<State>(node, run, names::STATE, spec::state(&qos), &qos)?;
-        let info = open_pubsub::<Info>(node, run, names::INFO, spec::info(&qos), &qos)?;
         Ok(Self {
-            obs: obs.subscriber_builder().create().map_err(port("obs subscriber"))?,
-            state: state.publisher_builder().create().map_err(port("state publisher"))?,
-            info: info.publisher_builder().create().map_err(port("info publisher"))?,
+            obs: topic::obs(id).subscriber(node, run, &qos)?,
+            state: topic::STATE.publisher(node, run, &qos)?,
+            info: topic::INFO.publisher(node, run, &qos)?,
         })
     }
 }

@@ -15,22 +15,15 @@ use standoff_core::sensor::Measurement;
 use standoff_protocol::exit::Exit;
 use standoff_protocol::msg::{self, Info, State, StepKind, Tick};
 use standoff_protocol::scenario::Scenario;
-use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, Wake, names, open_pubsub, open_pubsub_slice, spec};
+use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, Wake, names};
 use standoff_protocol::startup::{Greeter, fetch_scenario};
+use standoff_protocol::topic;
 
 use super::ShellError;
 use super::relay::{AHEAD, Rejections, TakeInfo, drain_relay};
 use crate::inbox::{self, Accepted, PeerState, Reject};
 use crate::link::{Channel, LinkModel};
 use crate::step::FuseInput;
-
-/// A port error of the shells, named by what was being created.
-pub(super) fn port<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ShellError {
-    move |e| ShellError::Port {
-        what,
-        reason: format!("{e:?}"),
-    }
-}
 
 /// Who a role is, for its node, its hello and its logs.
 pub(super) struct Identity<'a> {
@@ -111,9 +104,6 @@ impl Common {
             return Ok(None);
         };
         let qos = Qos::for_swarm(s.agents.len());
-        let tick = open_pubsub::<Tick>(&node, run, names::TICK, spec::tick(&qos), &qos)?;
-        let info = open_pubsub_slice::<Info>(&node, run, names::INFO_RELAY, spec::relay(&qos), &qos)?;
-        let state = open_pubsub_slice::<State>(&node, run, names::STATE_RELAY, spec::relay(&qos), &qos)?;
         let greeter = Greeter::open(&node, run, &qos, who.role, who.id, who.step)?;
         let cap = qos.relay_capacity();
         let pending_cap = cap * (AHEAD as usize + 1);
@@ -123,19 +113,9 @@ impl Common {
             n: s.agents.len() as u32,
             link: LinkModel::new(&s),
             greeter,
-            tick: tick
-                .subscriber_builder()
-                .buffer_size(service::TICKS_PER_ROLE)
-                .create()
-                .map_err(port("tick subscriber"))?,
-            info: info
-                .subscriber_builder()
-                .create()
-                .map_err(port("info relay subscriber"))?,
-            state: state
-                .subscriber_builder()
-                .create()
-                .map_err(port("state relay subscriber"))?,
+            tick: topic::TICK.subscriber_buffered(&node, run, &qos, service::TICKS_PER_ROLE)?,
+            info: topic::INFO_RELAY.subscriber(&node, run, &qos)?,
+            state: topic::STATE_RELAY.subscriber(&node, run, &qos)?,
             node,
             inbox,
             rej: Rejections::new(who.id),

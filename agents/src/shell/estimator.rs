@@ -3,12 +3,13 @@
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use standoff_protocol::exit::Exit;
-use standoff_protocol::msg::{self, Track, tick_kind};
+use standoff_protocol::msg::{self, tick_kind};
 use standoff_protocol::scenario::Scenario;
-use standoff_protocol::service::{Qos, RunId, Waker, names, open_pubsub, spec};
+use standoff_protocol::service::{Qos, RunId, Waker, names};
+use standoff_protocol::topic;
 
 use super::ShellError;
-use super::common::{Common, port};
+use super::common::Common;
 use crate::inbox::Reject;
 use crate::step::EstimatorStep;
 
@@ -16,10 +17,7 @@ use crate::step::EstimatorStep;
 pub(super) fn run<S: EstimatorStep>(mut c: Common, s: &Scenario, run: &RunId) -> Result<Exit, ShellError> {
     let mut step = S::build(s)?;
     let qos = Qos::for_swarm(s.agents.len());
-    let track_pub = open_pubsub::<Track>(&c.node, run, names::TRACK, spec::track(&qos), &qos)?
-        .publisher_builder()
-        .create()
-        .map_err(port("track publisher"))?;
+    let track_pub = topic::TRACK.publisher(&c.node, run, &qos)?;
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let wake_flow = Waker::new(&c.node, run, names::EV_FLOW, boot.slots, &boot)?;
     c.greeter.say(None);

@@ -47,14 +47,6 @@ pub enum ShellError {
     /// The start-up failed (scenario, hello).
     #[error(transparent)]
     Startup(#[from] StartupError),
-    /// A port operation failed.
-    #[error("{what}: {reason}")]
-    Port {
-        /// Which operation.
-        what: &'static str,
-        /// iceoryx2's reason.
-        reason: String,
-    },
     /// The scenario does not make a step for this role.
     #[error("scenario: {0}")]
     Step(#[from] StepError),
