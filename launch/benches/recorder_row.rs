@@ -1,12 +1,12 @@
 //! What the recorder spends on one telemetry row: its `telemetry.csv` line
-//! (`RowFormatter::format`) and its `run.mcap` record, as written now (CDR,
+//! (`telemetry::RowFormatter::format`) and its `run.mcap` record, as written now (CDR,
 //! `mcap_log::telemetry_cdr`) and as JSON, the encoding it replaced, side by side.
 //!
 //! `cargo bench -p standoff-launch --bench recorder_row`. A benchmark, not a test: no threshold.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use standoff_launch::mcap_log::telemetry_cdr;
-use standoff_launch::recorder::RowFormatter;
+use standoff_launch::telemetry::RowFormatter;
 use standoff_protocol::msg::TelemetryRow;
 
 /// A row with the magnitudes of a running swarm (metres, radians, variances).

@@ -13,3 +13,4 @@ pub mod report;
 pub mod roles;
 pub mod run;
 pub mod sched;
+pub mod telemetry;

@@ -1,6 +1,7 @@
 //! The recorder process: writes every telemetry row, track and event it receives, reports its
 //! progress so the world never outruns it (no sample is overwritten), and writes `summary.json`
-//! when the world stops, or when the world vanishes (then with the rows it has).
+//! when the world stops, or when the world vanishes (then with the rows it has). The files'
+//! columns and their writer are [`crate::telemetry`]'s.
 
 use std::fs::File;
 use std::io::{BufWriter, Write as _};
@@ -21,151 +22,7 @@ use standoff_protocol::service::{
 };
 
 use crate::report::{self, Accumulator};
-
-/// Columns of `telemetry.csv`: DESIGN.md's stable set first, then extras.
-pub const TELEMETRY_HEADER: &[&str] = &[
-    "t",
-    "step",
-    "agent",
-    "alive",
-    "x",
-    "y",
-    "psi",
-    "u1",
-    "u2",
-    "target_x",
-    "target_y",
-    "target_vx",
-    "target_vy",
-    "est_x",
-    "est_y",
-    "est_vx",
-    "est_vy",
-    "p_xx",
-    "p_xy",
-    "p_yy",
-    "m11",
-    "m12",
-    "m21",
-    "m22",
-    "phase",
-    "p_vxvx",
-    "p_vyvy",
-    "d_m",
-    "separation",
-    "degraded",
-    "fused",
-    "rejected",
-    "p_xvx",
-    "p_xvy",
-    "p_yvx",
-    "p_yvy",
-    "p_vxvy",
-];
-
-/// Formats telemetry rows as CSV lines (the shortest round-trip digits in `Display`'s layout,
-/// by [`crate::decimal`]: deterministic, and the same values `Display` would give) into one
-/// reused line, so writing a row allocates nothing. Every field is a number, which CSV never
-/// quotes, so the line is written as it is, without a CSV writer's field-by-field copies and
-/// quoting scans (a third of the formatting's time).
-#[derive(Debug, Default)]
-pub struct RowFormatter {
-    line: Vec<u8>,
-}
-
-/// A value of a telemetry row.
-trait Field {
-    fn write(&self, out: &mut Vec<u8>);
-}
-
-impl Field for f64 {
-    fn write(&self, out: &mut Vec<u8>) {
-        crate::decimal::push_f64(out, *self);
-    }
-}
-
-impl Field for &f64 {
-    fn write(&self, out: &mut Vec<u8>) {
-        crate::decimal::push_f64(out, **self);
-    }
-}
-
-macro_rules! integer_field {
-    ($($t:ty),*) => {$(
-        impl Field for $t {
-            fn write(&self, out: &mut Vec<u8>) {
-                use std::io::Write;
-                let _ = write!(out, "{self}");
-            }
-        }
-    )*};
-}
-integer_field!(u32, u64);
-
-impl RowFormatter {
-    fn push(&mut self, v: impl Field) {
-        v.write(&mut self.line);
-        self.line.push(b',');
-    }
-
-    /// The CSV line of `r`, in the order of [`TELEMETRY_HEADER`], with its `\n`.
-    pub fn format(&mut self, r: &TelemetryRow) -> &[u8] {
-        self.line.clear();
-        self.push(r.t);
-        self.push(r.step);
-        self.push(r.agent);
-        self.push(r.alive);
-        for v in r.pose.iter().chain(&r.u).chain(&r.target).chain(&r.est) {
-            self.push(v);
-        }
-        self.push(r.cov[0][0]);
-        self.push(r.cov[0][1]);
-        self.push(r.cov[1][1]);
-        for v in r.m.iter().flatten() {
-            self.push(v);
-        }
-        self.push(r.phase);
-        self.push(r.cov[2][2]);
-        self.push(r.cov[3][3]);
-        self.push(report::row_dm(r));
-        self.push(report::row_separation(r));
-        self.push(u32::from(r.flags & msg::state_flags::DEGRADED != 0));
-        self.push(r.fused);
-        self.push(r.rejected);
-        self.push(r.cov[0][2]);
-        self.push(r.cov[0][3]);
-        self.push(r.cov[1][2]);
-        self.push(r.cov[1][3]);
-        self.push(r.cov[2][3]);
-        // The last field's comma becomes the line's end.
-        self.line.pop();
-        self.line.push(b'\n');
-        &self.line
-    }
-
-    /// The `track.csv` line of the estimator's track `tr` at simulated time `t`, in the order
-    /// of [`TRACK_HEADER`], with its `\n`.
-    pub fn format_track(&mut self, t: f64, tr: &Track) -> &[u8] {
-        self.line.clear();
-        self.push(t);
-        self.push(tr.step);
-        for v in &tr.mean {
-            self.push(v);
-        }
-        self.push(tr.cov[0][0]);
-        self.push(tr.cov[0][1]);
-        self.push(tr.cov[1][1]);
-        self.push(tr.fused);
-        self.line.pop();
-        self.line.push(b'\n');
-        &self.line
-    }
-}
-
-/// Columns of `track.csv`: the estimator's track, one row per step.
-pub const TRACK_HEADER: [&str; 10] = [
-    "t", "step", "est_x", "est_y", "est_vx", "est_vy", "p_xx", "p_xy", "p_yy", "fused",
-];
+use crate::telemetry::RowFormatter;
 
 /// Buffer of every recorder file: the recorder writes a batch of rows at a time.
 const FILE_BUFFER: usize = 1 << 20;
@@ -185,11 +42,11 @@ impl Files {
             Ok(BufWriter::with_capacity(FILE_BUFFER, f))
         };
         let open = |name: &str| -> Result<csv::Writer<BufWriter<File>>> { Ok(csv::Writer::from_writer(create(name)?)) };
+        let mut fmt = RowFormatter::default();
         let mut telemetry = create("telemetry.csv")?;
-        // Plain names: what a CSV writer would write.
-        writeln!(telemetry, "{}", TELEMETRY_HEADER.join(","))?;
+        telemetry.write_all(fmt.header())?;
         let mut tracks = create("track.csv")?;
-        writeln!(tracks, "{}", TRACK_HEADER.join(","))?;
+        tracks.write_all(fmt.track_header())?;
         let mut events = open("events.csv")?;
         events.write_record(["t", "step", "kind", "node", "fault", "detail"])?;
         Ok(Self {
@@ -536,60 +393,4 @@ pub fn read_summary(dir: &Path) -> Result<report::Summary> {
 /// The scenario the recorder was given, for callers that have only a run directory.
 pub fn scenario_of(dir: &Path) -> Result<Scenario> {
     Ok(read_summary(dir)?.scenario)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A `track.csv` line as the recorder wrote it before (`to_string` of every field, joined by
-    /// a CSV writer, which quotes no number): the second formulation the formatter must match.
-    fn display_line(t: f64, tr: &Track) -> String {
-        let fields = [
-            t.to_string(),
-            tr.step.to_string(),
-            tr.mean[0].to_string(),
-            tr.mean[1].to_string(),
-            tr.mean[2].to_string(),
-            tr.mean[3].to_string(),
-            tr.cov[0][0].to_string(),
-            tr.cov[0][1].to_string(),
-            tr.cov[1][1].to_string(),
-            tr.fused.to_string(),
-        ];
-        fields.join(",") + "\n"
-    }
-
-    #[test]
-    fn track_lines_have_display_digits() {
-        let values = [
-            0.0,
-            -0.0,
-            1.0,
-            -28.873388661932097,
-            0.00002043418036352811,
-            1e-7,
-            1e21,
-            1957.3967259275687,
-            f64::MIN_POSITIVE,
-        ];
-        let mut fmt = RowFormatter::default();
-        for (i, &v) in values.iter().enumerate() {
-            let w = values[(i + 3) % values.len()];
-            let tr = Track {
-                step: 17 + i as u64,
-                sender: msg::ESTIMATOR_ID,
-                fused: i as u32,
-                mean: [v, -w, w * 3.0, -v / 7.0],
-                cov: [[w, v, 0.0, 0.0], [v, w + 1.0, 0.0, 0.0], [0.0; 4], [0.0; 4]],
-            };
-            let t = v * 0.5;
-            let got = String::from_utf8(fmt.format_track(t, &tr).to_vec()).expect("utf-8");
-            assert_eq!(got, display_line(t, &tr), "value {v}");
-        }
-        assert_eq!(
-            TRACK_HEADER.join(","),
-            "t,step,est_x,est_y,est_vx,est_vy,p_xx,p_xy,p_yy,fused"
-        );
-    }
 }

@@ -1,4 +1,4 @@
-//! Reading `telemetry.csv` back for the figures.
+//! Reading `telemetry.csv` back for the figures, with [`crate::telemetry::Reader`].
 //!
 //! Columns are looked up by name, so files with extra or reordered columns still plot; only
 //! `t`, `step` and `agent` are required. A missing numeric column, or a field that does not
@@ -9,8 +9,10 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use standoff_core::nalgebra::{Matrix2, Vector2};
+
+use crate::telemetry::{self, Column};
 
 /// One telemetry row, with the columns the figures use.
 #[derive(Clone, Debug)]
@@ -48,36 +50,6 @@ pub(crate) struct Telemetry {
     pub agents: BTreeMap<u32, Vec<Row>>,
 }
 
-const COLUMNS: [&str; 27] = [
-    "t",
-    "step",
-    "agent",
-    "alive",
-    "x",
-    "y",
-    "u1",
-    "u2",
-    "target_x",
-    "target_y",
-    "target_vx",
-    "target_vy",
-    "est_x",
-    "est_y",
-    "est_vx",
-    "est_vy",
-    "p_xx",
-    "p_yy",
-    "p_vxvx",
-    "p_vyvy",
-    "m11",
-    "m12",
-    "m21",
-    "m22",
-    "phase",
-    "d_m",
-    "separation",
-];
-
 /// Reads `path`. `r_d` is the loiter pattern's radius, used only to recompute `d_m` when the
 /// file has no `d_m` column.
 ///
@@ -85,63 +57,51 @@ const COLUMNS: [&str; 27] = [
 /// File and CSV errors; a missing `t`, `step` or `agent` column; a row whose `step` or `agent`
 /// is not an integer.
 pub(crate) fn read(path: &Path, r_d: f64) -> Result<Telemetry> {
-    let mut rdr = csv::ReaderBuilder::new()
-        .has_headers(true)
-        .from_path(path)
-        .with_context(|| format!("opening {}", path.display()))?;
-    let header = rdr
-        .headers()
-        .with_context(|| format!("reading the header of {}", path.display()))?
-        .clone();
-    let idx: Vec<Option<usize>> = COLUMNS
-        .iter()
-        .map(|c| header.iter().position(|h| h.trim() == *c))
-        .collect();
-    for (i, name) in COLUMNS.iter().enumerate().take(3) {
-        if idx[i].is_none() {
-            bail!("{}: no column {name}", path.display());
-        }
-    }
+    let mut rdr = telemetry::Reader::open(path)?;
+    rdr.require(&[Column::T, Column::Step, Column::Agent])?;
+    let (has_alive, has_dm, has_separation) =
+        (rdr.has(Column::Alive), rdr.has(Column::Dm), rdr.has(Column::Separation));
     let mut agents: BTreeMap<u32, Vec<Row>> = BTreeMap::new();
-    for (line, rec) in rdr.records().enumerate() {
-        let rec = rec.with_context(|| format!("{}: record {}", path.display(), line + 1))?;
-        let get = |i: usize| -> f64 {
-            idx[i]
-                .and_then(|j| rec.get(j))
-                .and_then(|s| s.trim().parse::<f64>().ok())
-                .unwrap_or(f64::NAN)
-        };
-        let int = |i: usize| -> Result<u64> {
-            let s = idx[i].and_then(|j| rec.get(j)).unwrap_or("").trim();
-            s.parse::<u64>()
-                .with_context(|| format!("{}: record {}: {} = {s:?}", path.display(), line + 1, COLUMNS[i]))
-        };
-        let step = int(1)?;
-        let agent = u32::try_from(int(2)?).context("agent id out of range")?;
-        let alive = idx[3].is_none() || get(3) != 0.0;
+    for rec in rdr.records() {
+        let rec = rec?;
+        let get = |c: Column| rec.real_or_nan(c);
+        let step = rec.count(Column::Step)?;
+        let agent = u32::try_from(rec.count(Column::Agent)?)
+            .with_context(|| format!("{}: agent id out of range", rec.place()))?;
+        let alive = !has_alive || get(Column::Alive) != 0.0;
         let mut row = Row {
-            t: get(0),
+            t: get(Column::T),
             step,
             alive,
-            x: get(4),
-            y: get(5),
-            u1: get(6),
-            u2: get(7),
-            target: [get(8), get(9), get(10), get(11)],
-            est: [get(12), get(13), get(14), get(15)],
-            p_xx: get(16),
-            p_yy: get(17),
-            p_vxvx: get(18),
-            p_vyvy: get(19),
-            m: [get(20), get(21), get(22), get(23)],
-            phase: get(24),
-            d_m: get(25),
-            separation: get(26),
+            x: get(Column::X),
+            y: get(Column::Y),
+            u1: get(Column::U1),
+            u2: get(Column::U2),
+            target: [
+                get(Column::TargetX),
+                get(Column::TargetY),
+                get(Column::TargetVx),
+                get(Column::TargetVy),
+            ],
+            est: [
+                get(Column::EstX),
+                get(Column::EstY),
+                get(Column::EstVx),
+                get(Column::EstVy),
+            ],
+            p_xx: get(Column::PXx),
+            p_yy: get(Column::PYy),
+            p_vxvx: get(Column::PVxVx),
+            p_vyvy: get(Column::PVyVy),
+            m: [get(Column::M11), get(Column::M12), get(Column::M21), get(Column::M22)],
+            phase: get(Column::Phase),
+            d_m: get(Column::Dm),
+            separation: get(Column::Separation),
         };
-        if idx[26].is_none() {
+        if !has_separation {
             row.separation = (row.x - row.target[0]).hypot(row.y - row.target[1]);
         }
-        if idx[25].is_none() {
+        if !has_dm {
             let x_r = Vector2::new(row.x - row.est[0], row.y - row.est[1]);
             row.d_m = standoff_core::ellipse::mahalanobis_dm(&row.m_matrix(), x_r, r_d).unwrap_or(f64::NAN);
         }
@@ -152,4 +112,46 @@ pub(crate) fn read(path: &Path, r_d: f64) -> Result<Telemetry> {
         rows.sort_by_key(|r| r.step);
     }
     Ok(Telemetry { agents })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn missing_columns_read_as_nan_and_derived_ones_are_recomputed() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("telemetry.csv");
+        // No alive, d_m or separation columns; agent 1 before agent 0, steps out of order.
+        std::fs::write(
+            &p,
+            "step,agent,t,x,y,target_x,target_y,est_x,est_y,m11,m12,m21,m22\n\
+             1,1,1,3,4,0,0,0,0,5,0,0,5\n\
+             0,1,0,6,8,0,0,0,0,5,0,0,5\n\
+             0,0,0,x,0,0,0,0,0,1,0,0,1\n",
+        )
+        .unwrap();
+        let tel = read(&p, 1.0).unwrap();
+        assert_eq!(tel.agents.keys().copied().collect::<Vec<_>>(), [0, 1]);
+        let a1 = &tel.agents[&1];
+        assert_eq!(a1.iter().map(|r| r.step).collect::<Vec<_>>(), [0, 1]);
+        assert!(a1[0].alive && a1[0].u1.is_nan() && a1[0].phase.is_nan());
+        assert_eq!(a1[0].separation, 10.0);
+        // Recomputed from the position, the estimate and M.
+        assert!(a1[0].d_m.is_finite());
+        // A field that does not parse is NaN, not an error.
+        assert!(tel.agents[&0][0].x.is_nan());
+    }
+
+    #[test]
+    fn the_keys_are_required_and_integers() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("telemetry.csv");
+        std::fs::write(&p, "t,agent,x\n0,0,1\n").unwrap();
+        let err = format!("{:#}", read(&p, 1.0).unwrap_err());
+        assert!(err.contains("no column step"), "{err}");
+        std::fs::write(&p, "t,step,agent\n0,0.5,0\n").unwrap();
+        let err = format!("{:#}", read(&p, 1.0).unwrap_err());
+        assert!(err.contains("line 2: step = \"0.5\""), "{err}");
+    }
 }

@@ -93,7 +93,7 @@ mod tests {
         let s = standoff_protocol::scenario::load(standoff_protocol::scenario::embedded("paper").unwrap()).unwrap();
         let summary = crate::report::Accumulator::new(&s).finish("t", "finished", &s);
         crate::recorder::write_summary(dir, &summary).unwrap();
-        let mut csv = crate::recorder::TELEMETRY_HEADER.join(",");
+        let mut csv = crate::telemetry::HEADER.join(",");
         csv.push('\n');
         for step in 0..60u32 {
             let t = f64::from(step);
@@ -151,7 +151,7 @@ mod tests {
                     0.0,
                     0.0,
                 ];
-                assert_eq!(vals.len(), crate::recorder::TELEMETRY_HEADER.len());
+                assert_eq!(vals.len(), crate::telemetry::HEADER.len());
                 let fields: Vec<String> = vals
                     .iter()
                     .map(|v| if v.is_nan() { "NaN".to_string() } else { v.to_string() })
