@@ -3,14 +3,13 @@
 //!
 //! "Settled" statistics use the rows with `t >= SETTLE_T` (the paper's figures settle within
 //! 100 s).
-#![allow(non_snake_case)]
 
 use serde::{Deserialize, Serialize};
-use standoff_core::ellipse;
-use standoff_core::nalgebra::{Matrix2, Vector2};
 use standoff_core::phase;
 use standoff_protocol::msg::{TelemetryRow, WorldEvent, event_kind};
 use standoff_protocol::scenario::Scenario;
+
+use crate::telemetry::{row_dm, row_separation};
 
 /// Start of the settled window, s.
 pub const SETTLE_T: f64 = 100.0;
@@ -148,18 +147,6 @@ pub struct Accumulator {
     last_step: Option<u64>,
     missing: u64,
     events: Vec<WorldEvent>,
-}
-
-/// The Mahalanobis distance of a telemetry row to its own pattern (NaN when undefined).
-pub fn row_dm(r: &TelemetryRow) -> f64 {
-    let M = Matrix2::new(r.m[0][0], r.m[0][1], r.m[1][0], r.m[1][1]);
-    let x_r = Vector2::new(r.pose[0] - r.est[0], r.pose[1] - r.est[1]);
-    ellipse::mahalanobis_dm(&M, x_r, 1.0).unwrap_or(f64::NAN)
-}
-
-/// Distance of a row's robot to the true target.
-pub fn row_separation(r: &TelemetryRow) -> f64 {
-    (r.pose[0] - r.target[0]).hypot(r.pose[1] - r.target[1])
 }
 
 impl Accumulator {

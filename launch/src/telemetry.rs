@@ -13,8 +13,9 @@
 //! The reader offers both policies its callers need: the figures are tolerant
 //! ([`Record::real_or_nan`]: a missing column or a field that does not parse is NaN), the
 //! Monte Carlo strict ([`Reader::require`], [`Record::real`], [`Record::count`]: an error
-//! naming the file, the line and the column). Derived columns (`d_m`, `separation`) are
-//! computed by [`crate::report`], which the run's summary also uses.
+//! naming the file, the line and the column). The derived columns (`d_m`, `separation`) are
+//! computed here ([`row_dm`], [`row_separation`]), and the run's summary ([`crate::report`])
+//! uses the same functions.
 
 use std::fs::File;
 use std::io::Write as _;
@@ -24,7 +25,21 @@ use anyhow::{Context, Result, anyhow};
 use standoff_protocol::msg::state_flags;
 pub use standoff_protocol::msg::{TelemetryRow, Track};
 
-use crate::report;
+use standoff_core::ellipse;
+use standoff_core::nalgebra::{Matrix2, Vector2};
+
+/// The Mahalanobis distance of a telemetry row to its own pattern (NaN when undefined): the
+/// `d_m` column.
+pub fn row_dm(r: &TelemetryRow) -> f64 {
+    let m = Matrix2::new(r.m[0][0], r.m[0][1], r.m[1][0], r.m[1][1]);
+    let x_r = Vector2::new(r.pose[0] - r.est[0], r.pose[1] - r.est[1]);
+    ellipse::mahalanobis_dm(&m, x_r, 1.0).unwrap_or(f64::NAN)
+}
+
+/// Distance of a row's robot to the true target: the `separation` column.
+pub fn row_separation(r: &TelemetryRow) -> f64 {
+    (r.pose[0] - r.target[0]).hypot(r.pose[1] - r.target[1])
+}
 
 /// A value of one column of one row.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -150,9 +165,9 @@ columns! {
         PVxVx = "p_vxvx",
         /// Covariance (vy, vy), (m/s)^2.
         PVyVy = "p_vyvy",
-        /// Mahalanobis distance to the agent's own pattern ([`report::row_dm`]).
+        /// Mahalanobis distance to the agent's own pattern ([`row_dm`]).
         Dm = "d_m",
-        /// Distance of the robot to the true target, m ([`report::row_separation`]).
+        /// Distance of the robot to the true target, m ([`row_separation`]).
         Separation = "separation",
         /// 1 while the agent is degraded.
         Degraded = "degraded",
@@ -205,8 +220,8 @@ impl Column {
             Column::Phase => Real(r.phase),
             Column::PVxVx => Real(r.cov[2][2]),
             Column::PVyVy => Real(r.cov[3][3]),
-            Column::Dm => Real(report::row_dm(r)),
-            Column::Separation => Real(report::row_separation(r)),
+            Column::Dm => Real(row_dm(r)),
+            Column::Separation => Real(row_separation(r)),
             Column::Degraded => Count(u64::from(r.flags & state_flags::DEGRADED != 0)),
             Column::Fused => Count(r.fused.into()),
             Column::Rejected => Count(r.rejected.into()),
@@ -512,8 +527,8 @@ mod tests {
             f(r.phase),
             f(r.cov[2][2]),
             f(r.cov[3][3]),
-            f(report::row_dm(r)),
-            f(report::row_separation(r)),
+            f(row_dm(r)),
+            f(row_separation(r)),
             u32::from(r.flags & msg::state_flags::DEGRADED != 0).to_string(),
             r.fused.to_string(),
             r.rejected.to_string(),
