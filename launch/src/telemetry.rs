@@ -3,8 +3,9 @@
 //! [`TrackColumn`]: one list from which the header and the writer's field order both come),
 //! the writer ([`RowFormatter`]) and the reader of `telemetry.csv` by column name ([`Reader`]).
 //!
-//! Invariants: the header is `Column::ALL`'s names in order and a line is `Column::ALL`'s
-//! values in the same order, so they cannot disagree; the stable columns of the design
+//! Invariants: each column is one line of one table (`Variant = "name" => value`), from which
+//! the header, `Column::ALL` and the writer's field order are all generated, so they cannot
+//! disagree; the stable columns of the design
 //! (`t` .. `phase`) come first, extras after. Numbers are written with the shortest
 //! round-trip digits in `Display`'s layout ([`crate::decimal`]): the same run gives the same
 //! bytes. Columns are only ever appended, never reordered, so readers that look columns up
@@ -18,7 +19,6 @@
 //! uses the same functions.
 
 use std::fs::File;
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow};
@@ -54,16 +54,36 @@ impl Value {
     fn write(self, out: &mut Vec<u8>) {
         match self {
             Value::Real(v) => crate::decimal::push_f64(out, v),
-            Value::Count(v) => {
-                let _ = write!(out, "{v}");
-            }
+            Value::Count(v) => push_u64(out, v),
         }
     }
 }
 
-/// Generates a column enum with its `ALL` list, its names and its header, from one table.
+/// Appends the decimal digits of `v`, as `Display` writes them, without going through the
+/// formatting machinery.
+fn push_u64(out: &mut Vec<u8>, mut v: u64) {
+    let mut buf = [0u8; 20];
+    let mut i = buf.len();
+    loop {
+        i -= 1;
+        buf[i] = b'0' + (v % 10) as u8;
+        v /= 10;
+        if v == 0 {
+            break;
+        }
+    }
+    out.extend_from_slice(&buf[i..]);
+}
+
+/// Generates a column enum from one table of `Variant = "name" => value`: its `ALL` list, its
+/// names, its header, the value of a record in each column, and the writer of a record's line
+/// (straight-line code over the same table, as fast as fields pushed by hand).
 macro_rules! columns {
-    ($(#[$m:meta])* $ty:ident, $header:ident { $($(#[$vm:meta])* $v:ident = $name:literal,)* }) => {
+    (
+        $(#[$m:meta])* $ty:ident, $header:ident, ($($arg:ident: $argty:ty),*) {
+            $($(#[$vm:meta])* $v:ident = $name:literal => $value:expr,)*
+        }
+    ) => {
         $(#[$m])*
         #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
         pub enum $ty {
@@ -92,6 +112,25 @@ macro_rules! columns {
             pub const fn index(self) -> usize {
                 self as usize
             }
+
+            /// The value of this column in the record.
+            #[allow(unused_imports)]
+            pub fn value(self, $($arg: $argty),*) -> Value {
+                use Value::{Count, Real};
+                match self {
+                    $($ty::$v => $value,)*
+                }
+            }
+
+            /// Appends the record's fields, each followed by a comma, in the file's order.
+            #[allow(unused_imports)]
+            fn write_fields(out: &mut Vec<u8>, $($arg: $argty),*) {
+                use Value::{Count, Real};
+                $(
+                    Value::write($value, out);
+                    out.push(b',');
+                )*
+            }
         }
 
         /// The header of the file: every column's name, in order.
@@ -110,172 +149,107 @@ macro_rules! columns {
 columns! {
     /// A column of `telemetry.csv` (one row per step and agent): the design's stable set
     /// first, then the extras.
-    Column, HEADER {
+    Column, HEADER, (r: &TelemetryRow) {
         /// Simulated time, s.
-        T = "t",
+        T = "t" => Real(r.t),
         /// Step k.
-        Step = "step",
+        Step = "step" => Count(r.step),
         /// Agent id.
-        Agent = "agent",
+        Agent = "agent" => Count(r.agent.into()),
         /// 1 while the agent takes part, 0 once lost.
-        Alive = "alive",
+        Alive = "alive" => Count(r.alive.into()),
         /// True robot x, m.
-        X = "x",
+        X = "x" => Real(r.pose[0]),
         /// True robot y, m.
-        Y = "y",
+        Y = "y" => Real(r.pose[1]),
         /// True heading, rad.
-        Psi = "psi",
+        Psi = "psi" => Real(r.pose[2]),
         /// Speed command over the step, m/s.
-        U1 = "u1",
+        U1 = "u1" => Real(r.u[0]),
         /// Turn-rate command over the step, rad/s.
-        U2 = "u2",
+        U2 = "u2" => Real(r.u[1]),
         /// True target x, m.
-        TargetX = "target_x",
+        TargetX = "target_x" => Real(r.target[0]),
         /// True target y, m.
-        TargetY = "target_y",
+        TargetY = "target_y" => Real(r.target[1]),
         /// True target vx, m/s.
-        TargetVx = "target_vx",
+        TargetVx = "target_vx" => Real(r.target[2]),
         /// True target vy, m/s.
-        TargetVy = "target_vy",
+        TargetVy = "target_vy" => Real(r.target[3]),
         /// The agent's estimate x after its update, m.
-        EstX = "est_x",
+        EstX = "est_x" => Real(r.est[0]),
         /// Estimate y, m.
-        EstY = "est_y",
+        EstY = "est_y" => Real(r.est[1]),
         /// Estimate vx, m/s.
-        EstVx = "est_vx",
+        EstVx = "est_vx" => Real(r.est[2]),
         /// Estimate vy, m/s.
-        EstVy = "est_vy",
+        EstVy = "est_vy" => Real(r.est[3]),
         /// Covariance (x, x), m^2.
-        PXx = "p_xx",
+        PXx = "p_xx" => Real(r.cov[0][0]),
         /// Covariance (x, y), m^2.
-        PXy = "p_xy",
+        PXy = "p_xy" => Real(r.cov[0][1]),
         /// Covariance (y, y), m^2.
-        PYy = "p_yy",
+        PYy = "p_yy" => Real(r.cov[1][1]),
         /// Ellipse transform M, row 1 column 1.
-        M11 = "m11",
+        M11 = "m11" => Real(r.m[0][0]),
         /// M, row 1 column 2.
-        M12 = "m12",
+        M12 = "m12" => Real(r.m[0][1]),
         /// M, row 2 column 1.
-        M21 = "m21",
+        M21 = "m21" => Real(r.m[1][0]),
         /// M, row 2 column 2.
-        M22 = "m22",
+        M22 = "m22" => Real(r.m[1][1]),
         /// Phase angle on the pattern, rad in [0, 2pi).
-        Phase = "phase",
+        Phase = "phase" => Real(r.phase),
         /// Covariance (vx, vx), (m/s)^2.
-        PVxVx = "p_vxvx",
+        PVxVx = "p_vxvx" => Real(r.cov[2][2]),
         /// Covariance (vy, vy), (m/s)^2.
-        PVyVy = "p_vyvy",
+        PVyVy = "p_vyvy" => Real(r.cov[3][3]),
         /// Mahalanobis distance to the agent's own pattern ([`row_dm`]).
-        Dm = "d_m",
+        Dm = "d_m" => Real(row_dm(r)),
         /// Distance of the robot to the true target, m ([`row_separation`]).
-        Separation = "separation",
+        Separation = "separation" => Real(row_separation(r)),
         /// 1 while the agent is degraded.
-        Degraded = "degraded",
+        Degraded = "degraded" => Count(u64::from(r.flags & state_flags::DEGRADED != 0)),
         /// Contributions the agent fused at this step.
-        Fused = "fused",
+        Fused = "fused" => Count(r.fused.into()),
         /// Peer messages the agent rejected so far.
-        Rejected = "rejected",
+        Rejected = "rejected" => Count(r.rejected.into()),
         /// Covariance (x, vx).
-        PXVx = "p_xvx",
+        PXVx = "p_xvx" => Real(r.cov[0][2]),
         /// Covariance (x, vy).
-        PXVy = "p_xvy",
+        PXVy = "p_xvy" => Real(r.cov[0][3]),
         /// Covariance (y, vx).
-        PYVx = "p_yvx",
+        PYVx = "p_yvx" => Real(r.cov[1][2]),
         /// Covariance (y, vy).
-        PYVy = "p_yvy",
+        PYVy = "p_yvy" => Real(r.cov[1][3]),
         /// Covariance (vx, vy).
-        PVxVy = "p_vxvy",
-    }
-}
-
-impl Column {
-    /// The value of this column in the record `r`.
-    pub fn value(self, r: &TelemetryRow) -> Value {
-        use Value::{Count, Real};
-        match self {
-            Column::T => Real(r.t),
-            Column::Step => Count(r.step),
-            Column::Agent => Count(r.agent.into()),
-            Column::Alive => Count(r.alive.into()),
-            Column::X => Real(r.pose[0]),
-            Column::Y => Real(r.pose[1]),
-            Column::Psi => Real(r.pose[2]),
-            Column::U1 => Real(r.u[0]),
-            Column::U2 => Real(r.u[1]),
-            Column::TargetX => Real(r.target[0]),
-            Column::TargetY => Real(r.target[1]),
-            Column::TargetVx => Real(r.target[2]),
-            Column::TargetVy => Real(r.target[3]),
-            Column::EstX => Real(r.est[0]),
-            Column::EstY => Real(r.est[1]),
-            Column::EstVx => Real(r.est[2]),
-            Column::EstVy => Real(r.est[3]),
-            Column::PXx => Real(r.cov[0][0]),
-            Column::PXy => Real(r.cov[0][1]),
-            Column::PYy => Real(r.cov[1][1]),
-            Column::M11 => Real(r.m[0][0]),
-            Column::M12 => Real(r.m[0][1]),
-            Column::M21 => Real(r.m[1][0]),
-            Column::M22 => Real(r.m[1][1]),
-            Column::Phase => Real(r.phase),
-            Column::PVxVx => Real(r.cov[2][2]),
-            Column::PVyVy => Real(r.cov[3][3]),
-            Column::Dm => Real(row_dm(r)),
-            Column::Separation => Real(row_separation(r)),
-            Column::Degraded => Count(u64::from(r.flags & state_flags::DEGRADED != 0)),
-            Column::Fused => Count(r.fused.into()),
-            Column::Rejected => Count(r.rejected.into()),
-            Column::PXVx => Real(r.cov[0][2]),
-            Column::PXVy => Real(r.cov[0][3]),
-            Column::PYVx => Real(r.cov[1][2]),
-            Column::PYVy => Real(r.cov[1][3]),
-            Column::PVxVy => Real(r.cov[2][3]),
-        }
+        PVxVy = "p_vxvy" => Real(r.cov[2][3]),
     }
 }
 
 columns! {
     /// A column of `track.csv`: the estimator's track, one row per step.
-    TrackColumn, TRACK_HEADER {
+    TrackColumn, TRACK_HEADER, (t: f64, tr: &Track) {
         /// Simulated time of the step, s (from the telemetry's truth of that step).
-        T = "t",
+        T = "t" => Real(t),
         /// Step k.
-        Step = "step",
+        Step = "step" => Count(tr.step),
         /// Track x, m.
-        EstX = "est_x",
+        EstX = "est_x" => Real(tr.mean[0]),
         /// Track y, m.
-        EstY = "est_y",
+        EstY = "est_y" => Real(tr.mean[1]),
         /// Track vx, m/s.
-        EstVx = "est_vx",
+        EstVx = "est_vx" => Real(tr.mean[2]),
         /// Track vy, m/s.
-        EstVy = "est_vy",
+        EstVy = "est_vy" => Real(tr.mean[3]),
         /// Covariance (x, x), m^2.
-        PXx = "p_xx",
+        PXx = "p_xx" => Real(tr.cov[0][0]),
         /// Covariance (x, y), m^2.
-        PXy = "p_xy",
+        PXy = "p_xy" => Real(tr.cov[0][1]),
         /// Covariance (y, y), m^2.
-        PYy = "p_yy",
+        PYy = "p_yy" => Real(tr.cov[1][1]),
         /// Contributions fused at this step.
-        Fused = "fused",
-    }
-}
-
-impl TrackColumn {
-    /// The value of this column for the track `tr` at simulated time `t`.
-    pub fn value(self, t: f64, tr: &Track) -> Value {
-        use Value::{Count, Real};
-        match self {
-            TrackColumn::T => Real(t),
-            TrackColumn::Step => Count(tr.step),
-            TrackColumn::EstX => Real(tr.mean[0]),
-            TrackColumn::EstY => Real(tr.mean[1]),
-            TrackColumn::EstVx => Real(tr.mean[2]),
-            TrackColumn::EstVy => Real(tr.mean[3]),
-            TrackColumn::PXx => Real(tr.cov[0][0]),
-            TrackColumn::PXy => Real(tr.cov[0][1]),
-            TrackColumn::PYy => Real(tr.cov[1][1]),
-            TrackColumn::Fused => Count(tr.fused.into()),
-        }
+        Fused = "fused" => Count(tr.fused.into()),
     }
 }
 
@@ -314,10 +288,7 @@ impl RowFormatter {
     /// The CSV line of `r`, in the order of [`Column::ALL`], with its `\n`.
     pub fn format(&mut self, r: &TelemetryRow) -> &[u8] {
         self.line.clear();
-        for c in Column::ALL {
-            c.value(r).write(&mut self.line);
-            self.line.push(b',');
-        }
+        Column::write_fields(&mut self.line, r);
         self.finish()
     }
 
@@ -330,10 +301,7 @@ impl RowFormatter {
     /// of [`TrackColumn::ALL`], with its `\n`.
     pub fn format_track(&mut self, t: f64, tr: &Track) -> &[u8] {
         self.line.clear();
-        for c in TrackColumn::ALL {
-            c.value(t, tr).write(&mut self.line);
-            self.line.push(b',');
-        }
+        TrackColumn::write_fields(&mut self.line, t, tr);
         self.finish()
     }
 }
@@ -552,6 +520,15 @@ mod tests {
         1957.3967259275687,
         f64::MIN_POSITIVE,
     ];
+
+    #[test]
+    fn integers_have_display_digits() {
+        for v in [0, 1, 9, 10, 99, 100, 12_345, u64::from(u32::MAX), u64::MAX] {
+            let mut out = Vec::new();
+            push_u64(&mut out, v);
+            assert_eq!(out, v.to_string().as_bytes());
+        }
+    }
 
     #[test]
     fn header_is_the_stable_set_then_the_extras() {
