@@ -9,9 +9,10 @@ use std::time::Duration;
 
 use standoff_agents::shell::{run_agent, run_estimator};
 use standoff_protocol::exit::Exit;
-use standoff_protocol::msg::{self, Hello, StepKind, Track};
+use standoff_protocol::msg::{self, StepKind};
 use standoff_protocol::scenario::{embedded, load};
-use standoff_protocol::service::{self, Qos, RunId, names, open_pubsub, spec};
+use standoff_protocol::service::{self, Qos, RunId};
+use standoff_protocol::topic;
 use standoff_world::shell::Expect;
 
 #[test]
@@ -22,16 +23,9 @@ fn a_null_swarm_runs_through_the_real_shells() {
     let steps = s.steps();
     let qos = Qos::for_swarm(s.agents.len());
     let node = service::create_node(&run, "observer").unwrap();
-    let hellos = open_pubsub::<Hello>(&node, &run, names::HELLO, spec::hello(&qos), &qos)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
-    let tracks = open_pubsub::<Track>(&node, &run, names::TRACK, spec::track(&qos), &qos)
-        .unwrap()
-        .subscriber_builder()
-        .buffer_size(qos.telemetry_buffer())
-        .create()
+    let hellos = topic::HELLO.subscriber(&node, &run, &qos).unwrap();
+    let tracks = topic::TRACK
+        .subscriber_buffered(&node, &run, &qos, qos.telemetry_buffer())
         .unwrap();
     let wait = Duration::from_secs(30);
     let world = {

@@ -11,15 +11,14 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;
-use standoff_agents::shell::fetch_scenario;
 use standoff_protocol::exit::Exit;
 use standoff_protocol::msg::{
-    self, Hello, Progress, StepKind, TelemetryRow, Tick, Track, WorldEvent, role, stop_reason, tick_kind,
+    self, Progress, StepKind, TelemetryRow, Tick, Track, WorldEvent, role, stop_reason, tick_kind,
 };
 use standoff_protocol::scenario::Scenario;
-use standoff_protocol::service::{
-    self, Inbox, Ipc, Qos, RunId, Wake, Waker, names, open_pubsub, open_pubsub_slice, spec,
-};
+use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, Wake, Waker, names};
+use standoff_protocol::startup::{Greeter, fetch_scenario};
+use standoff_protocol::topic;
 
 use crate::report::{self, Accumulator};
 use crate::telemetry::RowFormatter;
@@ -81,35 +80,13 @@ pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i3
         return Ok(Exit::WorldLost.code());
     };
     let qos = Qos::for_swarm(s.agents.len());
-    let tele = open_pubsub_slice::<TelemetryRow>(&node, run, names::TELEMETRY, spec::telemetry(&qos), &qos)?
-        .subscriber_builder()
-        .buffer_size(qos.telemetry_buffer())
-        .create()
-        .map_err(|e| anyhow::anyhow!("telemetry subscriber: {e:?}"))?;
-    let track = open_pubsub::<Track>(&node, run, names::TRACK, spec::track(&qos), &qos)?
-        .subscriber_builder()
-        .buffer_size(qos.telemetry_buffer())
-        .create()
-        .map_err(|e| anyhow::anyhow!("track subscriber: {e:?}"))?;
-    let events = open_pubsub::<WorldEvent>(&node, run, names::EVENTS, spec::events(&qos), &qos)?
-        .subscriber_builder()
-        .buffer_size(qos.telemetry_buffer())
-        .create()
-        .map_err(|e| anyhow::anyhow!("events subscriber: {e:?}"))?;
-    let tick = open_pubsub::<Tick>(&node, run, names::TICK, spec::tick(&qos), &qos)?
-        .subscriber_builder()
-        .buffer_size(qos.tick_buffer())
-        .create()
-        .map_err(|e| anyhow::anyhow!("tick subscriber: {e:?}"))?;
-    let progress = open_pubsub::<Progress>(&node, run, names::PROGRESS, spec::progress(&qos), &qos)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("progress publisher: {e:?}"))?;
-    let hello = open_pubsub::<Hello>(&node, run, names::HELLO, spec::hello(&qos), &qos)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("hello publisher: {e:?}"))?;
-    let wake_world = Waker::new(&node, run, names::EV_WORLD, boot.slots, &boot)?;
+    let buffered = qos.telemetry_buffer();
+    let tele = topic::TELEMETRY.subscriber_buffered(&node, run, &qos, buffered)?;
+    let track = topic::TRACK.subscriber_buffered(&node, run, &qos, buffered)?;
+    let events = topic::EVENTS.subscriber_buffered(&node, run, &qos, buffered)?;
+    let tick = topic::TICK.subscriber_buffered(&node, run, &qos, qos.tick_buffer())?;
+    let progress = topic::PROGRESS.publisher(&node, run, &qos)?;
+    let greeter = Greeter::open(&node, run, &qos, role::RECORDER, msg::RECORDER_ID, step)?;
     let wake_flow = Waker::new(&node, run, names::EV_FLOW, boot.slots, &boot)?;
 
     let mut sink: Box<dyn Sink> = match step {
@@ -130,14 +107,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i3
         let _ = track.update_connections();
         let _ = events.update_connections();
         let _ = tick.update_connections();
-        let _ = hello.send_copy(Hello {
-            role: role::RECORDER,
-            sender: msg::RECORDER_ID,
-            pid: std::process::id(),
-            flags: step.hello_flags(),
-            last_step: u64::MAX,
-        });
-        wake_world.wake();
+        greeter.say(None);
     };
     say_hello();
     loop {

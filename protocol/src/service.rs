@@ -1,9 +1,11 @@
-//! Service names, quality of service and the one place every process opens its services.
+//! Service names, quality of service, the run's node and events: the iceoryx2 runtime every
+//! role shares. Its publish-subscribe services are opened through their typed
+//! [`crate::topic`]s; the event services (wake-ups) and the dead-node checks are here.
 //!
 //! Invariants:
 //! - every name lives under a per-run iceoryx2 prefix ([`RunId::config`]), so two runs (or two
 //!   parallel tests) on one machine never see each other;
-//! - every process opens every service through the functions here, with the QoS computed by
+//! - every process opens every service through [`crate::topic`] or [`open_event`], with the QoS computed by
 //!   [`Qos::for_swarm`] from the number of agents alone, so the first creator and every opener
 //!   agree (iceoryx2 treats an opener's explicit limits as minimum requirements);
 //! - limits carry headroom for restarted agents whose dead predecessors are not yet cleaned up,
@@ -21,7 +23,6 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::{ListenerKey, Notifier};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
-use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use iceoryx2_bb_posix::signal::SignalHandler;
 
 use crate::msg::MAX_AGENTS;
@@ -267,87 +268,11 @@ impl Qos {
     }
 }
 
-fn service_name(name: &str) -> Result<ServiceName, ServiceError> {
+pub(crate) fn service_name(name: &str) -> Result<ServiceName, ServiceError> {
     ServiceName::new(name).map_err(|e| ServiceError::Port {
         service: name.to_owned(),
         reason: format!("{e:?}"),
     })
-}
-
-/// Shape of one publish-subscribe service.
-#[derive(Debug, Clone, Copy)]
-pub struct PubSubSpec {
-    /// Maximum publishers.
-    pub publishers: usize,
-    /// Maximum subscribers.
-    pub subscribers: usize,
-    /// Per-connection buffer (samples a subscriber may have pending from one publisher).
-    pub buffer: usize,
-    /// Samples kept for late joiners.
-    pub history: usize,
-}
-
-macro_rules! open_pubsub_impl {
-    ($node:expr, $run:expr, $name:expr, $spec:expr, $qos:expr, $ty:ty) => {{
-        let sname = service_name($name)?;
-        let mut last = String::new();
-        for _ in 0..40 {
-            let r = $node
-                .service_builder(&sname)
-                .publish_subscribe::<$ty>()
-                .max_publishers($spec.publishers)
-                .max_subscribers($spec.subscribers)
-                .max_nodes($qos.nodes)
-                .subscriber_max_buffer_size($spec.buffer)
-                .subscriber_max_borrowed_samples(2)
-                .history_size($spec.history)
-                .enable_safe_overflow(true)
-                .open_or_create();
-            match r {
-                Ok(f) => return Ok(f),
-                Err(e) => {
-                    last = format!("{e:?}");
-                    // Transient while another process creates or cleans the same service.
-                    std::thread::sleep(Duration::from_millis(50));
-                }
-            }
-        }
-        Err(ServiceError::Open {
-            run: $run.to_string(),
-            service: $name.to_owned(),
-            reason: last,
-        })
-    }};
-}
-
-/// Opens (or creates) a publish-subscribe service of fixed-size messages with exactly the given
-/// shape, retrying the transient states iceoryx2 reports while a concurrent dead-node cleanup
-/// runs (iceoryx2 #1578).
-///
-/// # Errors
-/// [`ServiceError::Open`] when the service cannot be opened or created within ~2 s.
-pub fn open_pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
-    node: &Node<Ipc>,
-    run: &RunId,
-    name: &str,
-    spec: PubSubSpec,
-    qos: &Qos,
-) -> Result<PubSubFactory<Ipc, T, ()>, ServiceError> {
-    open_pubsub_impl!(node, run, name, spec, qos, T)
-}
-
-/// Like [`open_pubsub`] for variable-length slices of `T` (telemetry rows, scenario bytes).
-///
-/// # Errors
-/// [`ServiceError::Open`] when the service cannot be opened or created within ~2 s.
-pub fn open_pubsub_slice<T: std::fmt::Debug + ZeroCopySend + 'static>(
-    node: &Node<Ipc>,
-    run: &RunId,
-    name: &str,
-    spec: PubSubSpec,
-    qos: &Qos,
-) -> Result<PubSubFactory<Ipc, [T], ()>, ServiceError> {
-    open_pubsub_impl!(node, run, name, spec, qos, [T])
 }
 
 /// Opens (or creates) an event service used for wake-ups. Listeners are woken with
@@ -387,125 +312,6 @@ pub fn open_event(
         service: name.to_owned(),
         reason: last,
     })
-}
-
-/// The shape of each of the run's services.
-pub mod spec {
-    use super::{PubSubSpec, Qos};
-
-    /// The scenario blob: one publisher (the world; a restarted world may take a second slot),
-    /// history 1.
-    pub fn scenario(q: &Qos) -> PubSubSpec {
-        PubSubSpec {
-            publishers: 2,
-            subscribers: q.slots,
-            buffer: 2,
-            history: 1,
-        }
-    }
-    /// World clock: one publisher, everyone subscribes.
-    pub fn tick(q: &Qos) -> PubSubSpec {
-        PubSubSpec {
-            publishers: 2,
-            subscribers: q.slots,
-            buffer: q.tick_buffer(),
-            history: 0,
-        }
-    }
-    /// One agent's observations: the world publishes, that agent (and its restarts, a tool) read.
-    pub fn obs(_q: &Qos) -> PubSubSpec {
-        PubSubSpec {
-            publishers: 2,
-            subscribers: 6,
-            buffer: 8,
-            history: 0,
-        }
-    }
-    /// Measurement information uplink: every agent publishes; the world reads (and a tool or
-    /// a test's relay).
-    pub fn info(q: &Qos) -> PubSubSpec {
-        PubSubSpec {
-            publishers: q.slots,
-            subscribers: 4,
-            buffer: 8,
-            history: 0,
-        }
-    }
-    /// Agent answers uplink: every agent publishes; the world reads.
-    pub fn state(q: &Qos) -> PubSubSpec {
-        PubSubSpec {
-            publishers: q.slots,
-            subscribers: 4,
-            buffer: 8,
-            history: 0,
-        }
-    }
-    /// A relay of one kind ([`super::names::INFO_RELAY`], [`super::names::STATE_RELAY`]): the
-    /// world publishes one slice of at most [`Qos::relay_capacity`] messages per step; agents
-    /// and estimator read. The buffer covers the estimator's lag (the world keeps it within 3
-    /// steps) with room to spare.
-    pub fn relay(q: &Qos) -> PubSubSpec {
-        PubSubSpec {
-            publishers: 2,
-            subscribers: q.slots,
-            buffer: 6,
-            history: 0,
-        }
-    }
-    /// Announcements to the world.
-    pub fn hello(q: &Qos) -> PubSubSpec {
-        PubSubSpec {
-            publishers: q.slots,
-            subscribers: 4,
-            buffer: 16,
-            history: 0,
-        }
-    }
-    /// Telemetry rows: the world publishes one slice per step; the recorder (and a tool) read.
-    pub fn telemetry(q: &Qos) -> PubSubSpec {
-        PubSubSpec {
-            publishers: 2,
-            subscribers: 4,
-            buffer: q.telemetry_buffer(),
-            history: 0,
-        }
-    }
-    /// World events: rare, never to be lost.
-    pub fn events(q: &Qos) -> PubSubSpec {
-        PubSubSpec {
-            publishers: 2,
-            subscribers: 6,
-            buffer: q.telemetry_buffer(),
-            history: 0,
-        }
-    }
-    /// Estimator track.
-    pub fn track(q: &Qos) -> PubSubSpec {
-        PubSubSpec {
-            publishers: 4,
-            subscribers: 6,
-            buffer: q.telemetry_buffer(),
-            history: 0,
-        }
-    }
-    /// Recorder progress.
-    pub fn progress(_q: &Qos) -> PubSubSpec {
-        PubSubSpec {
-            publishers: 4,
-            subscribers: 4,
-            buffer: 8,
-            history: 0,
-        }
-    }
-    /// Supervisor requests.
-    pub fn supervisor(_q: &Qos) -> PubSubSpec {
-        PubSubSpec {
-            publishers: 2,
-            subscribers: 4,
-            buffer: 16,
-            history: 0,
-        }
-    }
 }
 
 /// A wake-up channel: a notifier on someone else's event service.

@@ -4,7 +4,7 @@
 //! limit or a name.
 //!
 //! Invariants: a topic's shape is a function of the [`Qos`] alone (as [`crate::service`]
-//! requires of every service); the service is opened through [`crate::service::open_pubsub`],
+//! requires of every service); the service is opened through [`open_pubsub`],
 //! which retries iceoryx2's transient states. Deliberately not here: what a role does with its
 //! ports.
 
@@ -16,7 +16,206 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{Node, ZeroCopySend};
 
 use crate::msg::{Hello, Info, Obs, Progress, State, SupervisorRequest, TelemetryRow, Tick, Track, WorldEvent};
-use crate::service::{Ipc, PubSubSpec, Qos, RunId, ServiceError, names, open_pubsub, open_pubsub_slice, spec};
+use std::time::Duration;
+
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+
+use crate::service::{Ipc, Qos, RunId, ServiceError, names, service_name};
+
+/// Shape of one publish-subscribe service.
+#[derive(Debug, Clone, Copy)]
+pub struct PubSubSpec {
+    /// Maximum publishers.
+    pub publishers: usize,
+    /// Maximum subscribers.
+    pub subscribers: usize,
+    /// Per-connection buffer (samples a subscriber may have pending from one publisher).
+    pub buffer: usize,
+    /// Samples kept for late joiners.
+    pub history: usize,
+}
+
+macro_rules! open_pubsub_impl {
+    ($node:expr, $run:expr, $name:expr, $spec:expr, $qos:expr, $ty:ty) => {{
+        let sname = service_name($name)?;
+        let mut last = String::new();
+        for _ in 0..40 {
+            let r = $node
+                .service_builder(&sname)
+                .publish_subscribe::<$ty>()
+                .max_publishers($spec.publishers)
+                .max_subscribers($spec.subscribers)
+                .max_nodes($qos.nodes)
+                .subscriber_max_buffer_size($spec.buffer)
+                .subscriber_max_borrowed_samples(2)
+                .history_size($spec.history)
+                .enable_safe_overflow(true)
+                .open_or_create();
+            match r {
+                Ok(f) => return Ok(f),
+                Err(e) => {
+                    last = format!("{e:?}");
+                    // Transient while another process creates or cleans the same service.
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+            }
+        }
+        Err(ServiceError::Open {
+            run: $run.to_string(),
+            service: $name.to_owned(),
+            reason: last,
+        })
+    }};
+}
+
+/// Opens (or creates) a publish-subscribe service of fixed-size messages with exactly the given
+/// shape, retrying the transient states iceoryx2 reports while a concurrent dead-node cleanup
+/// runs (iceoryx2 #1578).
+///
+/// # Errors
+/// [`ServiceError::Open`] when the service cannot be opened or created within ~2 s.
+pub(crate) fn open_pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<Ipc>,
+    run: &RunId,
+    name: &str,
+    spec: PubSubSpec,
+    qos: &Qos,
+) -> Result<PubSubFactory<Ipc, T, ()>, ServiceError> {
+    open_pubsub_impl!(node, run, name, spec, qos, T)
+}
+
+/// Like [`open_pubsub`] for variable-length slices of `T` (telemetry rows, scenario bytes).
+///
+/// # Errors
+/// [`ServiceError::Open`] when the service cannot be opened or created within ~2 s.
+pub(crate) fn open_pubsub_slice<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<Ipc>,
+    run: &RunId,
+    name: &str,
+    spec: PubSubSpec,
+    qos: &Qos,
+) -> Result<PubSubFactory<Ipc, [T], ()>, ServiceError> {
+    open_pubsub_impl!(node, run, name, spec, qos, [T])
+}
+
+/// The shape of each of the run's services.
+pub mod spec {
+    use super::{PubSubSpec, Qos};
+
+    /// The scenario blob: one publisher (the world; a restarted world may take a second slot),
+    /// history 1.
+    pub fn scenario(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 2,
+            subscribers: q.slots,
+            buffer: 2,
+            history: 1,
+        }
+    }
+    /// World clock: one publisher, everyone subscribes.
+    pub fn tick(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 2,
+            subscribers: q.slots,
+            buffer: q.tick_buffer(),
+            history: 0,
+        }
+    }
+    /// One agent's observations: the world publishes, that agent (and its restarts, a tool) read.
+    pub fn obs(_q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 2,
+            subscribers: 6,
+            buffer: 8,
+            history: 0,
+        }
+    }
+    /// Measurement information uplink: every agent publishes; the world reads (and a tool or
+    /// a test's relay).
+    pub fn info(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: q.slots,
+            subscribers: 4,
+            buffer: 8,
+            history: 0,
+        }
+    }
+    /// Agent answers uplink: every agent publishes; the world reads.
+    pub fn state(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: q.slots,
+            subscribers: 4,
+            buffer: 8,
+            history: 0,
+        }
+    }
+    /// A relay of one kind ([`super::names::INFO_RELAY`], [`super::names::STATE_RELAY`]): the
+    /// world publishes one slice of at most [`Qos::relay_capacity`] messages per step; agents
+    /// and estimator read. The buffer covers the estimator's lag (the world keeps it within 3
+    /// steps) with room to spare.
+    pub fn relay(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 2,
+            subscribers: q.slots,
+            buffer: 6,
+            history: 0,
+        }
+    }
+    /// Announcements to the world.
+    pub fn hello(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: q.slots,
+            subscribers: 4,
+            buffer: 16,
+            history: 0,
+        }
+    }
+    /// Telemetry rows: the world publishes one slice per step; the recorder (and a tool) read.
+    pub fn telemetry(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 2,
+            subscribers: 4,
+            buffer: q.telemetry_buffer(),
+            history: 0,
+        }
+    }
+    /// World events: rare, never to be lost.
+    pub fn events(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 2,
+            subscribers: 6,
+            buffer: q.telemetry_buffer(),
+            history: 0,
+        }
+    }
+    /// Estimator track.
+    pub fn track(q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 4,
+            subscribers: 6,
+            buffer: q.telemetry_buffer(),
+            history: 0,
+        }
+    }
+    /// Recorder progress.
+    pub fn progress(_q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 4,
+            subscribers: 4,
+            buffer: 8,
+            history: 0,
+        }
+    }
+    /// Supervisor requests.
+    pub fn supervisor(_q: &Qos) -> PubSubSpec {
+        PubSubSpec {
+            publishers: 2,
+            subscribers: 4,
+            buffer: 16,
+            history: 0,
+        }
+    }
+}
 
 /// One publish-subscribe service of the run: its name under the run's prefix, its payload
 /// type `T` (a message, or a slice `[M]` of messages) and its shape.

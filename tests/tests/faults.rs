@@ -8,7 +8,8 @@ use std::time::{Duration, Instant};
 
 use common::*;
 use standoff_protocol::msg::{Info, Tick};
-use standoff_protocol::service::{self, Qos, RunId, names, open_pubsub, spec};
+use standoff_protocol::service::{self, Qos, RunId};
+use standoff_protocol::topic;
 
 type Rows = Vec<BTreeMap<String, f64>>;
 
@@ -303,16 +304,8 @@ fn with_rogue<F: Fn(&Tick) -> Vec<Info>>(
     wait_for_node(run, "world");
     let node = service::create_node(&id, "rogue").unwrap();
     let qos = Qos::for_swarm(n_agents);
-    let info = open_pubsub::<Info>(&node, &id, names::INFO, spec::info(&qos), &qos)
-        .unwrap()
-        .publisher_builder()
-        .create()
-        .unwrap();
-    let ticks = open_pubsub::<Tick>(&node, &id, names::TICK, spec::tick(&qos), &qos)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
+    let info = topic::INFO.publisher(&node, &id, &qos).unwrap();
+    let ticks = topic::TICK.subscriber(&node, &id, &qos).unwrap();
     let mut child = child;
     let limit = Instant::now() + Duration::from_secs(120);
     loop {
@@ -394,9 +387,8 @@ fn duplicated_messages_are_counted_once() {
     wait_for_node(&run, "world");
     let node = service::create_node(&id, "relay").unwrap();
     let qos = Qos::for_swarm(3);
-    let svc = open_pubsub::<Info>(&node, &id, names::INFO, spec::info(&qos), &qos).unwrap();
-    let sub = svc.subscriber_builder().create().unwrap();
-    let publ = svc.publisher_builder().create().unwrap();
+    let sub = topic::INFO.subscriber(&node, &id, &qos).unwrap();
+    let publ = topic::INFO.publisher(&node, &id, &qos).unwrap();
     let mut child = child;
     let mut relayed = 0u64;
     // Our own subscriber sees our copies too: relay each (step, sender) once.
@@ -416,7 +408,7 @@ fn duplicated_messages_are_counted_once() {
         assert!(Instant::now() < limit, "watchdog");
         std::thread::sleep(Duration::from_micros(200));
     }
-    drop((sub, publ, svc, node));
+    drop((sub, publ, node));
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(relayed > 100, "the relay saw only {relayed} messages");

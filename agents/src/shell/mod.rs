@@ -34,10 +34,6 @@ mod common;
 mod estimator;
 mod relay;
 
-/// Where the recorder (`launch/src/recorder.rs`) still looks for it; the helper lives in
-/// `standoff_protocol::startup` with the hello, for every role.
-pub use standoff_protocol::startup::fetch_scenario;
-
 /// Errors of the role shells.
 #[derive(Debug, thiserror::Error)]
 pub enum ShellError {

@@ -13,11 +13,12 @@ use std::process::ExitStatus;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use standoff_protocol::msg::{self, Tick, tick_kind};
-use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, names, open_pubsub, spec};
+use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, names};
+use standoff_protocol::topic;
 
 use super::RunResult;
 
@@ -147,10 +148,7 @@ impl Watch {
         let boot = Qos::for_swarm(msg::MAX_AGENTS);
         let qos = Qos::for_swarm(n);
         let inbox = Inbox::new(&node, run, names::EV_SWARM, boot.slots, &boot)?;
-        let tick = open_pubsub::<Tick>(&node, run, names::TICK, spec::tick(&qos), &qos)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow!("observer tick subscriber: {e:?}"))?;
+        let tick = topic::TICK.subscriber(&node, run, &qos)?;
         Ok(Self {
             _node: node,
             tick,

@@ -10,7 +10,7 @@
 //! Units: metres, seconds, radians except keys ending in `_deg`. Defaults are the paper's
 //! (Section V) where it gives a value, and documented choices where it does not
 //! (`docs/paper-errata.md`, erratum 9); `docs/scenario.md` lists them all. Stage 1 lives in
-//! [`parse`](mod@parse).
+//! the private module `parse`.
 
 use serde::{Deserialize, Serialize};
 
