@@ -4,7 +4,7 @@
 //! limit or a name.
 //!
 //! Invariants: a topic's shape is a function of the [`Qos`] alone (as [`crate::service`]
-//! requires of every service); the service is opened through [`open_pubsub`],
+//! requires of every service); the service is opened through `open_pubsub`,
 //! which retries iceoryx2's transient states. Deliberately not here: what a role does with its
 //! ports.
 

@@ -30,12 +30,12 @@ use iceoryx2::port::notifier::ListenerKey;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use standoff_bridge::wire;
 use standoff_core::kinematics::Pose;
+use standoff_core::nalgebra::Vector4;
 use standoff_core::sensor::Measurement;
 use standoff_protocol::exit::Exit;
-use standoff_protocol::msg::{
-    self, Info, Obs, State, StepKind, TelemetryRow, Tick, obs_flags, state_flags, stop_reason, tick_kind,
-};
+use standoff_protocol::msg::{self, Info, State, StepKind, TelemetryRow, Tick, state_flags, stop_reason, tick_kind};
 use standoff_protocol::scenario::{Scenario, TimeMode};
 use standoff_protocol::service::{self, Ipc, Qos, RunId, ServiceError, Wake};
 use standoff_protocol::timing::{self, StepTiming};
@@ -260,16 +260,7 @@ impl<P: Physics> Shell<P> {
 
     /// Sends agent `i` its observation of step `k`; false (logged) if it could not be sent.
     fn send_obs(&self, i: usize, k: u64, pose: Pose, m: Measurement) -> bool {
-        let flags = m.range.map_or(0, |_| obs_flags::RANGE) | m.bearing.map_or(0, |_| obs_flags::BEARING);
-        let msg = Obs {
-            step: k,
-            agent: i as u32,
-            flags,
-            pose: [pose.x, pose.y, pose.psi],
-            range: m.range.unwrap_or(f64::NAN),
-            bearing: m.bearing.unwrap_or(f64::NAN),
-        };
-        match self.p.obs[i].send_copy(msg) {
+        match self.p.obs[i].send_copy(wire::obs_message(k, i as u32, &pose, &m)) {
             Ok(_) => true,
             Err(e) => {
                 eprintln!("world: observation for agent:{i} at step {k} not sent: {e:?}");
@@ -460,54 +451,18 @@ impl<P: Physics> Shell<P> {
     fn publish_telemetry(&mut self) {
         let k = self.world.step();
         let t = self.world.time();
-        let target = self.world.target();
+        let target = Vector4::from(self.world.target());
         self.rows.clear();
         for (i, st) in self.last.iter().enumerate() {
-            let st = *st;
             let answered = st.is_some_and(|s| s.step == k);
-            let alive = u32::from(self.members.status(i) == Status::Alive && answered);
-            let row = match P::STEP {
-                StepKind::Full => {
-                    let pose = self.world.pose(i);
-                    let (u1, u2) = self.world.command(i);
-                    let nan4 = [f64::NAN; 4];
-                    TelemetryRow {
-                        step: k,
-                        t,
-                        agent: i as u32,
-                        alive,
-                        pose: [pose.x, pose.y, pose.psi],
-                        u: [u1, u2],
-                        target,
-                        est: st.map_or(nan4, |s| s.mean),
-                        cov: st.map_or([nan4; 4], |s| s.cov),
-                        m: st.map_or([[f64::NAN; 2]; 2], |s| s.m),
-                        phase: st.map_or(f64::NAN, |s| s.phase),
-                        flags: st.map_or(0, |s| s.flags),
-                        rejected: st.map_or(0, |s| s.rejected),
-                        fused: st.map_or(0, |s| if s.step == k { s.fused } else { 0 }),
-                        _pad: 0,
-                    }
-                }
-                // The null step records the protocol (who answered which step), no content.
-                StepKind::Null => TelemetryRow {
-                    step: k,
-                    t,
-                    agent: i as u32,
-                    alive,
-                    pose: [0.0; 3],
-                    u: [0.0; 2],
-                    target: [0.0; 4],
-                    est: [0.0; 4],
-                    cov: [[0.0; 4]; 4],
-                    m: [[0.0; 2]; 2],
-                    phase: 0.0,
-                    flags: 0,
-                    rejected: 0,
-                    fused: 0,
-                    _pad: 0,
-                },
+            let alive = self.members.status(i) == Status::Alive && answered;
+            // The null physics reports zeros for its truth: the same row, with no content.
+            let truth = wire::Truth {
+                pose: self.world.pose(i),
+                command: self.world.command(i),
+                target,
             };
+            let row = wire::telemetry_row(k, t, i as u32, alive, &truth, st.as_ref());
             self.rows.push(row);
         }
         match self.p.telemetry.loan_slice_uninit(self.rows.len()) {
