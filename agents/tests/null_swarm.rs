@@ -1,9 +1,8 @@
 //! The real shells with the null step, in one process: the world's shell, three agents and the
 //! estimator, each on its own thread with its own iceoryx2 node (as separate processes would
-//! have), run a short scenario to its end. Every role exits `Exit::Ok`, every hello announces
-//! the null step, and every track the estimator publishes is the null one with all three
-//! agents' (zero) contributions fused: the floor carries the swarm's messages through the same
-//! services, relays and inbox checks.
+//! have), run a short scenario to its end: every role exits `Exit::Ok` and every hello announces
+//! the null step. (What the null messages carry through the inbox is `agents::step`'s unit
+//! test; the processes of `standoff run --null-step` are `tests/tests/scale_smoke.rs`'s.)
 
 use std::time::Duration;
 
@@ -20,13 +19,9 @@ fn a_null_swarm_runs_through_the_real_shells() {
     let run = RunId::new(&format!("t{}nullswarm", std::process::id())).unwrap();
     let mut s = load(embedded("paper").unwrap()).unwrap().with_agent_count(3);
     s.duration = 20.0 * s.ts;
-    let steps = s.steps();
     let qos = Qos::for_swarm(s.agents.len());
     let node = service::create_node(&run, "observer").unwrap();
     let hellos = topic::HELLO.subscriber(&node, &run, &qos).unwrap();
-    let tracks = topic::TRACK
-        .subscriber_buffered(&node, &run, &qos, qos.telemetry_buffer())
-        .unwrap();
     let wait = Duration::from_secs(30);
     let world = {
         let (run, s) = (run.clone(), s.clone());
@@ -48,7 +43,7 @@ fn a_null_swarm_runs_through_the_real_shells() {
         std::thread::spawn(move || run_estimator(&run, wait, StepKind::Null).unwrap())
     };
     // Read while the roles run: the samples of a publisher that is gone are gone with it.
-    let (mut heard, mut seen) = (0u64, Vec::new());
+    let mut heard = 0u64;
     let mut read = || {
         while let Ok(Some(h)) = hellos.receive() {
             assert_eq!(
@@ -59,15 +54,6 @@ fn a_null_swarm_runs_through_the_real_shells() {
                 h.sender
             );
             heard |= 1u64 << if h.role == msg::role::ESTIMATOR { 63 } else { h.sender };
-        }
-        while let Ok(Some(t)) = tracks.receive() {
-            assert_eq!(
-                (t.fused, t.mean, t.cov),
-                (3, [0.0; 4], [[0.0; 4]; 4]),
-                "step {}",
-                t.step
-            );
-            seen.push(t.step);
         }
     };
     while !world.is_finished() {
@@ -81,5 +67,4 @@ fn a_null_swarm_runs_through_the_real_shells() {
     }
     assert_eq!(estimator.join().unwrap(), Exit::Ok);
     assert_eq!(heard, 0b111 | 1 << 63, "every role said hello");
-    assert_eq!(seen, (0..=steps).collect::<Vec<_>>(), "a track of every step");
 }

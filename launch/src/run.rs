@@ -445,7 +445,19 @@ fn finish_null(
     if a.timing {
         write_launcher_json(out, spawned, first_tick, wall)?;
     }
-    Ok(run_code(world, interrupted))
+    let code = run_code(world, interrupted);
+    if !a.quiet {
+        let files = if a.timing {
+            "timing.csv, timing.json"
+        } else {
+            "nothing (--timing writes timing.csv)"
+        };
+        eprintln!(
+            "standoff: null step ended ({wall:.2} s); {} holds {files}",
+            out.display()
+        );
+    }
+    Ok(code)
 }
 
 /// `n` and the noun, plural unless `n` is 1: "1 agent", "4 agents".

@@ -288,18 +288,32 @@ pub fn open_event(
     qos: &Qos,
 ) -> Result<EventFactory<Ipc>, ServiceError> {
     let sname = service_name(name)?;
-    let mut last = String::new();
-    for _ in 0..40 {
-        let r = node
-            .service_builder(&sname)
+    open_with_retry(run, name, || {
+        node.service_builder(&sname)
             .event()
             .max_notifiers(qos.slots)
             .max_listeners(listeners)
             .max_nodes(qos.nodes)
             .event_id_max_value(EV_NOTIFIER_DEAD)
             .notifier_dead_event(EventId::new(EV_NOTIFIER_DEAD))
-            .open_or_create();
-        match r {
+            .open_or_create()
+    })
+}
+
+/// Runs `open` until it succeeds, 40 times 50 ms at most: iceoryx2 reports transient states
+/// while another process creates or cleans the same service (a concurrent dead-node cleanup,
+/// iceoryx2 #1578).
+///
+/// # Errors
+/// [`ServiceError::Open`] with the last reason, when no attempt succeeded.
+pub(crate) fn open_with_retry<F, E: std::fmt::Debug>(
+    run: &RunId,
+    name: &str,
+    mut open: impl FnMut() -> Result<F, E>,
+) -> Result<F, ServiceError> {
+    let mut last = String::new();
+    for _ in 0..40 {
+        match open() {
             Ok(f) => return Ok(f),
             Err(e) => {
                 last = format!("{e:?}");

@@ -16,11 +16,10 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{Node, ZeroCopySend};
 
 use crate::msg::{Hello, Info, Obs, Progress, State, SupervisorRequest, TelemetryRow, Tick, Track, WorldEvent};
-use std::time::Duration;
 
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
-use crate::service::{Ipc, Qos, RunId, ServiceError, names, service_name};
+use crate::service::{Ipc, Qos, RunId, ServiceError, names, open_with_retry, service_name};
 
 /// Shape of one publish-subscribe service.
 #[derive(Debug, Clone, Copy)]
@@ -38,9 +37,8 @@ pub struct PubSubSpec {
 macro_rules! open_pubsub_impl {
     ($node:expr, $run:expr, $name:expr, $spec:expr, $qos:expr, $ty:ty) => {{
         let sname = service_name($name)?;
-        let mut last = String::new();
-        for _ in 0..40 {
-            let r = $node
+        open_with_retry($run, $name, || {
+            $node
                 .service_builder(&sname)
                 .publish_subscribe::<$ty>()
                 .max_publishers($spec.publishers)
@@ -50,20 +48,7 @@ macro_rules! open_pubsub_impl {
                 .subscriber_max_borrowed_samples(2)
                 .history_size($spec.history)
                 .enable_safe_overflow(true)
-                .open_or_create();
-            match r {
-                Ok(f) => return Ok(f),
-                Err(e) => {
-                    last = format!("{e:?}");
-                    // Transient while another process creates or cleans the same service.
-                    std::thread::sleep(Duration::from_millis(50));
-                }
-            }
-        }
-        Err(ServiceError::Open {
-            run: $run.to_string(),
-            service: $name.to_owned(),
-            reason: last,
+                .open_or_create()
         })
     }};
 }
