@@ -14,7 +14,7 @@ use standoff_protocol::scenario::{FusionForm, Scenario};
 use super::stats::{McStats, StepStats};
 use super::{NEES_CONFIDENCE, NEES_DOF};
 
-/// Columns of `mc.csv`: the set first, then the extras.
+/// Columns of `mc.csv`: the headline set first (RMSE, bound, NEES), then the extras.
 pub const MC_HEADER: &[&str] = &[
     "t",
     "rmse_pos",
