@@ -354,6 +354,16 @@ fn event_summary(e: &WorldEvent) -> EventSummary {
     }
 }
 
+/// `v` with `prec` decimals and its unit, or "n/a" when there is no value (a run shorter than
+/// the settling time, no estimator): a table says so rather than printing NaN.
+fn fixed(v: f64, prec: usize, unit: &str) -> String {
+    if v.is_finite() {
+        format!("{v:.prec$}{unit}")
+    } else {
+        "n/a".to_owned()
+    }
+}
+
 /// The final table of `standoff run`.
 pub fn table(s: &Summary, wall_s: f64) -> String {
     use std::fmt::Write;
@@ -379,25 +389,40 @@ pub fn table(s: &Summary, wall_s: f64) -> String {
     for a in &s.agents {
         let _ = writeln!(
             out,
-            "{:<8} {:<10} {:>10.1} {:>9.1} {:>10.1} {:>9.1} {:>9.2} {:>8.3}",
+            "{:<8} {:<10} {:>10} {:>9} {:>10} {:>9} {:>9} {:>8}",
             format!("agent:{}", a.id),
             a.fate,
-            a.min_separation,
-            a.time_inside_standoff,
-            a.final_position_error,
-            a.rms_position_error,
-            a.rms_velocity_error,
-            a.mean_dm
+            fixed(a.min_separation, 1, ""),
+            fixed(a.time_inside_standoff, 1, ""),
+            fixed(a.final_position_error, 1, ""),
+            fixed(a.rms_position_error, 1, ""),
+            fixed(a.rms_velocity_error, 2, ""),
+            fixed(a.mean_dm, 3, "")
         );
     }
     let _ = writeln!(
         out,
-        "phase spacing error: final {:.1} deg, mean after {SETTLE_T:.0} s {:.1} deg; estimator rms pos {:.1} m",
-        s.final_spacing_error_deg, s.mean_spacing_error_deg, s.estimator_rms_position_error
+        "phase spacing error: final {}, mean after {SETTLE_T:.0} s {}; estimator rms pos {}",
+        fixed(s.final_spacing_error_deg, 1, " deg"),
+        fixed(s.mean_spacing_error_deg, 1, " deg"),
+        fixed(s.estimator_rms_position_error, 1, " m")
     );
     for e in &s.events {
         let planned = e.fault.map_or(String::from("unplanned"), |f| format!("fault #{f}"));
         let _ = writeln!(out, "  t = {:>7.1} s  {:<20} {:<10} ({planned})", e.t, e.kind, e.node);
     }
     out
+}
+
+#[cfg(test)]
+mod table_tests {
+    use super::fixed;
+
+    #[test]
+    fn a_missing_figure_reads_n_a_and_a_present_one_keeps_its_digits() {
+        assert_eq!(fixed(f64::NAN, 1, " m"), "n/a");
+        assert_eq!(fixed(f64::INFINITY, 2, ""), "n/a");
+        assert_eq!(fixed(22.24, 1, " m"), "22.2 m");
+        assert_eq!(format!("{:>10}", fixed(292.78, 1, "")), format!("{:>10.1}", 292.78));
+    }
 }

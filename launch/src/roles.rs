@@ -191,15 +191,31 @@ pub fn dispatch(command: Option<Command>) -> Result<i32> {
             recorder::run(&run, &out, Duration::from_millis(wait_ms), StepKind::null_if(null_step))
         }
         Some(Command::Plot { dir }) => {
+            if let Some(code) = refuse_missing_run_dir(&dir) {
+                return Ok(code);
+            }
             for p in crate::plot::plot_run(&dir)? {
                 println!("{}", p.display());
             }
             Ok(Exit::Ok.code())
         }
         Some(Command::Report { dir }) => {
+            if let Some(code) = refuse_missing_run_dir(&dir) {
+                return Ok(code);
+            }
             let s = recorder::read_summary(&dir)?;
             print!("{}", report::table(&s, f64::NAN));
             Ok(Exit::Ok.code())
         }
     }
+}
+
+/// `Exit::Invalid` with a one-line reason when `dir` is not a directory: a run directory that
+/// does not exist is bad input, not an internal failure.
+fn refuse_missing_run_dir(dir: &std::path::Path) -> Option<i32> {
+    if dir.is_dir() {
+        return None;
+    }
+    eprintln!("standoff: {}: no such run directory", dir.display());
+    Some(Exit::Invalid.code())
 }

@@ -212,9 +212,14 @@ pub fn run(a: &RunArgs) -> Result<i32> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(run.as_str()));
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    // An output directory that cannot be made or written is bad input: nothing is spawned.
     let scen_path = out.join("scenario.json");
-    std::fs::write(&scen_path, serde_json::to_string_pretty(&s)? + "\n")?;
+    let scen_json = serde_json::to_string_pretty(&s)? + "\n";
+    let written = std::fs::create_dir_all(&out).and_then(|()| std::fs::write(&scen_path, scen_json));
+    if let Err(e) = written {
+        eprintln!("standoff: --out {}: {e}", out.display());
+        return Ok(Exit::Invalid.code());
+    }
     let exe = std::env::current_exe().context("locating the standoff executable")?;
 
     // The launcher's own node: restart requests, events and progress.

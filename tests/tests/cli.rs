@@ -140,6 +140,24 @@ fn bad_command_lines_are_refused() {
     assert_eq!(out.status.code(), Some(INVALID));
 }
 
+/// A run directory that does not exist, or an output directory that cannot be written, is bad
+/// input (2) named in one line, not an internal failure (1); nothing is spawned.
+#[test]
+fn missing_and_unwritable_directories_are_invalid_input() {
+    for cmd in ["report", "plot"] {
+        let out = standoff(&[cmd, "/nonexistent/run-dir"], None);
+        assert_eq!(out.status.code(), Some(INVALID), "{cmd}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("/nonexistent/run-dir") && err.lines().count() == 1,
+            "{cmd}: {err}"
+        );
+    }
+    let out = standoff(&["run", "--out", "/proc/standoff-cannot-write-here", "--quiet"], None);
+    assert_eq!(out.status.code(), Some(INVALID));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--out"));
+}
+
 /// `docs/cli.md` lists exactly the one exit-code table every process uses.
 #[test]
 fn the_exit_code_table_of_the_docs_is_the_code_s() {

@@ -193,3 +193,14 @@ fn ctrl_c_stops_the_swarm_and_leaves_nothing() {
     assert_eq!(rows.len() as u64, steps * agents, "telemetry rows of {steps} steps");
     assert_eq!(rows.iter().map(|r| r["step"] as u64).max(), Some(steps - 1));
 }
+
+/// A run shorter than the settling time, whose estimator is killed, has no settled spacing and
+/// no estimator error: its table says "n/a", never NaN.
+#[test]
+fn a_table_without_a_figure_says_n_a() {
+    let tmp = tempdir();
+    let r = run_swarm(tmp.path(), "na", &["--duration", "50", "--fault", "10:kill:estimator"]);
+    r.assert_ok();
+    assert!(!r.stderr.contains("NaN"), "{}", r.stderr);
+    assert!(r.stderr.contains("estimator rms pos n/a"), "{}", r.stderr);
+}

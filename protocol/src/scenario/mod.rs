@@ -390,10 +390,13 @@ impl Scenario {
             bad("name", "must not be empty".into());
         }
         if !(self.duration.is_finite() && self.duration > 0.0) {
-            bad("duration", format!("must be > 0 s, got {}", self.duration));
+            bad(
+                "duration",
+                format!("must be a finite number > 0 s, got {}", self.duration),
+            );
         }
         if !(self.ts.is_finite() && self.ts > 0.0) {
-            bad("ts", format!("must be > 0 s, got {}", self.ts));
+            bad("ts", format!("must be a finite number > 0 s, got {}", self.ts));
         } else if self.duration.is_finite() && self.duration / self.ts > 1.0e7 {
             bad("duration", "more than 10^7 steps".into());
         }
@@ -560,6 +563,10 @@ impl Scenario {
         if self.timing.deadline_ms == 0 {
             bad("timing.deadline_ms", "must be > 0".into());
         }
+        if self.timing.startup_ms == 0 {
+            // The world waits this long for every role's hello; 0 can only fail the run.
+            bad("timing.startup_ms", "must be > 0".into());
+        }
         if v.is_empty() {
             Ok(())
         } else {
@@ -721,6 +728,40 @@ mod tests {
         assert_eq!(parse_fault_spec("50:kill:estimator").unwrap().node, NodeRef::Estimator);
         assert!(parse_fault_spec("x:kill:agent:1").is_err());
         assert!(parse_fault_spec("1:explode:agent:1").is_err());
+        // Only a drop has a share and a duration; a kill that names them would ignore them.
+        for spec in [
+            "120:kill:agent:2:0.5:10",
+            "3:stop:estimator:0.1",
+            "5:restart:agent:0:1:2",
+        ] {
+            let e = parse_fault_spec(spec).unwrap_err();
+            assert!(e.contains("only a drop"), "{spec}: {e}");
+        }
+        assert!(parse_fault_spec("1:drop:agent:1:0.5:x").is_err());
+    }
+
+    #[test]
+    fn a_share_or_duration_on_a_fault_that_is_not_a_drop_is_refused() {
+        let text = "[[faults]]\nat = 10.0\naction = \"kill\"\nnode = \"agent:1\"\nshare = 0.5\n\n[[faults]]\nat = 20.0\naction = \"drop\"\nnode = \"agent:0\"\nshare = 0.5\nduration = 5.0\n";
+        let e = parse(text).unwrap_err();
+        let paths: Vec<&str> = e.issues.iter().map(|i| i.path.as_str()).collect();
+        assert_eq!(paths, ["faults[0].share"], "{e:?}");
+    }
+
+    #[test]
+    fn a_zero_start_up_limit_and_an_infinite_duration_are_refused_by_name() {
+        let mut s = load(embedded("paper").unwrap()).unwrap();
+        s.timing.startup_ms = 0;
+        s.duration = f64::INFINITY;
+        let e = s.validate().unwrap_err();
+        let paths: Vec<&str> = e.issues.iter().map(|i| i.path.as_str()).collect();
+        assert!(paths.contains(&"timing.startup_ms"), "{e:?}");
+        let d = e
+            .issues
+            .iter()
+            .find(|i| i.path == "duration")
+            .expect("a duration issue");
+        assert!(d.message.contains("finite"), "{}", d.message);
     }
 
     #[test]

@@ -210,6 +210,12 @@ pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
             duration: r.float(f, &p, "duration", 100.0),
         });
         r.unknown(f, &p, &["at", "action", "node", "share", "duration"]);
+        if action != FaultAction::Drop {
+            // A kill, stop, continue or restart that named them would silently ignore them.
+            for key in ["share", "duration"].into_iter().filter(|k| f.contains_key(*k)) {
+                r.bad(join(&p, key), "applies only to a drop".into());
+            }
+        }
     }
     r.unknown(
         root,
@@ -281,6 +287,12 @@ pub fn parse_fault_spec(spec: &str) -> Result<Fault, String> {
         (parts[2].to_owned(), &parts[3..])
     };
     let node: NodeRef = node_text.parse().map_err(|e| format!("--fault {spec:?}: {e}"))?;
+    if action != FaultAction::Drop && !rest.is_empty() {
+        return Err(format!(
+            "--fault {spec:?}: SHARE:DURATION: only a drop has them; a {} takes AT:{}:NODE",
+            parts[1], parts[1]
+        ));
+    }
     let num = |i: usize, d: f64| -> Result<f64, String> {
         rest.get(i).map_or(Ok(d), |s| {
             s.parse()
