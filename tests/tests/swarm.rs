@@ -204,3 +204,14 @@ fn a_table_without_a_figure_says_n_a() {
     assert!(!r.stderr.contains("NaN"), "{}", r.stderr);
     assert!(r.stderr.contains("estimator rms pos n/a"), "{}", r.stderr);
 }
+
+/// `--json` prints the summary the recorder wrote, to the last digit (it is read back from
+/// `summary.json`, which must round-trip every float).
+#[test]
+fn json_output_is_the_summary_to_the_last_digit() {
+    let tmp = tempdir();
+    let r = run_swarm(tmp.path(), "json", &["--duration", "150", "--json", "--quiet"]);
+    r.assert_ok();
+    let printed: serde_json::Value = serde_json::from_slice(&r.stdout).expect("--json prints JSON");
+    assert_eq!(printed, r.summary());
+}

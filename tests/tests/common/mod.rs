@@ -120,6 +120,8 @@ pub struct RunResult {
     pub status: ExitStatus,
     /// Standard error.
     pub stderr: String,
+    /// Standard output (`--json`).
+    pub stdout: Vec<u8>,
 }
 
 impl RunResult {
@@ -173,6 +175,7 @@ impl RunResult {
             dir,
             status: out.status,
             stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+            stdout: out.stdout.clone(),
         }
     }
 }
