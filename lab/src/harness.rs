@@ -8,7 +8,7 @@
 //! measurement into information (`Agent::measure`, the MEASURE half); each agent validates its
 //! peers' information (`inbox::accept_info`, sender order), fuses and decides (`Agent::decide`),
 //! the estimator does the same without a body (the FUSE half); then the world integrates the
-//! commands ([`Harness::advance`]). Messages go through their wire types, as in the swarm.
+//! commands ([`Harness::advance`]); a caller times the three calls or reads between them. Messages go through their wire types, as in the swarm.
 //!
 //! Invariants: deterministic (the world's seeded streams; sums in sender order); full
 //! communication, no faults. What it does not do: timing (the caller measures the halves).
@@ -163,14 +163,6 @@ impl Harness {
     /// The world integrates the commands over one period.
     pub fn advance(&mut self) {
         self.world.advance();
-    }
-
-    /// One whole step k: [`measure`](Self::measure), [`fuse`](Self::fuse),
-    /// [`advance`](Self::advance).
-    pub fn step(&mut self, k: u64) {
-        self.measure(k);
-        self.fuse(k);
-        self.advance();
     }
 
     /// The world's truth.
