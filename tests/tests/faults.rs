@@ -358,6 +358,14 @@ fn a_rogue_process_cannot_break_the_fusion() {
         "rogue messages were not rejected: {rejected:?}"
     );
     assert!(r.stderr.contains("rejected info from sender"), "rejections are logged");
+    // Each role names itself as faults and reports do: agent:<id>, estimator (not "node 1000").
+    assert!(r.stderr.contains("agent:0: rejected info from sender"), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("estimator: rejected info from sender"),
+        "{}",
+        r.stderr
+    );
+    assert!(!r.stderr.contains("node 1000"), "{}", r.stderr);
     // Nothing the rogue sent reached a filter: the estimates equal the clean run's.
     let (a, b) = (reference.telemetry(), r.telemetry());
     assert_eq!(a.len(), b.len());

@@ -40,10 +40,24 @@ pub(super) struct Identity<'a> {
     pub step: StepKind,
 }
 
+impl Identity<'_> {
+    /// How the role names itself in its log lines: `agent:<id>` as in faults and reports, or
+    /// the role's node name (`estimator`).
+    pub fn label(&self) -> String {
+        if self.role == msg::role::AGENT {
+            format!("agent:{}", self.id)
+        } else {
+            self.node.to_owned()
+        }
+    }
+}
+
 /// The ports, buffers and counters of one role's shell.
 pub(super) struct Common {
     run: RunId,
     pub id: u32,
+    /// The role's name in its log lines ([`Identity::label`]).
+    label: String,
     /// Agents in the scenario.
     pub n: u32,
     link: LinkModel,
@@ -110,6 +124,7 @@ impl Common {
         let c = Common {
             run: run.clone(),
             id: who.id,
+            label: who.label(),
             n: s.agents.len() as u32,
             link: LinkModel::new(&s),
             greeter,
@@ -118,7 +133,7 @@ impl Common {
             state: topic::STATE_RELAY.subscriber(&node, run, &qos)?,
             node,
             inbox,
-            rej: Rejections::new(who.id),
+            rej: Rejections::new(who.label()),
             idle: Duration::from_millis(s.timing.deadline_ms.max(500) * 2),
             ticks: Vec::with_capacity(service::TICKS_PER_ROLE),
             pending_info: Vec::with_capacity(pending_cap),
@@ -289,7 +304,7 @@ impl Common {
                     if service::termination_requested() {
                         Some(Exit::Interrupted)
                     } else if t0.elapsed() >= self.idle && !service::node_alive(&self.run, "world") {
-                        eprintln!("node {}: the world is gone; exiting", self.id);
+                        eprintln!("{}: the world is gone; exiting", self.label);
                         Some(Exit::WorldLost)
                     } else {
                         None

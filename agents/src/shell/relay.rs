@@ -26,16 +26,17 @@ pub(super) const AHEAD: u64 = 8;
 
 /// Rejection counters and their rate-limited log.
 pub(super) struct Rejections {
-    id: u32,
+    /// The role's name in its log lines.
+    label: String,
     pub(super) counts: RejectCounts,
     logged: u32,
 }
 
 impl Rejections {
-    /// No rejection yet, for node `id`.
-    pub(super) fn new(id: u32) -> Self {
+    /// No rejection yet, for the role named `label` in its logs.
+    pub(super) fn new(label: String) -> Self {
         Self {
-            id,
+            label,
             counts: RejectCounts::default(),
             logged: 0,
         }
@@ -47,7 +48,7 @@ impl Rejections {
         // Log the first few of each process, then stay quiet: a rogue peer must not flood stderr.
         if self.logged < 20 {
             self.logged += 1;
-            eprintln!("node {}: rejected {what} from sender {who}: {}", self.id, r.name());
+            eprintln!("{}: rejected {what} from sender {who}: {}", self.label, r.name());
         }
     }
 }
