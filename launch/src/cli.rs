@@ -102,7 +102,7 @@ pub struct ScenarioArgs {
     /// Override the scenario's seed.
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Replace the robots by N copies of the first, placed around the start.
+    /// Replace the robots by N copies of the first, turned about the target (position and heading).
     #[arg(long)]
     pub agents: Option<usize>,
     /// Add a fault: AT:ACTION:NODE[:SHARE:DURATION], e.g. 120:kill:agent:2 (repeatable).

@@ -354,7 +354,8 @@ impl Scenario {
     }
 
     /// Replaces the robots by `n` copies of the first robot's vehicle, placed evenly on a circle
-    /// around the target's start through the first robot's start (the paper's vehicle limits).
+    /// around the target's start through the first robot's start (the paper's vehicle limits),
+    /// each the first one turned about the target: position and heading.
     pub fn with_agent_count(mut self, n: usize) -> Self {
         let proto = self.agents.first().cloned().unwrap_or_else(default_agent);
         let c = self.target.position;
@@ -363,10 +364,14 @@ impl Scenario {
         let a0 = d[1].atan2(d[0]);
         self.agents = (0..n)
             .map(|i| {
-                let a = a0 + std::f64::consts::TAU * i as f64 / n.max(1) as f64;
+                let turn = std::f64::consts::TAU * i as f64 / n.max(1) as f64;
+                let a = a0 + turn;
+                // Each robot is the first one turned about the target: its heading turns with
+                // it, so every robot meets the target as the first does (a copy of the first
+                // heading would send the robots on the far side away from it).
                 AgentSpec {
                     position: [c[0] + radius * a.cos(), c[1] + radius * a.sin()],
-                    heading_deg: proto.heading_deg,
+                    heading_deg: (proto.heading_deg + turn.to_degrees()).rem_euclid(360.0),
                     ..proto.clone()
                 }
             })
@@ -772,5 +777,14 @@ mod tests {
         let r0 = (s.agents[0].position[0].powi(2) + s.agents[0].position[1].powi(2)).sqrt();
         let r3 = (s.agents[3].position[0].powi(2) + s.agents[3].position[1].powi(2)).sqrt();
         assert!((r0 - r3).abs() < 1e-6);
+        // Every robot's heading makes the same angle with its line of sight to the target as the
+        // first robot's: none starts flying away while the others close in.
+        let off = |a: &AgentSpec| {
+            let los = (-a.position[1]).atan2(-a.position[0]).to_degrees();
+            (a.heading_deg - los).rem_euclid(360.0)
+        };
+        for a in &s.agents {
+            assert!((off(a) - off(&s.agents[0])).abs() < 1e-9, "{a:?}");
+        }
     }
 }
