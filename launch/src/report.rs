@@ -7,7 +7,7 @@
 use serde::{Deserialize, Serialize};
 use standoff_core::phase;
 use standoff_protocol::msg::{TelemetryRow, WorldEvent, event_kind};
-use standoff_protocol::scenario::Scenario;
+use standoff_protocol::scenario::{FaultAction, Scenario};
 
 use crate::telemetry::{row_dm, row_separation};
 
@@ -26,7 +26,9 @@ fn de_f64<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
 pub struct AgentSummary {
     /// Agent id.
     pub id: u32,
-    /// `ok`, `lost`, `restarted` or `excluded`.
+    /// How the agent ended: `ok`; `lost` (its process died); `excluded` (alive but silent past
+    /// the deadline); `restarted` or `rejoined` (back after a loss or an exclusion); `stopped`
+    /// (a planned stop that nothing undid); `continued` (continued, not yet back).
     pub fate: String,
     /// Simulated time the agent was lost (first time), s.
     pub lost_at: Option<f64>,
@@ -282,6 +284,16 @@ impl Accumulator {
                     a.fate = "excluded".into();
                     a.lost_at.get_or_insert(e.t);
                 }
+                // A planned stop takes the agent out without a death; if nothing follows (no
+                // continue, no rejoin), that is how it ended.
+                event_kind::FAULT_EXECUTED => match s.faults.get(e.fault as usize).map(|f| f.action) {
+                    Some(FaultAction::Stop) => {
+                        a.fate = "stopped".into();
+                        a.lost_at.get_or_insert(e.t);
+                    }
+                    Some(FaultAction::Continue) if a.fate == "stopped" => a.fate = "continued".into(),
+                    _ => {}
+                },
                 event_kind::AGENT_JOINED => {
                     a.fate = if a.fate == "lost" {
                         "restarted".into()

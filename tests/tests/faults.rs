@@ -437,6 +437,22 @@ fn duplicated_messages_are_counted_once() {
     assert!(agent_values(&r.summary(), "rejected").iter().sum::<f64>() > 0.0);
 }
 
+/// A planned stop that nothing undoes is the agent's fate: `stopped`, not `ok`.
+#[test]
+fn a_stopped_agent_that_is_never_continued_ends_stopped() {
+    let tmp = tempdir();
+    let r = run_swarm(
+        tmp.path(),
+        "stopped",
+        &["--agents", "3", "--fault", "10:stop:agent:1", "--quiet"],
+    );
+    r.assert_ok();
+    let s = r.summary();
+    assert_eq!(fate(&s, 1), "stopped", "{}", r.stderr);
+    assert_eq!(s["agents"][1]["lost_at"], 10.0, "{s}");
+    assert_eq!(fate(&s, 0), "ok");
+}
+
 #[test]
 fn a_stopped_agent_is_excluded_and_rejoins_when_continued() {
     let tmp = tempdir();
