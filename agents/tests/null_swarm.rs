@@ -67,4 +67,11 @@ fn a_null_swarm_runs_through_the_real_shells() {
     }
     assert_eq!(estimator.join().unwrap(), Exit::Ok);
     assert_eq!(heard, 0b111 | 1 << 63, "every role said hello");
+    drop(hellos);
+    drop(node);
+    assert!(
+        service::remove_run_leftovers(&run).unwrap(),
+        "a node of the run is left"
+    );
+    assert_eq!(service::shm_entries(&run), Vec::<String>::new());
 }

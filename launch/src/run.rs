@@ -369,7 +369,11 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     drop(sup);
     drop(inbox);
     drop(node);
-    let _ = service::cleanup_dead_nodes(&run);
+    // Every child is reaped and our node is gone: nothing of the run stays in shared memory
+    // (unless a process outside the launcher, a tool or a test, still has a node in it).
+    if let Err(e) = service::remove_run_leftovers(&run) {
+        eprintln!("standoff: run {run}: shared memory not cleaned: {e}");
+    }
 
     if a.null_step {
         // The null step records nothing: its figures are the world's timing files.

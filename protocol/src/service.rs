@@ -614,6 +614,58 @@ pub fn cleanup_dead_nodes(run: &RunId) -> Result<usize, ServiceError> {
     Ok(cleaned)
 }
 
+/// Removes what a finished run leaves in shared memory, with iceoryx2's own calls: the dead
+/// nodes' resources, then, once no node of the run exists, alive or dead, the management
+/// segment iceoryx2 keeps per prefix (its node counter, a 16-byte
+/// `so_<run>_…_node.<version>.global_mgmt` that nothing else removes). Returns whether the
+/// prefix is clean; `false` while some node of the run still exists (it removes the segment
+/// when it is the last to go, or whoever cleans after it).
+///
+/// # Errors
+/// [`ServiceError::Node`] when the node list cannot be read or the segment not removed.
+pub fn remove_run_leftovers(run: &RunId) -> Result<bool, ServiceError> {
+    cleanup_dead_nodes(run)?;
+    if count_nodes(run)? != (0, 0) {
+        return Ok(false);
+    }
+    let config = run.config()?;
+    // SAFETY: iceoryx2 asks that no other process uses the domain (the run's prefix) while the
+    // segment goes. None has a node in it, alive or dead. A process that creates its first node
+    // at this very moment opens or creates the segment anew: its node counter restarts, and
+    // node ids stay unique because they include the pid of a live process.
+    #[allow(unsafe_code)]
+    let removed = unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Ipc>(&config) };
+    removed.map_err(|e| ServiceError::Node {
+        name: "<global management segment>".into(),
+        reason: format!("{e:?}"),
+    })?;
+    Ok(true)
+}
+
+/// The names of the run's objects in `/dev/shm` (`so_<run>_…`), for a check that nothing of a
+/// finished run remains.
+pub fn shm_entries(run: &RunId) -> Vec<String> {
+    let prefix = run.prefix();
+    let mut names: Vec<String> = std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| is_entry_of(&prefix, n))
+                .collect()
+        })
+        .unwrap_or_default();
+    names.sort();
+    names
+}
+
+/// Whether the `/dev/shm` object `name` belongs to the run of `prefix`: the prefix, then
+/// iceoryx2's 40-hex-digit hash and `_`, so that run `a` does not claim run `a_b`'s objects.
+fn is_entry_of(prefix: &str, name: &str) -> bool {
+    name.strip_prefix(prefix).is_some_and(|rest| {
+        rest.len() > 41 && rest.as_bytes()[40] == b'_' && rest[..40].bytes().all(|b| b.is_ascii_hexdigit())
+    })
+}
+
 /// Finds whether the process `pid` has a dead iceoryx2 node in this run (it was killed).
 ///
 /// # Errors
@@ -710,6 +762,21 @@ mod tests {
             assert!(t.elapsed() < long, "woken by the notification, not the timeout");
         }
         other.join().unwrap();
+        // The last one out leaves nothing of the run in shared memory.
+        drop((inbox, waker, node));
+        assert!(remove_run_leftovers(&run).unwrap(), "a node of the run is left");
+        assert_eq!(shm_entries(&run), Vec::<String>::new());
+    }
+
+    #[test]
+    fn shm_entries_belong_to_exactly_one_run() {
+        let run = RunId::new("a").unwrap();
+        let hash = "0123456789abcdef0123456789abcdef01234567";
+        let ours = format!("so_a_{hash}_node.0_10_0.global_mgmt");
+        let theirs = format!("so_a_b_{hash}_node.0_10_0.global_mgmt");
+        assert!(is_entry_of(&run.prefix(), &ours));
+        assert!(!is_entry_of(&run.prefix(), &theirs));
+        assert!(!is_entry_of(&run.prefix(), "so_a_node.0_10_0.global_mgmt"));
     }
 
     #[test]

@@ -170,5 +170,8 @@ mod tests {
         );
         assert_eq!(StepKind::of_hello(&h), StepKind::Null);
         assert_eq!(g.hello(None).last_step, u64::MAX);
+        drop((g, hellos, inbox, node));
+        assert!(crate::service::remove_run_leftovers(&run).expect("cleanup"));
+        assert_eq!(crate::service::shm_entries(&run), Vec::<String>::new());
     }
 }

@@ -323,7 +323,10 @@ fn with_rogue<F: Fn(&Tick) -> Vec<Info>>(
     drop(ticks);
     drop(info);
     drop(node);
-    child.wait_with_output().unwrap()
+    let out = child.wait_with_output().unwrap();
+    // Our node outlived the launcher's cleanup: the last one out cleans the run's prefix.
+    service::remove_run_leftovers(&id).unwrap();
+    out
 }
 
 #[test]
@@ -418,6 +421,8 @@ fn duplicated_messages_are_counted_once() {
     }
     drop((sub, publ, node));
     let out = child.wait_with_output().unwrap();
+    // Our node outlived the launcher's cleanup: the last one out cleans the run's prefix.
+    service::remove_run_leftovers(&id).unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(relayed > 100, "the relay saw only {relayed} messages");
     let r = RunResult::from_output(run, dir, &out);

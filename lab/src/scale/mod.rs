@@ -57,7 +57,7 @@ use nix::unistd::Pid;
 use standoff_launch::cli::Exit;
 use standoff_launch::interrupt::Interrupt;
 use standoff_protocol::msg;
-use standoff_protocol::service::RunId;
+use standoff_protocol::service::{self, RunId};
 use standoff_protocol::timing::{self, StepTiming};
 
 use crate::stats::median;
@@ -388,6 +388,11 @@ fn measure(p: &Plan) -> RunResult {
     };
     if let Err(e) = measure_into(p, &mut r) {
         r.error = Some(format!("{e:#}"));
+    }
+    // The run's processes and our observer are gone: leave nothing of it in shared memory (the
+    // launcher could not, while the observer's node was there; the barrier has no launcher).
+    if let Err(e) = service::remove_run_leftovers(&p.run) {
+        eprintln!("scale: run {}: shared memory not cleaned: {e}", p.run);
     }
     r
 }

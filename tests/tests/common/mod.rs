@@ -232,6 +232,8 @@ pub fn assert_no_leftovers(run: &str) {
     );
     let procs = processes_of(run);
     assert!(procs.is_empty(), "run {run} left processes behind: {procs:?}");
+    let shm = service::shm_entries(&id);
+    assert!(shm.is_empty(), "run {run} left /dev/shm entries behind: {shm:?}");
 }
 
 /// Pids of processes whose command line mentions `run` (excluding this test process).
