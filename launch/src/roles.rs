@@ -120,17 +120,18 @@ pub fn dispatch(command: Option<Command>) -> Result<i32> {
                 timing: a.timing_out.clone(),
                 step: StepKind::null_if(a.null_step),
             };
-            match world::run(&run, &s, expect) {
-                Ok(c) => Ok(c.code()),
+            let code = match world::run(&run, &s, expect) {
+                Ok(c) => c.code(),
                 Err(world::WorldError::Startup(m)) => {
                     eprintln!("world: {m}");
-                    Ok(Exit::Startup.code())
+                    Exit::Startup.code()
                 }
                 Err(e) => {
                     eprintln!("world: {e}");
-                    Ok(Exit::Ipc.code())
+                    Exit::Ipc.code()
                 }
-            }
+            };
+            Ok(last_out(&run, code))
         }
         Some(Command::Agent {
             run,
@@ -143,18 +144,19 @@ pub fn dispatch(command: Option<Command>) -> Result<i32> {
                 Err(c) => return Ok(c),
             };
             crate::sched::apply(crate::sched::Policy::Batch, &format!("agent:{id}"));
-            match standoff_agents::shell::run_agent(
+            let code = match standoff_agents::shell::run_agent(
                 &run,
                 id,
                 Duration::from_millis(wait_ms),
                 StepKind::null_if(null_step),
             ) {
-                Ok(c) => Ok(c.code()),
+                Ok(c) => c.code(),
                 Err(e) => {
                     eprintln!("agent:{id}: {e}");
-                    Ok(e.exit().code())
+                    e.exit().code()
                 }
-            }
+            };
+            Ok(last_out(&run, code))
         }
         Some(Command::Estimator {
             run,
@@ -165,17 +167,18 @@ pub fn dispatch(command: Option<Command>) -> Result<i32> {
                 Ok(r) => r,
                 Err(c) => return Ok(c),
             };
-            match standoff_agents::shell::run_estimator(
+            let code = match standoff_agents::shell::run_estimator(
                 &run,
                 Duration::from_millis(wait_ms),
                 StepKind::null_if(null_step),
             ) {
-                Ok(c) => Ok(c.code()),
+                Ok(c) => c.code(),
                 Err(e) => {
                     eprintln!("estimator: {e}");
-                    Ok(e.exit().code())
+                    e.exit().code()
                 }
-            }
+            };
+            Ok(last_out(&run, code))
         }
         Some(Command::Record {
             run,
@@ -188,7 +191,8 @@ pub fn dispatch(command: Option<Command>) -> Result<i32> {
                 Err(c) => return Ok(c),
             };
             // `SCHED_IDLE` from its first tick on (`recorder::run`).
-            recorder::run(&run, &out, Duration::from_millis(wait_ms), StepKind::null_if(null_step))
+            let code = recorder::run(&run, &out, Duration::from_millis(wait_ms), StepKind::null_if(null_step));
+            code.map(|c| last_out(&run, c))
         }
         Some(Command::Plot { dir }) => {
             if let Some(code) = refuse_missing_run_dir(&dir) {
@@ -218,4 +222,15 @@ fn refuse_missing_run_dir(dir: &std::path::Path) -> Option<i32> {
     }
     eprintln!("standoff: {}: no such run directory", dir.display());
     Some(Exit::Invalid.code())
+}
+
+/// A role's last act, after its node is gone: if it was the run's last process, nothing of the
+/// run stays in shared memory (`service::remove_run_leftovers`; a no-op while any other node of
+/// the run exists). Each role checks after dropping its own node, so whichever checks last
+/// cleans, also when the launcher was killed outright and cannot.
+fn last_out(run: &RunId, code: i32) -> i32 {
+    if let Err(e) = service::remove_run_leftovers(run) {
+        eprintln!("standoff: run {run}: shared memory not cleaned: {e}");
+    }
+    code
 }

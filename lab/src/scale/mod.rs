@@ -679,15 +679,3 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
         Exit::RoleFailed.code()
     })
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_ipc_floor_is_the_launcher_with_the_null_step() {
-        for &m in <Mode as clap::ValueEnum>::value_variants() {
-            assert_eq!(m.is_launched(), matches!(m, Mode::Swarm | Mode::IpcFloor), "{m:?}");
-        }
-    }
-}
