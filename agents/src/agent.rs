@@ -16,17 +16,17 @@
 
 use standoff_bridge::wire::{self, Answer};
 use standoff_core::ellipse;
-use standoff_core::estimation::{Contribution, EstimationError};
+use standoff_core::estimation::{Contribution, EstimationError, Gaussian};
 use standoff_core::field::{self, GuidanceParams};
-use standoff_core::kinematics::{Limits, Pose};
+use standoff_core::kinematics::{self, Limits, Pose};
 use standoff_core::nalgebra::{Matrix2, Vector2};
 use standoff_core::phase::{self, PhaseParams};
 use standoff_core::sensor::Measurement;
 use standoff_protocol::msg::{MAX_AGENTS, State};
 
 use crate::filter::{BeginReport, PeerTrack, TrackFilter};
-use crate::inbox::PeerState;
-use crate::peers::PeerBook;
+use crate::inbox::{PeerState, PeerTrackWire};
+use crate::peers::{PeerAt, PeerBook};
 
 /// Which loiter pattern the agent builds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -86,7 +86,8 @@ impl Decision {
             sender,
             step,
             phase: self.answer.phase,
-            track: self.answer.posterior.map(Into::into),
+            next: self.answer.next.map(|p| [p.x, p.y]),
+            track: self.answer.team.map(|(k, g)| PeerTrackWire::new(k, &g)),
             degraded: self.answer.degraded,
         }
     }
@@ -173,9 +174,9 @@ impl Agent {
         Ok((report, c))
     }
 
-    /// Second half of step k: fuse the accepted contributions (sorted by sender id) and decide
-    /// the command. `alive_mask` lists the agents taking part in step k; `missed` says that a
-    /// listed contributor's message did not reach this agent.
+    /// Second half of step k (latency 0): fuse the accepted contributions (sorted by sender id)
+    /// and decide the command. `alive_mask` lists the agents taking part in step k; `missed`
+    /// says that a listed contributor's message did not reach this agent.
     pub fn decide(
         &mut self,
         step: u64,
@@ -184,11 +185,76 @@ impl Agent {
         raw: &[(Vector2<f64>, Measurement)],
         missed: bool,
     ) -> Decision {
-        let fused = parts.len() as u32;
         let post = self.filter.fuse(step, parts, raw, missed).ok();
+        let team = post.map(|g| (step, g));
+        self.steer(step, alive_mask, post, team, parts.len() as u32, Peers::Phases)
+    }
+
+    /// One whole step k with latency 1: fuse the team's information of k - 1 (`prev`, every
+    /// contributor's, the own included, sorted by sender id) into the team track, predict it
+    /// to k, add the own measurement of k for the guidance track, and decide from the peers'
+    /// positions at k (what they said of k in their states of k - 1). Returns the own
+    /// contribution of k, to broadcast, and the decision.
+    ///
+    /// A team step of k - 1 that reads peer tracks (degraded) first re-predicts k - 1 from
+    /// the own track of k - 2 merged with the peers' team tracks of k - 2 (they arrive with
+    /// their states of k - 1); the information of k - 1 then goes onto that base. With full
+    /// communication every team track is the same, the merge is the identity, and every
+    /// agent's team track is the centralized filter's.
+    pub fn step_one(
+        &mut self,
+        step: u64,
+        pose: Pose,
+        z: &Measurement,
+        alive_mask: u64,
+        prev: Option<Prev<'_>>,
+    ) -> (Option<Contribution>, Decision) {
+        self.pose = Some(pose);
+        let mut fused = 0;
+        if let Some(prev) = prev.filter(|_| step > 0) {
+            let k1 = step - 1;
+            self.tracks.clear();
+            if self.filter.wants_peer_tracks(k1) {
+                let bad = &mut self.bad_tracks;
+                self.peers.tracks_into(&mut self.tracks, |_| *bad += 1);
+            }
+            // The prediction of k - 1 stands unless peer tracks change its base or this agent
+            // did not predict k - 1 itself (it rejoins).
+            let begun = self.tracks.is_empty() && self.filter.prior_step() == Some(k1);
+            if begun || self.filter.begin_step(k1, &self.tracks).is_ok() {
+                let _ = self.filter.fuse(k1, prev.parts, prev.raw, prev.missed);
+                fused = prev.parts.len() as u32;
+            }
+        }
+        let team = self.filter.posterior().copied();
+        let c = match self.filter.begin_step(step, &[]) {
+            Ok(_) if !z.is_empty() => self.filter.contribution(pose.position(), z).ok(),
+            _ => None,
+        };
+        let guide = self.filter.local(c.as_ref().map(|c| (c, (pose.position(), *z)))).ok();
+        (c, self.steer(step, alive_mask, guide, team, fused, Peers::Positions))
+    }
+
+    /// Ellipse, phase control and guidance from the guidance track `post`, with the team track
+    /// `team` and the count `fused` for the answer; the peers' places on the ring come as
+    /// `peers` says.
+    fn steer(
+        &mut self,
+        step: u64,
+        alive_mask: u64,
+        post: Option<Gaussian>,
+        team: Option<(u64, Gaussian)>,
+        fused: u32,
+        peers: Peers,
+    ) -> Decision {
         let degraded = self.filter.degraded(step + 1);
         let reads_peer_tracks = self.filter.wants_peer_tracks(step + 1);
         let p = &self.params;
+        let next = |u1: f64, u2: f64| {
+            self.pose
+                .map(|pose| kinematics::arc(&pose, u1, u2, p.wind, p.ts).position())
+                .filter(|n| n.iter().all(|v| v.is_finite()))
+        };
         let answer = |u1: f64, u2: f64, phase: f64, M: Matrix2<f64>| Answer {
             u1,
             u2,
@@ -198,6 +264,8 @@ impl Agent {
             degraded,
             reads_peer_tracks,
             fused,
+            next: next(u1, u2),
+            team,
         };
         let hold = |why: String, phase: f64, M: Matrix2<f64>| Decision {
             answer: answer(p.v0, 0.0, phase, M),
@@ -220,10 +288,20 @@ impl Agent {
             Ok(a) => a,
             Err(e) => return hold(format!("phase: {e}"), f64::NAN, M),
         };
-        // Live peers' latest phases, in id order (the ring itself is ordered by phase). The own
-        // state is never recorded (`observe_peer`), so the book holds peers only.
+        // Live peers' phases, in id order (the ring itself is ordered by phase). The own state
+        // is never recorded (`observe_peer`), so the book holds peers only.
         self.peer_phases.clear();
-        self.peer_phases.extend(self.peers.phases(alive_mask));
+        match peers {
+            Peers::Phases => self.peer_phases.extend(self.peers.phases(alive_mask)),
+            Peers::Positions => {
+                let centre = g.position();
+                self.peer_phases
+                    .extend(self.peers.at_step(alive_mask, step).filter_map(|at| match at {
+                        PeerAt::Position(x) => phase::phase_angle(&M, Vector2::from(x) - centre).ok(),
+                        PeerAt::Phase(a) => Some(a),
+                    }));
+            }
+        }
         let v = phase::phase_speed(own_phase, &self.peer_phases, &p.phase, p.v0, &p.limits);
         match field::guidance(
             &pose,
@@ -243,4 +321,24 @@ impl Agent {
             Err(e) => hold(format!("guidance: {e}"), own_phase, M),
         }
     }
+}
+
+/// The team's information of the previous step, as [`Agent::step_one`] fuses it.
+#[derive(Debug, Clone, Copy)]
+pub struct Prev<'a> {
+    /// The accepted contributions of the listed contributors, the own included, in sender order.
+    pub parts: &'a [Contribution],
+    /// Their raw measurements (read only by a filter without a prediction).
+    pub raw: &'a [(Vector2<f64>, Measurement)],
+    /// A listed contributor's message did not arrive.
+    pub missed: bool,
+}
+
+/// Where the phase law finds its peers on the ring.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Peers {
+    /// Their broadcast phases of the previous step (latency 0).
+    Phases,
+    /// Their positions at this step, read on the own ellipse (latency 1).
+    Positions,
 }

@@ -76,6 +76,8 @@ pub struct TrackFilter {
     cfg: FilterConfig,
     posterior: Option<(u64, Gaussian)>,
     prior: Option<Gaussian>,
+    /// The step [`TrackFilter::begin_step`] last predicted to.
+    prior_at: Option<u64>,
     degraded_until: u64,
 }
 
@@ -95,6 +97,7 @@ impl TrackFilter {
             cfg,
             posterior: None,
             prior: None,
+            prior_at: None,
             degraded_until: 0,
         }
     }
@@ -112,6 +115,11 @@ impl TrackFilter {
     /// The prediction for the current step (after [`TrackFilter::begin_step`]).
     pub fn prior(&self) -> Option<&Gaussian> {
         self.prior.as_ref()
+    }
+
+    /// The step of the prediction (the last [`TrackFilter::begin_step`] that succeeded).
+    pub fn prior_step(&self) -> Option<u64> {
+        self.prior_at
     }
 
     /// Whether this node missed information recently.
@@ -150,6 +158,7 @@ impl TrackFilter {
     pub fn begin_step(&mut self, step: u64, peers: &[PeerTrack]) -> Result<BeginReport, EstimationError> {
         let mut report = BeginReport::default();
         self.prior = None;
+        self.prior_at = None;
         if let Some((s, _)) = self.posterior
             && s + 1 < step
         {
@@ -192,6 +201,7 @@ impl TrackFilter {
         if self.prior.is_none() {
             self.prior = self.cfg.prior;
         }
+        self.prior_at = Some(step);
         Ok(report)
     }
 
@@ -246,14 +256,7 @@ impl TrackFilter {
         if missed {
             self.mark_degraded(step);
         }
-        let total = Contribution::sum(parts);
-        let post = match self.prior {
-            Some(prior) if parts.is_empty() => Ok(prior),
-            Some(prior) => estimation::information_update(&prior, &total),
-            None => estimation::first_fix(self.cfg.model, &self.cfg.noise, raw)
-                .or_else(|_| estimation::fuse_fix(&total))
-                .and_then(|(p, P)| estimation::init_from_fix(p, &P, self.cfg.init_sigma_v)),
-        };
+        let post = self.update(parts, raw);
         let post = match post {
             Ok(g) => g,
             Err(e) => {
@@ -270,6 +273,36 @@ impl TrackFilter {
         }
         self.posterior = Some((step, post));
         Ok(post)
+    }
+
+    /// The prediction for the current step updated with `parts` (sorted by sender id); with no
+    /// prediction, the fused fix of their raw measurements `raw` (eqs 25-26). Changes nothing.
+    fn update(&self, parts: &[Contribution], raw: &[(Vector2<f64>, Measurement)]) -> Result<Gaussian, EstimationError> {
+        let total = Contribution::sum(parts);
+        match self.prior {
+            Some(prior) if parts.is_empty() => Ok(prior),
+            Some(prior) => estimation::information_update(&prior, &total),
+            None => estimation::first_fix(self.cfg.model, &self.cfg.noise, raw)
+                .or_else(|_| estimation::fuse_fix(&total))
+                .and_then(|(p, P)| estimation::init_from_fix(p, &P, self.cfg.init_sigma_v)),
+        }
+    }
+
+    /// The guidance track of latency 1: the prediction for the current step with this node's
+    /// own information of the step added (its peers' arrives a period later), or without a
+    /// prediction its own fix. The filter's state is not changed: the team track fuses
+    /// everyone's information of the step when it arrives ([`TrackFilter::fuse`]).
+    ///
+    /// # Errors
+    /// [`EstimationError`] when there is neither a prediction nor an own fix.
+    pub fn local(
+        &self,
+        own: Option<(&Contribution, (Vector2<f64>, Measurement))>,
+    ) -> Result<Gaussian, EstimationError> {
+        match own {
+            Some((c, raw)) => self.update(std::slice::from_ref(c), &[raw]),
+            None => self.update(&[], &[]),
+        }
     }
 
     /// The position covariance of the current posterior.

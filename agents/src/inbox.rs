@@ -122,7 +122,10 @@ pub struct PeerState {
     pub step: u64,
     /// Phase angle, rad.
     pub phase: f64,
-    /// The peer's posterior, when it has one (finite; checked to be a covariance when used).
+    /// Where the peer will be at `step + 1` ([`State::next`]), when it said.
+    pub next: Option<[f64; 2]>,
+    /// The peer's team track, when it has one and the receiver asked for it (finite; checked
+    /// to be a covariance when used).
     pub track: Option<PeerTrackWire>,
     /// The peer says its track is degraded.
     pub degraded: bool,
@@ -135,6 +138,8 @@ pub struct PeerState {
 /// and linear in the messages, and nothing unchecked reaches a filter.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PeerTrackWire {
+    /// The step of the track (the peer's `team_step`).
+    pub step: u64,
     /// Posterior `[x, y, vx, vy]`.
     pub mean: [f64; 4],
     /// Posterior covariance, row-major.
@@ -151,16 +156,18 @@ impl PeerTrackWire {
     }
 }
 
-impl From<Gaussian> for PeerTrackWire {
-    fn from(g: Gaussian) -> Self {
-        let (mean, cov) = wire::gaussian_to_wire(&g);
-        Self { mean, cov }
+impl PeerTrackWire {
+    /// The wire form of a track of `step`.
+    pub fn new(step: u64, g: &Gaussian) -> Self {
+        let (mean, cov) = wire::gaussian_to_wire(g);
+        Self { step, mean, cov }
     }
 }
 
 /// Checks a peer's `State` (any step up to `latest_step`, which is the newest that may exist):
-/// known sender, finite phase and, with `with_track`, a finite track, kept for a check as a
-/// covariance when used ([`PeerTrackWire`]). Without `with_track` (the receiver's own track is
+/// known sender, finite phase, a finite `next` position if it says it has one and, with
+/// `with_track`, a finite team track of a step no later than the state's, kept for a check as
+/// a covariance when used ([`PeerTrackWire`]). Without `with_track` (the receiver's own track is
 /// healthy, so it will not look at peers' tracks this step) the track is not read at all: a
 /// receiver then touches only the first cache line of each peer's state.
 ///
@@ -174,13 +181,30 @@ pub fn accept_state(m: &State, latest_step: u64, n_agents: u32, with_track: bool
     if !m.phase.is_finite() {
         return Err(Reject::NonFinite);
     }
-    let track = if with_track && wire::has_track(m) {
-        if !m.mean.iter().chain(m.cov.iter().flatten()).all(|v| v.is_finite()) {
+    let next = if m.flags & msg::state_flags::HAS_NEXT != 0 {
+        if !m.next.iter().all(|v| v.is_finite()) {
+            return Err(Reject::NonFinite);
+        }
+        Some(m.next)
+    } else {
+        None
+    };
+    let track = if with_track && m.flags & msg::state_flags::HAS_TEAM != 0 {
+        if m.team_step > m.step {
+            return Err(Reject::Future);
+        }
+        if !m
+            .team_mean
+            .iter()
+            .chain(m.team_cov.iter().flatten())
+            .all(|v| v.is_finite())
+        {
             return Err(Reject::NonFinite);
         }
         Some(PeerTrackWire {
-            mean: m.mean,
-            cov: m.cov,
+            step: m.team_step,
+            mean: m.team_mean,
+            cov: m.team_cov,
         })
     } else {
         None
@@ -189,6 +213,7 @@ pub fn accept_state(m: &State, latest_step: u64, n_agents: u32, with_track: bool
         sender: m.sender,
         step: m.step,
         phase: standoff_core::angle::wrap_2pi(m.phase),
+        next,
         track,
         degraded: wire::is_degraded(m),
     })

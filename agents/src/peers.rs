@@ -29,6 +29,17 @@ pub(crate) fn ids(mut mask: u64) -> impl Iterator<Item = usize> {
 struct Slot {
     step: u64,
     phase: f64,
+    /// Where the peer said it will be at `step + 1` (NaN when it did not say).
+    next: [f64; 2],
+}
+
+/// A peer as the latency-1 phase law sees it ([`PeerBook::at_step`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PeerAt {
+    /// Its position at the step (m), whose phase the receiver reads on its own ellipse.
+    Position([f64; 2]),
+    /// Only its latest phase (its state of the previous step did not come).
+    Phase(f64),
 }
 
 /// The latest state of every peer, by sender id.
@@ -75,6 +86,7 @@ impl PeerBook {
         *slot = Some(Slot {
             step: s.step,
             phase: s.phase,
+            next: s.next.unwrap_or([f64::NAN; 2]),
         });
         let bit = 1u64 << j;
         if s.track.is_some() || self.tracked & bit != 0 {
@@ -92,18 +104,31 @@ impl PeerBook {
             .filter(|a| a.is_finite())
     }
 
+    /// The peers in `mask` as the phase law sees them at `step`, in id order: where each said it
+    /// would be at `step` (from its state of `step - 1`), or else its latest phase.
+    pub fn at_step(&self, mask: u64, step: u64) -> impl Iterator<Item = PeerAt> + '_ {
+        ids(self.known & mask).filter_map(move |j| {
+            let s = self.slots[j]?;
+            if s.step + 1 == step && s.next[0].is_finite() {
+                Some(PeerAt::Position(s.next))
+            } else {
+                s.phase.is_finite().then_some(PeerAt::Phase(s.phase))
+            }
+        })
+    }
+
     /// Appends every peer track that is a valid covariance to `out`, in id order. A track that
     /// is not is dropped from the book (the state keeps its phase) and reported once to
     /// `refused` with its sender.
     pub fn tracks_into(&mut self, out: &mut Vec<PeerTrack>, mut refused: impl FnMut(u32)) {
         for j in ids(self.known & self.tracked) {
-            let (Some(p), Some(t)) = (self.slots[j], self.tracks[j]) else {
+            let (Some(_), Some(t)) = (self.slots[j], self.tracks[j]) else {
                 continue;
             };
             match t.gaussian() {
                 Ok(track) => out.push(PeerTrack {
                     sender: j as u32,
-                    step: p.step,
+                    step: t.step,
                     track,
                     degraded: self.degraded & (1 << j) != 0,
                 }),
@@ -126,6 +151,7 @@ mod tests {
             sender,
             step,
             phase,
+            next: None,
             track,
             degraded: false,
         }
@@ -134,6 +160,7 @@ mod tests {
     #[test]
     fn keeps_the_newest_state_and_its_track() {
         let good = PeerTrackWire {
+            step: 5,
             mean: [0.0; 4],
             cov: [
                 [1.0, 0.0, 0.0, 0.0],
@@ -161,6 +188,7 @@ mod tests {
     #[test]
     fn refuses_an_invalid_track_once() {
         let bad = PeerTrackWire {
+            step: 1,
             mean: [0.0; 4],
             cov: [
                 [-1.0, 0.0, 0.0, 0.0],

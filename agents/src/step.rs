@@ -23,7 +23,7 @@ use standoff_core::sensor::Measurement;
 use standoff_protocol::msg::{ESTIMATOR_ID, Obs, State, StepKind, Track};
 use standoff_protocol::scenario::Scenario;
 
-use crate::agent::Agent;
+use crate::agent::{Agent, Prev};
 use crate::config;
 use crate::filter::{PeerTrack, TrackFilter};
 use crate::inbox::PeerState;
@@ -96,6 +96,11 @@ pub trait AgentStep: Step + Sized {
 
     /// The FUSE half: fuse the listed contributions, decide, and answer.
     fn answer(&mut self, f: &FuseInput<'_>) -> State;
+
+    /// Latency 1, the whole step of the observation `o` (step k = `f.step`): fuse the team's
+    /// information of k - 1 (`f.parts`, the own included; empty at k = 0), measure k, decide;
+    /// returns the own information of k to broadcast and the answer.
+    fn one_wake(&mut self, o: &Obs, f: &FuseInput<'_>) -> (Option<InfoContent>, State);
 }
 
 /// The estimator's step: predict at MEASURE, fuse into the published track at FUSE.
@@ -158,6 +163,25 @@ impl AgentStep for Agent {
     fn answer(&mut self, f: &FuseInput<'_>) -> State {
         let d = self.decide(f.step, f.alive_mask, f.parts, f.raw, f.missed);
         d.to_wire(f.step, self.params().id, f.rejected + self.bad_tracks())
+    }
+
+    fn one_wake(&mut self, o: &Obs, f: &FuseInput<'_>) -> (Option<InfoContent>, State) {
+        let (pose, z) = wire::obs_from_wire(o);
+        let prev = Prev {
+            parts: f.parts,
+            raw: f.raw,
+            missed: f.missed,
+        };
+        let (c, d) = self.step_one(o.step, pose, &z, f.alive_mask, Some(prev));
+        let info = c.map(|contribution| InfoContent {
+            contribution,
+            origin: pose.position(),
+            z,
+        });
+        (
+            info,
+            d.to_wire(o.step, self.params().id, f.rejected + self.bad_tracks()),
+        )
     }
 }
 
@@ -245,6 +269,8 @@ impl NullStep {
             degraded: false,
             reads_peer_tracks: false,
             fused: 0,
+            next: None,
+            team: None,
         };
         Self {
             info: InfoContent {
@@ -292,6 +318,16 @@ impl AgentStep for NullStep {
             rejected: f.rejected,
             ..self.blank
         }
+    }
+
+    fn one_wake(&mut self, o: &Obs, f: &FuseInput<'_>) -> (Option<InfoContent>, State) {
+        let st = State {
+            step: o.step,
+            fused: f.parts.len() as u32,
+            rejected: f.rejected,
+            ..self.blank
+        };
+        (Some(self.info), st)
     }
 }
 

@@ -204,8 +204,12 @@ pub struct Answer {
     pub degraded: bool,
     /// The next measurement reads the peers' tracks ([`state_flags::READS_PEER_TRACKS`]).
     pub reads_peer_tracks: bool,
-    /// Contributions fused in the step.
+    /// Contributions fused in the step (into the team track).
     pub fused: u32,
+    /// Where the robot will be at the next step under this command.
+    pub next: Option<Vector2<f64>>,
+    /// The team track and its step (every contribution of that step fused).
+    pub team: Option<(u64, Gaussian)>,
 }
 
 /// The `State` message of agent `sender` for step `step`, with the sender's count of refused
@@ -216,13 +220,20 @@ pub fn state_message(step: u64, sender: u32, a: &Answer, rejected: u32) -> State
         .posterior
         .as_ref()
         .map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), gaussian_to_wire);
+    let (team_mean, team_cov) = a
+        .team
+        .as_ref()
+        .map_or(([f64::NAN; 4], [[f64::NAN; 4]; 4]), |(_, g)| gaussian_to_wire(g));
+    let next = a.next.map_or([f64::NAN; 2], |p| [p.x, p.y]);
     let flag = |on: bool, bit: u32| if on { bit } else { 0 };
     State {
         step,
         sender,
         flags: flag(a.posterior.is_some(), state_flags::HAS_TRACK)
             | flag(a.degraded, state_flags::DEGRADED)
-            | flag(a.reads_peer_tracks, state_flags::READS_PEER_TRACKS),
+            | flag(a.reads_peer_tracks, state_flags::READS_PEER_TRACKS)
+            | flag(a.team.is_some(), state_flags::HAS_TEAM)
+            | flag(a.next.is_some(), state_flags::HAS_NEXT),
         u1: a.u1,
         u2: a.u2,
         phase: a.phase,
@@ -231,6 +242,10 @@ pub fn state_message(step: u64, sender: u32, a: &Answer, rejected: u32) -> State
         cov,
         rejected,
         fused: a.fused,
+        next,
+        team_step: a.team.map_or(0, |(k, _)| k),
+        team_mean,
+        team_cov,
     }
 }
 
@@ -256,6 +271,11 @@ pub fn answer_from_wire(m: &State) -> Result<Answer, EstimationError> {
     } else {
         None
     };
+    let team = if m.flags & state_flags::HAS_TEAM != 0 {
+        Some((m.team_step, gaussian_from_wire(&m.team_mean, &m.team_cov)?))
+    } else {
+        None
+    };
     Ok(Answer {
         u1: m.u1,
         u2: m.u2,
@@ -265,6 +285,8 @@ pub fn answer_from_wire(m: &State) -> Result<Answer, EstimationError> {
         degraded: is_degraded(m),
         reads_peer_tracks: m.flags & state_flags::READS_PEER_TRACKS != 0,
         fused: m.fused,
+        next: (m.flags & state_flags::HAS_NEXT != 0).then(|| Vector2::from(m.next)),
+        team,
     })
 }
 
@@ -323,6 +345,9 @@ pub fn telemetry_row(step: u64, t: f64, agent: u32, alive: bool, truth: &Truth, 
         rejected: state.map_or(0, |s| s.rejected),
         fused: state.map_or(0, |s| if s.step == step { s.fused } else { 0 }),
         _pad: 0,
+        team_step: state.map_or(0, |s| s.team_step),
+        team: state.map_or(nan4, |s| s.team_mean),
+        team_cov: state.map_or([nan4; 4], |s| s.team_cov),
     }
 }
 
@@ -408,9 +433,13 @@ mod tests {
             m in proptest::array::uniform4(finite()),
             posterior in proptest::option::of(gaussian()),
             degraded: bool, reads_peer_tracks: bool, fused: u32, rejected: u32,
+            next in proptest::option::of((finite(), finite())),
+            team in proptest::option::of((0..1000_u64, gaussian())),
         ) {
+            let next = next.map(|(x, y)| Vector2::new(x, y));
             let a = Answer {
                 u1, u2, phase, M: Matrix2::from_row_slice(&m), posterior, degraded, reads_peer_tracks, fused,
+                next, team,
             };
             let s = state_message(9, 4, &a, rejected);
             prop_assert_eq!((s.step, s.sender, s.rejected), (9, 4, rejected));
@@ -437,6 +466,8 @@ mod tests {
             degraded: true,
             reads_peer_tracks: true,
             fused: 0,
+            next: None,
+            team: None,
         };
         let s = state_message(0, 0, &a, 0);
         assert_eq!(s.flags, state_flags::DEGRADED | state_flags::READS_PEER_TRACKS);
@@ -494,12 +525,15 @@ mod tests {
             degraded: false,
             reads_peer_tracks: false,
             fused: 3,
+            next: Some(Vector2::new(30.0, 40.0)),
+            team: Some((11, g)),
         };
         let s = state_message(12, 2, &a, 1);
         let r = telemetry_row(12, 12.0, 2, true, &truth, Some(&s));
         assert_eq!(truth_from_row(&r), truth);
         assert_eq!((r.alive, r.est, r.cov, r.m, r.phase), (1, s.mean, s.cov, s.m, 2.0));
         assert_eq!((r.flags, r.rejected, r.fused), (s.flags, 1, 3));
+        assert_eq!((r.team_step, r.team, r.team_cov), (11, s.team_mean, s.team_cov));
         // An answer of an earlier step: its estimate, no contribution fused now.
         let late = telemetry_row(13, 13.0, 2, false, &truth, Some(&s));
         assert_eq!((late.alive, late.fused, late.est), (0, 0, s.mean));

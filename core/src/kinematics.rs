@@ -107,6 +107,29 @@ pub fn integrate(pose: &Pose, u1: f64, u2: f64, wind: Vector2<f64>, dt: f64, sub
     }
 }
 
+/// The exact solution of eq. (1) over `dt` with the commands held: a circular arc plus the
+/// wind drift `W dt` (a straight line when `u2 = 0`), with the heading wrapped into `[0, 2pi)`.
+///
+/// Written as `u1 dt sinc(a/2) (cos, sin)(psi + a/2)` with `a = u2 dt`, so it stays accurate
+/// as `u2` goes to zero (the radius form `u1/u2 (sin(psi+a) - sin psi)` cancels). An agent
+/// uses it to say where it will be at the next step; one evaluation costs two `sin_cos`.
+pub fn arc(pose: &Pose, u1: f64, u2: f64, wind: Vector2<f64>, dt: f64) -> Pose {
+    let half = 0.5 * u2 * dt;
+    // sin(h)/h, with its Taylor series where the quotient loses digits.
+    let sinc = if half.abs() < 1e-4 {
+        1.0 - half * half / 6.0
+    } else {
+        half.sin() / half
+    };
+    let chord = u1 * dt * sinc;
+    let (s, c) = (pose.psi + half).sin_cos();
+    Pose {
+        x: pose.x + chord * c + wind.x * dt,
+        y: pose.y + chord * s + wind.y * dt,
+        psi: wrap_2pi(pose.psi + u2 * dt),
+    }
+}
+
 /// One Euler-style stage `p + h k` of the RK4 scheme (heading left unwrapped).
 fn advance(p: &Pose, k: &[f64; 3], h: f64) -> Pose {
     Pose {
@@ -158,6 +181,32 @@ mod tests {
             assert!((got.y - want.y).abs() < 1e-7, "y {} vs {}", got.y, want.y);
             assert!(angle_close(got.psi, want.psi, 1e-12));
             assert!((0.0..TAU).contains(&got.psi));
+        }
+    }
+
+    /// The closed form the agents use is the radius form of the arc (a second formulation)
+    /// and RK4's limit, down to turn rates where the radius form cancels.
+    #[test]
+    fn the_arc_is_the_exact_solution() {
+        let w = Vector2::new(-2.0, 6.5);
+        for &(psi, u1, u2) in &[
+            (0.3, 20.0, 0.2),
+            (4.0, 15.0, -0.19),
+            (2.0, 25.0, 0.0),
+            (6.1, 18.0, 3e-5),
+        ] {
+            let p0 = Pose {
+                x: -50.0,
+                y: 700.0,
+                psi,
+            };
+            let got = arc(&p0, u1, u2, w, 1.0);
+            let want = exact(&p0, u1, u2, w, 1.0);
+            let rk4 = integrate(&p0, u1, u2, w, 1.0, 50);
+            for (a, b) in [(got.x, want.x), (got.y, want.y), (got.x, rk4.x), (got.y, rk4.y)] {
+                assert!((a - b).abs() < 1e-9, "{a} vs {b} at u2 = {u2}");
+            }
+            assert!(angle_close(got.psi, want.psi, 1e-14) && (0.0..TAU).contains(&got.psi));
         }
     }
 

@@ -99,6 +99,10 @@ fn blank_state(step: u64, sender: u32) -> State {
         cov: [[0.0; 4]; 4],
         rejected: 0,
         fused: 0,
+        next: [0.0; 2],
+        team_step: 0,
+        team_mean: [0.0; 4],
+        team_cov: [[0.0; 4]; 4],
     }
 }
 

@@ -224,6 +224,37 @@ columns! {
         PYVy = "p_yvy" => Real(r.cov[1][3]),
         /// Covariance (vx, vy).
         PVxVy = "p_vxvy" => Real(r.cov[2][3]),
+        /// The step of the agent's team track (k - 1 with latency 1, k with latency 0; 0 and
+        /// NaN `team_*` without one).
+        TeamStep = "team_step" => Count(r.team_step),
+        /// Team track x, m: every contribution of `team_step` fused.
+        TeamX = "team_x" => Real(r.team[0]),
+        /// Team track y, m.
+        TeamY = "team_y" => Real(r.team[1]),
+        /// Team track vx, m/s.
+        TeamVx = "team_vx" => Real(r.team[2]),
+        /// Team track vy, m/s.
+        TeamVy = "team_vy" => Real(r.team[3]),
+        /// Team covariance (x, x), m^2.
+        TeamPXx = "team_p_xx" => Real(r.team_cov[0][0]),
+        /// Team covariance (x, y), m^2.
+        TeamPXy = "team_p_xy" => Real(r.team_cov[0][1]),
+        /// Team covariance (y, y), m^2.
+        TeamPYy = "team_p_yy" => Real(r.team_cov[1][1]),
+        /// Team covariance (vx, vx), (m/s)^2.
+        TeamPVxVx = "team_p_vxvx" => Real(r.team_cov[2][2]),
+        /// Team covariance (vy, vy), (m/s)^2.
+        TeamPVyVy = "team_p_vyvy" => Real(r.team_cov[3][3]),
+        /// Team covariance (x, vx).
+        TeamPXVx = "team_p_xvx" => Real(r.team_cov[0][2]),
+        /// Team covariance (x, vy).
+        TeamPXVy = "team_p_xvy" => Real(r.team_cov[0][3]),
+        /// Team covariance (y, vx).
+        TeamPYVx = "team_p_yvx" => Real(r.team_cov[1][2]),
+        /// Team covariance (y, vy).
+        TeamPYVy = "team_p_yvy" => Real(r.team_cov[1][3]),
+        /// Team covariance (vx, vy).
+        TeamPVxVy = "team_p_vxvy" => Real(r.team_cov[2][3]),
     }
 }
 

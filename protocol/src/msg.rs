@@ -29,6 +29,11 @@ pub mod tick_kind {
     pub const FUSE: u32 = 2;
     /// The run is over; every role exits.
     pub const STOP: u32 = 3;
+    /// Latency 1 (one wake-up per step): step k begins. The agents' observations of k and the
+    /// relays of every message of step k - 1 are out; `contributor_mask` lists the `Info`s of
+    /// k - 1 the world saw. Agents answer with their `Info` and `State` of k. After the last
+    /// step a FUSE tick of it lets the estimator fuse the last relayed information.
+    pub const STEP: u32 = 4;
 }
 
 /// The world's clock, broadcast to every role.
@@ -46,8 +51,9 @@ pub struct Tick {
     pub n_agents: u32,
     /// Bit i set: agent i takes part in step k (alive, answering, not hung).
     pub alive_mask: u64,
-    /// FUSE only: bit i set: the world saw agent i's `Info` for step k. Every receiver fuses
-    /// exactly these, so all agents fuse the same set whatever the arrival order.
+    /// FUSE: bit i set: the world saw agent i's `Info` for step k; STEP: for step k - 1.
+    /// Every receiver fuses exactly these, so all agents fuse the same set whatever the
+    /// arrival order.
     pub contributor_mask: u64,
     /// Sender id (always [`WORLD_ID`]).
     pub sender: u32,
@@ -121,10 +127,11 @@ pub struct Info {
 }
 
 /// An agent's answer for step k: its command (to the world), its phase and ellipse (to peers
-/// for phase control) and its track (to peers for conservative re-synchronisation).
+/// for phase control), its track (to peers for conservative re-synchronisation) and its team
+/// track (telemetry).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("standoff::State/v1")]
+#[type_name("standoff::State/v2")]
 pub struct State {
     /// Step this answer belongs to.
     pub step: u64,
@@ -141,14 +148,27 @@ pub struct State {
     pub phase: f64,
     /// The agent's ellipse transform M (row-major); the pattern is x^T (M M^T)^-1 x = r_d^2.
     pub m: [[f64; 2]; 2],
-    /// Posterior target state `[x, y, vx, vy]` after the update of this step.
+    /// Posterior target state `[x, y, vx, vy]` after the update of this step: the guidance
+    /// track (with latency 1 the team track of k - 1 predicted to k plus the own measurement
+    /// of k; with latency 0 the team track of k).
     pub mean: [f64; 4],
     /// Posterior covariance, row-major.
     pub cov: [[f64; 4]; 4],
     /// Peer messages this agent rejected so far (non-finite, non-PSD, stale, unknown sender).
     pub rejected: u32,
-    /// Contributions fused in this step.
+    /// Contributions fused in this step (into the team track of `team_step`).
     pub fused: u32,
+    /// Where the robot will be at step + 1 under this command (m): its pose of this step
+    /// carried over the period with the command held and the known wind. Peers read their
+    /// phase at step + 1 from it (latency 1).
+    pub next: [f64; 2],
+    /// The step of the team track (k - 1 with latency 1, k with latency 0; meaningful with
+    /// [`state_flags::HAS_TEAM`]).
+    pub team_step: u64,
+    /// The team track: every contribution of `team_step` fused, `[x, y, vx, vy]`.
+    pub team_mean: [f64; 4],
+    /// Its covariance, row-major.
+    pub team_cov: [[f64; 4]; 4],
 }
 
 /// Flags of [`State`].
@@ -163,6 +183,10 @@ pub mod state_flags {
     /// send its next observation ahead of the MEASURE tick (`docs/architecture.md`, "One
     /// barrier per step").
     pub const READS_PEER_TRACKS: u32 = 4;
+    /// The agent has a team track; `team_step`, `team_mean`, `team_cov` are meaningful.
+    pub const HAS_TEAM: u32 = 8;
+    /// `next` is meaningful (the agent knew its pose and has a command).
+    pub const HAS_NEXT: u32 = 16;
 }
 
 /// The estimator's track, for the recorder.
@@ -261,7 +285,7 @@ pub struct Hello {
 /// truth) from the agent's [`State`]; the recorder writes it as a `telemetry.csv` row.
 #[derive(Debug, Clone, Copy, ZeroCopySend, serde::Serialize)]
 #[repr(C)]
-#[type_name("standoff::TelemetryRow/v1")]
+#[type_name("standoff::TelemetryRow/v2")]
 pub struct TelemetryRow {
     /// Step k.
     pub step: u64,
@@ -293,6 +317,12 @@ pub struct TelemetryRow {
     pub fused: u32,
     /// Padding to keep the layout explicit.
     pub _pad: u32,
+    /// The step of the agent's team track (NaN columns without [`state_flags::HAS_TEAM`]).
+    pub team_step: u64,
+    /// The agent's team track `[x, y, vx, vy]` of `team_step`.
+    pub team: [f64; 4],
+    /// Its covariance (row-major).
+    pub team_cov: [[f64; 4]; 4],
 }
 
 /// Something the world noticed or did, for the recorder's summary and the launcher's report.

@@ -44,6 +44,11 @@ struct Progress {
     participating: bool,
     /// The newest observation received and not measured yet.
     obs: Option<Obs>,
+    /// The scenario's `[comms] latency`: 0, two ticks per step; 1, one STEP tick.
+    latency: u32,
+    /// The pose of the last observation (latency 1: a step without its observation decides
+    /// from it).
+    pose: [f64; 3],
 }
 
 /// Runs agent `id` with the step `S` until the world stops.
@@ -56,6 +61,11 @@ pub(super) fn run<S: AgentStep>(mut c: Common, s: &Scenario, run: &RunId) -> Res
         own: None,
         participating: false,
         obs: None,
+        latency: s.comms.latency,
+        pose: {
+            let a = &s.agents[id as usize];
+            [a.position[0], a.position[1], a.heading_deg.to_radians()]
+        },
     };
     c.greeter.say(None);
     loop {
@@ -75,6 +85,7 @@ pub(super) fn run<S: AgentStep>(mut c: Common, s: &Scenario, run: &RunId) -> Res
         // tick: measure now unless the measurement reads peer tracks (then the tick, after the
         // world's state relay, starts it).
         if let Some(o) = at.obs
+            && at.latency == 0
             && at.participating
             && at.last_step.is_some_and(|s| s + 1 == o.step)
             && at.own.is_none_or(|(s, _)| s < o.step)
@@ -95,6 +106,12 @@ fn on_tick<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Progr
             profile::report(&format!("agent:{id}"), at.last_step.map_or(0, |s| s + 1));
             return Some(Exit::Ok);
         }
+        tick_kind::STEP if me => {
+            at.participating = true;
+            one_wake(c, p, step, at, t);
+        }
+        // Latency 1: only the estimator fuses the last step.
+        tick_kind::FUSE if at.latency == 1 => {}
         // Measured when its observation arrived (`run`).
         tick_kind::MEASURE if me && at.own.is_some_and(|(s, _)| s == k) => {}
         tick_kind::MEASURE if me => {
@@ -143,7 +160,7 @@ fn on_tick<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Progr
             profile::add(Part::SendState, mark);
             at.last_step = Some(k);
         }
-        tick_kind::MEASURE | tick_kind::FUSE => {
+        tick_kind::MEASURE | tick_kind::FUSE | tick_kind::STEP => {
             // Not (or no longer) a participant: ask to (re)join.
             if at.participating {
                 at.participating = false;
@@ -154,6 +171,62 @@ fn on_tick<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Progr
         _ => {}
     }
     None
+}
+
+/// Latency 1, step k in one wake-up: the team's information of k - 1 and the peers' states of
+/// k - 1 from the world's relays, the own observation of k; the answer (`Info`, then `State`,
+/// then one wake-up of the world).
+fn one_wake<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Progress, t: &Tick) {
+    let (k, id) = (t.step, c.id);
+    let mark = profile::now();
+    // The team step of k - 1 merges peer tracks only when degraded: read them only then.
+    let with_tracks = k > 0 && step.wants_peer_tracks(k - 1);
+    c.drain_states(k, with_tracks, |s| step.observe_peer(s));
+    let mark = profile::add(Part::StateRelay, mark);
+    let mine = match at.own {
+        Some((s, ctr)) if s + 1 == k => ctr,
+        _ => None,
+    };
+    let missed = if k > 0 {
+        c.take_contributions(k - 1, t.contributor_mask, Some((id, mine)), step.wants_raw())
+    } else {
+        c.clear_contributions();
+        false
+    };
+    let mark = profile::add(Part::InfoRelay, mark);
+    receive_newest(&p.obs, &mut at.obs);
+    let o = match at.obs.filter(|o| o.step == k) {
+        Some(o) => {
+            at.obs = None;
+            at.pose = o.pose;
+            o
+        }
+        None => {
+            // Kept if it is of a later step (a lagging agent in realtime mode).
+            at.obs = at.obs.filter(|o| o.step > k);
+            eprintln!("agent:{id}: no observation for step {k}");
+            Obs {
+                step: k,
+                agent: id,
+                flags: 0,
+                pose: at.pose,
+                range: f64::NAN,
+                bearing: f64::NAN,
+            }
+        }
+    };
+    let (mine, st) = step.one_wake(&o, &c.fuse_input(t, missed));
+    let mark = profile::add(Part::Decide, mark);
+    if let Err(e) = p.info.send_copy(wire::info_message(k, id, mine)) {
+        eprintln!("agent:{id}: info for step {k} not sent: {e:?}");
+    }
+    if let Err(e) = p.state.send_copy(st) {
+        eprintln!("agent:{id}: state for step {k} not sent: {e:?}");
+    }
+    c.greeter.world().wake_as(id);
+    profile::add(Part::SendState, mark);
+    at.own = Some((k, mine));
+    at.last_step = Some(k);
 }
 
 /// Reads every queued observation into `newest`, keeping the one of the latest step (an older

@@ -167,6 +167,12 @@ impl Common {
         self.pending_info.clear();
     }
 
+    /// Empties the contributions (a step with nothing to fuse).
+    pub fn clear_contributions(&mut self) {
+        self.contributions.clear();
+        self.raw.clear();
+    }
+
     /// Accepted contributions of step k from the listed contributors, in sender id order, into
     /// `self.contributions` and, `with_raw`, `self.raw` (else left empty). Returns whether a
     /// listed contributor's message is missing here.

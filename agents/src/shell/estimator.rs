@@ -1,17 +1,18 @@
 //! The estimator's loop: the agents' filter without a body, around any [`EstimatorStep`];
-//! publishes the swarm's track.
+//! publishes the swarm's track: the team track, with latency 1 one step after its step.
 
+use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;
 use standoff_protocol::exit::Exit;
-use standoff_protocol::msg::{self, tick_kind};
+use standoff_protocol::msg::{self, Tick, Track, tick_kind};
 use standoff_protocol::scenario::Scenario;
-use standoff_protocol::service::{Qos, RunId, Waker, names};
+use standoff_protocol::service::{Ipc, Qos, RunId, Waker, names};
 use standoff_protocol::topic;
 
 use super::ShellError;
 use super::common::Common;
 use crate::inbox::Reject;
-use crate::step::EstimatorStep;
+use crate::step::{EstimatorStep, FuseInput};
 
 /// Runs the estimator with the step `S` until the world stops.
 pub(super) fn run<S: EstimatorStep>(mut c: Common, s: &Scenario, run: &RunId) -> Result<Exit, ShellError> {
@@ -39,32 +40,55 @@ pub(super) fn run<S: EstimatorStep>(mut c: Common, s: &Scenario, run: &RunId) ->
         greeted = true;
         for t in &batch {
             let k = t.step;
-            match t.kind {
-                tick_kind::STOP => return Ok(Exit::Ok),
-                tick_kind::MEASURE => {
-                    let with_tracks = step.wants_peer_tracks(k);
-                    c.drain_states(k, with_tracks, |p| step.observe_peer(p));
-                    let rej = &mut c.rej;
-                    if let Err(e) = step.predict(k, |sender| rej.reject(sender, "state track", Reject::NotPsd)) {
-                        c.note(format_args!("estimator: step {k}: {e}"));
-                    }
-                }
-                tick_kind::FUSE => {
-                    let missed = c.take_contributions(k, t.contributor_mask, None, step.wants_raw());
-                    match step.track(&c.fuse_input(t, missed)) {
-                        Ok(track) => {
-                            let _ = track_pub.send_copy(track);
-                            // The world keeps the estimator within a few steps: tell it on the
-                            // flow channel (it listens there only while it waits for us). The
-                            // recorder reads the tracks when the world wakes it.
-                            wake_flow.wake();
-                        }
-                        Err(e) => c.note(format_args!("estimator: step {k}: {e}")),
-                    }
+            match (t.kind, s.comms.latency) {
+                (tick_kind::STOP, _) => return Ok(Exit::Ok),
+                (tick_kind::MEASURE, 0) => predict(&mut c, &mut step, k, k),
+                (tick_kind::FUSE, _) => publish(&mut c, &mut step, t, k, &track_pub, &wake_flow),
+                // Latency 1: step k brings the team's information of k - 1.
+                (tick_kind::STEP, _) if k > 0 => {
+                    predict(&mut c, &mut step, k, k - 1);
+                    publish(&mut c, &mut step, t, k - 1, &track_pub, &wake_flow);
                 }
                 _ => {}
             }
         }
         c.recycle(batch);
+    }
+}
+
+/// Reads the peers' states of steps before `before` and predicts the track to `to`, merging
+/// their tracks when degraded.
+fn predict<S: EstimatorStep>(c: &mut Common, step: &mut S, before: u64, to: u64) {
+    let with_tracks = step.wants_peer_tracks(to);
+    c.drain_states(before, with_tracks, |p| step.observe_peer(p));
+    let rej = &mut c.rej;
+    if let Err(e) = step.predict(to, |sender| rej.reject(sender, "state track", Reject::NotPsd)) {
+        c.note(format_args!("estimator: step {to}: {e}"));
+    }
+}
+
+/// Fuses the contributions of step `k` the tick `t` lists and publishes the track of `k`.
+fn publish<S: EstimatorStep>(
+    c: &mut Common,
+    step: &mut S,
+    t: &Tick,
+    k: u64,
+    track_pub: &Publisher<Ipc, Track, ()>,
+    wake_flow: &Waker,
+) {
+    let missed = c.take_contributions(k, t.contributor_mask, None, step.wants_raw());
+    let input = FuseInput {
+        step: k,
+        ..c.fuse_input(t, missed)
+    };
+    match step.track(&input) {
+        Ok(track) => {
+            let _ = track_pub.send_copy(track);
+            // The world keeps the estimator within a few steps: tell it on the flow channel (it
+            // listens there only while it waits for us). The recorder reads the tracks when
+            // the world wakes it.
+            wake_flow.wake();
+        }
+        Err(e) => c.note(format_args!("estimator: step {k}: {e}")),
     }
 }

@@ -296,6 +296,19 @@ pub struct Fault {
     pub duration: f64,
 }
 
+/// The simulated radio between the agents.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Comms {
+    /// Steps a peer message takes to arrive: `1` (default), a real radio's latency of one
+    /// period and one wake-up per agent and step; `0`, instant fusion (the paper's assumption,
+    /// two wake-ups per step). `docs/scenario.md`, "Comms".
+    pub latency: u32,
+}
+
+/// Latencies `[comms] latency` accepts.
+pub const LATENCIES: [u32; 2] = [0, 1];
+
 /// Timing of the processes (wall clock; never enters the math).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -339,12 +352,14 @@ pub struct Scenario {
     pub agents: Vec<AgentSpec>,
     /// Planned faults.
     pub faults: Vec<Fault>,
+    /// The radio between the agents.
+    pub comms: Comms,
     /// Process timing.
     pub timing: Timing,
 }
 
 /// Format version of the bincode scenario blob; readers refuse others.
-pub const BLOB_VERSION: u32 = 1;
+pub const BLOB_VERSION: u32 = 2;
 
 impl Scenario {
     /// The last step K (`duration / ts`, rounded): a run steps k = 0..=K, so it has K + 1
@@ -479,6 +494,15 @@ impl Scenario {
         }
         if !(self.guidance.k.is_finite() && self.guidance.k >= 0.0) {
             bad("guidance.k", format!("must be >= 0, got {}", self.guidance.k));
+        }
+        if !LATENCIES.contains(&self.comms.latency) {
+            bad(
+                "comms.latency",
+                format!(
+                    "must be 0 (instant fusion) or 1 (one period, one wake-up per step), got {}",
+                    self.comms.latency
+                ),
+            );
         }
         if self.agents.is_empty() {
             bad(
@@ -625,6 +649,7 @@ fn default_agent() -> AgentSpec {
 /// Embedded scenarios: (name, TOML text).
 pub const EMBEDDED: &[(&str, &str)] = &[
     ("paper", include_str!("../../scenarios/paper.toml")),
+    ("paper-original", include_str!("../../scenarios/paper-original.toml")),
     ("single-robot", include_str!("../../scenarios/single-robot.toml")),
     (
         "four-robots-wind",

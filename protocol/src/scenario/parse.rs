@@ -156,6 +156,12 @@ pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
         ),
     };
     r.unknown(g, "guidance", &["standoff", "lambda", "k", "feedforward", "pattern"]);
+    let cm = r.table(root, "", "comms", &empty);
+    let latency = r.uint(cm, "comms", "latency", 1);
+    let comms = Comms {
+        latency: u32::try_from(latency).unwrap_or(u32::MAX),
+    };
+    r.unknown(cm, "comms", &["latency"]);
     let tm = r.table(root, "", "timing", &empty);
     let timing = Timing {
         mode: r.choice(
@@ -231,6 +237,7 @@ pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
             "sensor",
             "estimator",
             "guidance",
+            "comms",
             "timing",
             "agents",
             "faults",
@@ -252,6 +259,7 @@ pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
         guidance,
         agents,
         faults,
+        comms,
         timing,
     })
 }

@@ -164,6 +164,8 @@ fn run_with<P: Physics>(run: &RunId, scenario: &Scenario, expect: Expect) -> Res
         answered: 0,
         next_ahead: 0,
         send_ahead: false,
+        info_seen: 0,
+        prev_contributors: 0,
         counters: Counters::default(),
     };
     w.startup()?;
@@ -209,6 +211,10 @@ struct Shell<P: Physics> {
     next_ahead: u64,
     /// This step's answers may be followed at once by the next observation.
     send_ahead: bool,
+    /// Latency 1: the agents whose `Info` of the current step came (so far).
+    info_seen: u64,
+    /// Latency 1: the agents whose `Info` of the previous step came (the STEP tick lists them).
+    prev_contributors: u64,
     counters: Counters,
 }
 
@@ -415,6 +421,15 @@ impl<P: Physics> Shell<P> {
         self.answered
     }
 
+    /// Latency 1: reads both uplinks; an agent has answered step k when its `State` of k is in.
+    /// The states are read first: an agent sends its `Info` before its `State`, so the `Info`
+    /// of every answer seen is in by the time the `Info` uplink is read.
+    fn drain_answers(&mut self) -> u64 {
+        let answered = self.drain_state();
+        self.info_seen |= self.drain_info();
+        answered
+    }
+
     /// Broadcasts what the uplink brought since the last relay as one slice, sorted by
     /// (step, sender), before the tick that makes the receivers read it.
     fn relay<T: Copy + std::fmt::Debug + ZeroCopySend>(
@@ -508,48 +523,14 @@ impl<P: Physics> Shell<P> {
             }
             self.refresh_keys();
             self.answered = 0;
-            // Agents that received their observation of this step during the previous one.
-            let ahead = std::mem::take(&mut self.next_ahead);
-            // Robots observed ahead get what was drawn then; the others draw now.
-            self.world.observe_into(&mut self.observations);
-            for i in 0..self.members.len() {
-                if mask & !ahead & (1 << i) != 0 {
-                    let (pose, m) = (self.world.pose(i), self.observations[i]);
-                    self.send_obs(i, k, pose, m);
-                }
-            }
-            let measure_t0 = Instant::now();
-            // Agents that have their observation are measuring already (or done). The tick
-            // wakes the swarm when none has (the first steps, a fault due), and otherwise only
-            // the agents still waiting for it (degraded ones), each alone.
-            let waiting = mask & !ahead;
-            let fan_out = waiting == mask;
-            self.publish_tick(tick_kind::MEASURE, mask, 0, 0, fan_out);
-            if !fan_out && waiting != 0 {
-                self.wake_each(waiting);
-            }
-            self.counters.measure_fanouts += u64::from(fan_out);
-            let budget = realtime.then(|| period / 3);
-            let (contributors, term) = self.collect(mask, budget, Self::drain_info);
-            let measure_ns = measure_t0.elapsed().as_nanos() as u64;
+            let (measure_ns, fuse_ns, term) = if self.s.comms.latency == 0 {
+                self.step_two_wakes(mask, realtime, period, steps)
+            } else {
+                self.step_one_wake(mask, realtime, period)
+            };
             if term {
                 return Exit::Interrupted;
             }
-            let mask = self.members.alive_mask();
-            self.relay_info();
-            // Nothing may change an agent's next observation or its place in the next step
-            // between its answer and the next step's start, except a planned fault; realtime
-            // mode holds commands by the wall clock, so it keeps the barrier.
-            self.send_ahead = !realtime && k < steps && !self.plan.any_due(k + 1);
-            let fuse_t0 = Instant::now();
-            self.tick(tick_kind::FUSE, mask, contributors & mask, 0);
-            let (_, term) = self.collect(mask, budget, Self::drain_state);
-            let fuse_ns = fuse_t0.elapsed().as_nanos() as u64;
-            if term {
-                return Exit::Interrupted;
-            }
-            // The peers read the states of step k at the MEASURE tick of k + 1.
-            self.relay_state();
             self.publish_telemetry();
             if !self.flow_control() || service::termination_requested() {
                 return Exit::Interrupted;
@@ -571,6 +552,81 @@ impl<P: Physics> Shell<P> {
                 return Exit::Ok;
             }
         }
+    }
+
+    /// Latency 0, the paper's instant fusion: MEASURE k (observations out, every `Info` of k
+    /// in), FUSE k (the info relay out, every `State` of k in). Returns the two phases' wall
+    /// times and whether the world was asked to terminate.
+    fn step_two_wakes(&mut self, mask: u64, realtime: bool, period: Duration, steps: u64) -> (u64, u64, bool) {
+        let k = self.world.step();
+        // Agents that received their observation of this step during the previous one.
+        let ahead = std::mem::take(&mut self.next_ahead);
+        // Robots observed ahead get what was drawn then; the others draw now.
+        self.world.observe_into(&mut self.observations);
+        for i in 0..self.members.len() {
+            if mask & !ahead & (1 << i) != 0 {
+                let (pose, m) = (self.world.pose(i), self.observations[i]);
+                self.send_obs(i, k, pose, m);
+            }
+        }
+        let measure_t0 = Instant::now();
+        // Agents that have their observation are measuring already (or done). The tick
+        // wakes the swarm when none has (the first steps, a fault due), and otherwise only
+        // the agents still waiting for it (degraded ones), each alone.
+        let waiting = mask & !ahead;
+        let fan_out = waiting == mask;
+        self.publish_tick(tick_kind::MEASURE, mask, 0, 0, fan_out);
+        if !fan_out && waiting != 0 {
+            self.wake_each(waiting);
+        }
+        self.counters.measure_fanouts += u64::from(fan_out);
+        let budget = realtime.then(|| period / 3);
+        let (contributors, term) = self.collect(mask, budget, Self::drain_info);
+        let measure_ns = measure_t0.elapsed().as_nanos() as u64;
+        if term {
+            return (measure_ns, 0, true);
+        }
+        let mask = self.members.alive_mask();
+        self.relay_info();
+        // Nothing may change an agent's next observation or its place in the next step
+        // between its answer and the next step's start, except a planned fault; realtime
+        // mode holds commands by the wall clock, so it keeps the barrier.
+        self.send_ahead = !realtime && k < steps && !self.plan.any_due(k + 1);
+        let fuse_t0 = Instant::now();
+        self.tick(tick_kind::FUSE, mask, contributors & mask, 0);
+        let (_, term) = self.collect(mask, budget, Self::drain_state);
+        let fuse_ns = fuse_t0.elapsed().as_nanos() as u64;
+        if term {
+            return (measure_ns, fuse_ns, true);
+        }
+        // The peers read the states of step k at the MEASURE tick of k + 1.
+        self.relay_state();
+        (measure_ns, fuse_ns, false)
+    }
+
+    /// Latency 1, one wake-up per agent: the observations of k, the relays of every message of
+    /// k - 1 and the STEP tick go out together; every live agent answers with its `Info` and
+    /// `State` of k, relayed at the start of k + 1. Returns the step's wall time (as MEASURE;
+    /// FUSE 0) and whether the world was asked to terminate.
+    fn step_one_wake(&mut self, mask: u64, realtime: bool, period: Duration) -> (u64, u64, bool) {
+        let k = self.world.step();
+        self.world.observe_into(&mut self.observations);
+        for i in 0..self.members.len() {
+            if mask & (1 << i) != 0 {
+                let (pose, m) = (self.world.pose(i), self.observations[i]);
+                self.send_obs(i, k, pose, m);
+            }
+        }
+        let t0 = Instant::now();
+        self.relay_info();
+        self.relay_state();
+        self.info_seen = 0;
+        self.tick(tick_kind::STEP, mask, self.prev_contributors, 0);
+        self.counters.measure_fanouts += 1;
+        let budget = realtime.then(|| period / 2);
+        let (_, term) = self.collect(mask, budget, Self::drain_answers);
+        self.prev_contributors = self.info_seen & self.members.alive_mask();
+        (t0.elapsed().as_nanos() as u64, 0, term)
     }
 
     /// Writes the timing files, if asked for.
@@ -599,6 +655,14 @@ impl<P: Physics> Shell<P> {
     fn finish(&mut self, code: Exit) {
         self.write_timing();
         if code == Exit::Ok {
+            if self.s.comms.latency == 1 {
+                // The last step's information is relayed with no step after it: a FUSE tick
+                // lets the estimator fuse it (the agents have nothing left to do).
+                self.relay_info();
+                self.relay_state();
+                let mask = self.members.alive_mask();
+                self.tick(tick_kind::FUSE, mask, self.prev_contributors, 0);
+            }
             // The estimator's last track must be out before STOP, or the recorder misses it.
             let _ = self.estimator_within(0);
         }
