@@ -281,6 +281,11 @@ mod tests {
             Matrix4::from_diagonal(&Vector4::new(400.0, 300.0, 4.0, 3.0)),
         )
         .unwrap();
+        let team = Gaussian::new(
+            Vector4::new(11.0, -2.0, 1.5, 0.25),
+            Matrix4::from_diagonal(&Vector4::new(200.0, 100.0, 2.0, 1.0)),
+        )
+        .unwrap();
         let d = crate::agent::Decision {
             answer: standoff_bridge::wire::Answer {
                 u1: 20.0,
@@ -291,20 +296,31 @@ mod tests {
                 degraded: true,
                 reads_peer_tracks: true,
                 fused: 2,
+                next: Some(Vector2::new(5.0, 6.0)),
+                team: Some((6, team)),
             },
             guidance_error: None,
         };
         let wire = d.to_wire(7, 1, 3);
         assert_eq!((wire.rejected, wire.fused, wire.u1, wire.u2), (3, 2, 20.0, 0.1));
-        let f = msg::state_flags::HAS_TRACK | msg::state_flags::DEGRADED | msg::state_flags::READS_PEER_TRACKS;
+        let f = msg::state_flags::HAS_TRACK
+            | msg::state_flags::DEGRADED
+            | msg::state_flags::READS_PEER_TRACKS
+            | msg::state_flags::HAS_TEAM
+            | msg::state_flags::HAS_NEXT;
         assert_eq!(wire.flags, f);
         assert_eq!(accept_state(&wire, 7, 2, true), Ok(d.as_peer_state(1, 7)));
         // Without the track (a healthy receiver), only the phase and the flags come through.
         let lean = accept_state(&wire, 7, 2, false).unwrap();
         assert_eq!(lean.track, None);
-        assert_eq!((lean.phase, lean.degraded), (1.25, true));
-        // The track checked when it is needed is the posterior, bit for bit.
-        assert_eq!(d.as_peer_state(1, 7).track.unwrap().gaussian(), Ok(posterior));
+        assert_eq!((lean.phase, lean.degraded, lean.next), (1.25, true, Some([5.0, 6.0])));
+        // The track checked when it is needed is the team track of its own step, bit for bit.
+        let peer = d.as_peer_state(1, 7).track.unwrap();
+        assert_eq!((peer.step, peer.gaussian()), (6, Ok(team)));
+        // A team track said to be of a later step than its state cannot be genuine.
+        let mut forged = wire;
+        forged.team_step = 8;
+        assert_eq!(accept_state(&forged, 9, 2, true), Err(Reject::Future));
     }
 
     #[test]

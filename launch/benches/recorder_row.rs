@@ -32,6 +32,9 @@ fn row() -> TelemetryRow {
         rejected: 0,
         fused: 64,
         _pad: 0,
+        team_step: 0,
+        team: [f64::NAN; 4],
+        team_cov: [[f64::NAN; 4]; 4],
     }
 }
 

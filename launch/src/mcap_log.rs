@@ -53,6 +53,9 @@ pub const TELEMETRY_IDL: &str = "module standoff {
     unsigned long flags;
     unsigned long rejected;
     unsigned long fused;
+    unsigned long long team_step;
+    double team[4];
+    double team_cov[4][4];
   };
 };
 ";
@@ -60,8 +63,9 @@ pub const TELEMETRY_IDL: &str = "module standoff {
 /// The CDR encapsulation header: plain CDR, little endian, no options.
 const CDR_LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
 
-/// Bytes of one encoded row: the header and 308 bytes of fields.
-pub const TELEMETRY_CDR_LEN: usize = 4 + 308;
+/// Bytes of one encoded row: the header and 472 bytes of fields (308, 4 of alignment before
+/// `team_step`, then 160).
+pub const TELEMETRY_CDR_LEN: usize = 4 + 472;
 
 /// Appends the CDR encoding of `r` ([`TELEMETRY_IDL`]) to `out`.
 pub fn telemetry_cdr(r: &TelemetryRow, out: &mut Vec<u8>) {
@@ -83,6 +87,12 @@ pub fn telemetry_cdr(r: &TelemetryRow, out: &mut Vec<u8>) {
         out.extend_from_slice(&v.to_le_bytes());
     }
     for v in [r.flags, r.rejected, r.fused] {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    // CDR aligns `team_step` to 8 bytes from the start of the data.
+    out.extend_from_slice(&[0; 4]);
+    out.extend_from_slice(&r.team_step.to_le_bytes());
+    for v in r.team.iter().chain(r.team_cov.iter().flatten()) {
         out.extend_from_slice(&v.to_le_bytes());
     }
 }
@@ -236,6 +246,9 @@ mod tests {
             rejected: 4_000_000_000,
             fused: 5,
             _pad: 0xdead_beef,
+            team_step: 123_456_789_011,
+            team: [next(), next(), next(), next()],
+            team_cov: [[next(), next(), next(), next()]; 4].map(|r| r.map(|v| v - next())),
         };
         let mut buf = Vec::new();
         telemetry_cdr(&row, &mut buf);
@@ -288,7 +301,7 @@ mod tests {
             }
             fields += 1;
         }
-        assert_eq!(fields, 14, "every field but the padding");
+        assert_eq!(fields, 17, "every field but the padding");
         assert_eq!(off, data.len(), "nothing after the last field");
     }
 }

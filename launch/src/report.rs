@@ -115,6 +115,10 @@ pub struct Summary {
     pub min_separation: f64,
     /// Rows lost in transit (gaps in the step sequence the recorder saw).
     pub missing_steps: u64,
+    /// `[comms] latency` of the run, steps: 1, one wake-up per step, the team track a period
+    /// behind; 0, instant fusion.
+    #[serde(default)]
+    pub latency: u32,
     /// The scenario as run.
     pub scenario: Scenario,
 }
@@ -328,6 +332,7 @@ impl Accumulator {
             velocity_rms,
             min_separation,
             missing_steps: self.missing,
+            latency: s.comms.latency,
             agents: std::mem::take(&mut agents),
             scenario: s.clone(),
         }
@@ -382,9 +387,10 @@ pub fn table(s: &Summary, wall_s: f64) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "run {} ({}): {} after {} steps{}",
+        "run {} ({}, latency {}): {} after {} steps{}",
         s.run,
         s.scenario.name,
+        s.latency,
         s.outcome,
         s.steps,
         if wall_s.is_finite() {

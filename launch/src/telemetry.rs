@@ -504,6 +504,9 @@ mod tests {
             rejected: i * 2,
             fused: i + 1,
             _pad: 0,
+            team_step: 0,
+            team: [f64::NAN; 4],
+            team_cov: [[f64::NAN; 4]; 4],
         }
     }
 

@@ -130,6 +130,9 @@ mod tests {
             rejected: 0,
             fused: 2,
             _pad: 0,
+            team_step: 0,
+            team: [f64::NAN; 4],
+            team_cov: [[f64::NAN; 4]; 4],
         }
     }
 
