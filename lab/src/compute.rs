@@ -1,8 +1,11 @@
 //! The compute floor (`standoff scale --modes compute_floor`): the swarm's work whatever the
 //! transport, serialised on one core. It steps the in-process [`Harness`] (the real step
-//! functions of world, agents and estimator, no IPC) and times each step's halves as the world
-//! splits them: MEASURE (observations, peer states, prediction, own information), FUSE
-//! (validation, fusion, decisions), the rest (the world's integration).
+//! functions of world, agents and estimator, no IPC) with the scenario's `[comms] latency` and
+//! times each step as the world splits it (`protocol::timing`). Latency 0: MEASURE
+//! (observations, peer states, prediction, own information), FUSE (validation, fusion,
+//! decisions). Latency 1: the one wake-up (observations, the estimator's fusion of k - 1, each
+//! agent's `step_one`) as MEASURE and FUSE 0, as the world reports its single phase. The rest
+//! is the world's integration.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -67,11 +70,16 @@ pub fn compute_steps(s: &Scenario, steps: u64) -> Result<Vec<StepTiming>> {
     let mut out = Vec::with_capacity(steps as usize + 1);
     for k in 0..=steps {
         let t0 = Instant::now();
-        h.measure(k);
-        let measure_ns = t0.elapsed().as_nanos() as u64;
-        let fuse_t0 = Instant::now();
-        h.fuse(k);
-        let fuse_ns = fuse_t0.elapsed().as_nanos() as u64;
+        let (measure_ns, fuse_ns) = if h.latency() == 0 {
+            h.measure(k);
+            let measure_ns = t0.elapsed().as_nanos() as u64;
+            let fuse_t0 = Instant::now();
+            h.fuse(k);
+            (measure_ns, fuse_t0.elapsed().as_nanos() as u64)
+        } else {
+            h.one_wake(k);
+            (t0.elapsed().as_nanos() as u64, 0)
+        };
         if k < steps {
             h.advance();
         }
@@ -140,10 +148,24 @@ pub fn floor_compute(a: &FloorComputeArgs) -> Result<i32> {
 mod tests {
     use super::*;
 
+    /// The paper scenario has latency 1: one phase per step, as the world times it.
     #[test]
     fn compute_floor_runs_the_paper_scenario_for_four_agents() {
         let s = floor_scenario(None, None, 4, 20).unwrap();
-        assert_eq!(s.agents.len(), 4);
+        assert_eq!((s.agents.len(), s.comms.latency), (4, 1));
+        let t = compute_steps(&s, 20).unwrap();
+        assert_eq!(t.len(), 21);
+        assert!(
+            t.iter()
+                .all(|s| s.measure_ns > 0 && s.fuse_ns == 0 && s.wall_ns >= s.measure_ns)
+        );
+    }
+
+    /// `paper-original` pins latency 0: both halves are timed.
+    #[test]
+    fn compute_floor_times_both_halves_with_latency_0() {
+        let s = floor_scenario(Some("paper-original"), None, 4, 20).unwrap();
+        assert_eq!((s.agents.len(), s.comms.latency), (4, 0));
         let t = compute_steps(&s, 20).unwrap();
         assert_eq!(t.len(), 21);
         assert!(

@@ -130,6 +130,10 @@ mod tests {
             rejected: 0,
             fused: 2,
             _pad: 0,
+            // No team track: step 0 and NaN, as the world fills a row without one.
+            team_step: 0,
+            team: [f64::NAN; 4],
+            team_cov: [[f64::NAN; 4]; 4],
         }
     }
 
