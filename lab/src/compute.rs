@@ -33,6 +33,9 @@ pub struct FloorComputeArgs {
     /// Override the scenario's seed.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Override the scenario's `[comms] latency`.
+    #[arg(long)]
+    pub latency: Option<u32>,
     /// Write each step's wall-clock duration and its halves here (`timing.csv`, the world's
     /// format) and the counters beside it (same stem, `.json`).
     #[arg(long)]
@@ -43,10 +46,17 @@ pub struct FloorComputeArgs {
 ///
 /// # Errors
 /// One line per scenario problem.
-pub fn floor_scenario(scenario: Option<&str>, seed: Option<u64>, agents: usize, steps: u64) -> Result<Scenario> {
+pub fn floor_scenario(
+    scenario: Option<&str>,
+    seed: Option<u64>,
+    latency: Option<u32>,
+    agents: usize,
+    steps: u64,
+) -> Result<Scenario> {
     let base = ScenarioArgs {
         scenario: scenario.map(str::to_owned),
         seed,
+        latency,
         ..Default::default()
     };
     let s = standoff_launch::run::load_scenario(&base).map_err(|lines| anyhow!("{}", lines.join("; ")))?;
@@ -55,6 +65,7 @@ pub fn floor_scenario(scenario: Option<&str>, seed: Option<u64>, agents: usize, 
         seed,
         agents: Some(agents),
         duration: Some(steps as f64 * s.ts),
+        latency,
         ..Default::default()
     };
     standoff_launch::run::load_scenario(&args).map_err(|lines| anyhow!("{}", lines.join("; ")))
@@ -124,7 +135,7 @@ pub fn floor_compute(a: &FloorComputeArgs) -> Result<i32> {
         eprintln!("standoff: --agents {}: must be 1..={}", a.agents, msg::MAX_AGENTS);
         return Ok(Exit::Invalid.code());
     }
-    let s = floor_scenario(a.scenario.as_deref(), a.seed, a.agents, a.steps)?;
+    let s = floor_scenario(a.scenario.as_deref(), a.seed, a.latency, a.agents, a.steps)?;
     let (cpu0, _) = own_cpu_and_hwm();
     let step_ns = compute_steps(&s, a.steps)?;
     let (cpu1, hwm) = own_cpu_and_hwm();
@@ -151,7 +162,7 @@ mod tests {
     /// The paper scenario has latency 1: one phase per step, as the world times it.
     #[test]
     fn compute_floor_runs_the_paper_scenario_for_four_agents() {
-        let s = floor_scenario(None, None, 4, 20).unwrap();
+        let s = floor_scenario(None, None, None, 4, 20).unwrap();
         assert_eq!((s.agents.len(), s.comms.latency), (4, 1));
         let t = compute_steps(&s, 20).unwrap();
         assert_eq!(t.len(), 21);
@@ -164,7 +175,7 @@ mod tests {
     /// `paper-original` pins latency 0: both halves are timed.
     #[test]
     fn compute_floor_times_both_halves_with_latency_0() {
-        let s = floor_scenario(Some("paper-original"), None, 4, 20).unwrap();
+        let s = floor_scenario(Some("paper-original"), None, None, 4, 20).unwrap();
         assert_eq!((s.agents.len(), s.comms.latency), (4, 0));
         let t = compute_steps(&s, 20).unwrap();
         assert_eq!(t.len(), 21);

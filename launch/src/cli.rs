@@ -114,6 +114,10 @@ pub struct ScenarioArgs {
     /// Use the realtime clock instead of lockstep.
     #[arg(long)]
     pub realtime: bool,
+    /// Override `[comms] latency`: 1, peer messages a period late, one wake-up per step; 0,
+    /// instant fusion (the paper's assumption, two wake-ups per step).
+    #[arg(long)]
+    pub latency: Option<u32>,
 }
 
 /// `standoff run`.

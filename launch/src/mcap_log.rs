@@ -63,9 +63,9 @@ pub const TELEMETRY_IDL: &str = "module standoff {
 /// The CDR encapsulation header: plain CDR, little endian, no options.
 const CDR_LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
 
-/// Bytes of one encoded row: the header and 472 bytes of fields (308, 4 of alignment before
-/// `team_step`, then 160).
-pub const TELEMETRY_CDR_LEN: usize = 4 + 472;
+/// Bytes of one encoded row: the header and 480 bytes of fields (308, 4 of alignment before
+/// `team_step`, then 168).
+pub const TELEMETRY_CDR_LEN: usize = 4 + 480;
 
 /// Appends the CDR encoding of `r` ([`TELEMETRY_IDL`]) to `out`.
 pub fn telemetry_cdr(r: &TelemetryRow, out: &mut Vec<u8>) {

@@ -63,6 +63,9 @@ pub fn load_scenario(a: &ScenarioArgs) -> Result<Scenario, Vec<String>> {
     if a.realtime {
         s.timing.mode = scenario::TimeMode::Realtime;
     }
+    if let Some(l) = a.latency {
+        s.comms.latency = l;
+    }
     let mut errs = Vec::new();
     for f in &a.faults {
         match scenario::parse_fault_spec(f) {

@@ -571,7 +571,9 @@ mod tests {
             "t,step,agent,alive,x,y,psi,u1,u2,target_x,target_y,target_vx,target_vy,\
              est_x,est_y,est_vx,est_vy,p_xx,p_xy,p_yy,m11,m12,m21,m22,phase,\
              p_vxvx,p_vyvy,d_m,separation,degraded,fused,rejected,\
-             p_xvx,p_xvy,p_yvx,p_yvy,p_vxvy"
+             p_xvx,p_xvy,p_yvx,p_yvy,p_vxvy,\
+             team_step,team_x,team_y,team_vx,team_vy,team_p_xx,team_p_xy,team_p_yy,\
+             team_p_vxvx,team_p_vyvy,team_p_xvx,team_p_xvy,team_p_yvx,team_p_yvy,team_p_vxvy"
         );
         assert_eq!(
             TRACK_HEADER.join(","),
@@ -594,7 +596,9 @@ mod tests {
             let w = VALUES[(i + 3) % VALUES.len()];
             let r = sample_row(i as u32, v, w);
             let got = String::from_utf8(fmt.format(&r).to_vec()).expect("utf-8");
-            assert_eq!(got, former_line(&r), "value {v}");
+            // The former columns are written as before; the team track's come after them.
+            let former = former_line(&r);
+            assert!(got.starts_with(former.trim_end()), "value {v}: {got} vs {former}");
             assert_eq!(got.trim_end().split(',').count(), Column::COUNT);
         }
         // A NaN estimate (an agent without one yet) is spelled as `Display` spells it.

@@ -102,6 +102,9 @@ fn scenario_passthrough(a: &ScenarioArgs) -> Vec<String> {
     if a.realtime {
         v.push("--realtime".into());
     }
+    if let Some(l) = a.latency {
+        v.extend(["--latency".into(), l.to_string()]);
+    }
     v
 }
 

@@ -134,7 +134,11 @@ pub struct ScaleArgs {
     #[arg(long, default_value_t = 3)]
     pub repeats: usize,
     /// Modes to run, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "swarm,ipc_floor,compute_floor")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "swarm,ipc_floor,compute_floor,ipc_barrier"
+    )]
     pub modes: Vec<Mode>,
     /// Output directory (default: runs/scale).
     #[arg(long)]
@@ -142,6 +146,10 @@ pub struct ScaleArgs {
     /// Override the scenario's seed.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// The swarm's `[comms] latency` in every mode that runs it: 1, one wake-up per agent
+    /// and step; 0, instant fusion (two wake-ups).
+    #[arg(long, default_value_t = 1)]
+    pub latency: u32,
     /// Kill a run that has not finished after this many seconds.
     #[arg(long, default_value_t = 300)]
     pub timeout_s: u64,
@@ -289,6 +297,8 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
                 args.extend(["--seed".into(), seed.to_string()]);
             }
             args.extend([
+                "--latency".into(),
+                p.a.latency.to_string(),
                 "--agents".into(),
                 n,
                 "--duration".into(),
@@ -341,6 +351,8 @@ fn start(p: &Plan, children: &mut Vec<(String, Child)>) -> Result<()> {
                 args.extend(["--seed".into(), seed.to_string()]);
             }
             args.extend([
+                "--latency".into(),
+                p.a.latency.to_string(),
                 "--agents".into(),
                 n,
                 "--steps".into(),
@@ -574,7 +586,7 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
     let mut modes = a.modes.clone();
     modes.sort_unstable();
     modes.dedup();
-    let s = match crate::compute::floor_scenario(a.scenario.as_deref(), a.seed, 1, a.steps) {
+    let s = match crate::compute::floor_scenario(a.scenario.as_deref(), a.seed, Some(a.latency), 1, a.steps) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("standoff: {e:#}");

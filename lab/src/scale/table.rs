@@ -317,12 +317,13 @@ fn targets(rows: &[Row]) -> Vec<(String, String, String)> {
     let mut out = Vec::new();
     let sw = |n| find(rows, n, Mode::Swarm);
     let verdict = |ok: bool| if ok { "met" } else { "missed" }.to_owned();
-    for (n, want) in [(32usize, 1000.0), (64, 400.0)] {
-        if let Some(r) = sw(n) {
+    for (n, want) in BARRIER_SHARE {
+        if let (Some(r), Some(b)) = (sw(n), find(rows, n, Mode::IpcBarrier)) {
+            let share = r.steps_per_s / b.steps_per_s;
             out.push((
-                format!("lockstep N={n} >= {want:.0} steps/s"),
-                format!("{:.0} steps/s", r.steps_per_s),
-                verdict(r.steps_per_s >= want),
+                format!("N={n}: swarm >= {want:.2} of the bare barrier's steps/s"),
+                format!("{share:.2} ({:.0} of {:.0} steps/s)", r.steps_per_s, b.steps_per_s),
+                verdict(share >= want),
             ));
         }
     }
@@ -330,9 +331,12 @@ fn targets(rows: &[Row]) -> Vec<(String, String, String)> {
         if let Some(f) = find(rows, r.agents, Mode::IpcFloor) {
             let ratio = f.steps_per_s / r.steps_per_s;
             out.push((
-                format!("N={}: swarm within 1.5x of the IPC floor", r.agents),
+                format!(
+                    "N={}: swarm within {FLOOR_RATIO}x of the IPC floor's time per step",
+                    r.agents
+                ),
                 format!("{ratio:.2}x"),
-                verdict(ratio <= 1.5),
+                verdict(ratio <= FLOOR_RATIO),
             ));
         }
     }
@@ -351,9 +355,15 @@ fn targets(rows: &[Row]) -> Vec<(String, String, String)> {
     out
 }
 
-/// The reference figures of the bare barrier on the 2-core reference host, ticks/s, and
-/// the swarm's throughput targets at the same N.
-const BARRIER_REFERENCE: [(usize, f64, f64, f64); 2] = [(32, 2500.0, 3300.0, 1000.0), (64, 1000.0, 1900.0, 400.0)];
+/// The swarm's throughput targets as shares of the bare barrier's steps/s at the same N, on
+/// the same host in the same invocation (`docs/performance.md`, "Targets").
+const BARRIER_SHARE: [(usize, f64); 2] = [(32, 0.8), (64, 0.6)];
+
+/// The largest ratio of the swarm's time per step to its IPC floor's, for N >= 8.
+const FLOOR_RATIO: f64 = 1.25;
+
+/// The bare barrier's steps/s on the project's 2-core reference host (its range over runs).
+const BARRIER_REFERENCE: [(usize, f64, f64); 2] = [(32, 2500.0, 3300.0), (64, 1000.0, 1900.0)];
 
 /// `scale.md`'s comparison of this host with the reference host: the
 /// bare barrier (`ipc_barrier`) measured here against the reference range, and the swarm's
@@ -362,18 +372,18 @@ const BARRIER_REFERENCE: [(usize, f64, f64, f64); 2] = [(32, 2500.0, 3300.0, 100
 fn host_table(s: &mut String, rows: &[Row]) {
     let lines: Vec<String> = BARRIER_REFERENCE
         .iter()
-        .filter_map(|&(n, lo, hi, target)| {
+        .filter_map(|&(n, lo, hi)| {
             let b = find(rows, n, Mode::IpcBarrier)?;
+            let target = BARRIER_SHARE.iter().find(|t| t.0 == n).map_or(f64::NAN, |t| t.1);
             let sw = find(rows, n, Mode::Swarm).map_or(f64::NAN, |r| r.steps_per_s);
             let fl = find(rows, n, Mode::IpcFloor).map_or(f64::NAN, |r| r.steps_per_s);
             Some(format!(
-                "| {n} | {} | {lo:.0}–{hi:.0} | {} | {} | {} | {:.2}–{:.2} |",
+                "| {n} | {} | {lo:.0}–{hi:.0} | {} | {} | {} | {} |",
                 cell(b.steps_per_s, 0),
                 cell(fl / b.steps_per_s, 2),
                 cell(sw / b.steps_per_s, 2),
                 cell(sw, 0),
-                target / hi,
-                target / lo,
+                cell(target, 2),
             ))
         })
         .collect();
@@ -383,11 +393,11 @@ fn host_table(s: &mut String, rows: &[Row]) {
     let _ = writeln!(s, "\n## The host's yardstick\n");
     let _ = writeln!(
         s,
-        "The bare barrier (`ipc_barrier`: one tick that wakes the swarm, one answer per agent) is the host's yardstick; the reference steps/s are what it made on the project's 2-core reference host. Its steps/s here say how fast this host is at the moment; the shares are steps/s divided by the barrier's. The last column is the share the throughput target asks for on the reference machine: a swarm whose share reaches its upper end meets the target on any host as fast as the reference's slowest.\n"
+        "The bare barrier (`ipc_barrier`: one tick that wakes the swarm, one answer per agent) is the host's yardstick: the floor of any lockstep protocol; the reference steps/s are what it made on the project's 2-core reference host. Its steps/s here say how fast this host is at the moment; the shares are steps/s divided by the barrier's, measured side by side in this invocation. The last column is the share the throughput target asks for.\n"
     );
     let _ = writeln!(
         s,
-        "| N | ipc_barrier steps/s | reference steps/s | ipc_floor share | swarm share | swarm steps/s | share the target needs |\n|---:|---:|---:|---:|---:|---:|---:|"
+        "| N | ipc_barrier steps/s | reference steps/s | ipc_floor share | swarm share | swarm steps/s | target share |\n|---:|---:|---:|---:|---:|---:|---:|"
     );
     for l in lines {
         let _ = writeln!(s, "{l}");
@@ -446,8 +456,15 @@ pub(super) fn markdown(
     let _ = writeln!(s, "# standoff scale\n");
     let _ = writeln!(
         s,
-        "{} steady steps per run (step 0 excluded), {} repeat(s), medians over repeats; {machine}.\n",
-        a.steps, a.repeats
+        "{} steady steps per run (step 0 excluded), {} repeat(s), medians over repeats; `[comms] latency = {}` ({}); {machine}.\n",
+        a.steps,
+        a.repeats,
+        a.latency,
+        if a.latency == 0 {
+            "two wake-ups per agent and step"
+        } else {
+            "one wake-up per agent and step"
+        }
     );
     if rows.iter().any(|r| r.mode.is_launched()) {
         let _ = writeln!(
@@ -596,9 +613,20 @@ mod tests {
         let md = markdown(&rs, &test_args(), &[], None, "test");
         assert!(md.contains("## The host's yardstick"), "{md}");
         assert!(
-            md.contains("| 32 | 2000 | 2500–3300 | 0.50 | 0.40 | 800 | 0.30–0.40 |"),
+            md.contains("| 32 | 2000 | 2500–3300 | 0.50 | 0.40 | 800 | 0.80 |"),
             "{md}"
         );
+        // The targets: a share of the barrier's steps/s, and a ratio to the IPC floor.
+        let t = targets(&rs);
+        let find = |what: &str| t.iter().find(|(name, ..)| name.contains(what)).cloned();
+        let share = find("N=32: swarm >= 0.80").expect("the share target");
+        assert_eq!(
+            (share.1.as_str(), share.2.as_str()),
+            ("0.40 (800 of 2000 steps/s)", "missed")
+        );
+        let ratio = find("N=32: swarm within 1.25x").expect("the floor ratio");
+        assert_eq!((ratio.1.as_str(), ratio.2.as_str()), ("1.25x", "met"));
+        assert!(find("N=64: swarm >=").is_none(), "no barrier at N = 64: no share");
         assert!(
             !md.lines().any(|l| l.starts_with("| 64 | ") && l.contains("1000–1900")),
             "{md}"
@@ -650,6 +678,7 @@ mod tests {
             modes: vec![Mode::Swarm],
             out: None,
             seed: None,
+            latency: 1,
             timeout_s: 10,
             quiet: true,
             replot: false,

@@ -151,6 +151,10 @@ mod tests {
                     0.0,
                     0.0,
                 ];
+                // No team track: its step 0 and NaN columns.
+                let mut vals = vals.to_vec();
+                vals.push(0.0);
+                vals.extend([f64::NAN; 14]);
                 assert_eq!(vals.len(), crate::telemetry::HEADER.len());
                 let fields: Vec<String> = vals
                     .iter()
