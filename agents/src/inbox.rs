@@ -291,12 +291,18 @@ mod tests {
                 degraded: true,
                 reads_peer_tracks: true,
                 fused: 2,
+                next: Some(Vector2::new(40.0, -12.5)),
+                team: Some((6, posterior)),
             },
             guidance_error: None,
         };
         let wire = d.to_wire(7, 1, 3);
         assert_eq!((wire.rejected, wire.fused, wire.u1, wire.u2), (3, 2, 20.0, 0.1));
-        let f = msg::state_flags::HAS_TRACK | msg::state_flags::DEGRADED | msg::state_flags::READS_PEER_TRACKS;
+        let f = msg::state_flags::HAS_TRACK
+            | msg::state_flags::DEGRADED
+            | msg::state_flags::READS_PEER_TRACKS
+            | msg::state_flags::HAS_TEAM
+            | msg::state_flags::HAS_NEXT;
         assert_eq!(wire.flags, f);
         assert_eq!(accept_state(&wire, 7, 2, true), Ok(d.as_peer_state(1, 7)));
         // Without the track (a healthy receiver), only the phase and the flags come through.

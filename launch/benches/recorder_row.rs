@@ -7,7 +7,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use standoff_launch::mcap_log::telemetry_cdr;
 use standoff_launch::telemetry::RowFormatter;
-use standoff_protocol::msg::TelemetryRow;
+use standoff_protocol::msg::{TelemetryRow, state_flags};
 
 /// A row with the magnitudes of a running swarm (metres, radians, variances).
 fn row() -> TelemetryRow {
@@ -28,10 +28,18 @@ fn row() -> TelemetryRow {
         ],
         m: [[1_512.318_4, 12.116_9], [12.116_9, 1_498.702_2]],
         phase: 2.345_678_123_9,
-        flags: 1,
+        flags: 1 | state_flags::HAS_TEAM,
         rejected: 0,
         fused: 64,
         _pad: 0,
+        team_step: 1233,
+        team: [12_328.241_07, 2.287_105_33, 9.880_417_2, 0.040_118_6],
+        team_cov: [
+            [398.102_554, 3.101_87, 40.004_12, 0.201_77],
+            [3.101_87, 376.550_31, 0.298_6, 38.307_95],
+            [40.004_12, 0.298_6, 6.412_09, 0.011_2],
+            [0.201_77, 38.307_95, 0.011_2, 6.251_33],
+        ],
     }
 }
 

@@ -236,6 +236,9 @@ mod tests {
             rejected: 4_000_000_000,
             fused: 5,
             _pad: 0xdead_beef,
+            team_step: 123_456_789_011,
+            team: [next(), next(), next(), next()],
+            team_cov: [[next(), next(), next(), next()]; 4].map(|r| r.map(|v| v + next())),
         };
         let mut buf = Vec::new();
         telemetry_cdr(&row, &mut buf);

@@ -504,6 +504,9 @@ mod tests {
             rejected: i * 2,
             fused: i + 1,
             _pad: 0,
+            team_step: 16 + u64::from(i),
+            team: [v - 1.0, w + 1.0, -v * w, -1.0],
+            team_cov: cov.map(|r| r.map(|c| 0.5 * c)),
         }
     }
 
@@ -536,7 +539,12 @@ mod tests {
             f(r.cov[1][2]),
             f(r.cov[1][3]),
             f(r.cov[2][3]),
+            r.team_step.to_string(),
         ]);
+        fields.extend(r.team.iter().map(|v| f(*v)));
+        let c = &r.team_cov;
+        fields.extend([c[0][0], c[0][1], c[1][1], c[2][2], c[3][3]].map(f));
+        fields.extend([c[0][2], c[0][3], c[1][2], c[1][3], c[2][3]].map(f));
         fields.join(",") + "\n"
     }
 
@@ -568,7 +576,9 @@ mod tests {
             "t,step,agent,alive,x,y,psi,u1,u2,target_x,target_y,target_vx,target_vy,\
              est_x,est_y,est_vx,est_vy,p_xx,p_xy,p_yy,m11,m12,m21,m22,phase,\
              p_vxvx,p_vyvy,d_m,separation,degraded,fused,rejected,\
-             p_xvx,p_xvy,p_yvx,p_yvy,p_vxvy"
+             p_xvx,p_xvy,p_yvx,p_yvy,p_vxvy,\
+             team_step,team_x,team_y,team_vx,team_vy,team_p_xx,team_p_xy,team_p_yy,\
+             team_p_vxvx,team_p_vyvy,team_p_xvx,team_p_xvy,team_p_yvx,team_p_yvy,team_p_vxvy"
         );
         assert_eq!(
             TRACK_HEADER.join(","),

@@ -150,6 +150,22 @@ mod tests {
                     0.0,
                     0.0,
                     0.0,
+                    // The team track's 15 columns: none in this synthetic run.
+                    0.0,
+                    f64::NAN,
+                    f64::NAN,
+                    f64::NAN,
+                    f64::NAN,
+                    f64::NAN,
+                    f64::NAN,
+                    f64::NAN,
+                    f64::NAN,
+                    f64::NAN,
+                    f64::NAN,
+                    f64::NAN,
+                    f64::NAN,
+                    f64::NAN,
+                    f64::NAN,
                 ];
                 assert_eq!(vals.len(), crate::telemetry::HEADER.len());
                 let fields: Vec<String> = vals
