@@ -1,7 +1,9 @@
 //! `standoff mc`: Monte Carlo over seeds. Runs the whole multi-process swarm K times (seeds
 //! `seed0 .. seed0 + K`, J swarms at a time, each a child `standoff run` of this executable),
 //! then compares the runs' errors with the posterior Cramer-Rao bound along their actual
-//! trajectories and checks the filter's consistency (NEES against its chi-square band).
+//! trajectories and checks the filter's consistency (NEES against its chi-square band), for
+//! both of an agent's tracks: the guidance track and the team track (every agent's
+//! information of `team_step` fused), each scored at the step it is of.
 //! The method and its choices are in `docs/montecarlo.md`.
 //!
 //! Invariants: the statistics ([`statistics`]) are a pure function of the parsed runs, which it
@@ -37,7 +39,8 @@ use standoff_launch::{recorder, run};
 pub use read::read_telemetry;
 pub use report::{Failure, MC_HEADER, ReportInfo, plot, report_markdown, write_csv};
 pub use stats::{
-    AgentRow, McConfig, McStats, PhaseStats, RunData, Settled, StandoffStats, StepRows, StepStats, statistics,
+    AgentRow, McConfig, McStats, PhaseStats, RunData, Settled, StandoffStats, StepRows, StepStats, Track, TrackSettled,
+    TrackStep, statistics,
 };
 
 /// Confidence of the NEES band.

@@ -8,12 +8,41 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use standoff_core::nalgebra::{Matrix4, Vector2, Vector4};
-use standoff_launch::telemetry::{Column, Reader};
+use standoff_launch::telemetry::{Column, Reader, Record};
 
 use super::stats::{AgentRow, RunData, StepRows};
 
-/// The telemetry columns the statistics read.
-const NEEDED: [Column; 25] = [
+/// The ten covariance columns of the guidance track, in the order [`cov_of`] takes them.
+const COV: [Column; 10] = [
+    Column::PXx,
+    Column::PXy,
+    Column::PYy,
+    Column::PVxVx,
+    Column::PVyVy,
+    Column::PXVx,
+    Column::PXVy,
+    Column::PYVx,
+    Column::PYVy,
+    Column::PVxVy,
+];
+
+/// The same of the team track.
+const TEAM_COV: [Column; 10] = [
+    Column::TeamPXx,
+    Column::TeamPXy,
+    Column::TeamPYy,
+    Column::TeamPVxVx,
+    Column::TeamPVyVy,
+    Column::TeamPXVx,
+    Column::TeamPXVy,
+    Column::TeamPYVx,
+    Column::TeamPYVy,
+    Column::TeamPVxVy,
+];
+
+/// The telemetry columns the statistics read (the team track's included: the product always
+/// writes them, so a file without them is not one of its runs).
+const NEEDED: [Column; 40] = [
     Column::T,
     Column::Step,
     Column::Agent,
@@ -39,7 +68,40 @@ const NEEDED: [Column; 25] = [
     Column::PYVy,
     Column::PVxVy,
     Column::Phase,
+    Column::TeamStep,
+    Column::TeamX,
+    Column::TeamY,
+    Column::TeamVx,
+    Column::TeamVy,
+    Column::TeamPXx,
+    Column::TeamPXy,
+    Column::TeamPYy,
+    Column::TeamPVxVx,
+    Column::TeamPVyVy,
+    Column::TeamPXVx,
+    Column::TeamPXVy,
+    Column::TeamPYVx,
+    Column::TeamPYVy,
+    Column::TeamPVxVy,
 ];
+
+/// The symmetric covariance from its upper triangle in `cols` (xx, xy, yy, vxvx, vyvy, xvx,
+/// xvy, yvx, yvy, vxvy: the file's column order).
+fn cov_of(rec: &Record<'_>, cols: &[Column; 10]) -> Result<Matrix4<f64>> {
+    let mut v = [0.0; 10];
+    for (v, c) in v.iter_mut().zip(cols) {
+        *v = rec.real(*c)?;
+    }
+    let [pxx, pxy, pyy, pvxvx, pvyvy, pxvx, pxvy, pyvx, pyvy, pvxvy] = v;
+    #[rustfmt::skip]
+    let cov = Matrix4::new(
+        pxx,  pxy,  pxvx,  pxvy,
+        pxy,  pyy,  pyvx,  pyvy,
+        pxvx, pyvx, pvxvx, pvxvy,
+        pxvy, pyvy, pvxvy, pvyvy,
+    );
+    Ok(cov)
+}
 
 /// Reads a run's `telemetry.csv` (columns found by name).
 ///
@@ -56,17 +118,6 @@ pub fn read_telemetry(path: &Path, seed: u64) -> Result<RunData> {
         let step = rec.count(Column::Step)?;
         let agent = u32::try_from(rec.count(Column::Agent)?)
             .with_context(|| format!("{}: agent id out of range", rec.place()))?;
-        let (pxx, pxy, pyy) = (v(Column::PXx)?, v(Column::PXy)?, v(Column::PYy)?);
-        let (pvxvx, pvyvy, pvxvy) = (v(Column::PVxVx)?, v(Column::PVyVy)?, v(Column::PVxVy)?);
-        let (pxvx, pxvy) = (v(Column::PXVx)?, v(Column::PXVy)?);
-        let (pyvx, pyvy) = (v(Column::PYVx)?, v(Column::PYVy)?);
-        #[rustfmt::skip]
-        let cov = Matrix4::new(
-            pxx,  pxy,  pxvx,  pxvy,
-            pxy,  pyy,  pyvx,  pyvy,
-            pxvx, pyvx, pvxvx, pvxvy,
-            pxvy, pyvy, pvxvy, pvyvy,
-        );
         let row = AgentRow {
             agent,
             alive: v(Column::Alive)? != 0.0,
@@ -78,7 +129,15 @@ pub fn read_telemetry(path: &Path, seed: u64) -> Result<RunData> {
                 v(Column::TargetVy)?,
             ),
             est: Vector4::new(v(Column::EstX)?, v(Column::EstY)?, v(Column::EstVx)?, v(Column::EstVy)?),
-            cov,
+            cov: cov_of(&rec, &COV)?,
+            team_step: rec.count(Column::TeamStep)?,
+            team: Vector4::new(
+                v(Column::TeamX)?,
+                v(Column::TeamY)?,
+                v(Column::TeamVx)?,
+                v(Column::TeamVy)?,
+            ),
+            team_cov: cov_of(&rec, &TEAM_COV)?,
             phase: v(Column::Phase)?,
         };
         let t = v(Column::T)?;
@@ -130,6 +189,14 @@ mod tests {
             rejected: 0,
             fused: 2,
             _pad: 0,
+            team_step: step.saturating_sub(1),
+            // Step 0 has no team track yet (a latency of one step): NaN, as the product writes.
+            team: if step == 0 {
+                [f64::NAN; 4]
+            } else {
+                [10.0 * step as f64 - 8.5, 2.0, 10.5, -0.25]
+            },
+            team_cov: cov.map(|r| r.map(|c| if step == 0 { f64::NAN } else { 0.5 * c })),
         }
     }
 
@@ -157,11 +224,17 @@ mod tests {
         let w = row(0, 1);
         assert_eq!(r.robot, Vector2::new(w.pose[0], w.pose[1]));
         assert_eq!(r.est, Vector4::from(w.est));
-        for a in 0..4 {
-            for b in 0..4 {
-                // The file holds the upper triangle; the matrix is its symmetric completion.
-                let (i, j) = (a.min(b), a.max(b));
-                assert_eq!(r.cov[(a, b)], w.cov[i][j], "({a}, {b})");
+        let r1 = &d.steps[1].rows[0];
+        let w1 = row(1, 0);
+        assert_eq!((r1.team_step, r1.team), (0, Vector4::from(w1.team)));
+        assert!(r.team.iter().chain(r.team_cov.iter()).all(|v| v.is_nan()));
+        for (got, want) in [(r.cov, w.cov), (r1.team_cov, w1.team_cov)] {
+            for a in 0..4 {
+                for b in 0..4 {
+                    // The file holds the upper triangle; the matrix is its symmetric completion.
+                    let (i, j) = (a.min(b), a.max(b));
+                    assert_eq!(got[(a, b)], want[i][j], "({a}, {b})");
+                }
             }
         }
         assert_eq!(r.phase, 0.5);
@@ -183,19 +256,21 @@ mod tests {
         let err = format!("{:#}", read_telemetry(&p, 1).unwrap_err());
         assert!(err.contains("telemetry.csv: line 3: est_y = \"x\""), "{err}");
 
-        // A missing column.
-        let drop = HEADER.iter().position(|h| *h == "p_yvx").unwrap();
-        let cut: Vec<String> = text
-            .lines()
-            .map(|l| {
-                let mut f: Vec<&str> = l.split(',').collect();
-                f.remove(drop);
-                f.join(",")
-            })
-            .collect();
-        std::fs::write(&p, cut.join("\n") + "\n").unwrap();
-        let err = format!("{:#}", read_telemetry(&p, 1).unwrap_err());
-        assert!(err.contains("telemetry.csv: no column p_yvx"), "{err}");
+        // A missing column, of the guidance track or of the team track.
+        for name in ["p_yvx", "team_p_vxvy", "team_step"] {
+            let drop = HEADER.iter().position(|h| *h == name).unwrap();
+            let cut: Vec<String> = text
+                .lines()
+                .map(|l| {
+                    let mut f: Vec<&str> = l.split(',').collect();
+                    f.remove(drop);
+                    f.join(",")
+                })
+                .collect();
+            std::fs::write(&p, cut.join("\n") + "\n").unwrap();
+            let err = format!("{:#}", read_telemetry(&p, 1).unwrap_err());
+            assert!(err.contains(&format!("telemetry.csv: no column {name}")), "{err}");
+        }
 
         // A second row for the same step and agent.
         let p = file(dir.path(), &[row(0, 0), row(0, 0)]);

@@ -1,6 +1,7 @@
 //! The Monte Carlo's outputs: `mc.csv` (one row per step, shortest round-trip digits, so the
-//! same statistics give the same bytes), `report.md` (the settled figures and the run facts)
-//! and the three figures (`mc_position`, `mc_velocity`, `mc_nees`, drawn with
+//! same statistics give the same bytes; the team track's columns appended after the guidance
+//! track's), `report.md` (the settled figures of both tracks and the run facts) and the three
+//! figures (`mc_position`, `mc_velocity`, `mc_nees`, drawn with
 //! `standoff_launch::plot::line_chart`). Pure formatting of [`McStats`]: nothing here is
 //! computed from the runs.
 
@@ -11,10 +12,12 @@ use anyhow::{Context, Result};
 use standoff_launch::report;
 use standoff_protocol::scenario::{FusionForm, Scenario};
 
-use super::stats::{McStats, StepStats};
+use super::stats::{McStats, StepStats, TrackSettled};
 use super::{NEES_CONFIDENCE, NEES_DOF};
 
-/// Columns of `mc.csv`: the headline set first (RMSE, bound, NEES), then the extras.
+/// Columns of `mc.csv`: the headline set first (the guidance track's RMSE, the bound, its
+/// NEES), then the extras, then the team track's figures of the same step (`team_*`: the
+/// estimates *of* that step, beside the same bound).
 pub const MC_HEADER: &[&str] = &[
     "t",
     "rmse_pos",
@@ -32,6 +35,15 @@ pub const MC_HEADER: &[&str] = &[
     "pcrlb_pos_post",
     "pcrlb_vel_post",
     "nees_runs",
+    "team_rmse_pos",
+    "team_rmse_vel",
+    "team_rmse_pos_all",
+    "team_rmse_vel_all",
+    "team_nees",
+    "team_nees_lo",
+    "team_nees_hi",
+    "team_runs",
+    "team_nees_runs",
 ];
 
 /// Writes `mc.csv` (shortest round-trip float formatting: deterministic).
@@ -43,23 +55,33 @@ pub fn write_csv(path: &Path, stats: &McStats) -> Result<()> {
     w.write_record(MC_HEADER)?;
     for s in &stats.steps {
         let f = |v: f64| v.to_string();
+        let (g, tm) = (&s.guidance, &s.team);
         w.write_record([
             f(s.t),
-            f(s.rmse_pos),
-            f(s.rmse_vel),
+            f(g.rmse_pos),
+            f(g.rmse_vel),
             f(s.pcrlb_pos),
             f(s.pcrlb_vel),
-            f(s.nees),
-            f(s.nees_lo),
-            f(s.nees_hi),
+            f(g.nees),
+            f(g.nees_lo),
+            f(g.nees_hi),
             f(s.spacing_err_deg),
-            s.runs.to_string(),
+            g.runs.to_string(),
             s.step.to_string(),
-            f(s.rmse_pos_all),
-            f(s.rmse_vel_all),
+            f(g.rmse_pos_all),
+            f(g.rmse_vel_all),
             f(s.pcrlb_pos_post),
             f(s.pcrlb_vel_post),
-            s.nees_runs.to_string(),
+            g.nees_runs.to_string(),
+            f(tm.rmse_pos),
+            f(tm.rmse_vel),
+            f(tm.rmse_pos_all),
+            f(tm.rmse_vel_all),
+            f(tm.nees),
+            f(tm.nees_lo),
+            f(tm.nees_hi),
+            tm.runs.to_string(),
+            tm.nees_runs.to_string(),
         ])?;
     }
     w.flush()?;
@@ -144,41 +166,76 @@ pub fn report_markdown(info: &ReportInfo, st: &McStats) -> String {
     };
     row("fusion", fusion);
     let settle = report::SETTLE_T;
+    let latency = info.s.comms.latency;
+    row(
+        "comms latency",
+        if latency == 0 {
+            "0 steps: the team track is the guidance track".to_owned()
+        } else {
+            format!("{latency} step: guidance track of k = the team's k - {latency} predicted + own measurement of k")
+        },
+    );
+    let g = &s.guidance;
     row(
         &format!("RMSE position, agent 0 (t >= {settle} s)"),
-        format!("{} m", fmt3(s.rmse_pos)),
+        format!("{} m", fmt3(g.rmse_pos)),
     );
-    row("RMSE position, all alive agents", format!("{} m", fmt3(s.rmse_pos_all)));
+    row("RMSE position, all alive agents", format!("{} m", fmt3(g.rmse_pos_all)));
     row("PCRLB position", format!("{} m", fmt3(s.pcrlb_pos)));
-    row("RMSE / PCRLB position", fmt3(s.rmse_pos / s.pcrlb_pos));
-    row("RMSE velocity, agent 0", format!("{} m/s", fmt3(s.rmse_vel)));
+    row("RMSE / PCRLB position", fmt3(g.rmse_pos / s.pcrlb_pos));
+    row("RMSE velocity, agent 0", format!("{} m/s", fmt3(g.rmse_vel)));
     row(
         "RMSE velocity, all alive agents",
-        format!("{} m/s", fmt3(s.rmse_vel_all)),
+        format!("{} m/s", fmt3(g.rmse_vel_all)),
     );
     row("PCRLB velocity", format!("{} m/s", fmt3(s.pcrlb_vel)));
-    row("RMSE / PCRLB velocity", fmt3(s.rmse_vel / s.pcrlb_vel));
+    row("RMSE / PCRLB velocity", fmt3(g.rmse_vel / s.pcrlb_vel));
     row(
         "PCRLB pos / vel, J0 from first posterior",
         format!("{} m / {} m/s", fmt3(s.pcrlb_pos_post), fmt3(s.pcrlb_vel_post)),
     );
-    let inside = s.nees >= s.nees_lo && s.nees <= s.nees_hi;
-    row(
-        "average NEES (4 dof), settled",
+    let nees_band = |t: &TrackSettled| {
+        let inside = t.nees >= t.nees_lo && t.nees <= t.nees_hi;
         format!(
             "{} in [{}, {}] ({}% band, K = {}): {}",
-            fmt3(s.nees),
-            fmt3(s.nees_lo),
-            fmt3(s.nees_hi),
+            fmt3(t.nees),
+            fmt3(t.nees_lo),
+            fmt3(t.nees_hi),
             (100.0 * NEES_CONFIDENCE).round(),
             st.runs,
             if inside { "inside" } else { "OUTSIDE" }
-        ),
-    );
-    row("settled steps with NEES inside band", pct(s.nees_share_inside));
+        )
+    };
+    row("average NEES (4 dof), settled", nees_band(g));
+    row("settled steps with NEES inside band", pct(g.nees_share_inside));
     row(
         "average NEES at step 0 / before settling",
-        format!("{} / {}", fmt3(s.nees_first), fmt3(s.nees_early)),
+        format!("{} / {}", fmt3(g.nees_first), fmt3(g.nees_early)),
+    );
+    // The team track of step j meets the truth and the bound of j, reported a row later.
+    let tm = &s.team;
+    row(
+        &format!("team track (latency {latency}): RMSE position, agent 0 / all alive"),
+        format!(
+            "{} m / {} m, RMSE / PCRLB {}",
+            fmt3(tm.rmse_pos),
+            fmt3(tm.rmse_pos_all),
+            fmt3(tm.rmse_pos / s.pcrlb_pos)
+        ),
+    );
+    row(
+        "team track: RMSE velocity, agent 0 / all alive",
+        format!(
+            "{} m/s / {} m/s, RMSE / PCRLB {}",
+            fmt3(tm.rmse_vel),
+            fmt3(tm.rmse_vel_all),
+            fmt3(tm.rmse_vel / s.pcrlb_vel)
+        ),
+    );
+    row("team track: average NEES (4 dof), settled", nees_band(tm));
+    row(
+        "team track: settled steps with NEES inside band",
+        pct(tm.nees_share_inside),
     );
     let so = &st.standoff;
     row(
@@ -250,8 +307,9 @@ pub fn plot(out: &Path, st: &McStats) -> Result<Vec<PathBuf>> {
         "t [s]",
         "position error [m]",
         &[
-            ("RMSE agent 0".into(), pick(&|s| s.rmse_pos)),
-            ("RMSE all agents".into(), pick(&|s| s.rmse_pos_all)),
+            ("RMSE agent 0".into(), pick(&|s| s.guidance.rmse_pos)),
+            ("RMSE all agents".into(), pick(&|s| s.guidance.rmse_pos_all)),
+            ("RMSE team track, agent 0".into(), pick(&|s| s.team.rmse_pos)),
             ("PCRLB".into(), pick(&|s| s.pcrlb_pos)),
         ],
         &[],
@@ -262,8 +320,9 @@ pub fn plot(out: &Path, st: &McStats) -> Result<Vec<PathBuf>> {
         "t [s]",
         "velocity error [m/s]",
         &[
-            ("RMSE agent 0".into(), pick(&|s| s.rmse_vel)),
-            ("RMSE all agents".into(), pick(&|s| s.rmse_vel_all)),
+            ("RMSE agent 0".into(), pick(&|s| s.guidance.rmse_vel)),
+            ("RMSE all agents".into(), pick(&|s| s.guidance.rmse_vel_all)),
+            ("RMSE team track, agent 0".into(), pick(&|s| s.team.rmse_vel)),
             ("PCRLB".into(), pick(&|s| s.pcrlb_vel)),
         ],
         &[],
@@ -273,11 +332,11 @@ pub fn plot(out: &Path, st: &McStats) -> Result<Vec<PathBuf>> {
     let hi = st
         .steps
         .iter()
-        .map(|s| s.nees_hi)
+        .map(|s| s.guidance.nees_hi)
         .filter(|v| v.is_finite())
         .fold(0.0, f64::max);
     let cap = (3.0 * hi).max(3.0 * NEES_DOF as f64);
-    let clipped = st.steps.iter().any(|s| s.nees > cap);
+    let clipped = st.steps.iter().any(|s| s.guidance.nees.max(s.team.nees) > cap);
     let title = format!(
         "Average NEES, agent 0 ({} runs){}",
         st.runs,
@@ -293,9 +352,10 @@ pub fn plot(out: &Path, st: &McStats) -> Result<Vec<PathBuf>> {
         "t [s]",
         "NEES (4 dof)",
         &[
-            ("average NEES".into(), pick(&|s| s.nees.min(cap))),
-            ("95 % band, low".into(), pick(&|s| s.nees_lo)),
-            ("95 % band, high".into(), pick(&|s| s.nees_hi)),
+            ("average NEES".into(), pick(&|s| s.guidance.nees.min(cap))),
+            ("average NEES, team track".into(), pick(&|s| s.team.nees.min(cap))),
+            ("95 % band, low".into(), pick(&|s| s.guidance.nees_lo)),
+            ("95 % band, high".into(), pick(&|s| s.guidance.nees_hi)),
         ],
         &[("expected (4)".into(), NEES_DOF as f64)],
     )?);

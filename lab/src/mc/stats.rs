@@ -1,8 +1,15 @@
 //! The Monte Carlo statistics: a pure function of the parsed runs ([`statistics`]), no IO.
-//! Per step across the runs: the RMSE of agent 0 and of every alive agent, the posterior
-//! Cramer-Rao bound along each run's actual trajectory (from the truth, and from agent 0's
-//! first posterior), the average NEES and its chi-square band, the phase-spacing error; over
-//! the settled window the same pooled, the standoff violations and the phase statistics.
+//! Per step across the runs: for each of an agent's two tracks ([`Track`]: the guidance track
+//! and the team track) the RMSE of agent 0 and of every alive agent and agent 0's average NEES
+//! with its chi-square band; the posterior Cramer-Rao bound along each run's actual trajectory
+//! (from the truth, and from agent 0's first posterior), the phase-spacing error; over the
+//! settled window the same pooled, the standoff violations and the phase statistics.
+//!
+//! Each estimate is scored against the truth of the step it is *of*: the guidance track of the
+//! row of step k is of k, the team track of that row of its `team_step` (k - 1 with a latency
+//! of one step), whose truth comes from the same agent's row of that step. So both tracks'
+//! figures at step j compare with the same bound at j (every agent's measurements up to j);
+//! a team track whose step's row the recorder lost is left out.
 //!
 //! Invariants: the runs are ordered by seed here, and every sum runs in (seed, step, agent)
 //! order, so the same runs give the same digits whatever order they came in. Means, RMS and
@@ -33,10 +40,17 @@ pub struct AgentRow {
     pub robot: Vector2<f64>,
     /// True target state `[x, y, vx, vy]`.
     pub target: Vector4<f64>,
-    /// The agent's estimate after its update (NaN when it has none).
+    /// The agent's guidance track after its update, of this row's step (NaN when it has none).
     pub est: Vector4<f64>,
     /// Its full covariance (state order `[x, y, vx, vy]`).
     pub cov: Matrix4<f64>,
+    /// The step the team track is of (k - latency; 0 without one).
+    pub team_step: u64,
+    /// The agent's team track: every agent's information of `team_step` fused (NaN without
+    /// one).
+    pub team: Vector4<f64>,
+    /// Its full covariance.
+    pub team_cov: Matrix4<f64>,
     /// Phase angle on the pattern, rad (NaN when undefined).
     pub phase: f64,
 }
@@ -109,16 +123,12 @@ impl McConfig {
     }
 }
 
-/// Statistics of one step across the runs. RMSEs are over the runs whose agent 0 answered
-/// (`runs`), or over every alive agent of every run (`_all`); bounds are
-/// `sqrt(mean over runs of trace(block of J^-1))`.
+/// One track's statistics of one step across the runs: its estimates *of* that step. RMSEs
+/// are over the runs whose agent 0 has such an estimate (`runs`), or over every alive agent of
+/// every run (`_all`).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct StepStats {
-    /// Step number.
-    pub step: u64,
-    /// Simulated time, s.
-    pub t: f64,
-    /// Runs whose agent 0 has an estimate at this step.
+pub struct TrackStep {
+    /// Runs whose agent 0 has an estimate of this step.
     pub runs: usize,
     /// Position RMSE of agent 0, m.
     pub rmse_pos: f64,
@@ -128,14 +138,6 @@ pub struct StepStats {
     pub rmse_pos_all: f64,
     /// Velocity RMSE pooled over every alive agent, m/s.
     pub rmse_vel_all: f64,
-    /// PCRLB position RMSE bound (J0 from the prior and the first measurements at the truth), m.
-    pub pcrlb_pos: f64,
-    /// PCRLB velocity RMSE bound, m/s.
-    pub pcrlb_vel: f64,
-    /// The same bound with J0 from agent 0's first posterior covariance, m.
-    pub pcrlb_pos_post: f64,
-    /// Velocity bound with J0 from the first posterior, m/s.
-    pub pcrlb_vel_post: f64,
     /// Average NEES of agent 0 (4 dof, full covariance).
     pub nees: f64,
     /// Lower limit of the NEES band for `nees_runs` runs.
@@ -144,14 +146,36 @@ pub struct StepStats {
     pub nees_hi: f64,
     /// Runs in the NEES average (agent 0 estimate with a positive definite covariance).
     pub nees_runs: usize,
+}
+
+/// Statistics of one step across the runs. Bounds are
+/// `sqrt(mean over runs of trace(block of J^-1))`, the same for both tracks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepStats {
+    /// Step number.
+    pub step: u64,
+    /// Simulated time, s.
+    pub t: f64,
+    /// The guidance track of this step.
+    pub guidance: TrackStep,
+    /// The team track of this step (reported one row later with a latency of one step).
+    pub team: TrackStep,
+    /// PCRLB position RMSE bound (J0 from the prior and the first measurements at the truth), m.
+    pub pcrlb_pos: f64,
+    /// PCRLB velocity RMSE bound, m/s.
+    pub pcrlb_vel: f64,
+    /// The same bound with J0 from agent 0's first posterior covariance, m.
+    pub pcrlb_pos_post: f64,
+    /// Velocity bound with J0 from the first posterior, m/s.
+    pub pcrlb_vel_post: f64,
     /// Mean phase-spacing error over the runs with at least two alive agents, deg.
     pub spacing_err_deg: f64,
 }
 
-/// Averages over the settled window (`t >= settle_t`), pooled over runs and steps:
-/// `RMSE = sqrt(sum e^2 / n)`, bound `sqrt(mean trace)`, NEES the plain mean.
+/// One track's averages over the settled window (`t >= settle_t` of the step the estimates
+/// are of), pooled over runs and steps: `RMSE = sqrt(sum e^2 / n)`, NEES the plain mean.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Settled {
+pub struct TrackSettled {
     /// Agent 0 position RMSE, m.
     pub rmse_pos: f64,
     /// Agent 0 velocity RMSE, m/s.
@@ -160,14 +184,6 @@ pub struct Settled {
     pub rmse_pos_all: f64,
     /// Pooled velocity RMSE over alive agents, m/s.
     pub rmse_vel_all: f64,
-    /// PCRLB position bound, m.
-    pub pcrlb_pos: f64,
-    /// PCRLB velocity bound, m/s.
-    pub pcrlb_vel: f64,
-    /// PCRLB position bound with J0 from the first posterior, m.
-    pub pcrlb_pos_post: f64,
-    /// PCRLB velocity bound with J0 from the first posterior, m/s.
-    pub pcrlb_vel_post: f64,
     /// Mean NEES of agent 0.
     pub nees: f64,
     /// NEES band for one step's average over all the runs (lower).
@@ -181,6 +197,44 @@ pub struct Settled {
     pub nees_early: f64,
     /// Average NEES at the first step (the filter's initialisation).
     pub nees_first: f64,
+}
+
+/// Averages over the settled window (`t >= settle_t`), pooled over runs and steps; the
+/// bounds `sqrt(mean trace)`, the same for both tracks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settled {
+    /// The guidance track.
+    pub guidance: TrackSettled,
+    /// The team track.
+    pub team: TrackSettled,
+    /// PCRLB position bound, m.
+    pub pcrlb_pos: f64,
+    /// PCRLB velocity bound, m/s.
+    pub pcrlb_vel: f64,
+    /// PCRLB position bound with J0 from the first posterior, m.
+    pub pcrlb_pos_post: f64,
+    /// PCRLB velocity bound with J0 from the first posterior, m/s.
+    pub pcrlb_vel_post: f64,
+}
+
+impl StepStats {
+    /// The statistics of `track`.
+    pub fn track(&self, track: Track) -> &TrackStep {
+        match track {
+            Track::Guidance => &self.guidance,
+            Track::Team => &self.team,
+        }
+    }
+}
+
+impl Settled {
+    /// The settled figures of `track`.
+    pub fn track(&self, track: Track) -> &TrackSettled {
+        match track {
+            Track::Guidance => &self.guidance,
+            Track::Team => &self.team,
+        }
+    }
 }
 
 /// Standoff statistics: the distance of every robot (alive or not: the vehicle still flies) to
@@ -230,24 +284,109 @@ pub struct McStats {
     pub warnings: Vec<String>,
 }
 
-/// Per-step sums, in run order.
+/// Which of an agent's two estimates a statistic is of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Track {
+    /// The guidance track: the team's prediction to k plus the agent's own measurement of k.
+    Guidance,
+    /// The team track: every agent's information of `team_step` fused.
+    Team,
+}
+
+impl Track {
+    /// Both tracks, in the order of the report.
+    pub const ALL: [Track; 2] = [Track::Guidance, Track::Team];
+
+    /// The track's estimate in row `r` of step `s` of `run`, with the step it is of and the
+    /// true target at that step (the same agent's row of that step); `None` when the agent is
+    /// not alive, has no such estimate, or the recorder lost that row.
+    fn scored<'a>(self, run: &'a RunData, s: &'a StepRows, r: &'a AgentRow) -> Option<Scored<'a>> {
+        if !r.alive {
+            return None;
+        }
+        let (step, est, cov) = match self {
+            Track::Guidance => (s.step, &r.est, &r.cov),
+            Track::Team => (r.team_step, &r.team, &r.team_cov),
+        };
+        if !finite4(est) {
+            return None;
+        }
+        let truth = if step == s.step {
+            &r.target
+        } else {
+            let i = run.steps.binary_search_by_key(&step, |s| s.step).ok()?;
+            &run.steps[i].rows.iter().find(|o| o.agent == r.agent)?.target
+        };
+        Some(Scored { step, est, cov, truth })
+    }
+}
+
+/// An estimate and the truth of the step it is of.
+struct Scored<'a> {
+    step: u64,
+    est: &'a Vector4<f64>,
+    cov: &'a Matrix4<f64>,
+    truth: &'a Vector4<f64>,
+}
+
+/// One track's per-step sums, in run order.
 #[derive(Debug, Clone, Copy, Default)]
-struct StepAcc {
-    t: f64,
+struct TrackAcc {
     n0: usize,
     sp0: f64,
     sv0: f64,
     n_all: usize,
     sp_all: f64,
     sv_all: f64,
+    nn: usize,
+    nees: f64,
+}
+
+impl TrackAcc {
+    /// Adds agent `agent`'s scored estimate; `Err` when its covariance is not positive
+    /// definite (left out of the NEES only).
+    fn add(&mut self, agent: u32, x: &Scored<'_>) -> Result<(), EstimationError> {
+        let e = x.truth - x.est;
+        let (p, v) = (e[0] * e[0] + e[1] * e[1], e[2] * e[2] + e[3] * e[3]);
+        self.n_all += 1;
+        self.sp_all += p;
+        self.sv_all += v;
+        if agent != 0 {
+            return Ok(());
+        }
+        self.n0 += 1;
+        self.sp0 += p;
+        self.sv0 += v;
+        let nees = Gaussian::new(*x.est, *x.cov).and_then(|g| estimation::nees(&g, *x.truth))?;
+        self.nn += 1;
+        self.nees += nees;
+        Ok(())
+    }
+
+    fn merge(&mut self, o: &TrackAcc) {
+        self.n0 += o.n0;
+        self.sp0 += o.sp0;
+        self.sv0 += o.sv0;
+        self.n_all += o.n_all;
+        self.sp_all += o.sp_all;
+        self.sv_all += o.sv_all;
+        self.nn += o.nn;
+        self.nees += o.nees;
+    }
+}
+
+/// Per-step sums, in run order.
+#[derive(Debug, Clone, Copy, Default)]
+struct StepAcc {
+    t: f64,
+    /// Indexed like [`Track::ALL`].
+    tracks: [TrackAcc; 2],
     nb: usize,
     bp: f64,
     bv: f64,
     nb_post: usize,
     bp_post: f64,
     bv_post: f64,
-    nn: usize,
-    nees: f64,
     nsp: usize,
     sp_deg: f64,
 }
@@ -353,7 +492,7 @@ pub fn statistics(cfg: &McConfig, runs: &[RunData]) -> McStats {
     order.sort_by_key(|r| r.seed);
     let mut acc: BTreeMap<u64, StepAcc> = BTreeMap::new();
     let mut warnings = Vec::new();
-    let mut nees_invalid = 0usize;
+    let mut nees_invalid = [0usize; Track::ALL.len()];
     let mut phase_settled: Vec<f64> = Vec::new();
     let (mut runs_in, mut runs_in_settled) = (0usize, 0usize);
     let (mut rows_in, mut rows_total) = (0usize, 0usize);
@@ -368,22 +507,8 @@ pub fn statistics(cfg: &McConfig, runs: &[RunData]) -> McStats {
         let (mut inside, mut inside_settled) = (false, false);
         let mut run_min = f64::INFINITY;
         for (i, s) in run.steps.iter().enumerate() {
-            let a = acc.entry(s.step).or_default();
-            a.t = s.t;
+            acc.entry(s.step).or_default().t = s.t;
             let settled = s.t >= cfg.settle_t;
-            if let Some(r) = agent0(s) {
-                let e = r.target - r.est;
-                a.n0 += 1;
-                a.sp0 += e[0] * e[0] + e[1] * e[1];
-                a.sv0 += e[2] * e[2] + e[3] * e[3];
-                match Gaussian::new(r.est, r.cov).and_then(|g| estimation::nees(&g, r.target)) {
-                    Ok(v) => {
-                        a.nn += 1;
-                        a.nees += v;
-                    }
-                    Err(_) => nees_invalid += 1,
-                }
-            }
             let mut phases = Vec::with_capacity(s.rows.len());
             for r in &s.rows {
                 let sep = (r.robot - Vector2::new(r.target[0], r.target[1])).norm();
@@ -396,17 +521,22 @@ pub fn statistics(cfg: &McConfig, runs: &[RunData]) -> McStats {
                         inside_settled |= settled;
                     }
                 }
-                if !r.alive || !finite4(&r.est) {
-                    continue;
+                for track in Track::ALL {
+                    let Some(x) = track.scored(run, s, r) else {
+                        continue;
+                    };
+                    // The step it is of is in this run (its truth came from there), so it has
+                    // its time already unless it lies ahead, which no latency makes it.
+                    let a = &mut acc.entry(x.step).or_default().tracks[track as usize];
+                    if a.add(r.agent, &x).is_err() {
+                        nees_invalid[track as usize] += 1;
+                    }
                 }
-                let e = r.target - r.est;
-                a.n_all += 1;
-                a.sp_all += e[0] * e[0] + e[1] * e[1];
-                a.sv_all += e[2] * e[2] + e[3] * e[3];
-                if r.phase.is_finite() {
+                if r.alive && finite4(&r.est) && r.phase.is_finite() {
                     phases.push(r.phase);
                 }
             }
+            let a = acc.entry(s.step).or_default();
             if phases.len() >= 2 {
                 let e = phase::spacing_error(&phases).to_degrees();
                 a.nsp += 1;
@@ -436,10 +566,16 @@ pub fn statistics(cfg: &McConfig, runs: &[RunData]) -> McStats {
             }
         }
     }
-    if nees_invalid > 0 {
-        warnings.push(format!(
-            "{nees_invalid} agent-0 estimates without a positive definite covariance left out of the NEES"
-        ));
+    for (track, n) in Track::ALL.into_iter().zip(nees_invalid) {
+        if n > 0 {
+            let what = match track {
+                Track::Guidance => "agent-0 estimates",
+                Track::Team => "agent-0 team-track estimates",
+            };
+            warnings.push(format!(
+                "{n} {what} without a positive definite covariance left out of the NEES"
+            ));
+        }
     }
 
     let band = |n: usize| {
@@ -449,75 +585,83 @@ pub fn statistics(cfg: &McConfig, runs: &[RunData]) -> McStats {
             estimation::chi2_band(NEES_DOF, n, cfg.confidence).unwrap_or((f64::NAN, f64::NAN))
         }
     };
+    let track_step = |a: &TrackAcc| {
+        let (lo, hi) = band(a.nn);
+        TrackStep {
+            runs: a.n0,
+            rmse_pos: rms_of_sum(a.sp0, a.n0),
+            rmse_vel: rms_of_sum(a.sv0, a.n0),
+            rmse_pos_all: rms_of_sum(a.sp_all, a.n_all),
+            rmse_vel_all: rms_of_sum(a.sv_all, a.n_all),
+            nees: mean_of_sum(a.nees, a.nn),
+            nees_lo: lo,
+            nees_hi: hi,
+            nees_runs: a.nn,
+        }
+    };
     let steps: Vec<StepStats> = acc
         .iter()
-        .map(|(&step, a)| {
-            let (lo, hi) = band(a.nn);
-            StepStats {
-                step,
-                t: a.t,
-                runs: a.n0,
-                rmse_pos: rms_of_sum(a.sp0, a.n0),
-                rmse_vel: rms_of_sum(a.sv0, a.n0),
-                rmse_pos_all: rms_of_sum(a.sp_all, a.n_all),
-                rmse_vel_all: rms_of_sum(a.sv_all, a.n_all),
-                pcrlb_pos: rms_of_sum(a.bp, a.nb),
-                pcrlb_vel: rms_of_sum(a.bv, a.nb),
-                pcrlb_pos_post: rms_of_sum(a.bp_post, a.nb_post),
-                pcrlb_vel_post: rms_of_sum(a.bv_post, a.nb_post),
-                nees: mean_of_sum(a.nees, a.nn),
-                nees_lo: lo,
-                nees_hi: hi,
-                nees_runs: a.nn,
-                spacing_err_deg: mean_of_sum(a.sp_deg, a.nsp),
-            }
+        .map(|(&step, a)| StepStats {
+            step,
+            t: a.t,
+            guidance: track_step(&a.tracks[Track::Guidance as usize]),
+            team: track_step(&a.tracks[Track::Team as usize]),
+            pcrlb_pos: rms_of_sum(a.bp, a.nb),
+            pcrlb_vel: rms_of_sum(a.bv, a.nb),
+            pcrlb_pos_post: rms_of_sum(a.bp_post, a.nb_post),
+            pcrlb_vel_post: rms_of_sum(a.bv_post, a.nb_post),
+            spacing_err_deg: mean_of_sum(a.sp_deg, a.nsp),
         })
         .collect();
 
-    let mut tot = StepAcc::default();
-    let (mut early_nees, mut early_n) = (0.0, 0usize);
-    let (mut settled_steps, mut settled_inside) = (0usize, 0usize);
-    for (a, st) in acc.values().zip(&steps) {
-        if a.t < cfg.settle_t {
-            early_nees += a.nees;
-            early_n += a.nn;
-            continue;
-        }
-        tot.n0 += a.n0;
-        tot.sp0 += a.sp0;
-        tot.sv0 += a.sv0;
-        tot.n_all += a.n_all;
-        tot.sp_all += a.sp_all;
-        tot.sv_all += a.sv_all;
-        tot.nb += a.nb;
-        tot.bp += a.bp;
-        tot.bv += a.bv;
-        tot.nb_post += a.nb_post;
-        tot.bp_post += a.bp_post;
-        tot.bv_post += a.bv_post;
-        tot.nn += a.nn;
-        tot.nees += a.nees;
-        if a.nn > 0 {
-            settled_steps += 1;
-            settled_inside += usize::from(st.nees >= st.nees_lo && st.nees <= st.nees_hi);
-        }
-    }
     let (lo, hi) = band(order.len());
+    let track_settled = |track: Track| {
+        let k = track as usize;
+        let mut tot = TrackAcc::default();
+        let (mut early_nees, mut early_n) = (0.0, 0usize);
+        let (mut settled_steps, mut settled_inside) = (0usize, 0usize);
+        for (a, st) in acc.values().zip(&steps) {
+            let (ta, ts) = (&a.tracks[k], st.track(track));
+            if a.t < cfg.settle_t {
+                early_nees += ta.nees;
+                early_n += ta.nn;
+                continue;
+            }
+            tot.merge(ta);
+            if ta.nn > 0 {
+                settled_steps += 1;
+                settled_inside += usize::from(ts.nees >= ts.nees_lo && ts.nees <= ts.nees_hi);
+            }
+        }
+        TrackSettled {
+            rmse_pos: rms_of_sum(tot.sp0, tot.n0),
+            rmse_vel: rms_of_sum(tot.sv0, tot.n0),
+            rmse_pos_all: rms_of_sum(tot.sp_all, tot.n_all),
+            rmse_vel_all: rms_of_sum(tot.sv_all, tot.n_all),
+            nees: mean_of_sum(tot.nees, tot.nn),
+            nees_lo: lo,
+            nees_hi: hi,
+            nees_share_inside: mean_of_sum(settled_inside as f64, settled_steps),
+            nees_early: mean_of_sum(early_nees, early_n),
+            nees_first: steps.first().map_or(f64::NAN, |s| s.track(track).nees),
+        }
+    };
+    let mut bounds = StepAcc::default();
+    for a in acc.values().filter(|a| a.t >= cfg.settle_t) {
+        bounds.nb += a.nb;
+        bounds.bp += a.bp;
+        bounds.bv += a.bv;
+        bounds.nb_post += a.nb_post;
+        bounds.bp_post += a.bp_post;
+        bounds.bv_post += a.bv_post;
+    }
     let settled = Settled {
-        rmse_pos: rms_of_sum(tot.sp0, tot.n0),
-        rmse_vel: rms_of_sum(tot.sv0, tot.n0),
-        rmse_pos_all: rms_of_sum(tot.sp_all, tot.n_all),
-        rmse_vel_all: rms_of_sum(tot.sv_all, tot.n_all),
-        pcrlb_pos: rms_of_sum(tot.bp, tot.nb),
-        pcrlb_vel: rms_of_sum(tot.bv, tot.nb),
-        pcrlb_pos_post: rms_of_sum(tot.bp_post, tot.nb_post),
-        pcrlb_vel_post: rms_of_sum(tot.bv_post, tot.nb_post),
-        nees: mean_of_sum(tot.nees, tot.nn),
-        nees_lo: lo,
-        nees_hi: hi,
-        nees_share_inside: mean_of_sum(settled_inside as f64, settled_steps),
-        nees_early: mean_of_sum(early_nees, early_n),
-        nees_first: steps.first().map_or(f64::NAN, |s| s.nees),
+        guidance: track_settled(Track::Guidance),
+        team: track_settled(Track::Team),
+        pcrlb_pos: rms_of_sum(bounds.bp, bounds.nb),
+        pcrlb_vel: rms_of_sum(bounds.bv, bounds.nb),
+        pcrlb_pos_post: rms_of_sum(bounds.bp_post, bounds.nb_post),
+        pcrlb_vel_post: rms_of_sum(bounds.bv_post, bounds.nb_post),
     };
     phase_settled.sort_by(f64::total_cmp);
     let n = order.len();
@@ -569,6 +713,9 @@ mod tests {
             target,
             est,
             cov,
+            team_step: 0,
+            team: Vector4::repeat(f64::NAN),
+            team_cov: Matrix4::repeat(f64::NAN),
             phase: 0.0,
         }
     }
@@ -602,7 +749,7 @@ mod tests {
         let b = synthetic(2, 3, |_| Vector4::new(0.0, 0.0, 1.0, 0.0));
         let st = statistics(&cfg(1.0), &[a.clone(), b.clone()]);
         assert_eq!(st.steps.len(), 3);
-        for s in &st.steps {
+        for s in st.steps.iter().map(|s| &s.guidance) {
             assert_eq!(s.runs, 2);
             assert!((s.rmse_pos - 12.5f64.sqrt()).abs() < 1e-12);
             assert!((s.rmse_vel - 0.5f64.sqrt()).abs() < 1e-12);
@@ -612,6 +759,8 @@ mod tests {
             let (lo, hi) = estimation::chi2_band(4, 2, 0.95).unwrap();
             assert_eq!((s.nees_lo, s.nees_hi), (lo, hi));
         }
+        // No team track in these rows: its figures are empty, not zero.
+        assert!(st.steps.iter().all(|s| s.team.runs == 0 && s.team.rmse_pos.is_nan()));
         // Order of the input does not matter, bit for bit (Debug text: NaN != NaN, and the
         // settled window of this short run is empty).
         assert_eq!(format!("{st:?}"), format!("{:?}", statistics(&cfg(1.0), &[b, a])));
@@ -671,7 +820,7 @@ mod tests {
         }
         let b = synthetic(2, 120, |_| Vector4::new(2.0, 0.0, 0.0, 0.0));
         let st = statistics(&cfg(1.0), &[a, b]);
-        assert!((st.settled.rmse_pos - 2.0).abs() < 1e-12);
+        assert!((st.settled.guidance.rmse_pos - 2.0).abs() < 1e-12);
         assert!((st.standoff.runs_inside - 0.5).abs() < 1e-12);
         assert!((st.standoff.runs_inside_settled - 0.5).abs() < 1e-12);
         assert!((st.standoff.worst_separation - 100.0).abs() < 1e-9);
@@ -682,5 +831,110 @@ mod tests {
         assert!((st.phase.mean_deg - 60.0).abs() < 1e-9);
         assert!((st.phase.p95_deg - 90.0).abs() < 1e-9);
         assert!(st.settled.pcrlb_pos.is_finite() && st.settled.pcrlb_pos > 0.0);
+    }
+
+    /// Gives every row of `run` a team track of step `k - lag`, equal to that step's truth
+    /// (the same agent's row) plus `err`, covariance 4 I; the rows of the first `lag` steps
+    /// have none.
+    fn with_team(mut run: RunData, lag: u64, err: Vector4<f64>) -> RunData {
+        let truth: BTreeMap<u64, Vector4<f64>> = run.steps.iter().map(|s| (s.step, s.rows[0].target)).collect();
+        for s in &mut run.steps {
+            let Some(j) = s.step.checked_sub(lag) else {
+                continue;
+            };
+            for r in &mut s.rows {
+                r.team_step = j;
+                r.team = truth[&j] + err;
+                r.team_cov = Matrix4::identity() * 4.0;
+            }
+        }
+        run
+    }
+
+    #[test]
+    fn the_team_track_is_scored_against_the_truth_of_its_own_step() {
+        let c = cfg(1.0);
+        // The target moves 10 m per step: the truth of k - 1 is 10 m off the truth of k.
+        let exact = with_team(synthetic(1, 120, |_| Vector4::zeros()), 1, Vector4::zeros());
+        let st = statistics(&c, std::slice::from_ref(&exact));
+        for s in &st.steps[..119] {
+            assert_eq!((s.team.runs, s.team.nees_runs), (1, 1), "step {}", s.step);
+            assert_eq!((s.team.rmse_pos, s.team.rmse_vel, s.team.nees), (0.0, 0.0, 0.0));
+            assert_eq!(s.team.rmse_pos_all, 0.0);
+        }
+        // The last step's team track would be reported by a row after the run.
+        assert_eq!(st.steps[119].team.runs, 0);
+        assert_eq!(st.settled.team.rmse_pos, 0.0);
+        assert_eq!(st.settled.team.nees_first, 0.0);
+
+        // The same estimates paired with the truth of the row's own step are 10 m off.
+        let mut naive = exact.clone();
+        for s in &mut naive.steps {
+            for r in &mut s.rows {
+                r.team_step = s.step;
+            }
+        }
+        let st = statistics(&c, &[naive]);
+        for s in &st.steps[1..] {
+            assert!(
+                (s.team.rmse_pos - 10.0).abs() < 1e-9,
+                "step {}: {}",
+                s.step,
+                s.team.rmse_pos
+            );
+            assert!((s.team.nees - 100.0 / 4.0).abs() < 1e-9);
+        }
+
+        // An error of (3, 4, 0, 0): 5 m settled, agent 0 and pooled alike, NEES 25 / 4.
+        let off = with_team(
+            synthetic(1, 120, |_| Vector4::zeros()),
+            1,
+            Vector4::new(3.0, 4.0, 0.0, 0.0),
+        );
+        let st = statistics(&c, &[off]);
+        let t = &st.settled.team;
+        assert!((t.rmse_pos - 5.0).abs() < 1e-12 && (t.rmse_pos_all - 5.0).abs() < 1e-12);
+        assert_eq!(t.rmse_vel, 0.0);
+        assert!((t.nees - 25.0 / 4.0).abs() < 1e-12);
+        // Both tracks of step j meet the same bound.
+        assert!(st.settled.pcrlb_pos.is_finite() && st.settled.pcrlb_pos > 0.0);
+        assert_eq!(st.settled.guidance.rmse_pos, 0.0);
+    }
+
+    #[test]
+    fn a_lost_row_drops_the_team_track_that_is_of_its_step() {
+        let c = cfg(1.0);
+        let mut a = with_team(synthetic(1, 20, |_| Vector4::zeros()), 1, Vector4::zeros());
+        let b = with_team(synthetic(2, 20, |_| Vector4::zeros()), 1, Vector4::zeros());
+        // Run 1 loses step 5: its guidance track of 5 and the team track of 4 that row
+        // carried, and the team track of 5 (in the row of 6) has no truth to meet.
+        a.steps.remove(5);
+        let st = statistics(&c, &[a, b]);
+        let at = |k: u64| st.steps.iter().find(|s| s.step == k).unwrap();
+        assert_eq!(at(5).guidance.runs, 1);
+        assert_eq!(at(4).team.runs, 1);
+        assert_eq!(at(5).team.runs, 1);
+        assert_eq!((at(6).team.runs, at(3).team.runs), (2, 2));
+        assert!(st.steps.iter().all(|s| s.team.rmse_pos == 0.0 || s.team.runs == 0));
+    }
+
+    #[test]
+    fn with_no_latency_the_team_figures_are_the_guidance_figures() {
+        let c = cfg(1.0);
+        let run = |seed| {
+            let mut r = synthetic(seed, 120, |k| Vector4::new(1.0 + (k % 7) as f64, -2.0, 0.5, 0.0));
+            for s in &mut r.steps {
+                for (i, row) in s.rows.iter_mut().enumerate() {
+                    row.cov[(0, 0)] += i as f64;
+                    (row.team_step, row.team, row.team_cov) = (s.step, row.est, row.cov);
+                }
+            }
+            r
+        };
+        let st = statistics(&c, &[run(1), run(2)]);
+        for s in &st.steps {
+            assert_eq!(format!("{:?}", s.guidance), format!("{:?}", s.team), "step {}", s.step);
+        }
+        assert_eq!(format!("{:?}", st.settled.guidance), format!("{:?}", st.settled.team));
     }
 }
