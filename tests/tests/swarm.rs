@@ -8,6 +8,11 @@ use std::time::{Duration, Instant};
 
 use common::*;
 
+both_latencies!(
+    same_seed_gives_byte_identical_telemetry,
+    two_runs_at_once_are_isolated_and_match_their_solo_runs,
+);
+
 #[test]
 fn paper_scenario_over_20_seeds_meets_the_bounds() {
     let tmp = tempdir();
@@ -36,7 +41,6 @@ fn paper_scenario_over_20_seeds_meets_the_bounds() {
     eprintln!("{}", lines.join("\n"));
 }
 
-#[test]
 fn same_seed_gives_byte_identical_telemetry() {
     let tmp = tempdir();
     let a = run_swarm(tmp.path(), "detA", &["--seed", "7", "--quiet"]);
@@ -115,35 +119,47 @@ fn every_role_is_its_own_process_and_nothing_remains() {
     assert_no_leftovers(&run);
 }
 
-#[test]
 fn two_runs_at_once_are_isolated_and_match_their_solo_runs() {
     let tmp = tempdir();
     let (ra, rb) = (run_id("isoA"), run_id("isoB"));
     let (da, db) = (tmp.path().join(&ra), tmp.path().join(&rb));
     let (das, dbs) = (da.display().to_string(), db.display().to_string());
-    let a = spawn(&[
-        "run",
-        "--run",
-        &ra,
-        "--out",
-        &das,
-        "--seed",
-        "3",
-        "--quiet",
-        "--no-plots",
-    ]);
-    let b = spawn(&[
-        "run",
-        "four-robots-wind",
-        "--run",
-        &rb,
-        "--out",
-        &dbs,
-        "--seed",
-        "4",
-        "--quiet",
-        "--no-plots",
-    ]);
+    let lat = latency_args();
+    let a = spawn(
+        &[
+            &[
+                "run",
+                "--run",
+                &ra,
+                "--out",
+                &das,
+                "--seed",
+                "3",
+                "--quiet",
+                "--no-plots",
+            ],
+            &lat[..],
+        ]
+        .concat(),
+    );
+    let b = spawn(
+        &[
+            &[
+                "run",
+                "four-robots-wind",
+                "--run",
+                &rb,
+                "--out",
+                &dbs,
+                "--seed",
+                "4",
+                "--quiet",
+                "--no-plots",
+            ],
+            &lat[..],
+        ]
+        .concat(),
+    );
     let oa = wait_with_watchdog(a, Duration::from_secs(120));
     let ob = wait_with_watchdog(b, Duration::from_secs(120));
     assert!(oa.status.success(), "{}", String::from_utf8_lossy(&oa.stderr));

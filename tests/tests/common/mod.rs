@@ -180,6 +180,46 @@ impl RunResult {
     }
 }
 
+thread_local! {
+    /// The `[comms] latency` the swarm runs of this test thread get (`--latency`), set by
+    /// [`both_latencies!`]; `None`: the scenario's own.
+    static LATENCY: std::cell::Cell<Option<&'static str>> = const { std::cell::Cell::new(None) };
+}
+
+/// Runs `f` with every swarm it starts on this thread at latency `lat` (`"0"` or `"1"`).
+pub fn at_latency(lat: &'static str, f: impl FnOnce()) {
+    LATENCY.with(|l| l.set(Some(lat)));
+    f();
+    LATENCY.with(|l| l.set(None));
+}
+
+/// Generates, for each named test body `fn name()`, a module `name` with the tests `latency_0`
+/// and `latency_1` that run it at that `[comms] latency`.
+#[macro_export]
+macro_rules! both_latencies {
+    ($($name:ident),* $(,)?) => {
+        $(
+            mod $name {
+                #[test]
+                fn latency_0() {
+                    super::at_latency("0", super::$name);
+                }
+                #[test]
+                fn latency_1() {
+                    super::at_latency("1", super::$name);
+                }
+            }
+        )*
+    };
+}
+
+/// `--latency L` when this thread runs at a latency ([`at_latency`]).
+pub fn latency_args() -> Vec<&'static str> {
+    LATENCY
+        .with(|l| l.get())
+        .map_or_else(Vec::new, |lat| vec!["--latency", lat])
+}
+
 /// Runs the swarm with `extra` arguments in a fresh temp dir under a fresh run id.
 pub fn run_swarm(tmp: &Path, tag: &str, extra: &[&str]) -> RunResult {
     run_swarm_with_env(tmp, tag, extra, &[])
@@ -192,6 +232,7 @@ pub fn run_swarm_with_env(tmp: &Path, tag: &str, extra: &[&str], env: &[(&str, &
     let dir = tmp.join(&run);
     let dir_s = dir.display().to_string();
     let mut args = vec!["run", "--run", &run, "--out", &dir_s, "--no-plots"];
+    args.extend(latency_args());
     args.extend_from_slice(extra);
     let out = wait_with_watchdog(spawn_with_env(&args, env), Duration::from_secs(180));
     let res = RunResult::from_output(run.clone(), dir, &out);
@@ -216,6 +257,7 @@ pub fn start_swarm(tmp: &Path, tag: &str, extra: &[&str]) -> Started {
     let dir = tmp.join(&run);
     let dir_s = dir.display().to_string();
     let mut args = vec!["run", "--run", &run, "--out", &dir_s, "--quiet", "--no-plots"];
+    args.extend(latency_args());
     args.extend_from_slice(extra);
     let child = spawn(&args);
     Started { run, dir, child }
