@@ -185,6 +185,28 @@ mod tests {
         assert!(out.is_empty());
     }
 
+    /// With latency 1 the phase law reads where a peer said it would be at the step, and falls
+    /// back on its latest phase when that state is not the step's predecessor.
+    #[test]
+    fn peers_at_a_step_are_their_announced_positions() {
+        let mut b = PeerBook::new();
+        b.observe(PeerState {
+            next: Some([10.0, 20.0]),
+            ..state(1, 6, 0.5, None)
+        });
+        b.observe(PeerState {
+            next: Some([30.0, 40.0]),
+            ..state(2, 4, 1.5, None)
+        });
+        b.observe(state(3, 6, 2.5, None));
+        let at: Vec<PeerAt> = b.at_step(u64::MAX, 7).collect();
+        assert_eq!(
+            at,
+            vec![PeerAt::Position([10.0, 20.0]), PeerAt::Phase(1.5), PeerAt::Phase(2.5)]
+        );
+        assert_eq!(b.at_step(1 << 2, 5).collect::<Vec<_>>(), vec![PeerAt::Position([30.0, 40.0])]);
+    }
+
     #[test]
     fn refuses_an_invalid_track_once() {
         let bad = PeerTrackWire {

@@ -60,8 +60,8 @@ fn mask_hides_only_the_run_id_the_directory_and_the_wall_time() {
         "standoff: run <run id>: paper (2 agents, 300 s simulated) -> <dir>"
     );
     assert_eq!(
-        mask("run t9readme0 (paper): finished after 301 steps, wall time 12.5 s"),
-        "run <run id> (paper): finished after 301 steps, wall time <t> s"
+        mask("run t9readme0 (paper, latency 1): finished after 301 steps, wall time 12.5 s"),
+        "run <run id> (paper, latency 1): finished after 301 steps, wall time <t> s"
     );
     let row = "agent:0  ok              315.2       0.0       37.5      22.2      2.33   -0.017";
     assert_eq!(mask(row), row);
