@@ -64,7 +64,7 @@ fn rows_by_mode(out: &Path) -> BTreeMap<String, BTreeMap<String, String>> {
 fn scale_runs_every_mode_and_writes_consistent_outputs() {
     let tmp = tempfile::tempdir().expect("temp dir");
     let out = tmp.path().join("scale");
-    let stderr = run_scale(&out, &["--agents", "1,4"]);
+    let stderr = run_scale(&out, &["--agents", "1,4", "--modes", "swarm,ipc_floor,compute_floor"]);
 
     // scale.csv: one row per N and mode, every required column, finite positive throughput.
     let (header, records) = read_scale_csv(&out);
@@ -112,9 +112,10 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             assert!(sps.is_finite() && sps > 0.0, "N={n} {mode}: steps_per_s {sps}");
             let (med, p99) = (num(row, "latency_median_us"), num(row, "latency_p99_us"));
             assert!(med > 0.0 && p99 >= med, "N={n} {mode}: median {med} µs, p99 {p99} µs");
+            // Latency 1 (scale's default): one phase per step, timed as MEASURE; FUSE is 0.
             let (measure, fuse) = (num(row, "measure_median_us"), num(row, "fuse_median_us"));
             assert!(
-                measure > 0.0 && fuse > 0.0 && num(row, "world_median_us") >= 0.0,
+                measure > 0.0 && fuse == 0.0 && num(row, "world_median_us") >= 0.0,
                 "N={n} {mode}: halves {measure} + {fuse} µs"
             );
             assert!(num(row, "rss_peak_kb") > 0.0, "N={n} {mode}: no RSS");
@@ -125,7 +126,7 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             // estimator's and the recorder's included (docs/performance.md, "How it is
             // measured").
             let (want, want_deliveries) = match mode {
-                "swarm" | "ipc_floor" => (3 * n + 6, 7 * n + 11),
+                "swarm" | "ipc_floor" => (3 * n + 5, 6 * n + 8),
                 _ => (0, 0),
             };
             assert_eq!(msgs, want, "N={n} {mode}: messages per step");
@@ -146,7 +147,7 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             assert_eq!(steps.len(), 51, "{}", timing.display());
             for (k, st) in steps.iter().enumerate() {
                 assert!(
-                    st.measure_ns > 0 && st.fuse_ns > 0 && st.measure_ns + st.fuse_ns <= st.wall_ns,
+                    st.measure_ns > 0 && st.fuse_ns == 0 && st.measure_ns <= st.wall_ns,
                     "{} step {k}: the halves {st:?} do not fit in the step",
                     timing.display()
                 );
@@ -174,19 +175,12 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
                 if mode == "swarm" {
                     assert_eq!(counters["step"], "full", "N={n}: {counters}");
                 }
-                // The world's own counters: every agent of a step either got its observation
-                // ahead, or was woken by the MEASURE tick, alone or with the whole swarm (the
-                // first steps, while the fresh agents are degraded and read their peers' tracks
-                // before they measure).
-                let fanouts = counters["measure_fanouts"].as_u64().expect("measure_fanouts");
-                let singles = counters["measure_singles"].as_u64().expect("measure_singles");
+                // The world's own counters: one STEP tick woke the swarm each step, and nothing
+                // else did (latency 1: no observation goes ahead, no agent is woken alone).
                 assert_eq!(counters["steps"], 51, "N={n}: {counters}");
-                assert_eq!(
-                    counters["obs_ahead"].as_u64().expect("obs_ahead") + singles,
-                    n * (51 - fanouts),
-                    "N={n}: {counters}"
-                );
-                assert!((1..=20).contains(&fanouts), "N={n}: {counters}");
+                assert_eq!(counters["measure_fanouts"], 51, "N={n}: {counters}");
+                assert_eq!(counters["obs_ahead"], 0, "N={n}: {counters}");
+                assert_eq!(counters["measure_singles"], 0, "N={n}: {counters}");
             }
         }
     }

@@ -562,7 +562,7 @@ fn machine() -> String {
 pub fn scale(a: &ScaleArgs) -> Result<i32> {
     if a.replot {
         let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join("scale"));
-        let rows = read_csv(&out.join("scale.csv"))?;
+        let rows = read_csv(&out.join("scale.csv"), a.latency)?;
         for f in plot::plot(&out, &rows)? {
             println!("{}", f.display());
         }
@@ -662,7 +662,7 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
         })
         .collect();
     let interrupted = interrupt.requested().then_some((results.len(), total));
-    let rows = rows(&results);
+    let rows = rows(&results, a.latency);
     write_csv(&out.join("scale.csv"), &rows)?;
     std::fs::write(
         out.join("scale.md"),

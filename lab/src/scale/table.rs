@@ -87,7 +87,7 @@ fn max_of(rs: &[&RunResult], f: impl Fn(&RunResult) -> Option<f64>) -> f64 {
 }
 
 /// The statistics of every (N, mode), sorted by N then mode.
-pub(super) fn rows(results: &[RunResult]) -> Vec<Row> {
+pub(super) fn rows(results: &[RunResult], latency: u32) -> Vec<Row> {
     let mut groups: BTreeMap<(usize, Mode), Vec<&RunResult>> = BTreeMap::new();
     for r in results {
         if let Some(m) = r.mode {
@@ -132,7 +132,7 @@ pub(super) fn rows(results: &[RunResult]) -> Vec<Row> {
                 shm_bytes: max_of(&ok, |r| r.shm.map(|s| s.0 as f64)),
                 shm_alloc_bytes: max_of(&ok, |r| r.shm.map(|s| s.1 as f64)),
                 shm_objects: max_of(&ok, |r| r.shm.map(|s| s.2 as f64)),
-                traffic: traffic(mode, n as u64),
+                traffic: traffic(mode, n as u64, latency),
                 startup_s: med_of(&ok, |r| r.startup_s),
                 startup_launcher_s: med_of(&ok, |r| r.startup_launcher_s),
             }
@@ -239,7 +239,7 @@ pub(super) fn write_csv(path: &Path, rows: &[Row]) -> Result<()> {
 }
 
 /// Reads the plotted columns of a `scale.csv` back (for `--replot`); other fields are NaN.
-pub(super) fn read_csv(path: &Path) -> Result<Vec<Row>> {
+pub(super) fn read_csv(path: &Path, latency: u32) -> Result<Vec<Row>> {
     let mut rd = csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
     let header = rd.headers()?.clone();
     let col = |name: &str| {
@@ -291,7 +291,7 @@ pub(super) fn read_csv(path: &Path) -> Result<Vec<Row>> {
             shm_bytes: f64::NAN,
             shm_alloc_bytes: f64::NAN,
             shm_objects: f64::NAN,
-            traffic: traffic(mode, agents as u64),
+            traffic: traffic(mode, agents as u64, latency),
             startup_s: f64::NAN,
             startup_launcher_s: f64::NAN,
         });
@@ -609,7 +609,7 @@ mod tests {
             run(32, Mode::IpcFloor, 1_000_000),
             run(32, Mode::IpcBarrier, 500_000),
             run(64, Mode::Swarm, 2_500_000),
-        ]);
+        ], 1);
         let md = markdown(&rs, &test_args(), &[], None, "test");
         assert!(md.contains("## The host's yardstick"), "{md}");
         assert!(
@@ -658,7 +658,7 @@ mod tests {
             bad,
             ok(4, Mode::IpcFloor, 500),
             ok(1, Mode::Swarm, 100),
-        ]);
+        ], 1);
         assert_eq!(rs.len(), 3);
         assert_eq!((rs[0].agents, rs[0].mode), (1, Mode::Swarm));
         let sw4 = find(&rs, 4, Mode::Swarm).unwrap();

@@ -24,10 +24,17 @@ pub struct Traffic {
     pub wakeups: u64,
 }
 
-/// The traffic of one step of `mode` with `n` agents, from the design (a model, not counted at
-/// run time; `docs/performance.md` derives it):
+/// The traffic of one step of `mode` with `n` agents at `[comms] latency` `latency`, from the
+/// design (a model, not counted at run time; `docs/performance.md` derives it):
 ///
-/// - `swarm` and `ipc_floor` (the same roles, the null step's messages as large): the world
+/// - `swarm` and `ipc_floor`, latency 1 (one wake-up per agent and step): the world publishes
+///   N `Obs`, one STEP `Tick`, the two relay slices of the step before and one telemetry slice;
+///   every agent publishes one `Info` and one `State`; the estimator one `Track`: 3N + 5
+///   samples, 6N + 8 deliveries (as below, one tick fewer). The STEP tick wakes the swarm (N
+///   agents + estimator) once; every agent notifies the world once, the estimator the flow
+///   channel once: N + 2 notifications, 2N + 2 wake-ups: the bare barrier's, plus the
+///   estimator's.
+/// - `swarm` and `ipc_floor`, latency 0 (the same roles, the null step's messages as large): the world
 ///   publishes N `Obs`, 2 `Tick`s (MEASURE, FUSE), the two relay slices (every `Info`, every
 ///   `State` of the step) and one telemetry slice of N `TelemetryRow`s; every agent publishes
 ///   one `Info` and one `State` on the uplink; the estimator one `Track`: 3N + 6 samples. Ticks
@@ -44,7 +51,7 @@ pub struct Traffic {
 ///   deliveries; N + 1 notifications, which send 2N datagrams (the tick's to N listeners, and
 ///   each answer's to the world's).
 /// - `compute_floor`: nothing crosses a process boundary.
-pub fn traffic(mode: Mode, n: u64) -> Traffic {
+pub fn traffic(mode: Mode, n: u64, latency: u32) -> Traffic {
     let sz = |s: usize| s as u64;
     let (obs, tick, info, state) = (
         sz(size_of::<Obs>()),
@@ -53,6 +60,25 @@ pub fn traffic(mode: Mode, n: u64) -> Traffic {
         sz(size_of::<State>()),
     );
     match mode {
+        Mode::Swarm | Mode::IpcFloor if latency > 0 => {
+            let (row, track) = (sz(size_of::<TelemetryRow>()), sz(size_of::<Track>()));
+            let tick_subs = n + 3;
+            let relay_subs = n + 1;
+            Traffic {
+                msgs: 3 * n + 5,
+                bytes: n * obs + tick + 2 * n * (info + state) + n * row + track,
+                deliveries: n + tick_subs + 2 * n + 2 * relay_subs + 1 + 2,
+                delivered_bytes: n * obs
+                    + tick_subs * tick
+                    + n * (info + state)
+                    + relay_subs * n * (info + state)
+                    + n * row
+                    + 2 * track,
+                // The STEP tick's fan-out, each agent's one answer, the estimator's track.
+                notifications: 1 + n + 1,
+                wakeups: (n + 1) + n + 1,
+            }
+        }
         Mode::Swarm | Mode::IpcFloor => {
             let (row, track) = (sz(size_of::<TelemetryRow>()), sz(size_of::<Track>()));
             let tick_subs = n + 3;
@@ -93,18 +119,24 @@ mod tests {
         // Counted by hand for 4 agents: 4 Obs + 2 Ticks + 2 relays + 8 uplink + telemetry + track;
         // deliveries 4 + 2 x 7 + 8 + 2 x 5 + 1 + 2; notifications 1 FUSE tick + 4 single
         // wake-ups + 8 answers + 1 track.
-        let t = traffic(Mode::Swarm, 4);
+        let t = traffic(Mode::Swarm, 4, 0);
         assert_eq!(t.msgs, 18);
         assert_eq!(t.deliveries, 39);
         assert_eq!(t.notifications, 14);
         assert_eq!(t.wakeups, 5 + 4 + 8 + 1);
         // Through the world's relay the swarm (and its floor) grows with N.
-        assert!(traffic(Mode::Swarm, 64).deliveries < 8 * traffic(Mode::Swarm, 8).deliveries);
+        assert!(traffic(Mode::Swarm, 64, 0).deliveries < 8 * traffic(Mode::Swarm, 8, 0).deliveries);
         // The null step carries exactly the swarm's messages.
-        assert_eq!(traffic(Mode::IpcFloor, 64), traffic(Mode::Swarm, 64));
-        assert_eq!(traffic(Mode::ComputeFloor, 64), Traffic::default());
+        assert_eq!(traffic(Mode::IpcFloor, 64, 0), traffic(Mode::Swarm, 64, 0));
+        assert_eq!(traffic(Mode::ComputeFloor, 64, 1), Traffic::default());
+        // Latency 1, counted by hand for 4 agents: one tick fewer; 1 STEP tick + 4 answers + 1
+        // track notifications, which wake 5 + 4 + 1 listeners.
+        let one = traffic(Mode::Swarm, 4, 1);
+        assert_eq!((one.msgs, one.deliveries, one.notifications, one.wakeups), (17, 32, 6, 10));
+        assert_eq!(one.bytes + size_of::<Tick>() as u64, t.bytes);
         // The bare barrier: one tick to every agent, one answer from each.
-        let bb = traffic(Mode::IpcBarrier, 4);
+        let bb = traffic(Mode::IpcBarrier, 4, 1);
+        assert_eq!(bb, traffic(Mode::IpcBarrier, 4, 0));
         assert_eq!((bb.msgs, bb.deliveries, bb.notifications, bb.wakeups), (5, 8, 5, 8));
         assert_eq!(bb.bytes, (size_of::<Tick>() + 4 * size_of::<State>()) as u64);
     }
