@@ -129,23 +129,34 @@ pub struct Info {
 /// An agent's answer for step k: its command (to the world), its phase and ellipse (to peers
 /// for phase control), its track (to peers for conservative re-synchronisation) and its team
 /// track (telemetry).
+///
+/// Layout: what every receiver reads every step (step, sender, flags, phase, next; the world's
+/// command) fills the first 64-byte line, and the type is aligned to 64 bytes, so in a relay
+/// slice a healthy receiver touches one cache line per peer; the tracks and the ellipse follow.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("standoff::State/v2")]
+#[repr(align(64))]
+#[type_name("standoff::State/v3")]
 pub struct State {
     /// Step this answer belongs to.
     pub step: u64,
     /// Sender agent id.
     pub sender: u32,
-    /// Bit 0: the agent has a track (initialised filter); bit 1: its track is degraded
-    /// (it missed contributions recently or has just rejoined).
+    /// [`state_flags`]: a track, degraded, reads peer tracks, a team track, a next position.
     pub flags: u32,
+    /// Phase angle on the agent's own ellipse, rad in [0, 2pi).
+    pub phase: f64,
+    /// Where the robot will be at step + 1 under this command (m): its pose of this step
+    /// carried over the period with the command held and the known wind. Peers read their
+    /// phase at step + 1 from it (latency 1).
+    pub next: [f64; 2],
     /// Commanded airspeed u1, m/s, held over the step.
     pub u1: f64,
     /// Commanded turn rate u2, rad/s, held over the step.
     pub u2: f64,
-    /// Phase angle on the agent's own ellipse, rad in [0, 2pi).
-    pub phase: f64,
+    /// The step of the team track (k - 1 with latency 1, k with latency 0; meaningful with
+    /// [`state_flags::HAS_TEAM`]).
+    pub team_step: u64,
     /// The agent's ellipse transform M (row-major); the pattern is x^T (M M^T)^-1 x = r_d^2.
     pub m: [[f64; 2]; 2],
     /// Posterior target state `[x, y, vx, vy]` after the update of this step: the guidance
@@ -154,22 +165,19 @@ pub struct State {
     pub mean: [f64; 4],
     /// Posterior covariance, row-major.
     pub cov: [[f64; 4]; 4],
-    /// Peer messages this agent rejected so far (non-finite, non-PSD, stale, unknown sender).
-    pub rejected: u32,
-    /// Contributions fused in this step (into the team track of `team_step`).
-    pub fused: u32,
-    /// Where the robot will be at step + 1 under this command (m): its pose of this step
-    /// carried over the period with the command held and the known wind. Peers read their
-    /// phase at step + 1 from it (latency 1).
-    pub next: [f64; 2],
-    /// The step of the team track (k - 1 with latency 1, k with latency 0; meaningful with
-    /// [`state_flags::HAS_TEAM`]).
-    pub team_step: u64,
     /// The team track: every contribution of `team_step` fused, `[x, y, vx, vy]`.
     pub team_mean: [f64; 4],
     /// Its covariance, row-major.
     pub team_cov: [[f64; 4]; 4],
+    /// Peer messages this agent rejected so far (non-finite, non-PSD, stale, unknown sender).
+    pub rejected: u32,
+    /// Contributions fused in this step (into the team track of `team_step`).
+    pub fused: u32,
 }
+
+// The hot fields share the first line.
+const _: () = assert!(std::mem::offset_of!(State, team_step) + 8 == 64);
+const _: () = assert!(std::mem::size_of::<State>() % 64 == 0);
 
 /// Flags of [`State`].
 pub mod state_flags {
