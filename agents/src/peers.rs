@@ -204,7 +204,10 @@ mod tests {
             at,
             vec![PeerAt::Position([10.0, 20.0]), PeerAt::Phase(1.5), PeerAt::Phase(2.5)]
         );
-        assert_eq!(b.at_step(1 << 2, 5).collect::<Vec<_>>(), vec![PeerAt::Position([30.0, 40.0])]);
+        assert_eq!(
+            b.at_step(1 << 2, 5).collect::<Vec<_>>(),
+            vec![PeerAt::Position([30.0, 40.0])]
+        );
     }
 
     #[test]

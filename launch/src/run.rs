@@ -135,6 +135,16 @@ impl Supervisor {
         }
     }
 
+    /// Blocks until the latest role named `name` exits (it said it is about to).
+    fn wait_for(&mut self, name: &str) {
+        if let Some(r) = self.roles.iter_mut().rev().find(|r| r.name == name)
+            && r.status.is_none()
+            && let Ok(st) = r.child.wait()
+        {
+            r.status = Some(st);
+        }
+    }
+
     fn status_of(&self, name: &str) -> Option<ExitStatus> {
         self.roles.iter().rev().find(|r| r.name == name).and_then(|r| r.status)
     }
@@ -348,13 +358,21 @@ pub fn run(a: &RunArgs) -> Result<i32> {
                 ));
             }
         }
+        let mut stopped = false;
         while let Ok(Some(t)) = ticks.receive() {
             first_tick.get_or_insert_with(|| t0.elapsed());
-            if t.kind == tick_kind::FUSE {
-                last_step = t.step;
+            match t.kind {
+                tick_kind::FUSE | tick_kind::STEP => last_step = t.step,
+                tick_kind::STOP => stopped = true,
+                _ => {}
             }
         }
         bar.set_position(last_step + 1);
+        if stopped {
+            // The world has stopped the swarm and is about to exit: wait for that, not for
+            // the next slice (200 ms of every run's end went there).
+            sv.wait_for("world");
+        }
         sv.reap();
         if sv.status_of("world").is_some() {
             break;

@@ -604,12 +604,15 @@ mod tests {
             ..RunResult::default()
         };
         // N = 32: barrier 2 000 steps/s, floor 1 000, swarm 800; N = 64 has no barrier run.
-        let rs = rows(&[
-            run(32, Mode::Swarm, 1_250_000),
-            run(32, Mode::IpcFloor, 1_000_000),
-            run(32, Mode::IpcBarrier, 500_000),
-            run(64, Mode::Swarm, 2_500_000),
-        ], 1);
+        let rs = rows(
+            &[
+                run(32, Mode::Swarm, 1_250_000),
+                run(32, Mode::IpcFloor, 1_000_000),
+                run(32, Mode::IpcBarrier, 500_000),
+                run(64, Mode::Swarm, 2_500_000),
+            ],
+            1,
+        );
         let md = markdown(&rs, &test_args(), &[], None, "test");
         assert!(md.contains("## The host's yardstick"), "{md}");
         assert!(
@@ -653,12 +656,15 @@ mod tests {
         };
         let mut bad = ok(4, Mode::Swarm, 1);
         bad.error = Some("boom".into());
-        let rs = rows(&[
-            ok(4, Mode::Swarm, 1000),
-            bad,
-            ok(4, Mode::IpcFloor, 500),
-            ok(1, Mode::Swarm, 100),
-        ], 1);
+        let rs = rows(
+            &[
+                ok(4, Mode::Swarm, 1000),
+                bad,
+                ok(4, Mode::IpcFloor, 500),
+                ok(1, Mode::Swarm, 100),
+            ],
+            1,
+        );
         assert_eq!(rs.len(), 3);
         assert_eq!((rs[0].agents, rs[0].mode), (1, Mode::Swarm));
         let sw4 = find(&rs, 4, Mode::Swarm).unwrap();

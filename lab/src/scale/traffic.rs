@@ -132,7 +132,10 @@ mod tests {
         // Latency 1, counted by hand for 4 agents: one tick fewer; 1 STEP tick + 4 answers + 1
         // track notifications, which wake 5 + 4 + 1 listeners.
         let one = traffic(Mode::Swarm, 4, 1);
-        assert_eq!((one.msgs, one.deliveries, one.notifications, one.wakeups), (17, 32, 6, 10));
+        assert_eq!(
+            (one.msgs, one.deliveries, one.notifications, one.wakeups),
+            (17, 32, 6, 10)
+        );
         assert_eq!(one.bytes + size_of::<Tick>() as u64, t.bytes);
         // The bare barrier: one tick to every agent, one answer from each.
         let bb = traffic(Mode::IpcBarrier, 4, 1);

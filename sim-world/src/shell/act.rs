@@ -99,6 +99,11 @@ impl<P: Physics> Shell<P> {
     pub(super) fn startup(&mut self) -> Result<(), WorldError> {
         let limit = Duration::from_millis(self.s.timing.startup_ms);
         let t0 = Instant::now();
+        // Roles that started before us wait for the scenario's wake-up: wake them at once (the
+        // scenario is published), not after a first slice of waiting; the recorder listens on
+        // its own service (100 ms of every run's start-up went to its slice).
+        self.p.wake_swarm.wake();
+        self.p.wake_recorder.wake();
         loop {
             self.drain_hellos();
             self.members.admit_at_start();
@@ -132,6 +137,7 @@ impl<P: Physics> Shell<P> {
             }
             // Roles that started before us wait for the scenario's wake-up.
             self.p.wake_swarm.wake();
+            self.p.wake_recorder.wake();
         }
     }
 
