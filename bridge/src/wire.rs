@@ -243,6 +243,7 @@ pub fn state_message(step: u64, sender: u32, a: &Answer, rejected: u32) -> State
         rejected,
         fused: a.fused,
         next,
+        info: info_message(step, sender, None),
         team_step: a.team.map_or(0, |(k, _)| k),
         team_mean,
         team_cov,

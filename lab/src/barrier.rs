@@ -100,6 +100,7 @@ fn blank_state(step: u64, sender: u32) -> State {
         rejected: 0,
         fused: 0,
         next: [0.0; 2],
+        info: standoff_bridge::wire::info_message(step, sender, None),
         team_step: 0,
         team_mean: [0.0; 4],
         team_cov: [[0.0; 4]; 4],

@@ -131,12 +131,13 @@ pub struct Info {
 /// track (telemetry).
 ///
 /// Layout: what every receiver reads every step (step, sender, flags, phase, next; the world's
-/// command) fills the first 64-byte line, and the type is aligned to 64 bytes, so in a relay
-/// slice a healthy receiver touches one cache line per peer; the tracks and the ellipse follow.
+/// command) fills the first 64-byte line and the information the next 96 bytes, and the type
+/// is aligned to 64 bytes, so in a relay slice a healthy receiver touches the first three
+/// cache lines of each peer's state; the tracks and the ellipse follow.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
 #[repr(align(64))]
-#[type_name("standoff::State/v3")]
+#[type_name("standoff::State/v4")]
 pub struct State {
     /// Step this answer belongs to.
     pub step: u64,
@@ -157,6 +158,11 @@ pub struct State {
     /// The step of the team track (k - 1 with latency 1, k with latency 0; meaningful with
     /// [`state_flags::HAS_TEAM`]).
     pub team_step: u64,
+    /// Latency 1: the information the agent's measurement of this step carries, its `Info`
+    /// (same step and sender), sent in the same sample: one radio packet per robot and step.
+    /// With latency 0 the `Info` goes out on its own, earlier, and this one is blank
+    /// (`valid = 0`).
+    pub info: Info,
     /// The agent's ellipse transform M (row-major); the pattern is x^T (M M^T)^-1 x = r_d^2.
     pub m: [[f64; 2]; 2],
     /// Posterior target state `[x, y, vx, vy]` after the update of this step: the guidance

@@ -8,7 +8,8 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use common::*;
-use standoff_protocol::msg::{Info, Tick};
+use standoff_bridge::wire;
+use standoff_protocol::msg::{Info, State, Tick};
 use standoff_protocol::service::{self, Qos, RunId};
 use standoff_protocol::topic;
 
@@ -309,8 +310,32 @@ fn rogue_info(step: u64, sender: u32, i: [f64; 2], info: [[f64; 2]; 2]) -> Info 
     }
 }
 
-/// Runs a rogue publisher on the run's info service while `standoff run` runs.
-fn with_rogue<F: Fn(&Tick) -> Vec<Info>>(
+/// A rogue's radio packet of latency 1: a `State` whose header is `(step, sender)` (phase
+/// `phase`) carrying `info`.
+fn rogue_state(step: u64, sender: u32, phase: f64, info: Info) -> State {
+    let mut s = wire::state_message(
+        step,
+        sender,
+        &wire::Answer {
+            u1: 20.0,
+            u2: 0.0,
+            phase,
+            M: standoff_core::nalgebra::Matrix2::identity(),
+            posterior: None,
+            degraded: false,
+            reads_peer_tracks: false,
+            fused: 0,
+            next: None,
+            team: None,
+        },
+        0,
+    );
+    s.info = info;
+    s
+}
+
+/// Runs a rogue publisher on the run's info and state services while `standoff run` runs.
+fn with_rogue<F: Fn(&Tick) -> (Vec<Info>, Vec<State>)>(
     run: &str,
     n_agents: usize,
     child: std::process::Child,
@@ -321,13 +346,18 @@ fn with_rogue<F: Fn(&Tick) -> Vec<Info>>(
     let node = service::create_node(&id, "rogue").unwrap();
     let qos = Qos::for_swarm(n_agents);
     let info = topic::INFO.publisher(&node, &id, &qos).unwrap();
+    let state = topic::STATE.publisher(&node, &id, &qos).unwrap();
     let ticks = topic::TICK.subscriber(&node, &id, &qos).unwrap();
     let mut child = child;
     let limit = Instant::now() + Duration::from_secs(120);
     loop {
         while let Ok(Some(t)) = ticks.receive() {
-            for m in make(&t) {
+            let (infos, states) = make(&t);
+            for m in infos {
                 let _ = info.send_copy(m);
+            }
+            for m in states {
+                let _ = state.send_copy(m);
             }
         }
         if let Ok(Some(_)) = child.try_wait() {
@@ -338,6 +368,7 @@ fn with_rogue<F: Fn(&Tick) -> Vec<Info>>(
     }
     drop(ticks);
     drop(info);
+    drop(state);
     drop(node);
     let out = child.wait_with_output().unwrap();
     // Our node outlived the launcher's cleanup: the last one out cleans the run's prefix.
@@ -355,10 +386,10 @@ fn a_rogue_process_cannot_break_the_fusion() {
         // The tick that starts a step: MEASURE (latency 0) or STEP (latency 1).
         use standoff_protocol::msg::tick_kind::{MEASURE, STEP};
         if !matches!(t.kind, MEASURE | STEP) || t.step < 2 {
-            return Vec::new();
+            return (Vec::new(), Vec::new());
         }
         let k = t.step;
-        vec![
+        let infos = vec![
             // NaN, non-symmetric and negative information for a *past* step of a real sender,
             rogue_info(k - 1, 0, [f64::NAN, 0.0], good),
             rogue_info(k - 1, 1, [0.0, 0.0], [[1.0, 0.5], [0.0, 1.0]]),
@@ -366,7 +397,17 @@ fn a_rogue_process_cannot_break_the_fusion() {
             // a sender that does not exist, now and in the future.
             rogue_info(k, 7, [1.0, 1.0], good),
             rogue_info(k + 3, 40, [1.0, 1.0], good),
-        ]
+        ];
+        if t.kind == MEASURE {
+            return (infos, Vec::new());
+        }
+        // Latency 1: the radio packet is the `State`, which carries the information. The same
+        // bad information in packets of a past step, of a sender that does not exist, of the
+        // future, and information under another sender's name; a non-finite phase.
+        let mut states: Vec<State> = infos.iter().map(|m| rogue_state(m.step, m.sender, 1.0, *m)).collect();
+        states.push(rogue_state(k - 2, 1, 1.0, rogue_info(k - 2, 0, [1.0, 1.0], good)));
+        states.push(rogue_state(k - 2, 1, f64::NAN, rogue_info(k - 2, 1, [1.0, 1.0], good)));
+        (Vec::new(), states)
     });
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_no_leftovers(&run);
@@ -409,23 +450,33 @@ fn duplicated_messages_are_counted_once() {
         "dup",
         &["--seed", "3", "--agents", "3", "--duration", "600"],
     );
-    // Replay every genuine message once more, as a faulty radio relay would.
+    // Replay every genuine message once more, as a faulty radio relay would: the `Info`s and
+    // the `State`s (with latency 1 the `State` is the radio packet, the information inside).
     let id = RunId::new(&run).unwrap();
     wait_for_node(&run, "world");
     let node = service::create_node(&id, "relay").unwrap();
     let qos = Qos::for_swarm(3);
     let sub = topic::INFO.subscriber(&node, &id, &qos).unwrap();
     let publ = topic::INFO.publisher(&node, &id, &qos).unwrap();
+    let state_sub = topic::STATE.subscriber(&node, &id, &qos).unwrap();
+    let state_publ = topic::STATE.publisher(&node, &id, &qos).unwrap();
     let mut child = child;
     let mut relayed = 0u64;
-    // Our own subscriber sees our copies too: relay each (step, sender) once.
+    // Our own subscriber sees our copies too: relay each (kind, step, sender) once.
     let mut done = std::collections::BTreeSet::new();
     let limit = Instant::now() + Duration::from_secs(120);
     loop {
         while let Ok(Some(m)) = sub.receive() {
             let m = *m;
-            if m.sender < 3 && done.insert((m.step, m.sender)) {
+            if m.sender < 3 && done.insert((0, m.step, m.sender)) {
                 let _ = publ.send_copy(m);
+                relayed += 1;
+            }
+        }
+        while let Ok(Some(m)) = state_sub.receive() {
+            let m = *m;
+            if m.sender < 3 && done.insert((1, m.step, m.sender)) {
+                let _ = state_publ.send_copy(m);
                 relayed += 1;
             }
         }
@@ -435,7 +486,7 @@ fn duplicated_messages_are_counted_once() {
         assert!(Instant::now() < limit, "watchdog");
         std::thread::sleep(Duration::from_micros(200));
     }
-    drop((sub, publ, node));
+    drop((sub, publ, state_sub, state_publ, node));
     let out = child.wait_with_output().unwrap();
     // Our node outlived the launcher's cleanup: the last one out cleans the run's prefix.
     service::remove_run_leftovers(&id).unwrap();

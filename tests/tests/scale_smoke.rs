@@ -126,7 +126,7 @@ fn scale_runs_every_mode_and_writes_consistent_outputs() {
             // estimator's and the recorder's included (docs/performance.md, "How it is
             // measured").
             let (want, want_deliveries) = match mode {
-                "swarm" | "ipc_floor" => (3 * n + 5, 6 * n + 8),
+                "swarm" | "ipc_floor" => (2 * n + 4, 4 * n + 7),
                 _ => (0, 0),
             };
             assert_eq!(msgs, want, "N={n} {mode}: messages per step");

@@ -173,22 +173,28 @@ fn on_tick<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Progr
     None
 }
 
-/// Latency 1, step k in one wake-up: the team's information of k - 1 and the peers' states of
-/// k - 1 from the world's relays, the own observation of k; the answer (`Info`, then `State`,
-/// then one wake-up of the world).
+/// Latency 1, step k in one wake-up: the peers' states of k - 1 and the information they carry
+/// from the world's state relay, the own observation of k; the answer (one `State` carrying
+/// the own `Info`, then one wake-up of the world).
 fn one_wake<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Progress, t: &Tick) {
     let (k, id) = (t.step, c.id);
     let mark = profile::now();
-    // The team step of k - 1 merges peer tracks only when degraded: read them only then.
-    let with_tracks = k > 0 && step.wants_peer_tracks(k - 1);
-    c.drain_states(k, with_tracks, |s| step.observe_peer(s));
-    let mark = profile::add(Part::StateRelay, mark);
     let mine = match at.own {
         Some((s, ctr)) if s + 1 == k => ctr,
         _ => None,
     };
     let missed = if k > 0 {
-        c.take_contributions(k - 1, t.contributor_mask, Some((id, mine)), step.wants_raw())
+        // The team step of k - 1 merges peer tracks only when degraded: read them only then.
+        let with_tracks = step.wants_peer_tracks(k - 1);
+        let with_raw = step.wants_raw();
+        c.take_step(
+            k - 1,
+            t.contributor_mask,
+            Some((id, mine)),
+            with_raw,
+            with_tracks,
+            |s| step.observe_peer(s),
+        )
     } else {
         c.clear_contributions();
         false
@@ -215,11 +221,10 @@ fn one_wake<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Prog
             }
         }
     };
-    let (mine, st) = step.one_wake(&o, &c.fuse_input(t, missed));
+    let (mine, mut st) = step.one_wake(&o, &c.fuse_input(t, missed));
+    // One packet per robot and step: the information rides with the state.
+    st.info = wire::info_message(k, id, mine);
     let mark = profile::add(Part::Decide, mark);
-    if let Err(e) = p.info.send_copy(wire::info_message(k, id, mine)) {
-        eprintln!("agent:{id}: info for step {k} not sent: {e:?}");
-    }
     if let Err(e) = p.state.send_copy(st) {
         eprintln!("agent:{id}: state for step {k} not sent: {e:?}");
     }

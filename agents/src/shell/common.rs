@@ -197,7 +197,7 @@ impl Common {
             horizon: self.latest_tick + AHEAD,
             n: self.n,
             id: self.id,
-            link: &self.link,
+            link: Some(&self.link),
             seen: own.map_or(0, |(me, _)| 1 << me),
             contributions: &mut self.contributions,
             raw: with_raw.then_some(&mut self.raw),
@@ -214,6 +214,78 @@ impl Common {
                 scratch.append(earlier);
             },
         );
+        take.finish();
+        contributors & !take.seen != 0
+    }
+
+    /// Latency 1: reads the state relay once. Every accepted peer state of a step up to `prev`
+    /// goes to `sink` (as [`Common::drain_states`] does), and the information the states of
+    /// `prev` carry (`State::info`) is gathered as [`Common::take_contributions`] gathers the
+    /// info relay's, into `self.contributions` (and `self.raw` `with_raw`), the listed
+    /// contributors' only, in sender order. A lost packet loses both. States of later steps
+    /// wait for a later call. Returns whether a listed contributor's information is missing.
+    #[allow(clippy::too_many_arguments)]
+    pub fn take_step<F: FnMut(PeerState)>(
+        &mut self,
+        prev: u64,
+        contributors: u64,
+        own: Option<(u32, Option<Accepted>)>,
+        with_raw: bool,
+        with_tracks: bool,
+        mut sink: F,
+    ) -> bool {
+        let horizon = self.latest_tick + AHEAD;
+        let (id, n, cap) = (self.id, self.n, self.pending_cap);
+        std::mem::swap(&mut self.pending_states, &mut self.state_earlier);
+        let earlier = &mut self.state_earlier;
+        self.contributions.clear();
+        self.raw.clear();
+        let mut take = TakeInfo {
+            k: prev,
+            contributors,
+            own,
+            own_waiting: own.and_then(|(me, c)| c.map(|c| (me, c))),
+            horizon,
+            n,
+            id,
+            link: None,
+            seen: own.map_or(0, |(me, _)| 1 << me),
+            contributions: &mut self.contributions,
+            raw: with_raw.then_some(&mut self.raw),
+            pending: &mut self.pending_info,
+            rej: &mut self.rej,
+        };
+        let (link, pending) = (&self.link, &mut self.pending_states);
+        let mut one = |m: &State| {
+            if m.step > prev {
+                if m.step <= horizon && pending.len() < cap {
+                    pending.push(*m);
+                } else {
+                    take.rej.reject(m.sender, "state", Reject::Future);
+                }
+                return;
+            }
+            if m.sender != id && m.sender < n && link.lost(m.sender, id, m.step, Channel::State) {
+                return;
+            }
+            // The packet's information is its sender's of its step, or nobody's.
+            if m.info.sender == m.sender && m.info.step == m.step {
+                take.one(&m.info);
+            } else {
+                take.rej.reject(m.sender, "info", Reject::UnknownSender);
+            }
+            if m.sender == id {
+                return;
+            }
+            match inbox::accept_state(m, prev, n, with_tracks) {
+                Ok(s) => sink(s),
+                Err(r) => take.rej.reject(m.sender, "state", r),
+            }
+        };
+        let by_key = |m: &State| (m.step, m.sender);
+        drain_relay(&self.state, &mut self.state_scratch, by_key, &mut one, |scratch| {
+            scratch.append(earlier);
+        });
         take.finish();
         contributors & !take.seen != 0
     }

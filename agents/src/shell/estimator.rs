@@ -43,11 +43,23 @@ pub(super) fn run<S: EstimatorStep>(mut c: Common, s: &Scenario, run: &RunId) ->
             match (t.kind, s.comms.latency) {
                 (tick_kind::STOP, _) => return Ok(Exit::Ok),
                 (tick_kind::MEASURE, 0) => predict(&mut c, &mut step, k, k),
-                (tick_kind::FUSE, _) => publish(&mut c, &mut step, t, k, &track_pub, &wake_flow),
-                // Latency 1: step k brings the team's information of k - 1.
-                (tick_kind::STEP, _) if k > 0 => {
-                    predict(&mut c, &mut step, k, k - 1);
-                    publish(&mut c, &mut step, t, k - 1, &track_pub, &wake_flow);
+                (tick_kind::FUSE, 0) => {
+                    let missed = c.take_contributions(k, t.contributor_mask, None, step.wants_raw());
+                    publish(&mut c, &mut step, t, k, missed, &track_pub, &wake_flow);
+                }
+                // Latency 1: step k brings the team's information of k - 1 in the peers'
+                // states; after the last step a FUSE tick brings the last step's.
+                (tick_kind::STEP | tick_kind::FUSE, _) if k > 0 || t.kind == tick_kind::FUSE => {
+                    let prev = if t.kind == tick_kind::STEP { k - 1 } else { k };
+                    let (with_raw, with_tracks) = (step.wants_raw(), step.wants_peer_tracks(prev));
+                    let missed = c.take_step(prev, t.contributor_mask, None, with_raw, with_tracks, |p| {
+                        step.observe_peer(p)
+                    });
+                    let rej = &mut c.rej;
+                    if let Err(e) = step.predict(prev, |sender| rej.reject(sender, "state track", Reject::NotPsd)) {
+                        c.note(format_args!("estimator: step {prev}: {e}"));
+                    }
+                    publish(&mut c, &mut step, t, prev, missed, &track_pub, &wake_flow);
                 }
                 _ => {}
             }
@@ -67,16 +79,17 @@ fn predict<S: EstimatorStep>(c: &mut Common, step: &mut S, before: u64, to: u64)
     }
 }
 
-/// Fuses the contributions of step `k` the tick `t` lists and publishes the track of `k`.
+/// Fuses the contributions of step `k` gathered for the tick `t` (`missed`: one listed is not
+/// here) and publishes the track of `k`.
 fn publish<S: EstimatorStep>(
     c: &mut Common,
     step: &mut S,
     t: &Tick,
     k: u64,
+    missed: bool,
     track_pub: &Publisher<Ipc, Track, ()>,
     wake_flow: &Waker,
 ) {
-    let missed = c.take_contributions(k, t.contributor_mask, None, step.wants_raw());
     let input = FuseInput {
         step: k,
         ..c.fuse_input(t, missed)

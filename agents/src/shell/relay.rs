@@ -103,7 +103,9 @@ pub(super) struct TakeInfo<'a> {
     pub(super) horizon: u64,
     pub(super) n: u32,
     pub(super) id: u32,
-    pub(super) link: &'a LinkModel,
+    /// The loss model to apply, or `None` when the caller applied it to the packet the
+    /// information came in (latency 1: the `State` that carries it).
+    pub(super) link: Option<&'a LinkModel>,
     pub(super) seen: u64,
     pub(super) contributions: &'a mut Vec<Contribution>,
     /// Filled only when the filter will read it ([`crate::step::Step::wants_raw`]).
@@ -152,7 +154,11 @@ impl TakeInfo<'_> {
         if m.step == k && m.sender < self.n && self.contributors & (1 << m.sender) == 0 {
             return; // the world did not list it (late): not fused by anyone
         }
-        if m.sender < self.n && self.link.lost(m.sender, self.id, m.step, Channel::Info) {
+        if m.sender < self.n
+            && self
+                .link
+                .is_some_and(|l| l.lost(m.sender, self.id, m.step, Channel::Info))
+        {
             return;
         }
         match inbox::accept_info(m, k, self.n, &mut self.seen) {

@@ -28,12 +28,13 @@ pub struct Traffic {
 /// design (a model, not counted at run time; `docs/performance.md` derives it):
 ///
 /// - `swarm` and `ipc_floor`, latency 1 (one wake-up per agent and step): the world publishes
-///   N `Obs`, one STEP `Tick`, the two relay slices of the step before and one telemetry slice;
-///   every agent publishes one `Info` and one `State`; the estimator one `Track`: 3N + 5
-///   samples, 6N + 8 deliveries (as below, one tick fewer). The STEP tick wakes the swarm (N
-///   agents + estimator) once; every agent notifies the world once, the estimator the flow
-///   channel once: N + 2 notifications, 2N + 2 wake-ups: the bare barrier's, plus the
-///   estimator's.
+///   N `Obs`, one STEP `Tick`, the state relay of the step before and one telemetry slice;
+///   every agent publishes one `State` (its `Info` inside: one packet per robot and step); the
+///   estimator one `Track`: 2N + 4 samples. The tick reaches N agents, the estimator, the
+///   recorder and the launcher, the uplink the world, the relay N agents and the estimator, the
+///   track world and recorder: 4N + 7 deliveries. The STEP tick wakes the swarm (N agents +
+///   estimator) once; every agent notifies the world once, the estimator the flow channel
+///   once: N + 2 notifications, 2N + 2 wake-ups: the bare barrier's, plus the estimator's.
 /// - `swarm` and `ipc_floor`, latency 0 (the same roles, the null step's messages as large): the world
 ///   publishes N `Obs`, 2 `Tick`s (MEASURE, FUSE), the two relay slices (every `Info`, every
 ///   `State` of the step) and one telemetry slice of N `TelemetryRow`s; every agent publishes
@@ -65,15 +66,10 @@ pub fn traffic(mode: Mode, n: u64, latency: u32) -> Traffic {
             let tick_subs = n + 3;
             let relay_subs = n + 1;
             Traffic {
-                msgs: 3 * n + 5,
-                bytes: n * obs + tick + 2 * n * (info + state) + n * row + track,
-                deliveries: n + tick_subs + 2 * n + 2 * relay_subs + 1 + 2,
-                delivered_bytes: n * obs
-                    + tick_subs * tick
-                    + n * (info + state)
-                    + relay_subs * n * (info + state)
-                    + n * row
-                    + 2 * track,
+                msgs: 2 * n + 4,
+                bytes: n * obs + tick + 2 * n * state + n * row + track,
+                deliveries: n + tick_subs + n + relay_subs + 1 + 2,
+                delivered_bytes: n * obs + tick_subs * tick + n * state + relay_subs * n * state + n * row + 2 * track,
                 // The STEP tick's fan-out, each agent's one answer, the estimator's track.
                 notifications: 1 + n + 1,
                 wakeups: (n + 1) + n + 1,

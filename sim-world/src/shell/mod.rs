@@ -421,12 +421,12 @@ impl<P: Physics> Shell<P> {
         self.answered
     }
 
-    /// Latency 1: reads both uplinks; an agent has answered step k when its `State` of k is in.
-    /// The states are read first: an agent sends its `Info` before its `State`, so the `Info`
-    /// of every answer seen is in by the time the `Info` uplink is read.
+    /// Latency 1: reads the `State` uplink; an agent has answered step k when its `State` of k
+    /// is in, and that packet carries its information of k (`State::info`): one sample per
+    /// robot and step, relayed whole. The `Info` uplink is not read (nothing genuine uses it).
     fn drain_answers(&mut self) -> u64 {
         let answered = self.drain_state();
-        self.info_seen |= self.drain_info();
+        self.info_seen = answered;
         answered
     }
 
@@ -604,9 +604,9 @@ impl<P: Physics> Shell<P> {
         (measure_ns, fuse_ns, false)
     }
 
-    /// Latency 1, one wake-up per agent: the observations of k, the relays of every message of
-    /// k - 1 and the STEP tick go out together; every live agent answers with its `Info` and
-    /// `State` of k, relayed at the start of k + 1. Returns the step's wall time (as MEASURE;
+    /// Latency 1, one wake-up per agent: the observations of k, the relay of every packet of
+    /// k - 1 and the STEP tick go out together; every live agent answers with its `State` of k
+    /// (its `Info` inside), relayed at the start of k + 1. Returns the step's wall time (as MEASURE;
     /// FUSE 0) and whether the world was asked to terminate.
     fn step_one_wake(&mut self, mask: u64, realtime: bool, period: Duration) -> (u64, u64, bool) {
         let k = self.world.step();
