@@ -103,8 +103,11 @@ pub struct Agent {
     pose: Option<Pose>,
     /// Scratch for [`Agent::measure`]: the peer tracks of this step, in id order.
     tracks: Vec<PeerTrack>,
-    /// Scratch for [`Agent::decide`]: the live peers' phases of this step, in id order.
+    /// Scratch for [`Agent::decide`]: the live peers' phases of this step, in id order (with
+    /// latency 1 only the two the phase law reads).
     peer_phases: Vec<f64>,
+    /// Scratch for [`Agent::step_one`]: the live peers' places in circle coordinates.
+    peer_xp: Vec<Vector2<f64>>,
     /// Peer tracks refused when they were needed (not a valid covariance).
     bad_tracks: u32,
 }
@@ -119,6 +122,7 @@ impl Agent {
             pose: None,
             tracks: Vec::with_capacity(MAX_AGENTS),
             peer_phases: Vec::with_capacity(MAX_AGENTS),
+            peer_xp: Vec::with_capacity(MAX_AGENTS),
             bad_tracks: 0,
         }
     }
@@ -284,22 +288,32 @@ impl Agent {
             Err(e) => return hold(format!("ellipse: {e}"), f64::NAN, Matrix2::zeros()),
         };
         let x_r = pose.position() - g.position();
-        let own_phase = match phase::phase_angle(&M, x_r) {
-            Ok(a) => a,
+        let own_xp = match phase::circle_coordinates(&M, x_r) {
+            Ok(xp) => xp,
             Err(e) => return hold(format!("phase: {e}"), f64::NAN, M),
         };
+        let own_phase = phase::angle_of(own_xp);
         // Live peers' phases, in id order (the ring itself is ordered by phase). The own state
         // is never recorded (`observe_peer`), so the book holds peers only.
         self.peer_phases.clear();
         match peers {
             Peers::Phases => self.peer_phases.extend(self.peers.phases(alive_mask)),
             Peers::Positions => {
+                // Each live peer's place on the ring in circle coordinates; the phase law reads
+                // only the nearest ahead and behind, so only they need their angle.
                 let centre = g.position();
-                self.peer_phases
+                self.peer_xp.clear();
+                self.peer_xp
                     .extend(self.peers.at_step(alive_mask, step).filter_map(|at| match at {
-                        PeerAt::Position(x) => phase::phase_angle(&M, Vector2::from(x) - centre).ok(),
-                        PeerAt::Phase(a) => Some(a),
+                        PeerAt::Position(x) => phase::circle_coordinates(&M, Vector2::from(x) - centre).ok(),
+                        PeerAt::Phase(a) => Some(Vector2::new(a.cos(), a.sin())),
                     }));
+                if let Some((ahead, behind)) = phase::ring_neighbours(own_xp, &self.peer_xp) {
+                    self.peer_phases.push(phase::angle_of(self.peer_xp[ahead]));
+                    if self.peer_xp.len() > 1 {
+                        self.peer_phases.push(phase::angle_of(self.peer_xp[behind]));
+                    }
+                }
             }
         }
         let v = phase::phase_speed(own_phase, &self.peer_phases, &p.phase, p.v0, &p.limits);

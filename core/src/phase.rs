@@ -37,13 +37,26 @@ use crate::kinematics::{Limits, clamp_keep_nan};
 /// [`GuidanceError::SingularTransform`] if `M` is singular or not finite;
 /// [`GuidanceError::NonFinite`] for a non-finite `x_r`.
 pub fn phase_angle(M: &Matrix2<f64>, x_r: Vector2<f64>) -> Result<f64, GuidanceError> {
+    circle_coordinates(M, x_r).map(angle_of)
+}
+
+/// `M^-1 x_r`: a relative position in the pattern's own circle coordinates, whose angle is the
+/// phase ([`phase_angle`] = [`angle_of`] of it).
+///
+/// # Errors
+/// As [`phase_angle`].
+pub fn circle_coordinates(M: &Matrix2<f64>, x_r: Vector2<f64>) -> Result<Vector2<f64>, GuidanceError> {
     if !(x_r.x.is_finite() && x_r.y.is_finite()) {
         return Err(GuidanceError::NonFinite {
             what: "relative position x_r",
         });
     }
-    let xp = invert(M).ok_or(GuidanceError::SingularTransform)? * x_r;
-    Ok(wrap_2pi(xp.y.atan2(xp.x)))
+    Ok(invert(M).ok_or(GuidanceError::SingularTransform)? * x_r)
+}
+
+/// The angle of a vector in circle coordinates, in `[0, 2pi)`.
+pub fn angle_of(xp: Vector2<f64>) -> f64 {
+    wrap_2pi(xp.y.atan2(xp.x))
 }
 
 /// The desired phase spacing between neighbours for `n` robots: `0` for `n <= 1`, `pi/2` for
@@ -170,9 +183,98 @@ pub fn spacing_error(phases: &[f64]) -> f64 {
     (sum / n as f64).sqrt()
 }
 
+/// A stand-in for the angle of `v` that is cheap and strictly increasing with it: the
+/// "diamond angle", in `[0, 4)` for `[0, 2pi)` (0 for the zero vector, as `atan2` gives).
+/// Orders directions on the circle exactly as their angles do, without a transcendental call.
+pub fn pseudo_angle(v: Vector2<f64>) -> f64 {
+    let (x, y) = (v.x, v.y);
+    let s = x.abs() + y.abs();
+    if s == 0.0 {
+        return 0.0;
+    }
+    match (y >= 0.0, x >= 0.0) {
+        (true, true) => y / s,
+        (true, false) => 1.0 - x / s,
+        (false, false) => 2.0 - y / s,
+        (false, true) => 3.0 + x / s,
+    }
+    .min(4.0_f64.next_down())
+}
+
+/// The peers nearest ahead and behind a robot on the ring: `(ahead, behind)` as indices into
+/// `peers`, the only two [`phase_speed`] reads ([`ring_gaps`] takes the minimum over all
+/// peers). `own` and `peers` are positions relative to the pattern's centre in its circle
+/// coordinates (`M^-1 x_r`, as [`phase_angle`] uses). `None` without peers. With one peer both
+/// are it. A phase law over N peers then costs N cheap comparisons and two `atan2`s.
+pub fn ring_neighbours(own: Vector2<f64>, peers: &[Vector2<f64>]) -> Option<(usize, usize)> {
+    let o = pseudo_angle(own);
+    let fwd = |p: &Vector2<f64>| {
+        let d = pseudo_angle(*p) - o;
+        if d < 0.0 { d + 4.0 } else { d }
+    };
+    let mut ahead: Option<(f64, usize)> = None;
+    let mut behind: Option<(f64, usize)> = None;
+    for (j, p) in peers.iter().enumerate() {
+        let f = fwd(p);
+        // Behind: the smallest backward gap, 4 - f (a peer at the own angle is 0 both ways).
+        let b = if f == 0.0 { 0.0 } else { 4.0 - f };
+        if ahead.is_none_or(|(g, _)| f < g) {
+            ahead = Some((f, j));
+        }
+        if behind.is_none_or(|(g, _)| b < g) {
+            behind = Some((b, j));
+        }
+    }
+    Some((ahead?.1, behind?.1))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The neighbours found by pseudo-angles give the phase law exactly what the angles of
+    /// all peers give (a second formulation: `atan2` and `ring_gaps` over every peer).
+    #[test]
+    fn ring_neighbours_are_what_the_phase_law_reads() {
+        let params = PhaseParams { k: 5.0, r_d: 1.0 };
+        let limits = Limits {
+            v_min: 15.0,
+            v_max: 25.0,
+            omega_max: 0.2,
+        };
+        let mut x = 88172645463325252_u64;
+        let mut rnd = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        let angle = |v: Vector2<f64>| wrap_2pi(v.y.atan2(v.x));
+        for n in 1..40 {
+            for _ in 0..50 {
+                let own = Vector2::new(rnd(), rnd()) * 300.0;
+                let peers: Vec<Vector2<f64>> = (0..n).map(|_| Vector2::new(rnd(), rnd()) * 300.0).collect();
+                let all: Vec<f64> = peers.iter().map(|p| angle(*p)).collect();
+                let (a, b) = ring_neighbours(own, &peers).expect("peers");
+                let near: Vec<f64> = if n == 1 { vec![all[a]] } else { vec![all[a], all[b]] };
+                let th = angle(own);
+                assert_eq!(ring_gaps(th, &all), ring_gaps(th, &near), "n = {n}");
+                assert_eq!(
+                    phase_speed(th, &all, &params, 20.0, &limits),
+                    phase_speed(th, &near, &params, 20.0, &limits)
+                );
+            }
+        }
+        assert_eq!(ring_neighbours(Vector2::new(1.0, 0.0), &[]), None);
+        // The pseudo-angle increases with the angle, all the way round.
+        let mut last = -1.0;
+        for i in 0..1000 {
+            let a = std::f64::consts::TAU * i as f64 / 1000.0;
+            let p = pseudo_angle(Vector2::new(a.cos(), a.sin()));
+            assert!(p > last && p < 4.0, "at {a}: {p} after {last}");
+            last = p;
+        }
+    }
 
     fn limits() -> Limits {
         Limits {
