@@ -183,7 +183,7 @@ pub struct State {
 
 // The hot fields share the first line.
 const _: () = assert!(std::mem::offset_of!(State, team_step) + 8 == 64);
-const _: () = assert!(std::mem::size_of::<State>() % 64 == 0);
+const _: () = assert!(std::mem::size_of::<State>().is_multiple_of(64));
 
 /// Flags of [`State`].
 pub mod state_flags {

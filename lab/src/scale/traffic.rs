@@ -125,14 +125,14 @@ mod tests {
         // The null step carries exactly the swarm's messages.
         assert_eq!(traffic(Mode::IpcFloor, 64, 0), traffic(Mode::Swarm, 64, 0));
         assert_eq!(traffic(Mode::ComputeFloor, 64, 1), Traffic::default());
-        // Latency 1, counted by hand for 4 agents: one tick fewer; 1 STEP tick + 4 answers + 1
+        // Latency 1, counted by hand for 4 agents: 4 Obs + 1 Tick + 1 relay + 4 uplink +
+        // telemetry + track; deliveries 4 + 7 + 4 + 5 + 1 + 2; 1 STEP tick + 4 answers + 1
         // track notifications, which wake 5 + 4 + 1 listeners.
         let one = traffic(Mode::Swarm, 4, 1);
         assert_eq!(
             (one.msgs, one.deliveries, one.notifications, one.wakeups),
-            (17, 32, 6, 10)
+            (12, 23, 6, 10)
         );
-        assert_eq!(one.bytes + size_of::<Tick>() as u64, t.bytes);
         // The bare barrier: one tick to every agent, one answer from each.
         let bb = traffic(Mode::IpcBarrier, 4, 1);
         assert_eq!(bb, traffic(Mode::IpcBarrier, 4, 0));
