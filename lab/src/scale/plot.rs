@@ -157,10 +157,15 @@ pub(super) fn plot(out: &Path, rows: &[Row]) -> Result<Vec<PathBuf>> {
         .iter()
         .filter_map(|&m| line(m, m.name().to_owned(), false, &|r| r.steps_per_s))
         .collect();
+    // The throughput targets are shares of the barrier measured beside the swarm.
     let mut hl = Vec::new();
-    if rows.iter().any(|r| r.agents >= 32) {
-        hl.push(("target N=32: 1000 steps/s".to_owned(), 1000.0));
-        hl.push(("target N=64: 400 steps/s".to_owned(), 400.0));
+    for (n, share) in super::table::BARRIER_SHARE {
+        if let Some(b) = rows.iter().find(|r| r.agents == n && r.mode == Mode::IpcBarrier)
+            && b.steps_per_s.is_finite()
+        {
+            let want = share * b.steps_per_s;
+            hl.push((format!("target N={n}: {share:.2} x barrier = {want:.0} steps/s"), want));
+        }
     }
     files.extend(log_chart_files(
         &out.join("scale_steps"),

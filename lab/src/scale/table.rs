@@ -357,7 +357,7 @@ fn targets(rows: &[Row]) -> Vec<(String, String, String)> {
 
 /// The swarm's throughput targets as shares of the bare barrier's steps/s at the same N, on
 /// the same host in the same invocation (`docs/performance.md`, "Targets").
-const BARRIER_SHARE: [(usize, f64); 2] = [(32, 0.8), (64, 0.6)];
+pub(super) const BARRIER_SHARE: [(usize, f64); 2] = [(32, 0.8), (64, 0.6)];
 
 /// The largest ratio of the swarm's time per step to its IPC floor's, for N >= 8.
 const FLOOR_RATIO: f64 = 1.25;
