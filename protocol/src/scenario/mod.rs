@@ -675,6 +675,29 @@ mod tests {
         }
     }
 
+    /// `[comms] latency` defaults to 1, `paper-original` pins the paper's 0, and anything else
+    /// is refused with its path, as an unknown key of the table is.
+    #[test]
+    fn comms_latency_is_0_or_1() {
+        let paper = load(embedded("paper").unwrap()).unwrap();
+        let original = load(embedded("paper-original").unwrap()).unwrap();
+        assert_eq!((paper.comms.latency, original.comms.latency), (1, 0));
+        // Apart from its name and the latency, paper-original is the paper scenario.
+        let mut same = original.clone();
+        same.name = paper.name.clone();
+        same.comms = paper.comms.clone();
+        assert_eq!(same, paper);
+        assert_eq!(parse("").unwrap().comms.latency, 1);
+        for (text, path) in [
+            ("[comms]\nlatency = 2", "comms.latency"),
+            ("[comms]\nlatency = -1", "comms.latency"),
+            ("[comms]\ndelay = 1", "comms.delay"),
+        ] {
+            let issues = load(text).unwrap_err().issues;
+            assert!(issues.iter().any(|i| i.path == path), "{text}: {issues:?}");
+        }
+    }
+
     #[test]
     fn paper_scenario_has_the_papers_values() {
         let s = load(embedded("paper").unwrap()).unwrap();
