@@ -68,8 +68,14 @@ impl Files {
 /// # Errors
 /// iceoryx2 and file errors.
 pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i32> {
+    let node = match service::create_role_node(run, "recorder") {
+        Ok(n) => n,
+        Err(e) => {
+            eprintln!("recorder: {e}");
+            return Ok(e.exit().code());
+        }
+    };
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let node = service::create_node(run, "recorder")?;
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let inbox = Inbox::new(&node, run, names::EV_RECORDER, boot.slots, &boot)?;
     let Some(s) = fetch_scenario(&node, run, &inbox, wait)? else {

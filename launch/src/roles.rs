@@ -126,6 +126,10 @@ pub fn dispatch(command: Option<Command>) -> Result<i32> {
                     eprintln!("world: {m}");
                     Exit::Startup.code()
                 }
+                Err(world::WorldError::Service(e)) => {
+                    eprintln!("world: {e}");
+                    e.exit().code()
+                }
                 Err(e) => {
                     eprintln!("world: {e}");
                     Exit::Ipc.code()

@@ -221,6 +221,15 @@ pub fn run(a: &RunArgs) -> Result<i32> {
             return Ok(Exit::Invalid.code());
         }
     };
+    // The launcher's own node (restart requests, events and progress) first: a run id another
+    // launcher has is refused before anything of that run is touched.
+    let node = match service::create_role_node(&run, "launcher") {
+        Ok(n) => n,
+        Err(e) => {
+            eprintln!("standoff: {e}");
+            return Ok(e.exit().code());
+        }
+    };
     let out = a
         .out
         .clone()
@@ -235,8 +244,6 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     }
     let exe = std::env::current_exe().context("locating the standoff executable")?;
 
-    // The launcher's own node: restart requests, events and progress.
-    let node = service::create_node(&run, "launcher")?;
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let qos = Qos::for_swarm(s.agents.len());
     let inbox = Inbox::new(&node, &run, names::EV_LAUNCHER, boot.slots, &boot)?;

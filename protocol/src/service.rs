@@ -79,6 +79,25 @@ pub enum ServiceError {
         /// What the system said.
         reason: String,
     },
+    /// Another live process already is this role of this run.
+    #[error("run {run}: {name} is already running (a live iceoryx2 node of that name); one process per role and id")]
+    Taken {
+        /// Run id.
+        run: String,
+        /// The role's node name.
+        name: String,
+    },
+}
+
+impl ServiceError {
+    /// The exit a role ends with on this error: a role or id already taken is a bad command
+    /// line ([`Exit::Invalid`]), the rest iceoryx2's ([`Exit::Ipc`]).
+    pub fn exit(&self) -> crate::exit::Exit {
+        match self {
+            ServiceError::Taken { .. } | ServiceError::BadRunId(_) => crate::exit::Exit::Invalid,
+            _ => crate::exit::Exit::Ipc,
+        }
+    }
 }
 
 /// A run id: names one swarm; becomes the iceoryx2 prefix `so_<id>_`.
@@ -150,6 +169,24 @@ pub fn create_node(run: &RunId, name: &str) -> Result<Node<Ipc>, ServiceError> {
         .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
         .create::<Ipc>()
         .map_err(|e| err(format!("{e:?}")))
+}
+
+/// The node of role `name` (`world`, `agent-<i>`, `estimator`, `recorder`, `launcher`) of
+/// `run`, refused when a live process already has it: two worlds, two agents with one id or two
+/// launchers under one run id would cross their messages. A node left by a dead process does
+/// not count (a restarted agent takes its place). Two processes started at the same instant can
+/// both pass the check before either node exists; the window is the node's creation.
+///
+/// # Errors
+/// [`ServiceError::Taken`], or as [`create_node`].
+pub fn create_role_node(run: &RunId, name: &str) -> Result<Node<Ipc>, ServiceError> {
+    if node_alive(run, name) {
+        return Err(ServiceError::Taken {
+            run: run.to_string(),
+            name: name.to_owned(),
+        });
+    }
+    create_node(run, name)
 }
 
 /// Service names, relative to the run prefix.

@@ -231,3 +231,46 @@ fn json_output_is_the_summary_to_the_last_digit() {
     let printed: serde_json::Value = serde_json::from_slice(&r.stdout).expect("--json prints JSON");
     assert_eq!(printed, r.summary());
 }
+
+/// One process per role and id of a run: a second agent with a taken id, a second world, a
+/// second launcher or recorder under the same run id is refused (exit 2, with the reason)
+/// and the run goes on undisturbed.
+#[test]
+fn a_taken_role_or_id_is_refused_and_the_run_goes_on() {
+    let tmp = tempdir();
+    let Started { run, dir, child } = start_swarm(tmp.path(), "owner", &["--duration", "100000"]);
+    wait_for_node(&run, "world");
+    wait_for_node(&run, "agent-0");
+    let other = tmp.path().join("other");
+    let other_s = other.display().to_string();
+    for (args, who) in [
+        (vec!["agent", "--run", &run, "--id", "0"], "agent-0"),
+        (vec!["world", "--run", &run, "paper"], "world"),
+        (vec!["estimator", "--run", &run], "estimator"),
+        (vec!["record", "--run", &run, "--out", &other_s], "recorder"),
+        (vec!["run", "--run", &run, "--out", &other_s, "--quiet"], "launcher"),
+    ] {
+        let out = standoff(&args, Duration::from_secs(30));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(&format!("{who} is already running")), "{args:?}: {err}");
+    }
+    assert!(
+        !other.join("scenario.json").exists(),
+        "the refused launcher wrote nothing"
+    );
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(child.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .unwrap();
+    let out = wait_with_watchdog(child, Duration::from_secs(60));
+    assert_eq!(out.status.code(), Some(5), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_no_leftovers(&run);
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    for a in s["agents"].as_array().unwrap() {
+        assert_eq!(a["fate"], "ok", "{s}");
+    }
+    assert_eq!(s["missing_steps"], 0, "{s}");
+}

@@ -103,7 +103,7 @@ impl Common {
     /// # Errors
     /// [`ShellError`] when iceoryx2 fails or the scenario is unreadable.
     pub fn open(run: &RunId, who: &Identity<'_>, wait: Duration) -> Result<Option<(Self, Scenario)>, ShellError> {
-        let node = service::create_node(run, who.node)?;
+        let node = service::create_role_node(run, who.node)?;
         let boot = Qos::for_swarm(msg::MAX_AGENTS);
         let inbox = match who.listener {
             Some(port) => Inbox::named(&node, run, names::EV_SWARM, port, boot.slots, &boot)?,

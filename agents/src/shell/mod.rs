@@ -54,6 +54,7 @@ impl ShellError {
         match self {
             ShellError::Step(_) => Exit::Invalid,
             ShellError::Startup(StartupError::Scenario(_)) => Exit::Invalid,
+            ShellError::Service(e) => e.exit(),
             _ => Exit::Ipc,
         }
     }

@@ -129,7 +129,7 @@ pub fn run(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<Exit, Wor
 }
 
 fn run_with<P: Physics>(run: &RunId, scenario: &Scenario, expect: Expect) -> Result<Exit, WorldError> {
-    let node = service::create_node(run, "world")?;
+    let node = service::create_role_node(run, "world")?;
     let n = scenario.agents.len();
     let qos = Qos::for_swarm(n);
     let p = Ports::open(&node, run, scenario)?;
