@@ -79,6 +79,60 @@ pub fn load_scenario(a: &ScenarioArgs) -> Result<Scenario, Vec<String>> {
     if errs.is_empty() { Ok(s) } else { Err(errs) }
 }
 
+/// The files a run writes into its output directory (besides the figures, `fig_*`).
+const RUN_FILES: [&str; 9] = [
+    "scenario.json",
+    "telemetry.csv",
+    "track.csv",
+    "events.csv",
+    "summary.json",
+    "run.mcap",
+    "timing.csv",
+    "timing.json",
+    "launcher.json",
+];
+
+/// The lock file of an output directory (`OUT/.standoff.lock`).
+const OUT_LOCK: &str = ".standoff.lock";
+
+/// Makes `out` this run's: creates it, takes an exclusive lock on its lock file (the kernel
+/// releases it when the launcher exits, however it exits), and removes what an earlier run
+/// left there, figures included, so the directory holds one run only (said on stderr unless
+/// `quiet`). `Err` with the reason when it cannot be made or another run holds it.
+fn claim_out_dir(out: &Path, quiet: bool) -> Result<nix::fcntl::Flock<std::fs::File>, String> {
+    use nix::fcntl::{Flock, FlockArg};
+    std::fs::create_dir_all(out).map_err(|e| e.to_string())?;
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(out.join(OUT_LOCK))
+        .map_err(|e| e.to_string())?;
+    let lock = Flock::lock(file, FlockArg::LockExclusiveNonblock).map_err(|(_, e)| match e {
+        nix::errno::Errno::EWOULDBLOCK => "another run is writing into this directory".to_owned(),
+        e => format!("cannot lock {OUT_LOCK}: {e}"),
+    })?;
+    let earlier: Vec<PathBuf> = std::fs::read_dir(out)
+        .map_err(|e| e.to_string())?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            RUN_FILES.contains(&name)
+                || (name.starts_with("fig_") && (name.ends_with(".png") || name.ends_with(".svg")))
+        })
+        .collect();
+    if !earlier.is_empty() && !quiet {
+        eprintln!(
+            "standoff: {} held an earlier run; its files are replaced",
+            out.display()
+        );
+    }
+    for p in earlier {
+        std::fs::remove_file(&p).map_err(|e| format!("removing {}: {e}", p.display()))?;
+    }
+    Ok(lock)
+}
+
 /// A fresh run id: pid and a wall-clock nonce (never enters a result, only names resources).
 pub fn fresh_run_id() -> String {
     let nanos = std::time::SystemTime::now()
@@ -221,26 +275,39 @@ pub fn run(a: &RunArgs) -> Result<i32> {
             return Ok(Exit::Invalid.code());
         }
     };
-    // The launcher's own node (restart requests, events and progress) first: a run id another
-    // launcher has is refused before anything of that run is touched.
-    let node = match service::create_role_node(&run, "launcher") {
-        Ok(n) => n,
-        Err(e) => {
-            eprintln!("standoff: {e}");
-            return Ok(e.exit().code());
-        }
-    };
     let out = a
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(run.as_str()));
-    // An output directory that cannot be made or written is bad input: nothing is spawned.
+    // An output directory that cannot be made or written, or that another run is writing, is
+    // bad input: nothing is spawned. The lock is held until this process exits.
+    let _out_lock = match claim_out_dir(&out, a.quiet) {
+        Ok(lock) => lock,
+        Err(why) => {
+            eprintln!("standoff: --out {}: {why}", out.display());
+            return Ok(Exit::Invalid.code());
+        }
+    };
+    // The launcher's own node (restart requests, events and progress) next: a run id another
+    // launcher has is refused before anything is written. Whatever refuses the run from here
+    // on leaves nothing of it in shared memory either.
+    let refuse = |code: Exit| {
+        let _ = service::remove_run_leftovers(&run);
+        Ok(code.code())
+    };
+    let node = match service::create_role_node(&run, "launcher") {
+        Ok(n) => n,
+        Err(e) => {
+            eprintln!("standoff: {e}");
+            return refuse(e.exit());
+        }
+    };
     let scen_path = out.join("scenario.json");
     let scen_json = serde_json::to_string_pretty(&s)? + "\n";
-    let written = std::fs::create_dir_all(&out).and_then(|()| std::fs::write(&scen_path, scen_json));
-    if let Err(e) = written {
+    if let Err(e) = std::fs::write(&scen_path, scen_json) {
         eprintln!("standoff: --out {}: {e}", out.display());
-        return Ok(Exit::Invalid.code());
+        drop(node);
+        return refuse(Exit::Invalid);
     }
     let exe = std::env::current_exe().context("locating the standoff executable")?;
 

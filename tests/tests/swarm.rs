@@ -274,3 +274,91 @@ fn a_taken_role_or_id_is_refused_and_the_run_goes_on() {
     }
     assert_eq!(s["missing_steps"], 0, "{s}");
 }
+
+/// One run per output directory: a second run into a directory another run is writing is
+/// refused (exit 2) and the first goes on; a later run into it replaces the earlier run's
+/// files, its figures included, so no stale figure stays beside new telemetry.
+#[test]
+fn an_output_directory_holds_one_run() {
+    let tmp = tempdir();
+    let dir = tmp.path().join("shared-out");
+    let dir_s = dir.display().to_string();
+    let first = run_id("outA");
+    let child = spawn(&[
+        "run",
+        "--run",
+        &first,
+        "--out",
+        &dir_s,
+        "--duration",
+        "100000",
+        "--quiet",
+        "--no-plots",
+    ]);
+    wait_for_node(&first, "world");
+    let second = run_id("outB");
+    let out = standoff(
+        &["run", "--run", &second, "--out", &dir_s, "--quiet"],
+        Duration::from_secs(30),
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("another run is writing into this directory"), "{err}");
+    assert_no_leftovers(&second);
+    // Let the first run step (its recorder writes the summary of what it recorded).
+    let t0 = Instant::now();
+    while !dir.join("telemetry.csv").exists() && t0.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(child.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .unwrap();
+    let out = wait_with_watchdog(child, Duration::from_secs(60));
+    assert_eq!(out.status.code(), Some(5), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_no_leftovers(&first);
+    let summary = |d: &std::path::Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(d.join("summary.json")).unwrap()).unwrap()
+    };
+    assert_eq!(
+        summary(&dir)["run"],
+        first.as_str(),
+        "the first run's files are its own"
+    );
+    // A run with figures, then one without into the same directory: only the second's files.
+    let third = run_id("outC");
+    let out = standoff(
+        &["run", "--run", &third, "--out", &dir_s, "--duration", "20", "--quiet"],
+        Duration::from_secs(60),
+    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let figures = |d: &std::path::Path| {
+        std::fs::read_dir(d)
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with("fig_"))
+            .count()
+    };
+    assert!(figures(&dir) > 0);
+    let fourth = run_id("outD");
+    let out = standoff(
+        &[
+            "run",
+            "--run",
+            &fourth,
+            "--out",
+            &dir_s,
+            "--duration",
+            "10",
+            "--no-plots",
+        ],
+        Duration::from_secs(60),
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("held an earlier run; its files are replaced"), "{err}");
+    assert_eq!(figures(&dir), 0, "no stale figure beside the new telemetry");
+    assert_eq!(summary(&dir)["run"], fourth.as_str());
+    assert_no_leftovers(&fourth);
+}
