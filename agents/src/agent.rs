@@ -1,5 +1,6 @@
-//! One robot agent as a pure state machine: `measure` and `decide` are the two halves of a
-//! lockstep step; the process shell (`shell.rs`) only moves messages in and out.
+//! One robot agent as a pure state machine: `step_one` is a whole lockstep step with a radio
+//! latency of one period (`[comms] latency = 1`), `measure` and `decide` the two halves of one
+//! with instant fusion (latency 0); the process shell (`shell/`) only moves messages in and out.
 //!
 //! The agent sees its own pose and its own noisy measurement only (never truth), fuses every
 //! peer contribution the world's FUSE tick lists, builds its loiter ellipse from its own

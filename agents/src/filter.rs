@@ -8,6 +8,11 @@
 //! 2. [`TrackFilter::fuse`]: add the accepted contributions of step k (sorted by sender id, so
 //!    the floating-point sum is the same on every node) to the prediction in information form.
 //!
+//! With latency 1 the halves of step k - 1 and k meet in one wake-up: [`TrackFilter::fuse`] of
+//! k - 1 (everyone's information of k - 1), then [`TrackFilter::begin_step`] of k, the own
+//! contribution of k, and [`TrackFilter::local`] for the guidance track (the prediction plus
+//! the own information, leaving the filter as it is).
+//!
 //! With full communication every node fuses the same contributions into the same prediction, so
 //! every agent holds the centralised estimate. A node that misses contributions is *degraded*
 //! for [`DEGRADED_STEPS`] steps and pulls itself back towards its peers' tracks by covariance

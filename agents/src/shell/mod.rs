@@ -4,11 +4,14 @@
 //! the work taken out.
 //!
 //! Only this module touches iceoryx2 and the wall clock. Each wake-up drains every subscriber
-//! (events coalesce), then acts on the world's ticks in order: MEASURE k → publish own
-//! information; FUSE k → fuse the listed contributors' information, publish state (agent) or
-//! track (estimator); STOP → exit. Wall time only bounds waits (to notice a dead world).
+//! (events coalesce), then acts on the world's ticks in order. Latency 1: STEP k → read the
+//! state relay of k - 1 (the peers' states and the information each carries), fuse it, measure
+//! k, decide, publish the state with the own information inside (agent), or publish the team
+//! track of k - 1 (estimator). Latency 0: MEASURE k → publish own information; FUSE k → fuse
+//! the listed contributors' information, publish state (agent) or track (estimator). STOP →
+//! exit. Wall time only bounds waits (to notice a dead world).
 //!
-//! An agent that answered step k - 1 and whose measurement of k reads no peer track measures
+//! With latency 0, an agent that answered step k - 1 and whose measurement of k reads no peer track measures
 //! as soon as its observation of k arrives, which the world sends right after the agent's
 //! `State` of k - 1 (the MEASURE tick then finds it done); it reads its peers' states of k - 1,
 //! which only its phase law needs, at FUSE k. An agent that merges peer tracks measures at the

@@ -12,7 +12,12 @@
 //! enters the simulation, so planned faults, which the world executes at step boundaries, keep
 //! a run byte-identical.
 //!
-//! One barrier per step where it can: an agent's next observation depends only on its own
+//! Each step is one of two shapes, by the scenario's `[comms] latency`
+//! (`docs/architecture.md`, "One lockstep step k"): latency 1 (`Shell::step_one_wake`), one
+//! STEP tick and one wake-up per agent, every packet of a step relayed at the next; latency 0
+//! (`Shell::step_two_wakes`), the paper's instant fusion with a MEASURE and a FUSE tick.
+//!
+//! With latency 0, one barrier per step where it can: an agent's next observation depends only on its own
 //! command, so as soon as an agent's `State` of step k is in, the world sends it its
 //! observation of k + 1 and wakes it alone; it measures while its peers still decide, and the
 //! MEASURE tick of k + 1 then wakes nobody if every live agent has its observation. An agent
