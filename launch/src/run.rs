@@ -20,6 +20,25 @@ use crate::cli::{Exit, RunArgs, ScenarioArgs};
 use crate::recorder;
 use crate::report;
 
+/// The largest scenario file read: 64 agents and a thousand faults take under 100 KB; a parser
+/// holds many times a file's size, so a larger one is refused before it is parsed.
+pub const MAX_SCENARIO_BYTES: u64 = 1 << 20;
+
+/// Reads a scenario's text from `r` (named `origin` in errors), at most
+/// [`MAX_SCENARIO_BYTES`].
+fn read_scenario_text(r: impl std::io::Read, origin: &str) -> Result<String, Vec<String>> {
+    let mut text = String::new();
+    std::io::Read::read_to_string(&mut r.take(MAX_SCENARIO_BYTES + 1), &mut text)
+        .map_err(|e| vec![format!("{origin}: {e}")])?;
+    if text.len() as u64 > MAX_SCENARIO_BYTES {
+        return Err(vec![format!(
+            "{origin}: larger than {} KiB (64 agents and a thousand faults take under 100 KB)",
+            MAX_SCENARIO_BYTES / 1024
+        )]);
+    }
+    Ok(text)
+}
+
 /// Loads the scenario a command line names, with its overrides, and validates it.
 ///
 /// # Errors
@@ -33,13 +52,9 @@ pub fn load_scenario(a: &ScenarioArgs) -> Result<Scenario, Vec<String>> {
         Some(name) if scenario::embedded(name).is_some() && !Path::new(name).exists() => {
             (name.to_owned(), scenario::embedded(name).unwrap_or_default().to_owned())
         }
-        Some("-") => {
-            let mut s = String::new();
-            std::io::Read::read_to_string(&mut std::io::stdin(), &mut s).map_err(|e| vec![format!("<stdin>: {e}")])?;
-            ("<stdin>".to_owned(), s)
-        }
-        Some(path) => match std::fs::read_to_string(path) {
-            Ok(t) => (path.to_owned(), t),
+        Some("-") => ("<stdin>".to_owned(), read_scenario_text(std::io::stdin(), "<stdin>")?),
+        Some(path) => match std::fs::File::open(path) {
+            Ok(f) => (path.to_owned(), read_scenario_text(f, path)?),
             Err(e) => {
                 let names: Vec<&str> = scenario::EMBEDDED.iter().map(|(n, _)| *n).collect();
                 return Err(vec![format!("{path}: {e} (embedded scenarios: {})", names.join(", "))]);
@@ -47,7 +62,7 @@ pub fn load_scenario(a: &ScenarioArgs) -> Result<Scenario, Vec<String>> {
         },
     };
     let fmt = |e: scenario::ScenarioError| e.issues.iter().map(|i| format!("{origin}: {i}")).collect::<Vec<_>>();
-    let mut s = scenario::parse(&text).map_err(fmt)?;
+    let (mut s, stage_one) = scenario::parse_all(&text).map_err(fmt)?;
     if let Some(seed) = a.seed {
         s.seed = seed;
     }
@@ -73,10 +88,15 @@ pub fn load_scenario(a: &ScenarioArgs) -> Result<Scenario, Vec<String>> {
             Err(e) => errs.push(e),
         }
     }
-    if let Err(e) = s.validate() {
-        errs.extend(fmt(e));
+    // Both stages' issues at once: a typo does not hide a bad value elsewhere in the file.
+    match scenario::with_stage_two(s, stage_one) {
+        Ok(s) if errs.is_empty() => Ok(s),
+        Ok(_) => Err(errs),
+        Err(e) => {
+            errs.extend(fmt(e));
+            Err(errs)
+        }
     }
-    if errs.is_empty() { Ok(s) } else { Err(errs) }
 }
 
 /// The files a run writes into its output directory (besides the figures, `fig_*`).

@@ -30,7 +30,13 @@ const INVALID: i32 = 2;
 
 #[test]
 fn every_embedded_scenario_prints_and_checks() {
-    for name in ["paper", "single-robot", "four-robots-wind", "turning-target"] {
+    for name in [
+        "paper",
+        "paper-original",
+        "single-robot",
+        "four-robots-wind",
+        "turning-target",
+    ] {
         let out = standoff(&["scenario", name], None);
         assert!(out.status.success(), "scenario {name}");
         let text = String::from_utf8(out.stdout).unwrap();
@@ -44,6 +50,32 @@ fn every_embedded_scenario_prints_and_checks() {
     }
     let out = standoff(&["scenario", "nope"], None);
     assert_eq!(out.status.code(), Some(INVALID));
+}
+
+/// `check` reports both stages in one go (a typo does not hide a bad value), and refuses a
+/// scenario larger than a parser should hold before parsing it.
+#[test]
+fn check_reports_everything_and_refuses_a_huge_file() {
+    let paper = String::from_utf8(standoff(&["scenario", "paper"], None).stdout).unwrap();
+    let text = format!(
+        "tyop = 1\n{}",
+        paper.replace("sigma_range = 200.0", "sigma_range = -5.0")
+    );
+    let out = standoff(&["check", "-"], Some(&text));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(INVALID), "{err}");
+    assert!(
+        err.contains("tyop: unknown key") && err.contains("sensor.sigma_range: must be > 0"),
+        "{err}"
+    );
+    let mut huge = paper.clone();
+    while huge.len() <= 1 << 20 {
+        huge.push_str("# padding padding padding padding padding padding padding padding\n");
+    }
+    let out = standoff(&["check", "-"], Some(&huge));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(INVALID), "{err}");
+    assert!(err.contains("larger than 1024 KiB"), "{err}");
 }
 
 /// Each case: a modification of the paper scenario, and the TOML key the error must name.

@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use crate::msg::MAX_AGENTS;
 
 mod parse;
-pub use parse::{load, parse, parse_fault_spec};
+pub use parse::{load, parse, parse_all, parse_fault_spec, with_stage_two};
 
 /// One problem found in a scenario, with the TOML path of the offending key.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
@@ -673,6 +673,26 @@ mod tests {
             let s = load(text).unwrap_or_else(|e| panic!("{name}: {:?}", e.issues));
             assert!(!s.agents.is_empty(), "{name}");
         }
+    }
+
+    /// One check reports both stages: an unknown key does not hide a bad value, and a value
+    /// stage 1 refused (replaced by its default) is not blamed again by stage 2.
+    #[test]
+    fn both_stages_report_at_once() {
+        let text = format!(
+            "typo = 1\n{}",
+            embedded("paper")
+                .unwrap()
+                .replace("sigma_range = 200.0", "sigma_range = -5.0")
+                .replace("mode = \"lockstep\"", "mode = \"sometimes\"")
+        );
+        let issues = load(&text).unwrap_err().issues;
+        let paths: Vec<&str> = issues.iter().map(|i| i.path.as_str()).collect();
+        assert_eq!(paths, ["timing.mode", "typo", "sensor.sigma_range"], "{issues:?}");
+        let (s, stage_one) = parse_all(&text).unwrap();
+        assert_eq!(stage_one.len(), 2);
+        assert_eq!(s.timing.mode, TimeMode::Lockstep, "the refused value's default");
+        assert!(parse("not = [toml").is_err() && parse_all("not = [toml").is_err());
     }
 
     /// `[comms] latency` defaults to 1, `paper-original` pins the paper's 0, and anything else

@@ -8,11 +8,33 @@ use super::*;
 /// Parses and validates a scenario (both stages).
 ///
 /// # Errors
-/// [`ScenarioError`] with every issue of both stages (stage 2 runs only when stage 1 passed).
+/// [`ScenarioError`] with every issue of both stages ([`with_stage_two`]).
 pub fn load(text: &str) -> Result<Scenario, ScenarioError> {
-    let s = parse(text)?;
-    s.validate()?;
-    Ok(s)
+    let (s, issues) = parse_all(text)?;
+    with_stage_two(s, issues)
+}
+
+/// Stage 2 on a scenario whose stage 1 found `issues` (its bad values replaced by defaults):
+/// the scenario when neither stage found anything, else every issue of stage 1 and those of
+/// stage 2 at other paths (a value stage 1 refused is not blamed twice), so one `check`
+/// reports a typo and a negative sigma in the same file together.
+///
+/// # Errors
+/// [`ScenarioError`] with those issues.
+pub fn with_stage_two(s: Scenario, mut issues: Vec<Issue>) -> Result<Scenario, ScenarioError> {
+    if let Err(e) = s.validate() {
+        let more: Vec<Issue> = e
+            .issues
+            .into_iter()
+            .filter(|i| !issues.iter().any(|j| j.path == i.path))
+            .collect();
+        issues.extend(more);
+    }
+    if issues.is_empty() {
+        Ok(s)
+    } else {
+        Err(ScenarioError { issues })
+    }
 }
 
 /// Stage 1: TOML syntax, unknown keys, types and enumerations, with defaults filled in.
@@ -20,6 +42,18 @@ pub fn load(text: &str) -> Result<Scenario, ScenarioError> {
 /// # Errors
 /// [`ScenarioError`] with every issue found.
 pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
+    match parse_all(text)? {
+        (s, issues) if issues.is_empty() => Ok(s),
+        (_, issues) => Err(ScenarioError { issues }),
+    }
+}
+
+/// Stage 1 without stopping at its issues: the scenario with every bad value replaced by its
+/// default, and the issues found. `Err` only when the text is not TOML.
+///
+/// # Errors
+/// [`ScenarioError`] with the TOML syntax error.
+pub fn parse_all(text: &str) -> Result<(Scenario, Vec<Issue>), ScenarioError> {
     let doc: toml::Table = match text.parse() {
         Ok(d) => d,
         Err(e) => {
@@ -243,10 +277,7 @@ pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
             "faults",
         ],
     );
-    if !r.issues.is_empty() {
-        return Err(ScenarioError { issues: r.issues });
-    }
-    Ok(Scenario {
+    let s = Scenario {
         name,
         seed,
         duration,
@@ -261,7 +292,8 @@ pub fn parse(text: &str) -> Result<Scenario, ScenarioError> {
         faults,
         comms,
         timing,
-    })
+    };
+    Ok((s, r.issues))
 }
 
 /// Parses a `--fault` command-line spec: `AT:ACTION:NODE[:SHARE:DURATION]`, e.g.
