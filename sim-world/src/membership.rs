@@ -153,6 +153,8 @@ pub struct HelloCounts {
 struct Member {
     status: Status,
     pid: Option<u32>,
+    /// Realtime: steps in a row this live agent took part in without answering.
+    unanswered: u64,
 }
 
 /// Every role's place in the run (see the module doc).
@@ -183,7 +185,8 @@ impl Membership {
             agents: vec![
                 Member {
                     status: Status::Pending,
-                    pid: None
+                    pid: None,
+                    unanswered: 0,
                 };
                 n
             ],
@@ -326,6 +329,27 @@ impl Membership {
             }
         }
         self.heard = 0;
+        out
+    }
+
+    /// Realtime: the end of step k, whose answers were `answered`. Lockstep waits for an
+    /// answer up to the deadline; realtime goes on at the wall clock's pace, so a silent agent
+    /// is instead counted: the live agents that have not answered for `limit` steps in a row
+    /// (the deadline in steps) are returned, to be checked for death or excluded
+    /// ([`Membership::silent`] with the deadline passed), and their count starts again.
+    pub fn realtime_overdue(&mut self, answered: u64, limit: u64) -> Vec<usize> {
+        let mut out = Vec::new();
+        for (i, a) in self.agents.iter_mut().enumerate() {
+            if a.status != Status::Alive || answered & (1 << i) != 0 {
+                a.unanswered = 0;
+                continue;
+            }
+            a.unanswered += 1;
+            if a.unanswered >= limit.max(1) {
+                a.unanswered = 0;
+                out.push(i);
+            }
+        }
         out
     }
 

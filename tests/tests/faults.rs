@@ -704,3 +704,28 @@ fn one_barrier_per_step_through_faults() {
     let singles = c1["measure_singles"].as_u64().expect("measure_singles");
     assert!(ahead > 400 && fanouts <= 20 && singles > 0, "{c1}");
 }
+
+/// Realtime: an agent stopped from outside (SIGSTOP) for three times its deadline is excluded
+/// with an event once the deadline passes (the world does not wait in realtime, so it counts
+/// the silent steps), and rejoins when continued.
+#[test]
+fn a_stopped_agent_in_realtime_is_excluded_and_rejoins() {
+    let tmp = tempdir();
+    let Started { run, dir, child } = start_swarm(tmp.path(), "rtstop", &["--realtime", "--duration", "20"]);
+    let pid = wait_for_node(&run, "agent-1");
+    std::thread::sleep(Duration::from_secs(3));
+    let agent = nix::unistd::Pid::from_raw(pid as i32);
+    nix::sys::signal::kill(agent, nix::sys::signal::Signal::SIGSTOP).unwrap();
+    std::thread::sleep(Duration::from_secs(6));
+    nix::sys::signal::kill(agent, nix::sys::signal::Signal::SIGCONT).unwrap();
+    let out = wait_with_watchdog(child, Duration::from_secs(120));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_no_leftovers(&run);
+    let events = std::fs::read_to_string(dir.join("events.csv")).unwrap();
+    assert!(events.contains("agent_unresponsive,agent:1"), "{events}");
+    assert!(events.contains("agent_joined,agent:1"), "{events}");
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(fate(&s, 1), "rejoined", "{s}");
+    assert_eq!(fate(&s, 0), "ok", "{s}");
+}

@@ -380,3 +380,36 @@ fn flow_partners_that_die_or_fall_silent_are_not_waited_for() {
     m.estimator_silent();
     assert!(!m.estimator_live());
 }
+
+/// Realtime: an agent silent for the deadline's worth of steps is due for the deadline's
+/// verdict (excluded, with its event), then rejoins by its hello; one answer resets the count.
+#[test]
+fn a_silent_agent_in_realtime_is_excluded_after_the_deadline() {
+    let mut m = started();
+    let all = 0b1111;
+    assert!(m.realtime_overdue(all, 3).is_empty());
+    // Agent 1 stops answering; agent 2 misses one step only.
+    assert!(m.realtime_overdue(all & !0b0110, 3).is_empty());
+    assert!(m.realtime_overdue(all & !0b0010, 3).is_empty());
+    assert_eq!(m.realtime_overdue(all & !0b0010, 3), [1]);
+    let actions = m.silent(1, 12, false, true);
+    assert!(
+        actions
+            .iter()
+            .any(|a| matches!(a, Action::Event(e) if e.kind == event_kind::AGENT_UNRESPONSIVE && e.node == 1))
+    );
+    assert_eq!(m.status(1), Status::Unresponsive);
+    // An excluded agent is not counted; once it says hello it is admitted and counts again.
+    assert!(m.realtime_overdue(all & !0b0010, 3).is_empty());
+    m.hello(&Hello {
+        last_step: 12,
+        ..hello(role::AGENT, 1, 101, StepKind::Full)
+    });
+    assert!(
+        m.admit_rejoiners()
+            .iter()
+            .any(|a| matches!(a, Action::Event(e) if e.kind == event_kind::AGENT_JOINED))
+    );
+    assert_eq!(m.status(1), Status::Alive);
+    assert!(m.realtime_overdue(all, 3).is_empty());
+}

@@ -536,6 +536,14 @@ impl<P: Physics> Shell<P> {
             if term {
                 return Exit::Interrupted;
             }
+            if realtime {
+                // The step did not wait for the silent: those silent for the deadline are
+                // checked for death or excluded, as lockstep does at its deadline.
+                let limit = self.deadline.as_secs_f64() / period.as_secs_f64();
+                for i in self.members.realtime_overdue(self.answered, limit.ceil() as u64) {
+                    self.lose_or_exclude(i, true);
+                }
+            }
             self.publish_telemetry();
             if !self.flow_control() || service::termination_requested() {
                 return Exit::Interrupted;
