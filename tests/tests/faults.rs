@@ -665,28 +665,9 @@ fn one_wake_per_step_through_faults() {
 #[test]
 fn one_barrier_per_step_through_faults() {
     let tmp = tempdir();
-    let args = [
-        "--latency",
-        "0",
-        "--agents",
-        "6",
-        "--seed",
-        "11",
-        "--duration",
-        "150",
-        "--fault",
-        "30:drop:agent:1:0.3:40",
-        "--fault",
-        "50:kill:agent:2",
-        "--fault",
-        "70:restart:agent:2",
-        "--fault",
-        "90:stop:agent:4",
-        "--fault",
-        "110:continue:agent:4",
-        "--timing",
-        "--quiet",
-    ];
+    let mut args = vec!["--latency", "0", "--agents", "6", "--seed", "11", "--duration", "150"];
+    args.extend(FAULT_MIX);
+    args.extend(["--timing", "--quiet"]);
     let one = run_swarm(tmp.path(), "bar1", &args);
     one.assert_ok();
     assert_eq!(fate(&one.summary(), 2), "restarted", "{}", one.stderr);

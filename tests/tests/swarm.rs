@@ -184,11 +184,7 @@ fn ctrl_c_stops_the_swarm_and_leaves_nothing() {
     let Started { run, dir, child } = start_swarm(tmp.path(), "sigint", &["--duration", "100000"]);
     wait_for_node(&run, "world");
     std::thread::sleep(Duration::from_millis(1000));
-    nix::sys::signal::kill(
-        nix::unistd::Pid::from_raw(child.id() as i32),
-        nix::sys::signal::Signal::SIGINT,
-    )
-    .unwrap();
+    interrupt(&child);
     let out = wait_with_watchdog(child, Duration::from_secs(60));
     assert_eq!(
         out.status.code(),
@@ -259,11 +255,7 @@ fn a_taken_role_or_id_is_refused_and_the_run_goes_on() {
         !other.join("scenario.json").exists(),
         "the refused launcher wrote nothing"
     );
-    nix::sys::signal::kill(
-        nix::unistd::Pid::from_raw(child.id() as i32),
-        nix::sys::signal::Signal::SIGINT,
-    )
-    .unwrap();
+    interrupt(&child);
     let out = wait_with_watchdog(child, Duration::from_secs(60));
     assert_eq!(out.status.code(), Some(5), "{}", String::from_utf8_lossy(&out.stderr));
     assert_no_leftovers(&run);
@@ -311,11 +303,7 @@ fn an_output_directory_holds_one_run() {
         std::thread::sleep(Duration::from_millis(50));
     }
     std::thread::sleep(Duration::from_millis(500));
-    nix::sys::signal::kill(
-        nix::unistd::Pid::from_raw(child.id() as i32),
-        nix::sys::signal::Signal::SIGINT,
-    )
-    .unwrap();
+    interrupt(&child);
     let out = wait_with_watchdog(child, Duration::from_secs(60));
     assert_eq!(out.status.code(), Some(5), "{}", String::from_utf8_lossy(&out.stderr));
     assert_no_leftovers(&first);

@@ -263,6 +263,15 @@ pub fn start_swarm(tmp: &Path, tag: &str, extra: &[&str]) -> Started {
     Started { run, dir, child }
 }
 
+/// Sends SIGINT to `child` (Ctrl-C at a terminal reaches the launcher so).
+pub fn interrupt(child: &Child) {
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(child.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .expect("SIGINT delivered");
+}
+
 /// No iceoryx2 node of the run (alive or dead) and no process naming the run remains.
 pub fn assert_no_leftovers(run: &str) {
     let id = RunId::new(run).expect("run id");
