@@ -212,12 +212,12 @@ impl Agent {
         pose: Pose,
         z: &Measurement,
         alive_mask: u64,
-        prev: Option<Prev<'_>>,
+        prev: Prev<'_>,
     ) -> (Option<Contribution>, Decision) {
         self.pose = Some(pose);
         let mut fused = 0;
-        if let Some(prev) = prev.filter(|_| step > 0) {
-            let k1 = step - 1;
+        // Step 0 has no step before it (its `prev` is empty).
+        if let Some(k1) = step.checked_sub(1) {
             self.tracks.clear();
             if self.filter.wants_peer_tracks(k1) {
                 let bad = &mut self.bad_tracks;

@@ -172,7 +172,7 @@ impl AgentStep for Agent {
             raw: f.raw,
             missed: f.missed,
         };
-        let (c, d) = self.step_one(o.step, pose, &z, f.alive_mask, Some(prev));
+        let (c, d) = self.step_one(o.step, pose, &z, f.alive_mask, prev);
         let info = c.map(|contribution| InfoContent {
             contribution,
             origin: pose.position(),

@@ -247,7 +247,7 @@ impl Harness {
                 missed: false,
             };
             let pose = self.poses[i];
-            let (c, d) = agent.step_one(k, pose, &self.z[i], mask, Some(prev));
+            let (c, d) = agent.step_one(k, pose, &self.z[i], mask, prev);
             self.own[i] = c.map(|contribution| Accepted {
                 contribution,
                 origin: pose.position(),

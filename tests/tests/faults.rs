@@ -623,6 +623,28 @@ fn a_recorder_terminated_after_the_world_died_says_the_world_was_lost() {
     assert_eq!(s["outcome"], "world_lost", "{stderr}");
 }
 
+/// Six agents through the faults of the two tests below at `latency`, with the world's
+/// timing files; every agent rejoins as planned.
+fn run_fault_mix(tmp: &std::path::Path, latency: &str, tag: &str) -> RunResult {
+    let mut args = vec![
+        "--latency",
+        latency,
+        "--agents",
+        "6",
+        "--seed",
+        "11",
+        "--duration",
+        "150",
+    ];
+    args.extend(FAULT_MIX);
+    args.extend(["--timing", "--quiet"]);
+    let one = run_swarm(tmp, tag, &args);
+    one.assert_ok();
+    assert_eq!(fate(&one.summary(), 2), "restarted", "{}", one.stderr);
+    assert_eq!(fate(&one.summary(), 4), "rejoined", "{}", one.stderr);
+    one
+}
+
 /// The faults of the two tests below.
 const FAULT_MIX: [&str; 10] = [
     "--fault",
@@ -642,13 +664,7 @@ const FAULT_MIX: [&str; 10] = [
 #[test]
 fn one_wake_per_step_through_faults() {
     let tmp = tempdir();
-    let mut args = vec!["--latency", "1", "--agents", "6", "--seed", "11", "--duration", "150"];
-    args.extend(FAULT_MIX);
-    args.extend(["--timing", "--quiet"]);
-    let one = run_swarm(tmp.path(), "wake1", &args);
-    one.assert_ok();
-    assert_eq!(fate(&one.summary(), 2), "restarted", "{}", one.stderr);
-    assert_eq!(fate(&one.summary(), 4), "rejoined", "{}", one.stderr);
+    let one = run_fault_mix(tmp.path(), "1", "wake1");
     assert_eq!(one.summary()["latency"], 1);
     let c = world_counters(&one.dir.join("timing.csv"));
     assert_eq!(c["measure_fanouts"], c["steps"], "{c}");
@@ -665,13 +681,7 @@ fn one_wake_per_step_through_faults() {
 #[test]
 fn one_barrier_per_step_through_faults() {
     let tmp = tempdir();
-    let mut args = vec!["--latency", "0", "--agents", "6", "--seed", "11", "--duration", "150"];
-    args.extend(FAULT_MIX);
-    args.extend(["--timing", "--quiet"]);
-    let one = run_swarm(tmp.path(), "bar1", &args);
-    one.assert_ok();
-    assert_eq!(fate(&one.summary(), 2), "restarted", "{}", one.stderr);
-    assert_eq!(fate(&one.summary(), 4), "rejoined", "{}", one.stderr);
+    let one = run_fault_mix(tmp.path(), "0", "bar1");
     let c1 = world_counters(&one.dir.join("timing.csv"));
     // The barrier stays in the first 10 steps (fresh agents are degraded), at the
     // five faults, while agent 1 loses messages (30-70 s) and while the rejoiners are

@@ -19,7 +19,9 @@ use crate::step::AgentStep;
 struct Ports {
     obs: Subscriber<Ipc, Obs, ()>,
     state: Publisher<Ipc, State, ()>,
-    info: Publisher<Ipc, Info, ()>,
+    /// Latency 0 only: the own information goes out before the state (with latency 1 it rides
+    /// in the state).
+    info: Option<Publisher<Ipc, Info, ()>>,
 }
 
 impl Ports {
@@ -29,7 +31,10 @@ impl Ports {
         Ok(Self {
             obs: topic::obs(id).subscriber(node, run, &qos)?,
             state: topic::STATE.publisher(node, run, &qos)?,
-            info: topic::INFO.publisher(node, run, &qos)?,
+            info: match s.comms.latency {
+                0 => Some(topic::INFO.publisher(node, run, &qos)?),
+                _ => None,
+            },
         })
     }
 }
@@ -267,7 +272,9 @@ fn measure<S: AgentStep>(step: &mut S, c: &mut Common, p: &Ports, o: &Obs) -> Op
 
 fn send_info(p: &Ports, c: &Common, k: u64, mine: Option<Accepted>) {
     let id = c.id;
-    if let Err(e) = p.info.send_copy(wire::info_message(k, id, mine)) {
+    if let Some(info) = &p.info
+        && let Err(e) = info.send_copy(wire::info_message(k, id, mine))
+    {
         eprintln!("agent:{id}: info for step {k} not sent: {e:?}");
     }
     c.greeter.world().wake_as(id);

@@ -47,10 +47,16 @@ pub(super) fn run<S: EstimatorStep>(mut c: Common, s: &Scenario, run: &RunId) ->
                     let missed = c.take_contributions(k, t.contributor_mask, None, step.wants_raw());
                     publish(&mut c, &mut step, t, k, missed, &track_pub, &wake_flow);
                 }
-                // Latency 1: step k brings the team's information of k - 1 in the peers'
-                // states; after the last step a FUSE tick brings the last step's.
-                (tick_kind::STEP | tick_kind::FUSE, _) if k > 0 || t.kind == tick_kind::FUSE => {
-                    let prev = if t.kind == tick_kind::STEP { k - 1 } else { k };
+                // Latency 1: STEP k brings the team's information of k - 1 in the peers' states
+                // (none at k = 0); after the last step a FUSE tick brings the last step's.
+                (tick_kind::STEP, _) | (tick_kind::FUSE, 1..) => {
+                    let prev = match t.kind {
+                        tick_kind::FUSE => k,
+                        _ => match k.checked_sub(1) {
+                            Some(prev) => prev,
+                            None => continue,
+                        },
+                    };
                     let (with_raw, with_tracks) = (step.wants_raw(), step.wants_peer_tracks(prev));
                     let missed = c.take_step(prev, t.contributor_mask, None, with_raw, with_tracks, |p| {
                         step.observe_peer(p)

@@ -40,9 +40,10 @@ const TEAM_COV: [Column; 10] = [
     Column::TeamPVxVy,
 ];
 
-/// The telemetry columns the statistics read (the team track's included: the product always
-/// writes them, so a file without them is not one of its runs).
-const NEEDED: [Column; 40] = [
+/// The telemetry columns the statistics read besides the two covariances [`COV`] and
+/// [`TEAM_COV`] (the team track's included: the product always writes them, so a file without
+/// them is not one of its runs).
+const NEEDED: [Column; 20] = [
     Column::T,
     Column::Step,
     Column::Agent,
@@ -57,32 +58,12 @@ const NEEDED: [Column; 40] = [
     Column::EstY,
     Column::EstVx,
     Column::EstVy,
-    Column::PXx,
-    Column::PXy,
-    Column::PYy,
-    Column::PVxVx,
-    Column::PVyVy,
-    Column::PXVx,
-    Column::PXVy,
-    Column::PYVx,
-    Column::PYVy,
-    Column::PVxVy,
     Column::Phase,
     Column::TeamStep,
     Column::TeamX,
     Column::TeamY,
     Column::TeamVx,
     Column::TeamVy,
-    Column::TeamPXx,
-    Column::TeamPXy,
-    Column::TeamPYy,
-    Column::TeamPVxVx,
-    Column::TeamPVyVy,
-    Column::TeamPXVx,
-    Column::TeamPXVy,
-    Column::TeamPYVx,
-    Column::TeamPYVy,
-    Column::TeamPVxVy,
 ];
 
 /// The symmetric covariance from its upper triangle in `cols` (xx, xy, yy, vxvx, vyvy, xvx,
@@ -110,7 +91,9 @@ fn cov_of(rec: &Record<'_>, cols: &[Column; 10]) -> Result<Matrix4<f64>> {
 /// naming the file and line.
 pub fn read_telemetry(path: &Path, seed: u64) -> Result<RunData> {
     let mut rdr = Reader::open(path)?;
-    rdr.require(&NEEDED)?;
+    for cols in [&NEEDED[..], &COV, &TEAM_COV] {
+        rdr.require(cols)?;
+    }
     let mut steps: BTreeMap<u64, StepRows> = BTreeMap::new();
     for rec in rdr.records() {
         let rec = rec?;

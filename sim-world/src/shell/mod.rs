@@ -93,7 +93,8 @@ pub struct Expect {
 pub struct Counters {
     /// Observations sent ahead of their step's MEASURE tick, each with a single wake-up.
     pub obs_ahead: u64,
-    /// MEASURE ticks that woke every listener (no live agent had its observation yet).
+    /// Ticks that woke every listener: latency 0's MEASURE ticks when no live agent had its
+    /// observation yet, latency 1's STEP ticks (every one).
     pub measure_fanouts: u64,
     /// Agents the MEASURE tick woke alone (they had no observation yet, their peers had).
     pub measure_singles: u64,
@@ -169,7 +170,6 @@ fn run_with<P: Physics>(run: &RunId, scenario: &Scenario, expect: Expect) -> Res
         answered: 0,
         next_ahead: 0,
         send_ahead: false,
-        info_seen: 0,
         prev_contributors: 0,
         counters: Counters::default(),
     };
@@ -216,8 +216,6 @@ struct Shell<P: Physics> {
     next_ahead: u64,
     /// This step's answers may be followed at once by the next observation.
     send_ahead: bool,
-    /// Latency 1: the agents whose `Info` of the current step came (so far).
-    info_seen: u64,
     /// Latency 1: the agents whose `Info` of the previous step came (the STEP tick lists them).
     prev_contributors: u64,
     counters: Counters,
@@ -426,15 +424,6 @@ impl<P: Physics> Shell<P> {
         self.answered
     }
 
-    /// Latency 1: reads the `State` uplink; an agent has answered step k when its `State` of k
-    /// is in, and that packet carries its information of k (`State::info`): one sample per
-    /// robot and step, relayed whole. The `Info` uplink is not read (nothing genuine uses it).
-    fn drain_answers(&mut self) -> u64 {
-        let answered = self.drain_state();
-        self.info_seen = answered;
-        answered
-    }
-
     /// Broadcasts what the uplink brought since the last relay as one slice, sorted by
     /// (step, sender), before the tick that makes the receivers read it.
     fn relay<T: Copy + std::fmt::Debug + ZeroCopySend>(
@@ -633,12 +622,14 @@ impl<P: Physics> Shell<P> {
         let t0 = Instant::now();
         self.relay_info();
         self.relay_state();
-        self.info_seen = 0;
         self.tick(tick_kind::STEP, mask, self.prev_contributors, 0);
         self.counters.measure_fanouts += 1;
         let budget = realtime.then(|| period / 2);
-        let (_, term) = self.collect(mask, budget, Self::drain_answers);
-        self.prev_contributors = self.info_seen & self.members.alive_mask();
+        // An agent has answered when its `State` of k is in; that packet carries its
+        // information of k (`State::info`), relayed whole. The `Info` uplink is not read.
+        let (_, term) = self.collect(mask, budget, Self::drain_state);
+        // Every answer carries its sender's information: the answers are the contributors.
+        self.prev_contributors = self.answered & self.members.alive_mask();
         (t0.elapsed().as_nanos() as u64, 0, term)
     }
 
