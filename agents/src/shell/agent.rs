@@ -137,7 +137,7 @@ fn on_tick<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Progr
                 }
                 None => {
                     at.obs = at.obs.filter(|o| o.step > k);
-                    eprintln!("agent:{id}: no observation for step {k}");
+                    c.note(format_args!("agent:{id}: no observation for step {k}"));
                     at.own = Some((k, None));
                     send_info(p, c, k, None);
                 }
@@ -215,7 +215,7 @@ fn one_wake<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Prog
         None => {
             // Kept if it is of a later step (a lagging agent in realtime mode).
             at.obs = at.obs.filter(|o| o.step > k);
-            eprintln!("agent:{id}: no observation for step {k}");
+            c.note(format_args!("agent:{id}: no observation for step {k}"));
             Obs {
                 step: k,
                 agent: id,
