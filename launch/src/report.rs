@@ -348,6 +348,7 @@ pub fn event_name(kind: u32) -> &'static str {
         event_kind::AGENT_JOINED => "agent_joined",
         event_kind::FAULT_FAILED => "fault_failed",
         event_kind::ESTIMATOR_LOST => "estimator_lost",
+        event_kind::IMPOSTOR => "impostor",
         _ => "unknown",
     }
 }

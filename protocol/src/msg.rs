@@ -372,6 +372,9 @@ pub mod event_kind {
     pub const FAULT_FAILED: u32 = 5;
     /// The estimator was detected dead.
     pub const ESTIMATOR_LOST: u32 = 6;
+    /// A process sent messages under agent `node`'s name that it does not own: rejected
+    /// (`detail` is its pid; once per impostor and claimed agent).
+    pub const IMPOSTOR: u32 = 8;
 }
 
 /// A request from the world to the launcher (which owns the child processes).

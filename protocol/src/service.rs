@@ -18,6 +18,7 @@ use std::sync::{Arc, LazyLock};
 use std::time::Duration;
 
 use iceoryx2::config::Config;
+use iceoryx2::identifiers::UniqueNodeId;
 use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::{ListenerKey, Notifier};
@@ -80,12 +81,14 @@ pub enum ServiceError {
         reason: String,
     },
     /// Another live process already is this role of this run.
-    #[error("run {run}: {name} is already running (a live iceoryx2 node of that name); one process per role and id")]
+    #[error("run {run}: {name} is already running (pid {pid}); one process per role and id")]
     Taken {
         /// Run id.
         run: String,
         /// The role's node name.
         name: String,
+        /// The process that has it.
+        pid: u32,
     },
 }
 
@@ -180,13 +183,79 @@ pub fn create_node(run: &RunId, name: &str) -> Result<Node<Ipc>, ServiceError> {
 /// # Errors
 /// [`ServiceError::Taken`], or as [`create_node`].
 pub fn create_role_node(run: &RunId, name: &str) -> Result<Node<Ipc>, ServiceError> {
-    if node_alive(run, name) {
+    if let Some(owner) = alive_nodes(run)?.into_iter().find(|o| o.name == name) {
         return Err(ServiceError::Taken {
             run: run.to_string(),
             name: name.to_owned(),
+            pid: owner.pid,
         });
     }
     create_node(run, name)
+}
+
+/// The iceoryx2 node name of agent `i` (the name [`create_role_node`] keeps for one process).
+pub fn agent_node_name(i: u32) -> String {
+    format!("agent-{i}")
+}
+
+/// The node name the process that announces itself as `role` (`sender`) must have: its role
+/// node's ([`create_role_node`]). `None` for a role that does not say hello.
+pub fn role_node_name(role: u32, sender: u32) -> Option<String> {
+    match role {
+        crate::msg::role::AGENT => Some(agent_node_name(sender)),
+        crate::msg::role::ESTIMATOR => Some("estimator".to_owned()),
+        crate::msg::role::RECORDER => Some("recorder".to_owned()),
+        _ => None,
+    }
+}
+
+/// A live node of a run: who sent a sample (`sample.header().node_id()`), by name and process.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NodeOwner {
+    /// The node's id ([`UniqueNodeId::value`]), as every sample's header carries it.
+    pub id: u128,
+    /// Its name ([`create_role_node`]'s role name, or anything a foreign process chose).
+    pub name: String,
+    /// Its process.
+    pub pid: u32,
+}
+
+impl std::fmt::Display for NodeOwner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "pid {} (node {:?})", self.pid, self.name)
+    }
+}
+
+/// The process that created node `id`, whether or not the node is still listed: iceoryx2's
+/// node ids carry their creator's pid.
+pub fn pid_of_node(id: &UniqueNodeId) -> Option<u32> {
+    id.pid::<Ipc>().ok().map(|p| p.value() as u32)
+}
+
+/// Every live node of the run, with its name and process.
+///
+/// # Errors
+/// [`ServiceError::Node`] when the node list cannot be read.
+pub fn alive_nodes(run: &RunId) -> Result<Vec<NodeOwner>, ServiceError> {
+    let config = run.config()?;
+    let mut nodes = Vec::new();
+    Node::<Ipc>::list(&config, |s| {
+        if let NodeState::Alive(v) = &s
+            && let Some(d) = v.details().as_ref()
+        {
+            nodes.push(NodeOwner {
+                id: v.id().value(),
+                name: d.name().as_str().to_owned(),
+                pid: d.process_id().value() as u32,
+            });
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ServiceError::Node {
+        name: "<list>".into(),
+        reason: format!("{e:?}"),
+    })?;
+    Ok(nodes)
 }
 
 /// Service names, relative to the run prefix.

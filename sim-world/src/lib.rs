@@ -5,6 +5,7 @@
 
 pub mod fault_plan;
 pub mod membership;
+pub mod owners;
 pub mod physics;
 pub mod relay;
 pub mod shell;

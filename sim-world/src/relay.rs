@@ -1,10 +1,11 @@
 //! What the world relays of one kind of peer message in one half-step (the simulated radio).
 //!
-//! The world reads every agent's uplink and republishes what it received as one slice. It does
-//! not judge content (the receivers validate), but it must not let anybody crowd a genuine
+//! The world reads every agent's uplink and republishes what it received as one slice. It takes
+//! only each agent's own messages (`crate::owners`: forgeries never get here) and does not judge
+//! their content (the receivers validate), but it must not let a faulty agent crowd a genuine
 //! answer out of a bounded slice: the first message of each scenario agent for the current step
-//! has a reserved place ("primary"), everything else (late, duplicated, forged, unknown
-//! senders) shares a fixed number of extra places and is dropped and counted beyond them.
+//! has a reserved place ("primary"), everything else (late or duplicated) shares a fixed number
+//! of extra places and is dropped and counted beyond them.
 //!
 //! Invariant: the relayed slice is sorted by (step, sender), stably, so its content never depends
 //! on how the messages of different senders interleaved on the way in.
@@ -115,27 +116,42 @@ mod tests {
 
     #[test]
     fn a_flood_cannot_crowd_out_a_genuine_answer() {
-        let mut b = RelayBuffer::<M>::new(3, 2);
-        // A rogue floods first, with forged and unknown senders, for several steps.
-        for i in 0..50 {
-            push(&mut b, (9, 40 + i, 0), 10);
-            push(&mut b, (10, 1, 99), 10); // a forged copy of agent 1's answer, before it
+        use crate::owners::{Owners, Verdict};
+        // What the world does with each uplink message: its owner check, then the relay.
+        let mut owners = Owners::new(3);
+        for a in 0..3 {
+            owners.bind(a, 1 + a as u128);
         }
-        assert_eq!(push(&mut b, (10, 0, 1), 10), Kept::Primary);
-        assert_eq!(push(&mut b, (10, 2, 1), 10), Kept::Primary);
-        // The forgery came first, so the genuine agent 1 is the duplicate: out of places.
-        assert_eq!(push(&mut b, (10, 1, 1), 10), Kept::Dropped);
+        let mut b = RelayBuffer::<M>::new(3, 2);
+        let mut take = |b: &mut RelayBuffer<M>, m: M, node: u128| {
+            (owners.check(m.1, node) == Verdict::Owner).then(|| push(b, m, 10))
+        };
+        // A rogue (node 99) floods first, with unknown senders and a forged copy of agent 1's
+        // answer before agent 1's; a faulty agent 0 repeats a stale answer of its own.
+        for i in 0..50 {
+            assert_eq!(take(&mut b, (9, 40 + i, 0), 99), None);
+            assert_eq!(take(&mut b, (10, 1, 99), 99), None, "the forgery is rejected");
+            assert_ne!(take(&mut b, (9, 0, 7), 1), Some(Kept::Primary));
+        }
+        // Every genuine answer of step 10 has its reserved place, agent 1's included.
+        for (agent, node) in [(0, 1), (1, 2), (2, 3)] {
+            assert_eq!(take(&mut b, (10, agent, 1), node), Some(Kept::Primary), "agent {agent}");
+        }
         let out = b.take(|m| (m.0, m.1)).to_vec();
         assert_eq!(out.len(), b.capacity());
         for agent in 0..3 {
             assert!(
-                out.iter().any(|m| m.0 == 10 && m.1 == agent),
-                "agent {agent} is relayed"
+                out.contains(&(10, agent, 1)),
+                "agent {agent}'s genuine answer is relayed"
             );
         }
+        assert!(
+            !out.iter().any(|m| m.2 == 99 || m.1 >= 40),
+            "nothing of the rogue is relayed"
+        );
         assert!(out.windows(2).all(|w| (w[0].0, w[0].1) <= (w[1].0, w[1].1)), "sorted");
-        // 100 flood messages: one forged primary and two extras kept; then the genuine duplicate.
-        assert_eq!(b.dropped(), 100 - 3 + 1);
+        // Agent 0's 50 stale repeats: two extra places, 48 dropped; the rogue's 100 rejected.
+        assert_eq!(b.dropped(), 48);
     }
 
     #[test]

@@ -22,6 +22,7 @@ both_latencies!(
     an_unplanned_kill_minus_9_is_noticed_and_the_run_goes_on,
     lossy_links_keep_every_agent_consistent,
     a_rogue_process_cannot_break_the_fusion,
+    an_impostor_first_does_not_steer_the_robot,
     duplicated_messages_are_counted_once,
     a_stopped_agent_that_is_never_continued_ends_stopped,
     a_stopped_agent_is_excluded_and_rejoins_when_continued,
@@ -334,7 +335,10 @@ fn rogue_state(step: u64, sender: u32, phase: f64, info: Info) -> State {
     s
 }
 
-/// Runs a rogue publisher on the run's info and state services while `standoff run` runs.
+/// Runs a rogue publisher (node `rogue` of this test process) on the run's info and state
+/// services while `standoff run` runs. It listens on the swarm's wake-up as the agents do, so
+/// what it sends for a step is on the uplink as soon as the agents are woken, before any of
+/// them has computed its answer.
 fn with_rogue<F: Fn(&Tick) -> (Vec<Info>, Vec<State>)>(
     run: &str,
     n_agents: usize,
@@ -345,6 +349,8 @@ fn with_rogue<F: Fn(&Tick) -> (Vec<Info>, Vec<State>)>(
     wait_for_node(run, "world");
     let node = service::create_node(&id, "rogue").unwrap();
     let qos = Qos::for_swarm(n_agents);
+    let boot = Qos::for_swarm(standoff_protocol::msg::MAX_AGENTS);
+    let inbox = service::Inbox::new(&node, &id, service::names::EV_SWARM, boot.slots, &boot).unwrap();
     let info = topic::INFO.publisher(&node, &id, &qos).unwrap();
     let state = topic::STATE.publisher(&node, &id, &qos).unwrap();
     let ticks = topic::TICK.subscriber(&node, &id, &qos).unwrap();
@@ -364,16 +370,79 @@ fn with_rogue<F: Fn(&Tick) -> (Vec<Info>, Vec<State>)>(
             break;
         }
         assert!(Instant::now() < limit, "watchdog: run with rogue did not finish");
-        std::thread::sleep(Duration::from_millis(1));
+        let _ = inbox.wait(Duration::from_millis(20));
     }
-    drop(ticks);
-    drop(info);
-    drop(state);
-    drop(node);
+    drop((ticks, info, state, inbox, node));
     let out = child.wait_with_output().unwrap();
     // Our node outlived the launcher's cleanup: the last one out cleans the run's prefix.
     service::remove_run_leftovers(&id).unwrap();
     out
+}
+
+/// What a run with a rogue must show: the rogue was rejected at the world and named (its pid
+/// is this test process's, its node `rogue`), and nothing it sent changed anything: every
+/// estimate and every robot's command equal those of the same seed without it.
+fn assert_rogue_changed_nothing(reference: &RunResult, r: &RunResult, claimed: &[u32]) {
+    let (a, b) = (reference.telemetry(), r.telemetry());
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        for col in [
+            "est_x", "est_y", "est_vx", "est_vy", "p_xx", "u1", "u2", "phase", "alive",
+        ] {
+            assert_eq!(x[col].to_bits(), y[col].to_bits(), "{col} differs at t = {}", x["t"]);
+        }
+    }
+    let me = std::process::id();
+    for a in claimed {
+        let named = format!("rejected a state claiming to be agent:{a}'s from pid {me} (node \"rogue\")");
+        assert!(r.stderr.contains(&named), "{named:?} not in\n{}", r.stderr);
+    }
+    let impostors: Vec<_> = r.summary()["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["kind"] == "impostor")
+        .map(|e| e["node"].as_str().unwrap().to_owned())
+        .collect();
+    for a in claimed {
+        assert!(
+            impostors.contains(&format!("agent:{a}")),
+            "impostor events: {impostors:?}"
+        );
+    }
+}
+
+/// The must-show of ownership: a rogue publishes agent 1's answer of every step the instant
+/// the step begins, before agent 1 can: the robot still follows agent 1's own command.
+fn an_impostor_first_does_not_steer_the_robot() {
+    let tmp = tempdir();
+    let args = ["--seed", "4", "--duration", "400"];
+    let reference = run_swarm(tmp.path(), "honest", &[&args[..], &["--quiet"]].concat());
+    reference.assert_ok();
+    let Started { run, dir, child } = start_swarm(tmp.path(), "impostor", &args);
+    let forged = std::sync::atomic::AtomicU64::new(0);
+    let out = with_rogue(&run, 2, child, |t| {
+        use standoff_protocol::msg::tick_kind::{FUSE, STEP};
+        // The tick after which agent 1 answers for step t.step: STEP (latency 1), FUSE (0).
+        if !matches!(t.kind, FUSE | STEP) {
+            return (Vec::new(), Vec::new());
+        }
+        forged.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let mut s = rogue_state(
+            t.step,
+            1,
+            0.5,
+            rogue_info(t.step, 1, [0.0, 0.0], [[1e-4, 0.0], [0.0, 1e-4]]),
+        );
+        s.u1 = 15.0;
+        s.u2 = 0.4;
+        (Vec::new(), vec![s])
+    });
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_no_leftovers(&run);
+    assert!(forged.into_inner() > 300, "the rogue forged a state of every step");
+    let r = RunResult::from_output(run, dir, &out);
+    assert_rogue_changed_nothing(&reference, &r, &[1]);
 }
 
 fn a_rogue_process_cannot_break_the_fusion() {
@@ -389,52 +458,31 @@ fn a_rogue_process_cannot_break_the_fusion() {
             return (Vec::new(), Vec::new());
         }
         let k = t.step;
+        // Under the names of both real senders and of senders that do not exist: NaN,
+        // non-symmetric and negative information, past, present and future steps, information
+        // under another sender's name, a non-finite phase.
         let infos = vec![
-            // NaN, non-symmetric and negative information for a *past* step of a real sender,
             rogue_info(k - 1, 0, [f64::NAN, 0.0], good),
             rogue_info(k - 1, 1, [0.0, 0.0], [[1.0, 0.5], [0.0, 1.0]]),
             rogue_info(k - 2, 0, [0.0, 0.0], [[-1.0, 0.0], [0.0, 1.0]]),
-            // a sender that does not exist, now and in the future.
+            rogue_info(k, 0, [1.0, 1.0], good),
             rogue_info(k, 7, [1.0, 1.0], good),
             rogue_info(k + 3, 40, [1.0, 1.0], good),
         ];
-        if t.kind == MEASURE {
-            return (infos, Vec::new());
-        }
-        // Latency 1: the radio packet is the `State`, which carries the information. The same
-        // bad information in packets of a past step, of a sender that does not exist, of the
-        // future, and information under another sender's name; a non-finite phase.
         let mut states: Vec<State> = infos.iter().map(|m| rogue_state(m.step, m.sender, 1.0, *m)).collect();
         states.push(rogue_state(k - 2, 1, 1.0, rogue_info(k - 2, 0, [1.0, 1.0], good)));
         states.push(rogue_state(k - 2, 1, f64::NAN, rogue_info(k - 2, 1, [1.0, 1.0], good)));
-        (Vec::new(), states)
+        (infos, states)
     });
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_no_leftovers(&run);
     let r = RunResult::from_output(run, dir, &out);
-    let s = r.summary();
-    let rejected = agent_values(&s, "rejected");
-    assert!(
-        rejected.iter().all(|&n| n > 100.0),
-        "rogue messages were not rejected: {rejected:?}"
-    );
-    assert!(r.stderr.contains("rejected info from sender"), "rejections are logged");
-    // Each role names itself as faults and reports do: agent:<id>, estimator (not "node 1000").
-    assert!(r.stderr.contains("agent:0: rejected info from sender"), "{}", r.stderr);
-    assert!(
-        r.stderr.contains("estimator: rejected info from sender"),
-        "{}",
-        r.stderr
-    );
+    assert_rogue_changed_nothing(&reference, &r, &[0, 1]);
+    // The world, not the agents, rejected it all: nothing forged reached an agent's validation.
+    let rejected = agent_values(&r.summary(), "rejected");
+    assert!(rejected.iter().all(|&n| n == 0.0), "{rejected:?}");
+    // Each role names itself as faults and reports do (not "node 1000").
     assert!(!r.stderr.contains("node 1000"), "{}", r.stderr);
-    // Nothing the rogue sent reached a filter: the estimates equal the clean run's.
-    let (a, b) = (reference.telemetry(), r.telemetry());
-    assert_eq!(a.len(), b.len());
-    for (x, y) in a.iter().zip(&b) {
-        for col in ["est_x", "est_y", "est_vx", "est_vy", "p_xx", "u1", "u2"] {
-            assert_eq!(x[col].to_bits(), y[col].to_bits(), "{col} differs at t = {}", x["t"]);
-        }
-    }
 }
 
 fn duplicated_messages_are_counted_once() {
@@ -452,6 +500,7 @@ fn duplicated_messages_are_counted_once() {
     );
     // Replay every genuine message once more, as a faulty radio relay would: the `Info`s and
     // the `State`s (with latency 1 the `State` is the radio packet, the information inside).
+    // The copies come from another process than the agents', so the world must reject them.
     let id = RunId::new(&run).unwrap();
     wait_for_node(&run, "world");
     let node = service::create_node(&id, "relay").unwrap();
@@ -506,7 +555,8 @@ fn duplicated_messages_are_counted_once() {
             );
         }
     }
-    assert!(agent_values(&r.summary(), "rejected").iter().sum::<f64>() > 0.0);
+    // The copies came from another process than the agents': the world rejected them all.
+    assert!(r.stderr.contains("(node \"relay\"): not agent:"), "{}", r.stderr);
 }
 
 /// A planned stop that nothing undoes is the agent's fate: `stopped`, not `ok`.

@@ -249,7 +249,12 @@ fn a_taken_role_or_id_is_refused_and_the_run_goes_on() {
         let out = standoff(&args, Duration::from_secs(30));
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
-        assert!(err.contains(&format!("{who} is already running")), "{args:?}: {err}");
+        // The refusal names the process that has the role.
+        let owner = pid_of(&run, who).expect("the owner is alive");
+        assert!(
+            err.contains(&format!("{who} is already running (pid {owner})")),
+            "{args:?}: {err}"
+        );
     }
     assert!(
         !other.join("scenario.json").exists(),

@@ -73,7 +73,7 @@ impl ShellError {
 pub fn run_agent(run: &RunId, id: u32, wait: Duration, step: StepKind) -> Result<Exit, ShellError> {
     let listener = service::agent_listener_name(id);
     let who = Identity {
-        node: &format!("agent-{id}"),
+        node: &service::agent_node_name(id),
         id,
         role: role::AGENT,
         listener: Some(&listener),

@@ -4,6 +4,7 @@
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::PayloadHeader;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use standoff_protocol::msg::{Hello, StepKind, SupervisorRequest, WorldEvent, role};
@@ -80,9 +81,19 @@ impl<P: Physics> Shell<P> {
     /// themselves. A hello of the other step kind is logged once per process.
     pub(super) fn drain_hellos(&mut self) -> u64 {
         let mut agents = 0;
-        while let Ok(Some(h)) = self.p.hello.receive() {
+        // The run's live nodes, read once per drain when a hello needs checking.
+        let mut nodes = None;
+        while let Ok(Some(sample)) = self.p.hello.receive() {
+            let (h, node) = (*sample, sample.header().node_id().value());
+            drop(sample);
+            if !self.hello_is_genuine(&h, node, &mut nodes) {
+                continue;
+            }
             match self.members.hello(&h) {
-                Heard::Agent(i) => agents |= 1 << i,
+                Heard::Agent(i) => {
+                    agents |= 1 << i;
+                    self.owners.bind(i, node);
+                }
                 Heard::Mismatch { theirs, first: true } => eprintln!(
                     "world: ignoring the hello of {} (pid {}): it runs the {} step, this world the {} step",
                     who(&h),
@@ -94,6 +105,33 @@ impl<P: Physics> Shell<P> {
             }
         }
         agents
+    }
+
+    /// A hello counts only from the node of the role it announces, in the process it names
+    /// (the node `service::create_role_node` keeps for one process; the pid is the one faults
+    /// signal): anybody else's is ignored and logged once per node. An agent's hello from its
+    /// owner's node needs no check.
+    fn hello_is_genuine(&mut self, h: &Hello, node: u128, nodes: &mut Option<Vec<service::NodeOwner>>) -> bool {
+        let Some(expected) = service::role_node_name(h.role, h.sender) else {
+            return true;
+        };
+        if h.role == role::AGENT && self.owners.owner(h.sender) == Some(node) {
+            return true;
+        }
+        let nodes = nodes.get_or_insert_with(|| service::alive_nodes(&self.run).unwrap_or_default());
+        let sender = nodes.iter().find(|o| o.id == node);
+        if sender.is_some_and(|o| o.name == expected && o.pid == h.pid) {
+            return true;
+        }
+        if self.refused_hellos.len() < crate::owners::MAX_IMPOSTORS && self.refused_hellos.insert(node) {
+            let from = sender.map_or_else(|| "a node that is gone".to_owned(), ToString::to_string);
+            eprintln!(
+                "world: ignoring a hello as {} (pid {}) from {from}: only the node {expected:?} of that pid speaks for it",
+                who(h),
+                h.pid
+            );
+        }
+        false
     }
 
     pub(super) fn startup(&mut self) -> Result<(), WorldError> {

@@ -31,6 +31,7 @@ mod ports;
 
 use std::time::{Duration, Instant};
 
+use iceoryx2::identifiers::UniqueNodeId;
 use iceoryx2::port::notifier::ListenerKey;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -47,6 +48,7 @@ use standoff_protocol::timing::{self, StepTiming};
 
 use crate::fault_plan::FaultPlan;
 use crate::membership::{Action, HelloCounts, Membership, Status};
+use crate::owners::{Owners, Verdict};
 use crate::physics::{NullWorld, Physics};
 use crate::relay::{Kept, RelayBuffer};
 use crate::world::World;
@@ -172,6 +174,8 @@ fn run_with<P: Physics>(run: &RunId, scenario: &Scenario, expect: Expect) -> Res
         send_ahead: false,
         prev_contributors: 0,
         counters: Counters::default(),
+        owners: Owners::new(n),
+        refused_hellos: std::collections::BTreeSet::new(),
     };
     w.startup()?;
     let code = w.main_loop();
@@ -219,6 +223,10 @@ struct Shell<P: Physics> {
     /// Latency 1: the agents whose `Info` of the previous step came (the STEP tick lists them).
     prev_contributors: u64,
     counters: Counters,
+    /// Whose messages speak for each agent ([`Owners`]).
+    owners: Owners,
+    /// Nodes whose hello was refused (each logged once).
+    refused_hellos: std::collections::BTreeSet<u128>,
 }
 
 impl<P: Physics> Shell<P> {
@@ -387,13 +395,62 @@ impl<P: Physics> Shell<P> {
         }
     }
 
-    /// Reads the `Info` uplink: every message is kept for the relay (the receivers validate
-    /// them, as they would on a shared radio channel); returns the agents whose `Info` for the
-    /// current step arrived.
+    /// Whether a message that says it is agent `sender`'s comes from agent `sender`'s own
+    /// process ([`Owners`]); a forged one is rejected here, before it can steer a robot or be
+    /// relayed, and its sender is named: in the log (the first 10 rejections, then every
+    /// 1000th) and, once per impostor and claimed agent, as an `IMPOSTOR` event.
+    fn from_owner(&mut self, sender: u32, node: &UniqueNodeId, what: &str) -> bool {
+        let Verdict::Impostor { first } = self.owners.check(sender, node.value()) else {
+            return true;
+        };
+        let n = self.owners.rejected();
+        if first || n <= 10 || n.is_multiple_of(1000) {
+            let who = service::alive_nodes(&self.run)
+                .ok()
+                .and_then(|nodes| nodes.into_iter().find(|o| o.id == node.value()))
+                .map_or_else(
+                    || {
+                        format!(
+                            "pid {}",
+                            service::pid_of_node(node).map_or("?".into(), |p| p.to_string())
+                        )
+                    },
+                    |o| o.to_string(),
+                );
+            let owner = if (sender as usize) < self.members.len() {
+                let pid = self.members.to_probe(sender as usize);
+                format!(
+                    "not agent:{sender}'s process{}",
+                    pid.map_or(String::new(), |p| format!(" (pid {p})"))
+                )
+            } else {
+                format!("the scenario has no agent:{sender}")
+            };
+            eprintln!(
+                "world: rejected {what} claiming to be agent:{sender}'s from {who}: {owner}; {n} rejected so far"
+            );
+            if first {
+                self.execute(Action::Event(crate::membership::Event {
+                    kind: msg::event_kind::IMPOSTOR,
+                    node: sender,
+                    fault: u32::MAX,
+                    detail: service::pid_of_node(node).unwrap_or(0),
+                }));
+            }
+        }
+        false
+    }
+
+    /// Reads the `Info` uplink: every message of an agent's own process is kept for the relay
+    /// (the receivers validate its content, as they would on a shared radio channel); returns
+    /// the agents whose `Info` for the current step arrived.
     fn drain_info(&mut self) -> u64 {
         let k = self.world.step();
         let mut seen = 0;
         while let Ok(Some(m)) = self.p.info.receive() {
+            if !self.from_owner(m.sender, &m.header().node_id(), "an info") {
+                continue;
+            }
             let kept = self.relay_info.push(*m, m.step, m.sender, k);
             Self::relay_dropped(kept, "info", self.relay_info.dropped());
             if m.step == k && (m.sender as usize) < self.members.len() {
@@ -409,6 +466,9 @@ impl<P: Physics> Shell<P> {
     fn drain_state(&mut self) -> u64 {
         let k = self.world.step();
         while let Ok(Some(m)) = self.p.state.receive() {
+            if !self.from_owner(m.sender, &m.header().node_id(), "a state") {
+                continue;
+            }
             let kept = self.relay_state.push(*m, m.step, m.sender, k);
             Self::relay_dropped(kept, "state", self.relay_state.dropped());
             let i = m.sender as usize;
