@@ -399,7 +399,7 @@ impl<P: Physics> Shell<P> {
     /// process ([`Owners`]); a forged one is rejected here, before it can steer a robot or be
     /// relayed, and its sender is named: in the log (the first 10 rejections, then every
     /// 1000th) and, once per impostor and claimed agent, as an `IMPOSTOR` event.
-    fn from_owner(&mut self, sender: u32, node: &UniqueNodeId, what: &str) -> bool {
+    fn owner_sent(&mut self, sender: u32, node: &UniqueNodeId, what: &str) -> bool {
         let Verdict::Impostor { first } = self.owners.check(sender, node.value()) else {
             return true;
         };
@@ -448,7 +448,7 @@ impl<P: Physics> Shell<P> {
         let k = self.world.step();
         let mut seen = 0;
         while let Ok(Some(m)) = self.p.info.receive() {
-            if !self.from_owner(m.sender, &m.header().node_id(), "an info") {
+            if !self.owner_sent(m.sender, &m.header().node_id(), "an info") {
                 continue;
             }
             let kept = self.relay_info.push(*m, m.step, m.sender, k);
@@ -466,7 +466,7 @@ impl<P: Physics> Shell<P> {
     fn drain_state(&mut self) -> u64 {
         let k = self.world.step();
         while let Ok(Some(m)) = self.p.state.receive() {
-            if !self.from_owner(m.sender, &m.header().node_id(), "a state") {
+            if !self.owner_sent(m.sender, &m.header().node_id(), "a state") {
                 continue;
             }
             let kept = self.relay_state.push(*m, m.step, m.sender, k);
