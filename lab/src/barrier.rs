@@ -278,7 +278,7 @@ pub fn barrier_agent(a: &BarrierAgentArgs) -> Result<i32> {
             _ => {}
         }
         if last_tick.elapsed() > idle {
-            eprintln!("barrier agent {id}: no tick for {} ms; exiting", idle.as_millis());
+            standoff_protocol::elog!("barrier agent {id}: no tick for {} ms; exiting", idle.as_millis());
             return Ok(Exit::WorldLost.code());
         }
     }

@@ -132,7 +132,7 @@ fn own_cpu_and_hwm() -> (Option<u64>, Option<u64>) {
 /// Scenario problems and an unwritable timing file.
 pub fn floor_compute(a: &FloorComputeArgs) -> Result<i32> {
     if a.agents == 0 || a.agents > msg::MAX_AGENTS {
-        eprintln!("standoff: --agents {}: must be 1..={}", a.agents, msg::MAX_AGENTS);
+        standoff_protocol::elog!("standoff: --agents {}: must be 1..={}", a.agents, msg::MAX_AGENTS);
         return Ok(Exit::Invalid.code());
     }
     let s = floor_scenario(a.scenario.as_deref(), a.seed, a.latency, a.agents, a.steps)?;

@@ -117,7 +117,7 @@ impl Interrupt {
                 let Ok(sig) = set.wait() else { return };
                 let children = waiter.children.lock().unwrap_or_else(PoisonError::into_inner);
                 waiter.requested.store(true, Ordering::SeqCst);
-                eprintln!(
+                standoff_protocol::elog!(
                     "standoff: {sig:?}: stopping {} child process(es) and keeping the results so far",
                     children.len()
                 );

@@ -71,7 +71,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i3
     let node = match service::create_role_node(run, "recorder") {
         Ok(n) => n,
         Err(e) => {
-            eprintln!("recorder: {e}");
+            standoff_protocol::elog!("recorder: {e}");
             return Ok(e.exit().code());
         }
     };
@@ -79,7 +79,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i3
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let inbox = Inbox::new(&node, run, names::EV_RECORDER, boot.slots, &boot)?;
     let Some(s) = fetch_scenario(&node, run, &inbox, wait)? else {
-        eprintln!(
+        standoff_protocol::elog!(
             "recorder: no world published a scenario for run {run} within {} ms",
             wait.as_millis()
         );
@@ -186,7 +186,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i3
         } else if !started {
             say_hello();
         } else if (wake != Wake::Notified || last_heard.elapsed() > idle) && !service::node_alive(run, "world") {
-            eprintln!("recorder: the world is gone; writing what was received");
+            standoff_protocol::elog!("recorder: the world is gone; writing what was received");
             break;
         }
     }

@@ -14,7 +14,7 @@ use crate::{recorder, report, run};
 
 fn run_id(text: &str) -> Result<RunId, i32> {
     RunId::new(text).map_err(|e| {
-        eprintln!("standoff: {e}");
+        standoff_protocol::elog!("standoff: {e}");
         Exit::Invalid.code()
     })
 }
@@ -59,7 +59,7 @@ pub fn dispatch(command: Option<Command>) -> Result<i32> {
             }
             None => {
                 let names: Vec<&str> = scenario::EMBEDDED.iter().map(|(n, _)| *n).collect();
-                eprintln!("standoff: no embedded scenario {name:?}; known: {}", names.join(", "));
+                standoff_protocol::elog!("standoff: no embedded scenario {name:?}; known: {}", names.join(", "));
                 Ok(Exit::Invalid.code())
             }
         },
@@ -81,7 +81,7 @@ pub fn dispatch(command: Option<Command>) -> Result<i32> {
                 }
                 Err(lines) => {
                     for l in lines {
-                        eprintln!("standoff: {l}");
+                        standoff_protocol::elog!("standoff: {l}");
                     }
                     Ok(Exit::Invalid.code())
                 }
@@ -98,7 +98,7 @@ pub fn dispatch(command: Option<Command>) -> Result<i32> {
                     let s: scenario::Scenario = serde_json::from_str(&text)?;
                     if let Err(e) = s.validate() {
                         for i in e.issues {
-                            eprintln!("standoff: {}: {i}", p.display());
+                            standoff_protocol::elog!("standoff: {}: {i}", p.display());
                         }
                         return Ok(Exit::Invalid.code());
                     }
@@ -108,7 +108,7 @@ pub fn dispatch(command: Option<Command>) -> Result<i32> {
                     Ok(s) => s,
                     Err(lines) => {
                         for l in lines {
-                            eprintln!("standoff: {l}");
+                            standoff_protocol::elog!("standoff: {l}");
                         }
                         return Ok(Exit::Invalid.code());
                     }
@@ -123,15 +123,15 @@ pub fn dispatch(command: Option<Command>) -> Result<i32> {
             let code = match world::run(&run, &s, expect) {
                 Ok(c) => c.code(),
                 Err(world::WorldError::Startup(m)) => {
-                    eprintln!("world: {m}");
+                    standoff_protocol::elog!("world: {m}");
                     Exit::Startup.code()
                 }
                 Err(world::WorldError::Service(e)) => {
-                    eprintln!("world: {e}");
+                    standoff_protocol::elog!("world: {e}");
                     e.exit().code()
                 }
                 Err(e) => {
-                    eprintln!("world: {e}");
+                    standoff_protocol::elog!("world: {e}");
                     Exit::Ipc.code()
                 }
             };
@@ -156,7 +156,7 @@ pub fn dispatch(command: Option<Command>) -> Result<i32> {
             ) {
                 Ok(c) => c.code(),
                 Err(e) => {
-                    eprintln!("agent:{id}: {e}");
+                    standoff_protocol::elog!("agent:{id}: {e}");
                     e.exit().code()
                 }
             };
@@ -178,7 +178,7 @@ pub fn dispatch(command: Option<Command>) -> Result<i32> {
             ) {
                 Ok(c) => c.code(),
                 Err(e) => {
-                    eprintln!("estimator: {e}");
+                    standoff_protocol::elog!("estimator: {e}");
                     e.exit().code()
                 }
             };
@@ -224,7 +224,7 @@ fn refuse_missing_run_dir(dir: &std::path::Path) -> Option<i32> {
     if dir.is_dir() {
         return None;
     }
-    eprintln!("standoff: {}: no such run directory", dir.display());
+    standoff_protocol::elog!("standoff: {}: no such run directory", dir.display());
     Some(Exit::Invalid.code())
 }
 
@@ -234,7 +234,7 @@ fn refuse_missing_run_dir(dir: &std::path::Path) -> Option<i32> {
 /// cleans, also when the launcher was killed outright and cannot.
 fn last_out(run: &RunId, code: i32) -> i32 {
     if let Err(e) = service::remove_run_leftovers(run) {
-        eprintln!("standoff: run {run}: shared memory not cleaned: {e}");
+        standoff_protocol::elog!("standoff: run {run}: shared memory not cleaned: {e}");
     }
     code
 }

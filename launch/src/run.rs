@@ -142,7 +142,7 @@ fn claim_out_dir(out: &Path, quiet: bool) -> Result<nix::fcntl::Flock<std::fs::F
         })
         .collect();
     if !earlier.is_empty() && !quiet {
-        eprintln!(
+        standoff_protocol::elog!(
             "standoff: {} held an earlier run; its files are replaced",
             out.display()
         );
@@ -282,7 +282,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
         Ok(s) => s,
         Err(lines) => {
             for l in lines {
-                eprintln!("standoff: {l}");
+                standoff_protocol::elog!("standoff: {l}");
             }
             return Ok(Exit::Invalid.code());
         }
@@ -291,7 +291,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     let run = match RunId::new(&run_text) {
         Ok(r) => r,
         Err(e) => {
-            eprintln!("standoff: {e}");
+            standoff_protocol::elog!("standoff: {e}");
             return Ok(Exit::Invalid.code());
         }
     };
@@ -304,7 +304,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     let _out_lock = match claim_out_dir(&out, a.quiet) {
         Ok(lock) => lock,
         Err(why) => {
-            eprintln!("standoff: --out {}: {why}", out.display());
+            standoff_protocol::elog!("standoff: --out {}: {why}", out.display());
             return Ok(Exit::Invalid.code());
         }
     };
@@ -318,14 +318,14 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     let node = match service::create_role_node(&run, "launcher") {
         Ok(n) => n,
         Err(e) => {
-            eprintln!("standoff: {e}");
+            standoff_protocol::elog!("standoff: {e}");
             return refuse(e.exit());
         }
     };
     let scen_path = out.join("scenario.json");
     let scen_json = serde_json::to_string_pretty(&s)? + "\n";
     if let Err(e) = std::fs::write(&scen_path, scen_json) {
-        eprintln!("standoff: --out {}: {e}", out.display());
+        standoff_protocol::elog!("standoff: --out {}: {e}", out.display());
         drop(node);
         return refuse(Exit::Invalid);
     }
@@ -396,7 +396,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     let spawned = t0.elapsed();
     let mut first_tick: Option<Duration> = None;
     if !a.quiet {
-        eprintln!(
+        standoff_protocol::elog!(
             "standoff: run {rid}: {} ({}, {} s simulated) -> {}",
             s.name,
             count(s.agents.len(), "agent"),
@@ -415,7 +415,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     if let Ok(style) = indicatif::ProgressStyle::with_template("standoff: {bar:40} step {pos}/{len} ({elapsed})") {
         bar.set_style(style);
     }
-    let say = |text: String| bar.suspend(|| eprintln!("{text}"));
+    let say = |text: String| bar.suspend(|| standoff_protocol::elog!("{text}"));
     let mut interrupted = false;
     let mut last_step = 0u64;
     loop {
@@ -487,7 +487,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     // Every child is reaped and our node is gone: nothing of the run stays in shared memory
     // (unless a process outside the launcher, a tool or a test, still has a node in it).
     if let Err(e) = service::remove_run_leftovers(&run) {
-        eprintln!("standoff: run {run}: shared memory not cleaned: {e}");
+        standoff_protocol::elog!("standoff: run {run}: shared memory not cleaned: {e}");
     }
 
     if a.null_step {
@@ -507,7 +507,7 @@ pub fn run(a: &RunArgs) -> Result<i32> {
         && !a.no_plots
         && let Err(e) = crate::plot::plot_run(&out)
     {
-        eprintln!("standoff: figures not drawn: {e:#}");
+        standoff_protocol::elog!("standoff: figures not drawn: {e:#}");
     }
     let wall = t0.elapsed().as_secs_f64();
     if a.timing {
@@ -515,14 +515,15 @@ pub fn run(a: &RunArgs) -> Result<i32> {
     }
     match &summary {
         Ok(sum) => {
+            // The result goes to stdout (`standoff run > result.txt`), progress and logs to
+            // stderr: the JSON summary with `--json`, else the table.
             if a.json {
                 println!("{}", serde_json::to_string(sum)?);
-            }
-            if !a.quiet {
-                eprint!("{}", report::table(sum, wall));
+            } else if !a.quiet {
+                print!("{}", report::table(sum, wall));
             }
         }
-        Err(e) => eprintln!("standoff: no summary: {e:#} (recorder {})", exit_text(recorder)),
+        Err(e) => standoff_protocol::elog!("standoff: no summary: {e:#} (recorder {})", exit_text(recorder)),
     }
     let code = run_code(world, interrupted);
     if summary.is_err() && code == Exit::Ok.code() {
@@ -550,7 +551,7 @@ fn run_code(world: Option<ExitStatus>, interrupted: bool) -> i32 {
         _ if interrupted => Exit::Interrupted.code(),
         Some(e @ (Exit::Ok | Exit::Startup | Exit::Interrupted | Exit::NoAgents | Exit::Ipc)) => e.code(),
         _ => {
-            eprintln!("standoff: the world ended with {}", exit_text(world));
+            standoff_protocol::elog!("standoff: the world ended with {}", exit_text(world));
             Exit::RoleFailed.code()
         }
     }
@@ -576,7 +577,7 @@ fn finish_null(
         } else {
             "nothing (--timing writes timing.csv)"
         };
-        eprintln!(
+        standoff_protocol::elog!(
             "standoff: null step ended ({wall:.2} s); {} holds {files}",
             out.display()
         );

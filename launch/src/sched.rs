@@ -48,7 +48,7 @@ pub fn apply(policy: Policy, role: &str) -> bool {
     // a live, initialised local; pid 0 is the calling thread. No memory is shared or retained.
     let rc = unsafe { nix::libc::sched_setscheduler(0, code, &param) };
     if rc != 0 {
-        eprintln!(
+        standoff_protocol::elog!(
             "{role}: scheduling policy {policy:?} refused ({}); keeping the default",
             std::io::Error::last_os_error()
         );

@@ -4,6 +4,7 @@
 #![deny(unsafe_code)] // one call, in `service::remove_run_leftovers`
 
 pub mod exit;
+pub mod log;
 pub mod msg;
 pub mod scenario;
 pub mod service;

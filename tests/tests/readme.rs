@@ -81,11 +81,14 @@ fn readme_sample_is_what_the_paper_run_prints() {
     let res = RunResult::from_output(run.clone(), dir, &out);
     assert_no_leftovers(&run);
     res.assert_ok();
-    let printed: Vec<String> = res.stderr.lines().map(mask).collect();
+    // The first line is progress on stderr, the table the result on stdout.
+    let stdout = String::from_utf8_lossy(&res.stdout);
+    let printed: Vec<String> = res.stderr.lines().chain(stdout.lines()).map(mask).collect();
     let expected: Vec<String> = sample.iter().map(|l| mask(l)).collect();
     assert_eq!(
         printed, expected,
-        "README.md's sample differs from what `standoff run` prints; the run printed:\n{}",
+        "README.md's sample differs from what `standoff run` prints; the run printed:\n{}{stdout}",
         res.stderr
     );
+    assert_eq!(res.stderr.lines().count(), 1, "only the progress line is on stderr");
 }

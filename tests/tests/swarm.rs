@@ -213,8 +213,9 @@ fn a_table_without_a_figure_says_n_a() {
     let tmp = tempdir();
     let r = run_swarm(tmp.path(), "na", &["--duration", "50", "--fault", "10:kill:estimator"]);
     r.assert_ok();
-    assert!(!r.stderr.contains("NaN"), "{}", r.stderr);
-    assert!(r.stderr.contains("estimator rms pos n/a"), "{}", r.stderr);
+    let table = String::from_utf8_lossy(&r.stdout);
+    assert!(!table.contains("NaN"), "{table}");
+    assert!(table.contains("estimator rms pos n/a"), "{table}");
 }
 
 /// `--json` prints the summary the recorder wrote, to the last digit (it is read back from

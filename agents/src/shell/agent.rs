@@ -159,7 +159,7 @@ fn on_tick<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Progr
             let st = step.answer(&c.fuse_input(t, missed));
             let mark = profile::add(Part::Decide, mark);
             if let Err(e) = p.state.send_copy(st) {
-                eprintln!("agent:{id}: state for step {k} not sent: {e:?}");
+                standoff_protocol::elog!("agent:{id}: state for step {k} not sent: {e:?}");
             }
             c.greeter.world().wake_as(id);
             profile::add(Part::SendState, mark);
@@ -169,7 +169,7 @@ fn on_tick<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Progr
             // Not (or no longer) a participant: ask to (re)join.
             if at.participating {
                 at.participating = false;
-                eprintln!("agent:{id}: excluded at step {k}; asking to rejoin");
+                standoff_protocol::elog!("agent:{id}: excluded at step {k}; asking to rejoin");
             }
             c.discard_info();
         }
@@ -231,7 +231,7 @@ fn one_wake<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Prog
     st.info = wire::info_message(k, id, mine);
     let mark = profile::add(Part::Decide, mark);
     if let Err(e) = p.state.send_copy(st) {
-        eprintln!("agent:{id}: state for step {k} not sent: {e:?}");
+        standoff_protocol::elog!("agent:{id}: state for step {k} not sent: {e:?}");
     }
     c.greeter.world().wake_as(id);
     profile::add(Part::SendState, mark);
@@ -275,7 +275,7 @@ fn send_info(p: &Ports, c: &Common, k: u64, mine: Option<Accepted>) {
     if let Some(info) = &p.info
         && let Err(e) = info.send_copy(wire::info_message(k, id, mine))
     {
-        eprintln!("agent:{id}: info for step {k} not sent: {e:?}");
+        standoff_protocol::elog!("agent:{id}: info for step {k} not sent: {e:?}");
     }
     c.greeter.world().wake_as(id);
 }

@@ -109,8 +109,14 @@ impl Common {
             Some(port) => Inbox::named(&node, run, names::EV_SWARM, port, boot.slots, &boot)?,
             None => Inbox::new(&node, run, names::EV_SWARM, boot.slots, &boot)?,
         };
+        // Status for a role started by hand (the launcher sends a role's stdout nowhere).
+        println!(
+            "{}: waiting up to {} ms for the world of run {run}",
+            who.label(),
+            wait.as_millis()
+        );
         let Some(s) = fetch_scenario(&node, run, &inbox, wait)? else {
-            eprintln!(
+            standoff_protocol::elog!(
                 "{}: no world published a scenario for run {run} within {} ms",
                 who.node,
                 wait.as_millis()
@@ -148,6 +154,12 @@ impl Common {
             notes: 0,
             latest_tick: 0,
         };
+        println!(
+            "{}: run {run}: scenario {} ({} agents); saying hello",
+            c.label,
+            s.name,
+            s.agents.len()
+        );
         Ok(Some((c, s)))
     }
 
@@ -156,7 +168,7 @@ impl Common {
     pub fn note(&mut self, text: std::fmt::Arguments<'_>) {
         self.notes += 1;
         if self.notes <= 10 || self.notes.is_multiple_of(100) {
-            eprintln!("{text} [{} so far]", self.notes);
+            standoff_protocol::elog!("{text} [{} so far]", self.notes);
         }
     }
 
@@ -382,7 +394,7 @@ impl Common {
                     if service::termination_requested() {
                         Some(Exit::Interrupted)
                     } else if t0.elapsed() >= self.idle && !service::node_alive(&self.run, "world") {
-                        eprintln!("{}: the world is gone; exiting", self.label);
+                        standoff_protocol::elog!("{}: the world is gone; exiting", self.label);
                         Some(Exit::WorldLost)
                     } else {
                         None

@@ -48,7 +48,7 @@ impl Rejections {
         // Log the first few of each process, then stay quiet: a rogue peer must not flood stderr.
         if self.logged < 20 {
             self.logged += 1;
-            eprintln!("{}: rejected {what} from sender {who}: {}", self.label, r.name());
+            standoff_protocol::elog!("{}: rejected {what} from sender {who}: {}", self.label, r.name());
         }
     }
 }

@@ -171,7 +171,7 @@ fn run_all(
                         break;
                     }
                     if let Err(reason) = ran {
-                        pb.suspend(|| eprintln!("standoff mc: seed {seed} failed: {reason}"));
+                        pb.suspend(|| standoff_protocol::elog!("standoff mc: seed {seed} failed: {reason}"));
                         failures
                             .lock()
                             .unwrap_or_else(PoisonError::into_inner)
@@ -197,28 +197,28 @@ fn run_all(
 pub fn mc(a: &McArgs) -> Result<i32> {
     let t0 = Instant::now();
     if a.scenario.seed.is_some() {
-        eprintln!("standoff mc: --seed does not apply; the seeds are --seed0 .. --seed0 + --runs");
+        standoff_protocol::elog!("standoff mc: --seed does not apply; the seeds are --seed0 .. --seed0 + --runs");
         return Ok(Exit::Invalid.code());
     }
     if a.scenario.scenario.as_deref() == Some("-") {
-        eprintln!("standoff mc: the scenario must be a file or an embedded name, not stdin");
+        standoff_protocol::elog!("standoff mc: the scenario must be a file or an embedded name, not stdin");
         return Ok(Exit::Invalid.code());
     }
     if a.runs == 0 || a.jobs == 0 {
-        eprintln!("standoff mc: --runs and --jobs must be at least 1");
+        standoff_protocol::elog!("standoff mc: --runs and --jobs must be at least 1");
         return Ok(Exit::Invalid.code());
     }
     let s = match run::load_scenario(&a.scenario) {
         Ok(s) => s,
         Err(lines) => {
             for l in lines {
-                eprintln!("standoff: {l}");
+                standoff_protocol::elog!("standoff: {l}");
             }
             return Ok(Exit::Invalid.code());
         }
     };
     let Some(last_seed) = a.seed0.checked_add(a.runs as u64 - 1) else {
-        eprintln!("standoff mc: --seed0 + --runs overflows");
+        standoff_protocol::elog!("standoff mc: --seed0 + --runs overflows");
         return Ok(Exit::Invalid.code());
     };
     let cfg = McConfig::from_scenario(&s).context("filter model of the scenario")?;
@@ -235,7 +235,7 @@ pub fn mc(a: &McArgs) -> Result<i32> {
     let base = scenario_passthrough(&a.scenario);
     let label = a.scenario.scenario.clone().unwrap_or_else(|| "paper".into());
     if !a.quiet {
-        eprintln!(
+        standoff_protocol::elog!(
             "standoff mc: {} runs of {label}, {} at a time -> {}",
             a.runs,
             a.jobs,
@@ -260,7 +260,7 @@ pub fn mc(a: &McArgs) -> Result<i32> {
     if interrupt.requested() {
         // Statistics over whichever seeds happened to finish would not be the experiment asked
         // for; the finished runs stay on disk.
-        eprintln!(
+        standoff_protocol::elog!(
             "standoff mc: interrupted after {finished} of {} runs; no statistics written (the runs are in {})",
             a.runs,
             runs_dir.display()
@@ -291,7 +291,7 @@ pub fn mc(a: &McArgs) -> Result<i32> {
             }
             Err(e) => {
                 let reason = format!("{e:#}");
-                eprintln!("standoff mc: seed {seed} failed: {reason}");
+                standoff_protocol::elog!("standoff mc: seed {seed} failed: {reason}");
                 failures.push(Failure { seed, reason });
             }
         }
@@ -299,7 +299,7 @@ pub fn mc(a: &McArgs) -> Result<i32> {
     failures.sort_by_key(|f| f.seed);
     let too_many = failures.len() as f64 > MAX_FAILED_SHARE * a.runs as f64;
     if data.is_empty() {
-        eprintln!("standoff mc: no run succeeded");
+        standoff_protocol::elog!("standoff mc: no run succeeded");
         return Ok(Exit::RoleFailed.code());
     }
 
@@ -307,11 +307,11 @@ pub fn mc(a: &McArgs) -> Result<i32> {
     warnings.append(&mut stats.warnings);
     stats.warnings = warnings;
     for w in &stats.warnings {
-        eprintln!("standoff mc: warning: {w}");
+        standoff_protocol::elog!("standoff mc: warning: {w}");
     }
     write_csv(&out.join("mc.csv"), &stats)?;
     if let Err(e) = plot(&out, &stats) {
-        eprintln!("standoff mc: figures not drawn: {e:#}");
+        standoff_protocol::elog!("standoff mc: figures not drawn: {e:#}");
     }
     let info = ReportInfo {
         scenario: label,
@@ -328,10 +328,10 @@ pub fn mc(a: &McArgs) -> Result<i32> {
     std::fs::write(&report_path, format!("# Monte Carlo: {}\n\n{md}", info.s.name))
         .with_context(|| format!("writing {}", report_path.display()))?;
     if !a.quiet {
-        eprint!("{md}");
+        print!("{md}");
     }
     if too_many {
-        eprintln!(
+        standoff_protocol::elog!(
             "standoff mc: {} of {} runs failed (more than {:.0} %)",
             info.failures.len(),
             a.runs,

@@ -404,7 +404,7 @@ fn measure(p: &Plan) -> RunResult {
     // The run's processes and our observer are gone: leave nothing of it in shared memory (the
     // launcher could not, while the observer's node was there; the barrier has no launcher).
     if let Err(e) = service::remove_run_leftovers(&p.run) {
-        eprintln!("scale: run {}: shared memory not cleaned: {e}", p.run);
+        standoff_protocol::elog!("scale: run {}: shared memory not cleaned: {e}", p.run);
     }
     r
 }
@@ -572,7 +572,7 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
     ns.sort_unstable();
     ns.dedup();
     if ns.is_empty() || ns.iter().any(|&n| n == 0 || n > msg::MAX_AGENTS) {
-        eprintln!(
+        standoff_protocol::elog!(
             "standoff: --agents {:?}: every N must be 1..={}",
             a.agents,
             msg::MAX_AGENTS
@@ -580,7 +580,7 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
         return Ok(Exit::Invalid.code());
     }
     if a.steps == 0 || a.repeats == 0 || a.modes.is_empty() {
-        eprintln!("standoff: --steps, --repeats and --modes must be positive");
+        standoff_protocol::elog!("standoff: --steps, --repeats and --modes must be positive");
         return Ok(Exit::Invalid.code());
     }
     let mut modes = a.modes.clone();
@@ -589,7 +589,7 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
     let s = match crate::compute::floor_scenario(a.scenario.as_deref(), a.seed, Some(a.latency), 1, a.steps) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("standoff: {e:#}");
+            standoff_protocol::elog!("standoff: {e:#}");
             return Ok(Exit::Invalid.code());
         }
     };
@@ -623,7 +623,7 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
                 let r = measure(&plan);
                 if interrupt.requested() {
                     // The run in progress was cut short: not a measurement.
-                    eprintln!(
+                    standoff_protocol::elog!(
                         "standoff scale: interrupted during {} N={n} repeat {repeat}; {} of {total} runs complete",
                         mode.name(),
                         results.len()
@@ -643,7 +643,7 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
                         ),
                         (None, None) => "no steps".into(),
                     };
-                    eprintln!(
+                    standoff_protocol::elog!(
                         "standoff scale [{}/{total}] {} N={n} repeat {repeat}: {what}",
                         results.len() + 1,
                         mode.name()
@@ -676,7 +676,7 @@ pub fn scale(a: &ScaleArgs) -> Result<i32> {
         plot::plot(&out, &rows)?
     };
     if !a.quiet {
-        eprintln!(
+        standoff_protocol::elog!(
             "standoff scale: wrote {}, {} and {} figures",
             out.join("scale.csv").display(),
             out.join("scale.md").display(),

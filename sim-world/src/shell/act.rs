@@ -34,7 +34,7 @@ impl<P: Physics> Shell<P> {
                 true
             }
             Action::Log(line) => {
-                eprintln!("world: {line}");
+                standoff_protocol::elog!("world: {line}");
                 true
             }
             Action::Signal { pid, signal } => {
@@ -94,7 +94,7 @@ impl<P: Physics> Shell<P> {
                     agents |= 1 << i;
                     self.owners.bind(i, node);
                 }
-                Heard::Mismatch { theirs, first: true } => eprintln!(
+                Heard::Mismatch { theirs, first: true } => standoff_protocol::elog!(
                     "world: ignoring the hello of {} (pid {}): it runs the {} step, this world the {} step",
                     who(&h),
                     h.pid,
@@ -125,7 +125,7 @@ impl<P: Physics> Shell<P> {
         }
         if self.refused_hellos.len() < crate::owners::MAX_IMPOSTORS && self.refused_hellos.insert(node) {
             let from = sender.map_or_else(|| "a node that is gone".to_owned(), ToString::to_string);
-            eprintln!(
+            standoff_protocol::elog!(
                 "world: ignoring a hello as {} (pid {}) from {from}: only the node {expected:?} of that pid speaks for it",
                 who(h),
                 h.pid
@@ -142,6 +142,16 @@ impl<P: Physics> Shell<P> {
         // its own service (100 ms of every run's start-up went to its slice).
         self.p.wake_swarm.wake();
         self.p.wake_recorder.wake();
+        // Status for a world started by hand (the launcher sends a role's stdout nowhere).
+        let missing = self.members.missing();
+        let more = if missing.len() > 8 { ", ..." } else { "" };
+        println!(
+            "world: run {}: waiting up to {} ms for {} roles: {}{more}",
+            self.run,
+            self.s.timing.startup_ms,
+            missing.len(),
+            missing[..missing.len().min(8)].join(", "),
+        );
         loop {
             self.drain_hellos();
             self.members.admit_at_start();
@@ -156,6 +166,7 @@ impl<P: Physics> Shell<P> {
                 let _ = self.p.events.update_connections();
                 let _ = self.p.info_relay.update_connections();
                 let _ = self.p.state_relay.update_connections();
+                println!("world: run {}: every role is in; stepping", self.run);
                 return Ok(());
             }
             if t0.elapsed() > limit {

@@ -248,7 +248,7 @@ impl<P: Physics> Shell<P> {
             reason,
         };
         if let Err(e) = self.p.tick.send_copy(t) {
-            eprintln!("world: tick {kind} at step {} not sent: {e:?}", t.step);
+            standoff_protocol::elog!("world: tick {kind} at step {} not sent: {e:?}", t.step);
         }
         if wake {
             self.p.wake_swarm.wake();
@@ -280,7 +280,7 @@ impl<P: Physics> Shell<P> {
         match self.p.obs[i].send_copy(wire::obs_message(k, i as u32, &pose, &m)) {
             Ok(_) => true,
             Err(e) => {
-                eprintln!("world: observation for agent:{i} at step {k} not sent: {e:?}");
+                standoff_protocol::elog!("world: observation for agent:{i} at step {k} not sent: {e:?}");
                 false
             }
         }
@@ -391,7 +391,7 @@ impl<P: Physics> Shell<P> {
     /// Logs a message the relay had no place for (rare: only a flooding process causes it).
     fn relay_dropped(kept: Kept, what: &str, dropped: u64) {
         if kept == Kept::Dropped && (dropped <= 10 || dropped.is_multiple_of(1000)) {
-            eprintln!("world: {what} relay full (a flooding publisher?); dropped {dropped} so far");
+            standoff_protocol::elog!("world: {what} relay full (a flooding publisher?); dropped {dropped} so far");
         }
     }
 
@@ -426,7 +426,7 @@ impl<P: Physics> Shell<P> {
             } else {
                 format!("the scenario has no agent:{sender}")
             };
-            eprintln!(
+            standoff_protocol::elog!(
                 "world: rejected {what} claiming to be agent:{sender}'s from {who}: {owner}; {n} rejected so far"
             );
             if first {
@@ -498,10 +498,10 @@ impl<P: Physics> Shell<P> {
         match publisher.loan_slice_uninit(msgs.len()) {
             Ok(s) => {
                 if let Err(e) = s.write_from_slice(msgs).send() {
-                    eprintln!("world: {what} relay of step {k} not sent: {e:?}");
+                    standoff_protocol::elog!("world: {what} relay of step {k} not sent: {e:?}");
                 }
             }
-            Err(e) => eprintln!("world: {what} relay of step {k} not loaned: {e:?}"),
+            Err(e) => standoff_protocol::elog!("world: {what} relay of step {k} not loaned: {e:?}"),
         }
     }
 
@@ -537,10 +537,10 @@ impl<P: Physics> Shell<P> {
         match self.p.telemetry.loan_slice_uninit(self.rows.len()) {
             Ok(s) => {
                 if let Err(e) = s.write_from_slice(&self.rows).send() {
-                    eprintln!("world: telemetry of step {k} not sent: {e:?}");
+                    standoff_protocol::elog!("world: telemetry of step {k} not sent: {e:?}");
                 }
             }
-            Err(e) => eprintln!("world: telemetry of step {k} not loaned: {e:?}"),
+            Err(e) => standoff_protocol::elog!("world: telemetry of step {k} not loaned: {e:?}"),
         }
         // The recorder reads in batches: waking it every step would cost a context switch per
         // step on the shared cores for nothing (flow control wakes it when it must hurry).
@@ -572,7 +572,7 @@ impl<P: Physics> Shell<P> {
             self.admit_rejoiners();
             let mask = self.members.alive_mask();
             if mask == 0 {
-                eprintln!("world: every agent is lost at step {k}; stopping");
+                standoff_protocol::elog!("world: every agent is lost at step {k}; stopping");
                 return Exit::NoAgents;
             }
             self.refresh_keys();
@@ -699,7 +699,7 @@ impl<P: Physics> Shell<P> {
             return;
         };
         if let Err(e) = std::fs::write(path, timing::to_csv(&self.step_ns)) {
-            eprintln!("world: cannot write {}: {e}", path.display());
+            standoff_protocol::elog!("world: cannot write {}: {e}", path.display());
         }
         let json = path.with_extension("json");
         let summary = TimingSummary {
@@ -712,7 +712,7 @@ impl<P: Physics> Shell<P> {
             .map_err(std::io::Error::other)
             .and_then(|text| std::fs::write(&json, text + "\n"));
         if let Err(e) = written {
-            eprintln!("world: cannot write {}: {e}", json.display());
+            standoff_protocol::elog!("world: cannot write {}: {e}", json.display());
         }
     }
 

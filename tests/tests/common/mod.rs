@@ -167,9 +167,30 @@ impl RunResult {
     }
 }
 
+/// Every stderr line of a run is whole and names its writer (`standoff:`, `world:`,
+/// `agent:<i>:`, `estimator:`, `recorder:`): the roles share the launcher's stderr, and a line
+/// written in pieces (`eprintln!` on Rust's unbuffered stderr) would interleave with another
+/// role's.
+pub fn assert_whole_lines(stderr: &str) {
+    for line in stderr.lines() {
+        let who = line.split(':').next().unwrap_or("");
+        let role = matches!(who, "standoff" | "world" | "estimator" | "recorder")
+            || line
+                .strip_prefix("agent:")
+                .and_then(|r| r.split(':').next())
+                .is_some_and(|id| !id.is_empty() && id.bytes().all(|b| b.is_ascii_digit()));
+        assert!(
+            role,
+            "a stderr line that does not name its role (or was cut): {line:?}\n{stderr}"
+        );
+    }
+}
+
 impl RunResult {
-    /// The result of a finished `standoff run` of `run` into `dir`.
+    /// The result of a finished `standoff run` of `run` into `dir`; its stderr is held to
+    /// [`assert_whole_lines`].
     pub fn from_output(run: String, dir: PathBuf, out: &Output) -> Self {
+        assert_whole_lines(&String::from_utf8_lossy(&out.stderr));
         RunResult {
             run,
             dir,
