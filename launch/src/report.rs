@@ -9,7 +9,9 @@ use standoff_core::phase;
 use standoff_protocol::msg::{TelemetryRow, WorldEvent, event_kind};
 use standoff_protocol::scenario::{FaultAction, Scenario};
 
-use crate::telemetry::{row_dm, row_separation};
+use std::path::Path;
+
+use crate::telemetry::{TrackColumn, row_dm, row_separation};
 
 /// Start of the settled window, s.
 pub const SETTLE_T: f64 = 100.0;
@@ -352,6 +354,30 @@ pub fn event_name(kind: u32) -> &'static str {
     }
 }
 
+/// Every event kind, in the order of [`event_kind`].
+const EVENT_KINDS: [u32; 6] = [
+    event_kind::FAULT_EXECUTED,
+    event_kind::AGENT_LOST,
+    event_kind::AGENT_UNRESPONSIVE,
+    event_kind::AGENT_JOINED,
+    event_kind::FAULT_FAILED,
+    event_kind::ESTIMATOR_LOST,
+];
+
+/// The event kind [`event_name`] calls `name`, if any.
+pub fn event_kind_of(name: &str) -> Option<u32> {
+    EVENT_KINDS.into_iter().find(|&k| event_name(k) == name)
+}
+
+/// The node id [`node_name`] writes as `name`, if any.
+pub fn node_id_of(name: &str) -> Option<u32> {
+    match name {
+        "estimator" => Some(standoff_protocol::msg::ESTIMATOR_ID),
+        "recorder" => Some(standoff_protocol::msg::RECORDER_ID),
+        _ => name.strip_prefix("agent:")?.parse().ok(),
+    }
+}
+
 /// A node id as text.
 pub fn node_name(id: u32) -> String {
     match id {
@@ -369,6 +395,88 @@ fn event_summary(e: &WorldEvent) -> EventSummary {
         node: node_name(e.node),
         fault: (e.fault != u32::MAX).then_some(e.fault),
     }
+}
+
+/// The summary of a recorded run computed again from its files, as the recorder computed it
+/// from the samples it received: `telemetry.csv` a step at a time, the estimator's tracks of
+/// `track.csv` against the truth of their steps, the events of `events.csv`, each in file
+/// order (the recorder's order). A recorder that wrote every sample it took in gives back its
+/// own `summary.json` to the last digit (the files hold shortest round-trip digits).
+///
+/// # Errors
+/// A missing or malformed file, row or field, named with the file and line.
+pub fn summary_from_files(dir: &Path, run: &str, outcome: &str, s: &Scenario) -> anyhow::Result<Summary> {
+    use anyhow::{Context as _, anyhow};
+    let mut acc = Accumulator::new(s);
+    // The truth of every step, for scoring the tracks: (target x, target y, t).
+    let mut truth = std::collections::BTreeMap::new();
+    let mut rdr = crate::telemetry::Reader::open(&dir.join("telemetry.csv"))?;
+    let mut step_rows: Vec<TelemetryRow> = Vec::new();
+    for rec in rdr.records() {
+        let row = rec?.telemetry_row()?;
+        if step_rows.first().is_some_and(|r| r.step != row.step) {
+            acc.add_step(&step_rows);
+            step_rows.clear();
+        }
+        truth.entry(row.step).or_insert([row.target[0], row.target[1], row.t]);
+        step_rows.push(row);
+    }
+    acc.add_step(&step_rows);
+
+    let track_path = dir.join("track.csv");
+    let mut tracks =
+        csv::Reader::from_path(&track_path).with_context(|| format!("opening {}", track_path.display()))?;
+    let header = tracks.headers()?.clone();
+    let col = |c: TrackColumn| {
+        header
+            .iter()
+            .position(|h| h.trim() == c.name())
+            .ok_or_else(|| anyhow!("{}: no column {}", track_path.display(), c.name()))
+    };
+    let (step_i, x_i, y_i) = (
+        col(TrackColumn::Step)?,
+        col(TrackColumn::EstX)?,
+        col(TrackColumn::EstY)?,
+    );
+    for (i, rec) in tracks.records().enumerate() {
+        let place = || format!("{}: line {}", track_path.display(), i + 2);
+        let rec = rec.with_context(place)?;
+        let field = |j: usize| rec.get(j).map(str::trim).unwrap_or("");
+        let step: u64 = field(step_i).parse().with_context(place)?;
+        let est: [f64; 2] = [
+            field(x_i).parse().with_context(place)?,
+            field(y_i).parse().with_context(place)?,
+        ];
+        // The recorder writes a track only once its step's truth has arrived.
+        let tr = truth
+            .get(&step)
+            .ok_or_else(|| anyhow!("{}: a track of step {step}, which has no telemetry", place()))?;
+        acc.add_track(est, [tr[0], tr[1]], tr[2]);
+    }
+
+    let events_path = dir.join("events.csv");
+    let mut events =
+        csv::Reader::from_path(&events_path).with_context(|| format!("opening {}", events_path.display()))?;
+    for (i, rec) in events
+        .deserialize::<(f64, u64, String, String, String, u32)>()
+        .enumerate()
+    {
+        let place = || format!("{}: line {}", events_path.display(), i + 2);
+        let (t, step, kind, node, fault, detail) = rec.with_context(place)?;
+        acc.add_event(WorldEvent {
+            step,
+            t,
+            kind: event_kind_of(&kind).ok_or_else(|| anyhow!("{}: unknown event kind {kind:?}", place()))?,
+            node: node_id_of(&node).ok_or_else(|| anyhow!("{}: unknown node {node:?}", place()))?,
+            fault: if fault.is_empty() {
+                u32::MAX
+            } else {
+                fault.parse().with_context(place)?
+            },
+            detail,
+        });
+    }
+    Ok(acc.finish(run, outcome, s))
 }
 
 /// `v` with `prec` decimals and its unit, or "n/a" when there is no value (a run shorter than
@@ -442,5 +550,142 @@ mod table_tests {
         assert_eq!(fixed(f64::INFINITY, 2, ""), "n/a");
         assert_eq!(fixed(22.24, 1, " m"), "22.2 m");
         assert_eq!(format!("{:>10}", fixed(292.78, 1, "")), format!("{:>10.1}", 292.78));
+    }
+}
+
+#[cfg(test)]
+mod rederive_tests {
+    use super::*;
+    use crate::telemetry::RowFormatter;
+    use standoff_protocol::msg::Track;
+    use std::io::Write as _;
+
+    fn row(step: u64, agent: u32, alive: bool) -> TelemetryRow {
+        let t = step as f64;
+        let a = f64::from(agent);
+        let mut cov = [[0.0; 4]; 4];
+        for (i, r) in cov.iter_mut().enumerate() {
+            r[i] = 100.0 + a + t.sin();
+        }
+        TelemetryRow {
+            step,
+            t,
+            agent,
+            alive: u32::from(alive),
+            pose: [300.0 * (t / 7.0 + a).cos(), 310.0 * (t / 7.0 + a).sin(), 0.3 * t],
+            u: [20.0, 0.01 * (t - a)],
+            target: [10.0 * t, 0.5, 10.0, 0.0],
+            est: [10.0 * t + 3.0 * (t * a).sin(), 0.5 - a, 10.2, -0.1],
+            cov,
+            m: [[320.0 + a, 1.0], [1.0, 300.0]],
+            phase: (t * 0.1 + a * 2.0) % std::f64::consts::TAU,
+            flags: 0,
+            rejected: (step / 50) as u32,
+            fused: 2,
+            _pad: 0,
+            team_step: step.saturating_sub(1),
+            team: [f64::NAN; 4],
+            team_cov: [[f64::NAN; 4]; 4],
+        }
+    }
+
+    /// The summary computed again from the files a recorder wrote is the one it computed from
+    /// the samples, to the last digit, fates included; a truncated telemetry file is not.
+    #[test]
+    fn the_files_give_back_the_recorders_summary() {
+        let s = standoff_protocol::scenario::load(standoff_protocol::scenario::embedded("paper").unwrap())
+            .unwrap()
+            .with_agent_count(3);
+        let dir = tempfile::tempdir().unwrap();
+        let mut acc = Accumulator::new(&s);
+        let mut fmt = RowFormatter::default();
+        let mut tele = fmt.header().to_vec();
+        let mut tracks = fmt.track_header().to_vec();
+        for k in 0..150u64 {
+            let rows: Vec<TelemetryRow> = (0..3).map(|i| row(k, i, !(i == 2 && (40..90).contains(&k)))).collect();
+            for r in &rows {
+                tele.extend_from_slice(fmt.format(r));
+            }
+            acc.add_step(&rows);
+            if k > 0 {
+                let tr = Track {
+                    step: k - 1,
+                    sender: standoff_protocol::msg::ESTIMATOR_ID,
+                    fused: 3,
+                    mean: [10.0 * (k - 1) as f64 + 1.5, 0.25, 10.0, 0.0],
+                    cov: [[0.0; 4]; 4],
+                };
+                let truth = row(k - 1, 0, true);
+                acc.add_track([tr.mean[0], tr.mean[1]], [truth.target[0], truth.target[1]], truth.t);
+                tracks.extend_from_slice(fmt.format_track(truth.t, &tr));
+            }
+        }
+        let events = [
+            (40, event_kind::AGENT_LOST, 2, u32::MAX),
+            (90, event_kind::AGENT_JOINED, 2, u32::MAX),
+        ];
+        let mut ev = csv::Writer::from_writer(Vec::new());
+        ev.write_record(["t", "step", "kind", "node", "fault", "detail"])
+            .unwrap();
+        for (k, kind, node, fault) in events {
+            let e = WorldEvent {
+                step: k,
+                t: k as f64,
+                kind,
+                node,
+                fault,
+                detail: 7,
+            };
+            acc.add_event(e);
+            ev.write_record([
+                e.t.to_string(),
+                k.to_string(),
+                event_name(kind).into(),
+                node_name(node),
+                String::new(),
+                "7".into(),
+            ])
+            .unwrap();
+        }
+        std::fs::write(dir.path().join("telemetry.csv"), &tele).unwrap();
+        std::fs::write(dir.path().join("track.csv"), &tracks).unwrap();
+        std::fs::write(dir.path().join("events.csv"), ev.into_inner().unwrap()).unwrap();
+        let json = |s: &Summary| serde_json::to_string(s).unwrap();
+        let recorded = acc.finish("r", "finished", &s);
+        let again = summary_from_files(dir.path(), "r", "finished", &s).unwrap();
+        assert_eq!(json(&again), json(&recorded));
+        assert_eq!(again.agents[2].fate, "restarted");
+        assert!(recorded.estimator_rms_position_error.is_finite() && recorded.mean_spacing_error_deg.is_finite());
+
+        // A step missing from the files (its rows, its track) shows.
+        let without = |text: &[u8], name: &str, from: usize, n: usize| {
+            let lines: Vec<&str> = std::str::from_utf8(text).unwrap().lines().collect();
+            let mut f = std::fs::File::create(dir.path().join(name)).unwrap();
+            for l in lines.iter().take(from).chain(lines.iter().skip(from + n)) {
+                writeln!(f, "{l}").unwrap();
+            }
+        };
+        without(&tele, "telemetry.csv", 1 + 3 * 33, 3);
+        without(&tracks, "track.csv", 1 + 33, 1);
+        let short = summary_from_files(dir.path(), "r", "finished", &s).unwrap();
+        assert_eq!((short.steps, short.missing_steps), (149, 1));
+        assert_ne!(json(&short), json(&recorded));
+    }
+
+    #[test]
+    fn names_read_back_to_their_kinds_and_nodes() {
+        for k in EVENT_KINDS {
+            assert_eq!(event_kind_of(event_name(k)), Some(k));
+        }
+        assert_eq!(event_kind_of("unknown"), None);
+        for n in [
+            0,
+            15,
+            standoff_protocol::msg::ESTIMATOR_ID,
+            standoff_protocol::msg::RECORDER_ID,
+        ] {
+            assert_eq!(node_id_of(&node_name(n)), Some(n));
+        }
+        assert_eq!(node_id_of("agent:x"), None);
     }
 }

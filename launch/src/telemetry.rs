@@ -470,6 +470,82 @@ impl Record<'_> {
     pub fn real_or_nan(&self, c: Column) -> f64 {
         self.text(c).and_then(|s| s.parse().ok()).unwrap_or(f64::NAN)
     }
+
+    /// The [`TelemetryRow`] this line was written from, the inverse of [`RowFormatter::format`]
+    /// for every field the file carries (strict: every column of [`Column::ALL`] but the
+    /// derived `d_m` and `separation`). The numbers come back bit for bit (shortest
+    /// round-trip digits); the covariances come back symmetric from the upper triangles the
+    /// file holds, and of the flags only [`state_flags::DEGRADED`], the one flag it has.
+    ///
+    /// # Errors
+    /// A missing column or a field that does not parse, named with file, line and column.
+    pub fn telemetry_row(&self) -> Result<TelemetryRow> {
+        use Column as C;
+        let v = |c: Column| self.real(c);
+        let small = |c: Column| -> Result<u32> {
+            let n = self.count(c)?;
+            u32::try_from(n).with_context(|| format!("{}: {} = {n} is out of range", self.place(), c.name()))
+        };
+        let sym = |c: [Column; 10]| -> Result<[[f64; 4]; 4]> {
+            let mut x = [0.0; 10];
+            for (x, c) in x.iter_mut().zip(c) {
+                *x = v(c)?;
+            }
+            let [xx, xy, yy, vxvx, vyvy, xvx, xvy, yvx, yvy, vxvy] = x;
+            Ok([
+                [xx, xy, xvx, xvy],
+                [xy, yy, yvx, yvy],
+                [xvx, yvx, vxvx, vxvy],
+                [xvy, yvy, vxvy, vyvy],
+            ])
+        };
+        Ok(TelemetryRow {
+            step: self.count(C::Step)?,
+            t: v(C::T)?,
+            agent: small(C::Agent)?,
+            alive: small(C::Alive)?,
+            pose: [v(C::X)?, v(C::Y)?, v(C::Psi)?],
+            u: [v(C::U1)?, v(C::U2)?],
+            target: [v(C::TargetX)?, v(C::TargetY)?, v(C::TargetVx)?, v(C::TargetVy)?],
+            est: [v(C::EstX)?, v(C::EstY)?, v(C::EstVx)?, v(C::EstVy)?],
+            cov: sym([
+                C::PXx,
+                C::PXy,
+                C::PYy,
+                C::PVxVx,
+                C::PVyVy,
+                C::PXVx,
+                C::PXVy,
+                C::PYVx,
+                C::PYVy,
+                C::PVxVy,
+            ])?,
+            m: [[v(C::M11)?, v(C::M12)?], [v(C::M21)?, v(C::M22)?]],
+            phase: v(C::Phase)?,
+            flags: if self.count(C::Degraded)? != 0 {
+                state_flags::DEGRADED
+            } else {
+                0
+            },
+            rejected: small(C::Rejected)?,
+            fused: small(C::Fused)?,
+            _pad: 0,
+            team_step: self.count(C::TeamStep)?,
+            team: [v(C::TeamX)?, v(C::TeamY)?, v(C::TeamVx)?, v(C::TeamVy)?],
+            team_cov: sym([
+                C::TeamPXx,
+                C::TeamPXy,
+                C::TeamPYy,
+                C::TeamPVxVx,
+                C::TeamPVyVy,
+                C::TeamPXVx,
+                C::TeamPXVy,
+                C::TeamPYVx,
+                C::TeamPYVy,
+                C::TeamPVxVy,
+            ])?,
+        })
+    }
 }
 
 #[cfg(test)]
@@ -683,6 +759,67 @@ mod tests {
             assert_eq!(b.3, r.cov[2][3]);
             assert_eq!(b.4, u64::from(r.flags & msg::state_flags::DEGRADED != 0));
         }
+    }
+
+    /// A line read back as a row and written again gives the same bytes, and a row with a
+    /// symmetric covariance and only the flag the file has comes back field for field.
+    #[test]
+    fn a_row_read_back_is_the_row_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut fmt = RowFormatter::default();
+        let mut text = fmt.header().to_vec();
+        let rows: Vec<TelemetryRow> = (0..4)
+            .map(|i| {
+                let mut r = sample_row(i, 1.5 * f64::from(i) + VALUES[i as usize + 3], -7.25);
+                for a in 0..4 {
+                    for b in 0..a {
+                        r.cov[a][b] = r.cov[b][a];
+                    }
+                }
+                if i == 1 {
+                    r.team_step = 16;
+                    r.team = r.est;
+                    r.team_cov = r.cov;
+                }
+                r
+            })
+            .collect();
+        for r in &rows {
+            text.extend_from_slice(fmt.format(r));
+        }
+        let p = write(dir.path(), std::str::from_utf8(&text).unwrap());
+        let mut rd = Reader::open(&p).unwrap();
+        let back: Vec<TelemetryRow> = rd.records().map(|rec| rec.unwrap().telemetry_row().unwrap()).collect();
+        assert_eq!(back.len(), rows.len());
+        let mut again = fmt.header().to_vec();
+        for (b, r) in back.iter().zip(&rows) {
+            again.extend_from_slice(fmt.format(b));
+            assert_eq!(
+                (b.step, b.agent, b.alive, b.flags, b.rejected, b.fused),
+                (r.step, r.agent, r.alive, r.flags, r.rejected, r.fused)
+            );
+            assert_eq!(
+                (b.pose, b.u, b.target, b.est, b.cov, b.m),
+                (r.pose, r.u, r.target, r.est, r.cov, r.m)
+            );
+            assert_eq!(b.phase.to_bits(), r.phase.to_bits());
+            assert_eq!(b.team_step, r.team_step);
+        }
+        assert_eq!(again, text, "written again, the same bytes");
+        assert_eq!(back[1].team_cov, rows[1].team_cov);
+        let short = write(dir.path(), "t,step,agent\n0,0,0\n");
+        let err = format!(
+            "{:#}",
+            Reader::open(&short)
+                .unwrap()
+                .records()
+                .next()
+                .unwrap()
+                .unwrap()
+                .telemetry_row()
+                .unwrap_err()
+        );
+        assert!(err.contains("line 2: no column alive"), "{err}");
     }
 
     #[test]
