@@ -15,6 +15,13 @@ pub enum Command {
     /// Ctrl-C or SIGTERM stops the run in progress and writes the tables and figures of the
     /// complete runs (exit code 5).
     Scale(crate::scale::ScaleArgs),
+    /// Fault soak: random kills, stops, continues, restarts and drops across runs of random
+    /// size, latency and mode, with invariants checked after each run.
+    ///
+    /// Writes `soak.csv` and `summary.md`; exits 7 when an invariant failed. Ctrl-C or
+    /// SIGTERM stops the run in progress and writes the tables of the runs judged (exit
+    /// code 5).
+    Soak(crate::soak::SoakArgs),
     /// The compute floor (spawned by `standoff scale`).
     #[command(hide = true, name = "floor-compute")]
     FloorCompute(crate::compute::FloorComputeArgs),
@@ -28,7 +35,7 @@ pub enum Command {
 
 impl Command {
     /// Whether this command shuts down on SIGINT/SIGTERM by itself (the barrier's processes);
-    /// the drivers `scale` and `mc` have their own `Interrupt`.
+    /// the drivers `scale`, `mc` and `soak` have their own `Interrupt`.
     pub fn handles_termination(&self) -> bool {
         matches!(self, Self::BarrierWorld(_) | Self::BarrierAgent(_))
     }
@@ -42,6 +49,7 @@ pub fn dispatch(command: Command) -> anyhow::Result<i32> {
     match command {
         Command::Mc(a) => crate::mc::mc(&a),
         Command::Scale(a) => crate::scale::scale(&a),
+        Command::Soak(a) => crate::soak::soak(&a),
         Command::FloorCompute(a) => crate::compute::floor_compute(&a),
         Command::BarrierWorld(a) => crate::barrier::barrier_world(&a),
         Command::BarrierAgent(a) => {
