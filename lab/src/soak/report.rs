@@ -27,7 +27,17 @@ pub struct RunResult {
 /// The header of `soak.csv`.
 pub fn csv_header() -> Vec<String> {
     let mut h: Vec<String> = [
-        "run", "seed", "agents", "latency", "mode", "duration", "faults", "specs", "outcome", "exit", "wall_s",
+        "run",
+        "seed",
+        "agents",
+        "latency",
+        "mode",
+        "duration",
+        "faults",
+        "specs",
+        "outcome",
+        "exit_code",
+        "wall_s",
     ]
     .map(str::to_owned)
     .to_vec();
@@ -253,7 +263,17 @@ mod tests {
             "{md}"
         );
         let rec = csv_record(&results[1]);
-        assert_eq!(rec.len(), csv_header().len());
+        let header = csv_header();
+        assert_eq!(rec.len(), header.len());
+        let mut names = header.clone();
+        names.sort();
+        names.dedup();
+        assert_eq!(
+            names.len(),
+            header.len(),
+            "every column has a name of its own: {header:?}"
+        );
+        assert_eq!(rec[header.iter().position(|h| h == "exit_code").unwrap()], "0");
         assert_eq!(rec[csv_header().iter().position(|h| h == "fates").unwrap()], "FAIL");
         assert_eq!(rec[csv_header().iter().position(|h| h == "samples").unwrap()], "ok");
     }
