@@ -221,7 +221,7 @@ fn executed_by_kind(o: &Observation) -> [usize; ACTIONS.len()] {
 pub fn soak(a: &SoakArgs) -> Result<i32> {
     let t0 = Instant::now();
     if a.faults == 0 {
-        eprintln!("standoff soak: --faults must be at least 1");
+        standoff_protocol::elog!("standoff soak: --faults must be at least 1");
         return Ok(Exit::Invalid.code());
     }
     let out = a
@@ -236,7 +236,7 @@ pub fn soak(a: &SoakArgs) -> Result<i32> {
     let plans = plan::plan_soak(a.seed, a.faults);
     let command = format!("standoff soak --faults {} --seed {}", a.faults, a.seed);
     if !a.quiet {
-        eprintln!(
+        standoff_protocol::elog!(
             "standoff soak: {} faults in {} runs (seed {}) -> {}",
             a.faults,
             plans.len(),
@@ -282,13 +282,13 @@ pub fn soak(a: &SoakArgs) -> Result<i32> {
             if r.verdict.failures.is_empty() { "ok" } else { "FAIL" }
         );
         if !r.verdict.failures.is_empty() {
-            eprintln!("{line}");
-            eprintln!("  standoff run {}", p.args().join(" "));
+            standoff_protocol::elog!("{line}");
+            standoff_protocol::elog!("  standoff run {}", p.args().join(" "));
             for f in &r.verdict.failures {
-                eprintln!("  {}: {}", f.invariant.name(), f.detail);
+                standoff_protocol::elog!("  {}: {}", f.invariant.name(), f.detail);
             }
         } else if !a.quiet {
-            eprintln!("{line}");
+            standoff_protocol::elog!("{line}");
         }
         if r.verdict.failures.is_empty() && !a.keep {
             let _ = std::fs::remove_dir_all(&dir);
@@ -313,7 +313,7 @@ pub fn soak(a: &SoakArgs) -> Result<i32> {
     std::fs::write(&md_path, format!("# Soak\n\n{md}")).with_context(|| format!("writing {}", md_path.display()))?;
     print!("{md}");
     if interrupted {
-        eprintln!(
+        standoff_protocol::elog!(
             "standoff soak: interrupted after {} of {} runs; the tables cover those",
             results.len(),
             plans.len()
