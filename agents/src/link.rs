@@ -42,7 +42,7 @@ impl LinkModel {
                     let to = ((f.at + f.duration) / s.ts).round() as u64;
                     Some((a, from, to, f.share))
                 }
-                NodeRef::Estimator => None,
+                NodeRef::Estimator | NodeRef::Recorder => None,
             })
             .collect();
         Self { seed: s.seed, windows }

@@ -12,5 +12,6 @@ pub mod recorder;
 pub mod report;
 pub mod roles;
 pub mod run;
+pub mod salvage;
 pub mod sched;
 pub mod telemetry;

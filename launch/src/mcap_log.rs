@@ -130,8 +130,15 @@ impl McapLog {
     /// # Errors
     /// File and MCAP errors.
     pub fn create(dir: &Path) -> Result<Self> {
-        let path = dir.join("run.mcap");
-        let f = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        Self::create_at(&dir.join("run.mcap"))
+    }
+
+    /// Creates the recording `path` with every channel declared.
+    ///
+    /// # Errors
+    /// File and MCAP errors.
+    pub fn create_at(path: &Path) -> Result<Self> {
+        let f = File::create(path).with_context(|| format!("creating {}", path.display()))?;
         let mut writer = mcap::Writer::new(BufWriter::with_capacity(1 << 20, f))?;
         let mut channels = BTreeMap::new();
         for (topic, name) in TOPICS {

@@ -23,8 +23,13 @@ use standoff_protocol::topic;
 use crate::report::{self, Accumulator};
 use crate::telemetry::RowFormatter;
 
-/// Buffer of every recorder file: the recorder writes a batch of rows at a time.
+/// Buffer of every recorder file: the recorder writes a batch of rows at a time. A killed
+/// recorder loses what its buffers hold; the launcher completes what reached the files
+/// ([`crate::salvage`]).
 const FILE_BUFFER: usize = 1 << 20;
+
+/// The columns of `events.csv`.
+pub const EVENTS_HEADER: [&str; 6] = ["t", "step", "kind", "node", "fault", "detail"];
 
 struct Files {
     /// Written line by line ([`RowFormatter`]), as `tracks`.
@@ -47,7 +52,7 @@ impl Files {
         let mut tracks = create("track.csv")?;
         tracks.write_all(fmt.track_header())?;
         let mut events = open("events.csv")?;
-        events.write_record(["t", "step", "kind", "node", "fault", "detail"])?;
+        events.write_record(EVENTS_HEADER)?;
         Ok(Self {
             telemetry,
             tracks,
@@ -173,6 +178,8 @@ pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i3
                 outcome = match t.reason {
                     stop_reason::FINISHED => "finished",
                     stop_reason::NO_AGENTS => "no_agents",
+                    // Only a second recorder, not the one the world waited for, can read it.
+                    stop_reason::RECORDER_LOST => crate::salvage::OUTCOME,
                     _ => "terminated",
                 };
                 // Everything sent before STOP is queued (the world sends STOP after the
@@ -195,7 +202,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i3
 }
 
 /// Where the recorder puts what it receives: the run's files, or nowhere (the null step).
-trait Sink {
+pub(crate) trait Sink {
     /// One step's telemetry slice.
     fn rows(&mut self, rows: &[TelemetryRow]) -> Result<()>;
     /// One estimator track.
@@ -231,7 +238,7 @@ impl Sink for NullSink {
 }
 
 /// The real sink: `telemetry.csv`, `track.csv`, `events.csv`, `run.mcap` and `summary.json`.
-struct Recording {
+pub(crate) struct Recording {
     out: PathBuf,
     files: Files,
     fmt: RowFormatter,
@@ -244,7 +251,7 @@ struct Recording {
 }
 
 impl Recording {
-    fn create(out: &Path, s: &Scenario) -> Result<Self> {
+    pub(crate) fn create(out: &Path, s: &Scenario) -> Result<Self> {
         let mut mcap = crate::mcap_log::McapLog::create(out)?;
         mcap.write("/scenario", 0.0, s)?;
         Ok(Self {
@@ -313,6 +320,9 @@ impl Sink for Recording {
             },
             e.detail.to_string(),
         ])?;
+        // Events are few and tell what happened: each reaches the file at once, so a killed
+        // recorder leaves every event it received (rows and tracks wait for a full buffer).
+        self.files.events.flush()?;
         self.mcap.write("/events", e.t, e)?;
         self.acc.add_event(*e);
         Ok(())

@@ -84,7 +84,9 @@ pub struct Summary {
     pub format: u32,
     /// Run id.
     pub run: String,
-    /// Why the run ended: `finished`, `terminated`, `no_agents`, `world_lost`.
+    /// Why the run ended: `finished`, `terminated`, `no_agents`, `world_lost`,
+    /// `recorder_lost` (the recorder died; the run stopped early and the launcher completed
+    /// its files: [`crate::salvage`]).
     pub outcome: String,
     /// r_d of the loiter pattern (M carries the scale; erratum 4).
     #[serde(deserialize_with = "de_f64")]
@@ -339,17 +341,28 @@ impl Accumulator {
     }
 }
 
+/// Every event kind with its name in `events.csv`, the summary and the table.
+const EVENT_NAMES: [(u32, &str); 7] = [
+    (event_kind::FAULT_EXECUTED, "fault_executed"),
+    (event_kind::AGENT_LOST, "agent_lost"),
+    (event_kind::AGENT_UNRESPONSIVE, "agent_unresponsive"),
+    (event_kind::AGENT_JOINED, "agent_joined"),
+    (event_kind::FAULT_FAILED, "fault_failed"),
+    (event_kind::ESTIMATOR_LOST, "estimator_lost"),
+    (event_kind::RECORDER_LOST, "recorder_lost"),
+];
+
 /// A readable name of an event kind.
 pub fn event_name(kind: u32) -> &'static str {
-    match kind {
-        event_kind::FAULT_EXECUTED => "fault_executed",
-        event_kind::AGENT_LOST => "agent_lost",
-        event_kind::AGENT_UNRESPONSIVE => "agent_unresponsive",
-        event_kind::AGENT_JOINED => "agent_joined",
-        event_kind::FAULT_FAILED => "fault_failed",
-        event_kind::ESTIMATOR_LOST => "estimator_lost",
-        _ => "unknown",
-    }
+    EVENT_NAMES
+        .iter()
+        .find(|(k, _)| *k == kind)
+        .map_or("unknown", |(_, n)| n)
+}
+
+/// The event kind called `name` ([`event_name`] read back), if it is one.
+pub fn event_kind_of(name: &str) -> Option<u32> {
+    EVENT_NAMES.iter().find(|(_, n)| *n == name).map(|(k, _)| *k)
 }
 
 /// A node id as text.
@@ -358,6 +371,15 @@ pub fn node_name(id: u32) -> String {
         standoff_protocol::msg::ESTIMATOR_ID => "estimator".into(),
         standoff_protocol::msg::RECORDER_ID => "recorder".into(),
         i => format!("agent:{i}"),
+    }
+}
+
+/// The node id a [`node_name`] names, if it names one.
+pub fn node_id_of(name: &str) -> Option<u32> {
+    match name {
+        "estimator" => Some(standoff_protocol::msg::ESTIMATOR_ID),
+        "recorder" => Some(standoff_protocol::msg::RECORDER_ID),
+        _ => name.strip_prefix("agent:")?.parse().ok(),
     }
 }
 
@@ -434,7 +456,29 @@ pub fn table(s: &Summary, wall_s: f64) -> String {
 
 #[cfg(test)]
 mod table_tests {
-    use super::fixed;
+    use super::*;
+
+    /// `events.csv` names kinds and nodes; the names read back as what was written.
+    #[test]
+    fn event_and_node_names_read_back() {
+        for (k, n) in EVENT_NAMES {
+            assert_eq!(event_name(k), n);
+            assert_eq!(event_kind_of(n), Some(k));
+        }
+        assert_eq!(event_name(999), "unknown");
+        assert_eq!(event_kind_of("unknown"), None);
+        for id in [
+            0,
+            7,
+            63,
+            standoff_protocol::msg::ESTIMATOR_ID,
+            standoff_protocol::msg::RECORDER_ID,
+        ] {
+            assert_eq!(node_id_of(&node_name(id)), Some(id));
+        }
+        assert_eq!(node_id_of("agent:x"), None);
+        assert_eq!(node_id_of("world"), None);
+    }
 
     #[test]
     fn a_missing_figure_reads_n_a_and_a_present_one_keeps_its_digits() {

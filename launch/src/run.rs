@@ -100,13 +100,15 @@ pub fn load_scenario(a: &ScenarioArgs) -> Result<Scenario, Vec<String>> {
 }
 
 /// The files a run writes into its output directory (besides the figures, `fig_*`).
-const RUN_FILES: [&str; 9] = [
+const RUN_FILES: [&str; 11] = [
     "scenario.json",
     "telemetry.csv",
     "track.csv",
     "events.csv",
     "summary.json",
+    "summary.json.tmp",
     "run.mcap",
+    "run.mcap.tmp",
     "timing.csv",
     "timing.json",
     "launcher.json",
@@ -502,7 +504,31 @@ pub fn run(a: &RunArgs) -> Result<i32> {
             interrupted,
         );
     }
-    let summary = recorder::read_summary(&out);
+    let mut summary = recorder::read_summary(&out);
+    // A recorder that died (SIGKILL, a crash) could not finish its files: complete what
+    // reached them and summarize it, so that the run's report and figures exist
+    // (`crate::salvage`).
+    let recorder_died = recorder.is_some_and(|st| std::os::unix::process::ExitStatusExt::signal(&st).is_some())
+        || world_exit(world) == Some(Exit::RecorderLost);
+    let salvaged = summary.is_err() && recorder_died;
+    if salvaged {
+        match crate::salvage::salvage(&out, run.as_str(), &s) {
+            Ok(done) => {
+                if !a.quiet {
+                    eprintln!(
+                        "standoff: the recorder died ({}); completed its files: {} whole steps kept, {} bytes of cut lines removed{}",
+                        exit_text(recorder),
+                        done.steps,
+                        done.bytes_cut,
+                        done.mcap_messages
+                            .map_or(String::new(), |n| format!(", run.mcap finalized with {n} messages"))
+                    );
+                }
+                summary = recorder::read_summary(&out);
+            }
+            Err(e) => eprintln!("standoff: the recorder died and its files could not be completed: {e:#}"),
+        }
+    }
     if summary.is_ok()
         && !a.no_plots
         && let Err(e) = crate::plot::plot_run(&out)
@@ -525,10 +551,18 @@ pub fn run(a: &RunArgs) -> Result<i32> {
         Err(e) => eprintln!("standoff: no summary: {e:#} (recorder {})", exit_text(recorder)),
     }
     let code = run_code(world, interrupted);
+    if salvaged && !interrupted {
+        return Ok(Exit::RecorderLost.code());
+    }
     if summary.is_err() && code == Exit::Ok.code() {
         return Ok(Exit::RoleFailed.code());
     }
     Ok(code)
+}
+
+/// The world's exit, if it exited with a code of the table.
+fn world_exit(world: Option<ExitStatus>) -> Option<Exit> {
+    world.and_then(|w| w.code()).and_then(Exit::from_code)
 }
 
 /// The launcher's timing file (`launcher.json`, for `standoff scale`): spawn and start-up
@@ -546,9 +580,11 @@ fn write_launcher_json(out: &Path, spawned: Duration, first_tick: Option<Duratio
 /// The run's exit code from the world's: its code means what it means for the run, by name;
 /// anything else (a signal, a code the table does not have) is a crash.
 fn run_code(world: Option<ExitStatus>, interrupted: bool) -> i32 {
-    match world.and_then(|w| w.code()).and_then(Exit::from_code) {
+    match world_exit(world) {
         _ if interrupted => Exit::Interrupted.code(),
-        Some(e @ (Exit::Ok | Exit::Startup | Exit::Interrupted | Exit::NoAgents | Exit::Ipc)) => e.code(),
+        Some(e @ (Exit::Ok | Exit::Startup | Exit::Interrupted | Exit::NoAgents | Exit::Ipc | Exit::RecorderLost)) => {
+            e.code()
+        }
         _ => {
             eprintln!("standoff: the world ended with {}", exit_text(world));
             Exit::RoleFailed.code()

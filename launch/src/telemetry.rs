@@ -470,6 +470,85 @@ impl Record<'_> {
     pub fn real_or_nan(&self, c: Column) -> f64 {
         self.text(c).and_then(|s| s.parse().ok()).unwrap_or(f64::NAN)
     }
+
+    /// The byte offset of the row's start in the file.
+    pub fn byte(&self) -> u64 {
+        self.fields.position().map_or(0, csv::Position::byte)
+    }
+
+    /// The wire row this line was written from ([`RowFormatter::format`] read back; strict:
+    /// every column must be there and parse). What the file does not hold comes back as its
+    /// mirror or nothing: the covariances' lower triangles from the upper ones, of the flags
+    /// only [`state_flags::DEGRADED`]. That is all a summary reads ([`crate::report`]), so a
+    /// summary rebuilt from the file ([`crate::salvage`]) is the recorder's.
+    ///
+    /// # Errors
+    /// A missing column or a field that does not parse, named with file, line and column.
+    pub fn row(&self) -> Result<TelemetryRow> {
+        let r = |c: Column| self.real(c);
+        let small = |c: Column| -> Result<u32> {
+            u32::try_from(self.count(c)?).with_context(|| format!("{}: {} out of range", self.place(), c.name()))
+        };
+        // The upper triangle and diagonal of a symmetric 4x4 matrix, in the file's columns.
+        let sym = |cols: [Column; 10]| -> Result<[[f64; 4]; 4]> {
+            let [xx, xy, yy, vxvx, vyvy, xvx, xvy, yvx, yvy, vxvy] = cols.map(r);
+            let (xx, xy, yy, vxvx, vyvy) = (xx?, xy?, yy?, vxvx?, vyvy?);
+            let (xvx, xvy, yvx, yvy, vxvy) = (xvx?, xvy?, yvx?, yvy?, vxvy?);
+            Ok([
+                [xx, xy, xvx, xvy],
+                [xy, yy, yvx, yvy],
+                [xvx, yvx, vxvx, vxvy],
+                [xvy, yvy, vxvy, vyvy],
+            ])
+        };
+        use Column as C;
+        Ok(TelemetryRow {
+            step: self.count(C::Step)?,
+            t: r(C::T)?,
+            agent: small(C::Agent)?,
+            alive: small(C::Alive)?,
+            pose: [r(C::X)?, r(C::Y)?, r(C::Psi)?],
+            u: [r(C::U1)?, r(C::U2)?],
+            target: [r(C::TargetX)?, r(C::TargetY)?, r(C::TargetVx)?, r(C::TargetVy)?],
+            est: [r(C::EstX)?, r(C::EstY)?, r(C::EstVx)?, r(C::EstVy)?],
+            cov: sym([
+                C::PXx,
+                C::PXy,
+                C::PYy,
+                C::PVxVx,
+                C::PVyVy,
+                C::PXVx,
+                C::PXVy,
+                C::PYVx,
+                C::PYVy,
+                C::PVxVy,
+            ])?,
+            m: [[r(C::M11)?, r(C::M12)?], [r(C::M21)?, r(C::M22)?]],
+            phase: r(C::Phase)?,
+            flags: if self.count(C::Degraded)? != 0 {
+                state_flags::DEGRADED
+            } else {
+                0
+            },
+            rejected: small(C::Rejected)?,
+            fused: small(C::Fused)?,
+            _pad: 0,
+            team_step: self.count(C::TeamStep)?,
+            team: [r(C::TeamX)?, r(C::TeamY)?, r(C::TeamVx)?, r(C::TeamVy)?],
+            team_cov: sym([
+                C::TeamPXx,
+                C::TeamPXy,
+                C::TeamPYy,
+                C::TeamPVxVx,
+                C::TeamPVyVy,
+                C::TeamPXVx,
+                C::TeamPXVy,
+                C::TeamPYVx,
+                C::TeamPYVy,
+                C::TeamPVxVy,
+            ])?,
+        })
+    }
 }
 
 #[cfg(test)]
@@ -508,6 +587,56 @@ mod tests {
             team: [f64::NAN; 4],
             team_cov: [[f64::NAN; 4]; 4],
         }
+    }
+
+    /// The reader gives back the row the formatter wrote, bit for bit, with symmetric
+    /// covariances (the wire's are) and the degraded flag; a line cut short is an error.
+    #[test]
+    fn a_line_reads_back_as_the_row_it_was_written_from() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("telemetry.csv");
+        let sym = |m: [[f64; 4]; 4]| {
+            let mut o = m;
+            for a in 0..4 {
+                for b in 0..a {
+                    o[a][b] = m[b][a];
+                }
+            }
+            o
+        };
+        let mut rows: Vec<TelemetryRow> = (0..4)
+            .map(|i| sample_row(i, 1.0 / 3.0 + f64::from(i), -2.5e-7))
+            .collect();
+        rows[1].team_step = 9;
+        rows[1].team = [1.5, f64::INFINITY, -0.0, 1e300];
+        rows[1].team_cov = [[0.1, 0.2, 0.3, 0.4], [0.0; 4], [0.0; 4], [0.0; 4]];
+        for r in &mut rows {
+            r.cov = sym(r.cov);
+            r.team_cov = sym(r.team_cov);
+        }
+        let mut fmt = RowFormatter::default();
+        let mut bytes = fmt.header().to_vec();
+        for r in &rows {
+            bytes.extend_from_slice(fmt.format(r));
+        }
+        std::fs::write(&p, &bytes).unwrap();
+        let mut rd = Reader::open(&p).unwrap();
+        let back: Vec<TelemetryRow> = rd.records().map(|rec| rec.unwrap().row().unwrap()).collect();
+        let bits = |r: &TelemetryRow| {
+            let mut v = Vec::new();
+            crate::mcap_log::telemetry_cdr(r, &mut v);
+            v
+        };
+        assert_eq!(back.len(), rows.len());
+        for (a, b) in rows.iter().zip(&back) {
+            assert_eq!(bits(a), bits(b), "agent {}", a.agent);
+        }
+        // A line cut in its middle is no row.
+        let cut = bytes.len() - 40;
+        std::fs::write(&p, &bytes[..cut]).unwrap();
+        let mut rd = Reader::open(&p).unwrap();
+        let last = rd.records().last().unwrap();
+        assert!(last.is_err() || last.unwrap().row().is_err());
     }
 
     /// A row's line as the recorder wrote it before the schema had one home: every field by

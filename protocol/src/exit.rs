@@ -26,11 +26,14 @@ pub enum Exit {
     RoleFailed = 7,
     /// A role found no world for its run within its wait limit, or the world vanished.
     WorldLost = 8,
+    /// The recorder died: the world stopped the run early, and the launcher completed the
+    /// files it had written (outcome `recorder_lost`).
+    RecorderLost = 9,
 }
 
 impl Exit {
     /// Every code, in numeric order.
-    pub const ALL: [Exit; 9] = [
+    pub const ALL: [Exit; 10] = [
         Exit::Ok,
         Exit::Failure,
         Exit::Invalid,
@@ -40,6 +43,7 @@ impl Exit {
         Exit::NoAgents,
         Exit::RoleFailed,
         Exit::WorldLost,
+        Exit::RecorderLost,
     ];
 
     /// The number the process exits with.
@@ -64,6 +68,7 @@ impl Exit {
             Exit::NoAgents => "every agent was lost",
             Exit::RoleFailed => "a role crashed or the world vanished before the end",
             Exit::WorldLost => "a role found no world for its run in time, or lost it",
+            Exit::RecorderLost => "the recorder died: the run stopped early, its files were completed",
         }
     }
 }

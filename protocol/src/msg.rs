@@ -69,6 +69,8 @@ pub mod stop_reason {
     pub const TERMINATED: u32 = 1;
     /// Every agent is lost.
     pub const NO_AGENTS: u32 = 2;
+    /// The recorder died: the run stops rather than go on unrecorded.
+    pub const RECORDER_LOST: u32 = 3;
 }
 
 /// One robot's private observation for step k, from the world to that agent only.
@@ -372,6 +374,8 @@ pub mod event_kind {
     pub const FAULT_FAILED: u32 = 5;
     /// The estimator was detected dead.
     pub const ESTIMATOR_LOST: u32 = 6;
+    /// The recorder was detected dead (the world stops the run).
+    pub const RECORDER_LOST: u32 = 7;
 }
 
 /// A request from the world to the launcher (which owns the child processes).

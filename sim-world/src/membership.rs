@@ -168,6 +168,8 @@ pub struct Membership {
     estimator_live: bool,
     /// The recorder is expected, and alive.
     recorder_live: bool,
+    /// The expected recorder died: the run stops (nothing after this would be recorded).
+    recorder_lost: bool,
     /// Agents that said hello since the last admission.
     heard: u64,
     /// (step kind is null, role, sender, pid) of every hello, for [`Membership::hello_counts`].
@@ -194,6 +196,7 @@ impl Membership {
             recorder_pid: None,
             estimator_live: estimator,
             recorder_live: recorder,
+            recorder_lost: false,
             heard: 0,
             processes: BTreeSet::new(),
             mismatched: BTreeSet::new(),
@@ -255,6 +258,18 @@ impl Membership {
     /// Whether the world keeps the recorder within its window.
     pub fn recorder_live(&self) -> bool {
         self.recorder_live
+    }
+
+    /// Whether the expected recorder died: the world stops the run at once
+    /// (`Exit::RecorderLost`), since every step after it would go unrecorded.
+    pub fn recorder_lost(&self) -> bool {
+        self.recorder_lost
+    }
+
+    /// The recorder's process, while the world keeps it within its window: the process to
+    /// check for death ([`RecorderWatch`] says when).
+    pub fn recorder_to_probe(&self) -> Option<u32> {
+        self.recorder_pid.filter(|&pid| self.recorder_live && pid != 0)
     }
 
     /// Takes a hello: notes the sender's process, and for an agent that it asks to take part
@@ -404,13 +419,22 @@ impl Membership {
         )]
     }
 
-    /// The recorder's process was found dead: the world goes on without it.
-    pub fn recorder_died(&mut self) -> Vec<Action> {
+    /// The recorder's process was found dead at step `k`: the run stops ([`Membership::recorder_lost`]);
+    /// going on would simulate the rest of the run for nobody. Only the first report counts.
+    pub fn recorder_died(&mut self, k: u64) -> Vec<Action> {
+        if !self.recorder_live {
+            return Vec::new();
+        }
         self.recorder_live = false;
+        self.recorder_lost = true;
         let pid = self.recorder_pid.unwrap_or(0);
-        vec![Action::Log(format!(
-            "the recorder (pid {pid}) died; going on without it"
-        ))]
+        vec![
+            Action::CleanupDeadNodes,
+            Action::Log(format!(
+                "the recorder (pid {pid}) died at step {k}; stopping the run (nothing after it would be recorded)"
+            )),
+            Action::Event(event(event_kind::RECORDER_LOST, msg::RECORDER_ID, u32::MAX, pid)),
+        ]
     }
 
     /// Starts executing the planned fault `f` (see [`FaultRun`]).
@@ -442,6 +466,39 @@ impl Membership {
         if let Some(m) = self.agents.get_mut(a as usize) {
             m.status = s;
         }
+    }
+}
+
+/// When the world checks whether the recorder it waits for is still alive. The recorder
+/// answers nothing per step (it reports progress per batch, and is woken only every few
+/// steps), so unlike an agent its death shows no silence; listing the run's nodes costs far
+/// more than a step, so the check is made at most once per `every` of wall time, at a step's
+/// start. A recorder's death then stops the run within a step or `every`, whichever is longer,
+/// in lockstep and realtime mode alike (flow control also finds it when the recorder falls a
+/// window behind). Pure: the shell passes the time since the run began.
+#[derive(Debug, Clone, Copy)]
+pub struct RecorderWatch {
+    every: std::time::Duration,
+    last: Option<std::time::Duration>,
+}
+
+impl RecorderWatch {
+    /// How often a live recorder is checked: a fifth of a second, a few node listings per
+    /// second, against the hundreds of steps per second a lockstep run makes.
+    pub const EVERY: std::time::Duration = std::time::Duration::from_millis(200);
+
+    /// A watch that checks at most once per `every`, the first time at once.
+    pub fn new(every: std::time::Duration) -> Self {
+        Self { every, last: None }
+    }
+
+    /// Whether to check now, `now` after the run began (and if so, counts it as done).
+    pub fn due(&mut self, now: std::time::Duration) -> bool {
+        let due = self.last.is_none_or(|l| now.saturating_sub(l) >= self.every);
+        if due {
+            self.last = Some(now);
+        }
+        due
     }
 }
 
@@ -537,6 +594,7 @@ impl FaultRun {
         use FaultAction as F;
         let k = self.f.step;
         let est = msg::ESTIMATOR_ID;
+        let rec = msg::RECORDER_ID;
         let pid = self.pid.unwrap_or(0);
         match (self.stage, self.f.action, self.f.node) {
             (Stage::Done, ..) => {}
@@ -546,6 +604,11 @@ impl FaultRun {
             }
             (Stage::Start, F::Kill, NodeRef::Agent(a)) => self.signal(a, m.agent_pid(a as usize), Sig::Kill),
             (Stage::Start, F::Kill, NodeRef::Estimator) => self.signal(est, m.estimator_pid, Sig::Kill),
+            // Only a recorder the world waits for: a recorder it does not expect records
+            // nothing of the run's end anyway.
+            (Stage::Start, F::Kill, NodeRef::Recorder) => self.signal(rec, m.recorder_to_probe(), Sig::Kill),
+            // Validation refuses every other fault of the recorder.
+            (Stage::Start, _, NodeRef::Recorder) if self.f.action != F::Drop => self.fail(rec, 0),
             (Stage::Start, F::Stop, NodeRef::Agent(a)) => self.signal(a, m.agent_pid(a as usize), Sig::Stop),
             (Stage::Start, F::Continue, NodeRef::Agent(a)) => self.signal(a, m.agent_pid(a as usize), Sig::Continue),
             (Stage::Start, F::Stop | F::Continue, NodeRef::Estimator) => {
@@ -577,17 +640,19 @@ impl FaultRun {
                 let id = match node {
                     NodeRef::Agent(a) => a,
                     NodeRef::Estimator => est,
+                    NodeRef::Recorder => rec,
                 };
                 self.emit(event_kind::FAULT_EXECUTED, id, 0);
                 self.stage = Stage::Done;
             }
 
             (Stage::Signalled, _, NodeRef::Agent(a)) if !ok => self.fail(a, 0),
-            (Stage::Signalled, F::Kill, NodeRef::Agent(_)) | (Stage::Signalled, F::Kill, NodeRef::Estimator) if ok => {
+            (Stage::Signalled, F::Kill, NodeRef::Agent(_) | NodeRef::Estimator | NodeRef::Recorder) if ok => {
                 // A stopped process dies on SIGKILL too.
                 self.then(Stage::Died, Action::AwaitDeath { pid });
             }
             (Stage::Signalled, F::Kill, NodeRef::Estimator) => self.fail(est, 0),
+            (Stage::Signalled, F::Kill, NodeRef::Recorder) => self.fail(rec, 0),
             (Stage::Signalled, F::Stop | F::Continue, NodeRef::Estimator) => self.advance_estimator_signal(m, ok),
             (Stage::Signalled, F::Stop, NodeRef::Agent(a)) => {
                 m.set_status(a, Status::Stopped);
@@ -616,6 +681,13 @@ impl FaultRun {
                 m.estimator_live = false;
                 self.emit(event_kind::FAULT_EXECUTED, est, pid);
                 self.emit(event_kind::ESTIMATOR_LOST, est, pid);
+                self.stage = Stage::Done;
+            }
+            (Stage::Died, F::Kill, NodeRef::Recorder) => {
+                m.recorder_live = false;
+                m.recorder_lost = true;
+                self.emit(event_kind::FAULT_EXECUTED, rec, pid);
+                self.emit(event_kind::RECORDER_LOST, rec, pid);
                 self.stage = Stage::Done;
             }
 

@@ -160,6 +160,8 @@ pub enum NodeRef {
     Agent(u32),
     /// The estimator.
     Estimator,
+    /// The recorder (only `kill`: the world then stops the run, `docs/cli.md`).
+    Recorder,
 }
 
 impl std::fmt::Display for NodeRef {
@@ -167,6 +169,7 @@ impl std::fmt::Display for NodeRef {
         match self {
             NodeRef::Agent(i) => write!(f, "agent:{i}"),
             NodeRef::Estimator => f.write_str("estimator"),
+            NodeRef::Recorder => f.write_str("recorder"),
         }
     }
 }
@@ -174,13 +177,15 @@ impl std::fmt::Display for NodeRef {
 impl std::str::FromStr for NodeRef {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        if s == "estimator" {
-            return Ok(NodeRef::Estimator);
+        match s {
+            "estimator" => return Ok(NodeRef::Estimator),
+            "recorder" => return Ok(NodeRef::Recorder),
+            _ => {}
         }
         match s.strip_prefix("agent:").map(str::parse::<u32>) {
             Some(Ok(i)) => Ok(NodeRef::Agent(i)),
             _ => Err(format!(
-                "{s:?} is not a node: use \"agent:I\" (0-based) or \"estimator\""
+                "{s:?} is not a node: use \"agent:I\" (0-based), \"estimator\" or \"recorder\""
             )),
         }
     }
@@ -574,6 +579,15 @@ impl Scenario {
                     "the estimator can be killed, stopped and continued only".into(),
                 );
             }
+            // The world never outruns the recorder (no telemetry sample is overwritten), so a
+            // stopped recorder would hold the lockstep, and the planned `continue` could never
+            // come: the recorder can only die.
+            if f.node == NodeRef::Recorder && f.action != FaultAction::Kill {
+                bad(
+                    &p("action"),
+                    "the recorder can be killed only (the run then stops, outcome recorder_lost)".into(),
+                );
+            }
             if f.action == FaultAction::Drop {
                 if !(f.share.is_finite() && (0.0..=1.0).contains(&f.share)) {
                     bad(&p("share"), format!("must be in [0, 1], got {}", f.share));
@@ -799,6 +813,8 @@ mod tests {
         let f = parse_fault_spec("60:drop:agent:1:0.3:50").unwrap();
         assert_eq!((f.share, f.duration), (0.3, 50.0));
         assert_eq!(parse_fault_spec("50:kill:estimator").unwrap().node, NodeRef::Estimator);
+        assert_eq!(parse_fault_spec("50:kill:recorder").unwrap().node, NodeRef::Recorder);
+        assert!(parse_fault_spec("50:kill:recorder:1").is_err());
         assert!(parse_fault_spec("x:kill:agent:1").is_err());
         assert!(parse_fault_spec("1:explode:agent:1").is_err());
         // Only a drop has a share and a duration; a kill that names them would ignore them.
@@ -811,6 +827,32 @@ mod tests {
             assert!(e.contains("only a drop"), "{spec}: {e}");
         }
         assert!(parse_fault_spec("1:drop:agent:1:0.5:x").is_err());
+    }
+
+    /// The recorder can be killed (the soak kills it); any other fault of it is refused by
+    /// name, as the estimator's restart is.
+    #[test]
+    fn the_recorder_can_be_killed_only() {
+        let mut s = load(embedded("paper").unwrap()).unwrap();
+        for spec in [
+            "10:kill:recorder",
+            "20:stop:recorder",
+            "30:continue:recorder",
+            "40:drop:recorder",
+        ] {
+            s.faults.push(parse_fault_spec(spec).unwrap());
+        }
+        let e = s.validate().unwrap_err();
+        let paths: Vec<&str> = e.issues.iter().map(|i| i.path.as_str()).collect();
+        assert_eq!(
+            paths,
+            ["faults[1].action", "faults[2].action", "faults[3].action"],
+            "{e:?}"
+        );
+        s.faults.truncate(1);
+        assert!(s.validate().is_ok());
+        let toml = "[[faults]]\nat = 10.0\naction = \"kill\"\nnode = \"recorder\"\n";
+        assert_eq!(parse(toml).unwrap().faults[0].node, NodeRef::Recorder);
     }
 
     #[test]

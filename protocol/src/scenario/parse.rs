@@ -297,7 +297,7 @@ pub fn parse_all(text: &str) -> Result<(Scenario, Vec<Issue>), ScenarioError> {
 }
 
 /// Parses a `--fault` command-line spec: `AT:ACTION:NODE[:SHARE:DURATION]`, e.g.
-/// `120:kill:agent:2`, `50:kill:estimator`, `60:drop:agent:1:0.2:100`.
+/// `120:kill:agent:2`, `50:kill:estimator`, `80:kill:recorder`, `60:drop:agent:1:0.2:100`.
 ///
 /// # Errors
 /// A message naming the malformed part.
@@ -492,7 +492,10 @@ impl Reader {
     fn node(&mut self, t: &toml::Table, prefix: &str, key: &str) -> NodeRef {
         match t.get(key) {
             None => {
-                self.bad(join(prefix, key), "is required (\"agent:I\" or \"estimator\")".into());
+                self.bad(
+                    join(prefix, key),
+                    "is required (\"agent:I\", \"estimator\" or \"recorder\")".into(),
+                );
                 NodeRef::Estimator
             }
             Some(toml::Value::String(s)) => s.parse().unwrap_or_else(|e: String| {

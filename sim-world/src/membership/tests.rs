@@ -374,7 +374,8 @@ fn flow_partners_that_die_or_fall_silent_are_not_waited_for() {
         ev(event_kind::ESTIMATOR_LOST, EST, u32::MAX, 200)
     );
     assert!(!m.estimator_live());
-    m.recorder_died();
+    assert!(!m.recorder_lost());
+    m.recorder_died(5);
     assert!(!m.recorder_live());
     let mut m = started();
     m.estimator_silent();
@@ -412,4 +413,73 @@ fn a_silent_agent_in_realtime_is_excluded_after_the_deadline() {
     );
     assert_eq!(m.status(1), Status::Alive);
     assert!(m.realtime_overdue(all, 3).is_empty());
+}
+
+const REC: u32 = msg::RECORDER_ID;
+
+/// The recorder's death stops the run (issue 21, item 4: the world used to run every step
+/// unrecorded): found dead, it is lost once, with its event, and no longer probed.
+#[test]
+fn a_dead_recorder_stops_the_run() {
+    let mut m = started();
+    assert_eq!(m.recorder_to_probe(), Some(300));
+    let a = m.recorder_died(42);
+    assert!(m.recorder_lost() && !m.recorder_live());
+    assert_eq!(a[0], Action::CleanupDeadNodes);
+    assert!(matches!(&a[1], Action::Log(l) if l.contains("pid 300") && l.contains("step 42")));
+    assert_eq!(a[2], ev(event_kind::RECORDER_LOST, REC, u32::MAX, 300));
+    assert_eq!(m.recorder_to_probe(), None);
+    assert!(m.recorder_died(43).is_empty(), "reported once");
+    // The agents are untouched: the world stops because nothing would be recorded.
+    assert_eq!(m.alive_mask(), 0b1111);
+    // A world that does not wait for a recorder neither probes nor stops for one.
+    let mut m = Membership::new(1, StepKind::Full, false, false);
+    m.hello(&hello(role::RECORDER, REC, 300, StepKind::Full));
+    assert_eq!(m.recorder_to_probe(), None);
+    assert!(m.recorder_died(1).is_empty() && !m.recorder_lost());
+}
+
+/// A planned kill of the recorder: SIGKILL, wait for the death, then the run stops.
+#[test]
+fn a_planned_kill_of_the_recorder_stops_the_run() {
+    let mut m = started();
+    let a = execute(&mut m, planned(3, 7, FaultAction::Kill, NodeRef::Recorder), |_, _| true);
+    assert_eq!(
+        a,
+        [
+            Action::Signal {
+                pid: 300,
+                signal: Sig::Kill
+            },
+            Action::AwaitDeath { pid: 300 },
+            ev(event_kind::FAULT_EXECUTED, REC, 3, 300),
+            ev(event_kind::RECORDER_LOST, REC, 3, 300),
+        ]
+    );
+    assert!(m.recorder_lost() && !m.recorder_live());
+    // A signal that cannot be delivered fails the fault, and the run goes on recorded.
+    let mut m = started();
+    let a = execute(&mut m, planned(0, 7, FaultAction::Kill, NodeRef::Recorder), |_, _| {
+        false
+    });
+    assert_eq!(a.last(), Some(&ev(event_kind::FAULT_FAILED, REC, 0, 0)));
+    assert!(!m.recorder_lost() && m.recorder_live());
+    // Other faults of the recorder (validation refuses them) do nothing but fail.
+    let a = execute(&mut m, planned(1, 8, FaultAction::Stop, NodeRef::Recorder), |_, _| true);
+    assert_eq!(a, [ev(event_kind::FAULT_FAILED, REC, 1, 0)]);
+    assert!(m.recorder_live());
+}
+
+/// The recorder is checked at once, then at most once per period, whatever the step rate.
+#[test]
+fn the_recorder_watch_checks_at_most_once_per_period() {
+    use std::time::Duration;
+    let ms = Duration::from_millis;
+    let mut w = RecorderWatch::new(ms(200));
+    assert!(w.due(ms(0)));
+    assert!(!w.due(ms(1)) && !w.due(ms(199)));
+    assert!(w.due(ms(200)));
+    assert!(!w.due(ms(300)));
+    // A long step (realtime, a wait for a hung agent): the next step checks.
+    assert!(w.due(ms(5000)));
 }

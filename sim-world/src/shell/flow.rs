@@ -62,7 +62,23 @@ impl<P: Physics> Shell<P> {
         }
     }
 
-    /// Keeps the recorder within its window so that no telemetry sample is overwritten.
+    /// Whether the recorder the world waits for died: checked at most once per
+    /// [`RecorderWatch::EVERY`](crate::membership::RecorderWatch) (`run_t0` is the run's
+    /// start). A dead one is lost ([`crate::membership::Membership::recorder_died`]) and the
+    /// run stops.
+    pub(super) fn watch_recorder(&mut self, run_t0: Instant) -> bool {
+        if let Some(pid) = self.members.recorder_to_probe()
+            && self.recorder_watch.due(run_t0.elapsed())
+            && service::pid_has_dead_node(&self.run, pid).unwrap_or(false)
+        {
+            let actions = self.members.recorder_died(self.world.step());
+            self.execute_all(actions);
+        }
+        self.members.recorder_lost()
+    }
+
+    /// Keeps the recorder within its window so that no telemetry sample is overwritten. A
+    /// recorder found dead meanwhile is lost (the caller stops the run).
     pub(super) fn flow_control(&mut self) -> bool {
         if !self.estimator_flow() {
             return false;
@@ -89,7 +105,7 @@ impl<P: Physics> Shell<P> {
                 && let Some(pid) = self.members.recorder_pid()
                 && service::pid_has_dead_node(&self.run, pid).unwrap_or(false)
             {
-                let actions = self.members.recorder_died();
+                let actions = self.members.recorder_died(k);
                 self.execute_all(actions);
                 return true;
             }

@@ -46,7 +46,7 @@ use standoff_protocol::service::{self, Ipc, Qos, RunId, ServiceError, Wake};
 use standoff_protocol::timing::{self, StepTiming};
 
 use crate::fault_plan::FaultPlan;
-use crate::membership::{Action, HelloCounts, Membership, Status};
+use crate::membership::{Action, HelloCounts, Membership, RecorderWatch, Status};
 use crate::physics::{NullWorld, Physics};
 use crate::relay::{Kept, RelayBuffer};
 use crate::world::World;
@@ -123,7 +123,8 @@ pub fn step_name(k: StepKind) -> &'static str {
 }
 
 /// Runs the world of `scenario` under `run` to the end, with the step `expect.step` names.
-/// Returns how the run ended: [`Exit::Ok`], [`Exit::NoAgents`] or [`Exit::Interrupted`].
+/// Returns how the run ended: [`Exit::Ok`], [`Exit::NoAgents`], [`Exit::Interrupted`] or
+/// [`Exit::RecorderLost`] (the recorder it waits for died: the run stops at that step).
 ///
 /// # Errors
 /// [`WorldError`] for iceoryx2 failures and start-up timeouts.
@@ -152,6 +153,7 @@ fn run_with<P: Physics>(run: &RunId, scenario: &Scenario, expect: Expect) -> Res
         plan: FaultPlan::new(scenario),
         last: vec![None; n],
         recorder_step: None,
+        recorder_watch: RecorderWatch::new(RecorderWatch::EVERY),
         estimator_step: None,
         timing: expect.timing,
         deadline: Duration::from_millis(scenario.timing.deadline_ms),
@@ -188,6 +190,8 @@ struct Shell<P: Physics> {
     /// Per agent, its last `State` (its command, estimate and phase for the telemetry).
     last: Vec<Option<State>>,
     recorder_step: Option<u64>,
+    /// When to check the recorder for death next.
+    recorder_watch: RecorderWatch,
     estimator_step: Option<u64>,
     timing: Option<std::path::PathBuf>,
     deadline: Duration,
@@ -509,6 +513,11 @@ impl<P: Physics> Shell<P> {
             // Roles started by hand after us receive the scenario's history on this call.
             let _ = self.p.scenario.update_connections();
             self.execute_faults();
+            // A dead recorder (killed by plan or from outside) stops the run before this
+            // step goes out: nothing of it would be recorded.
+            if self.watch_recorder(t_start) {
+                return Exit::RecorderLost;
+            }
             self.admit_rejoiners();
             let mask = self.members.alive_mask();
             if mask == 0 {
@@ -536,6 +545,9 @@ impl<P: Physics> Shell<P> {
             self.publish_telemetry();
             if !self.flow_control() || service::termination_requested() {
                 return Exit::Interrupted;
+            }
+            if self.members.recorder_lost() {
+                return Exit::RecorderLost;
             }
             let last = k >= steps;
             if !last {
@@ -673,6 +685,7 @@ impl<P: Physics> Shell<P> {
         let reason = match code {
             Exit::Ok => stop_reason::FINISHED,
             Exit::NoAgents => stop_reason::NO_AGENTS,
+            Exit::RecorderLost => stop_reason::RECORDER_LOST,
             _ => stop_reason::TERMINATED,
         };
         self.tick(tick_kind::STOP, self.members.alive_mask(), 0, reason);
