@@ -154,6 +154,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i3
         }
         if let Some(step) = done_step {
             report_progress(&progress, &wake_flow, step);
+            sink.flush_batch()?;
         }
         while let Ok(Some(t)) = track.receive() {
             any = true;
@@ -211,6 +212,10 @@ pub(crate) trait Sink {
     fn event(&mut self, e: &WorldEvent) -> Result<()>;
     /// One tick of the world's clock.
     fn tick(&mut self, t: &Tick) -> Result<()>;
+    /// The end of a batch of rows: what the CSV files hold goes out to them (one write each
+    /// per batch, not per line), so a killed recorder loses no more than the batch it was
+    /// reading (and what `run.mcap` holds in its open chunk).
+    fn flush_batch(&mut self) -> Result<()>;
     /// The end of the run: flush, finalize, summarize.
     fn finish(self: Box<Self>, run: &RunId, outcome: &str, s: &Scenario) -> Result<()>;
 }
@@ -230,6 +235,9 @@ impl Sink for NullSink {
         Ok(())
     }
     fn tick(&mut self, _: &Tick) -> Result<()> {
+        Ok(())
+    }
+    fn flush_batch(&mut self) -> Result<()> {
         Ok(())
     }
     fn finish(self: Box<Self>, _: &RunId, _: &str, _: &Scenario) -> Result<()> {
@@ -330,6 +338,10 @@ impl Sink for Recording {
 
     fn tick(&mut self, t: &Tick) -> Result<()> {
         self.mcap.write("/tick", t.t, t)
+    }
+
+    fn flush_batch(&mut self) -> Result<()> {
+        self.files.flush().context("writing the CSV files")
     }
 
     fn finish(mut self: Box<Self>, run: &RunId, outcome: &str, s: &Scenario) -> Result<()> {

@@ -430,9 +430,7 @@ impl Membership {
         let pid = self.recorder_pid.unwrap_or(0);
         vec![
             Action::CleanupDeadNodes,
-            Action::Log(format!(
-                "the recorder (pid {pid}) died at step {k}; stopping the run (nothing after it would be recorded)"
-            )),
+            recorder_lost_log(&format!("pid {pid}"), k),
             Action::Event(event(event_kind::RECORDER_LOST, msg::RECORDER_ID, u32::MAX, pid)),
         ]
     }
@@ -500,6 +498,13 @@ impl RecorderWatch {
         }
         due
     }
+}
+
+/// The world's one line about the recorder's death (`who` names its process).
+fn recorder_lost_log(who: &str, k: u64) -> Action {
+    Action::Log(format!(
+        "the recorder ({who}) died at step {k}; stopping the run (nothing after it would be recorded)"
+    ))
 }
 
 fn event(kind: u32, node: u32, fault: u32, detail: u32) -> Event {
@@ -686,6 +691,8 @@ impl FaultRun {
             (Stage::Died, F::Kill, NodeRef::Recorder) => {
                 m.recorder_live = false;
                 m.recorder_lost = true;
+                self.queue
+                    .push_back(recorder_lost_log(&format!("pid {pid}, killed as planned"), k));
                 self.emit(event_kind::FAULT_EXECUTED, rec, pid);
                 self.emit(event_kind::RECORDER_LOST, rec, pid);
                 self.stage = Stage::Done;

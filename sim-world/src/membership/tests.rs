@@ -452,6 +452,10 @@ fn a_planned_kill_of_the_recorder_stops_the_run() {
                 signal: Sig::Kill
             },
             Action::AwaitDeath { pid: 300 },
+            Action::Log(
+                "the recorder (pid 300, killed as planned) died at step 7; stopping the run (nothing after it would be recorded)"
+                    .into()
+            ),
             ev(event_kind::FAULT_EXECUTED, REC, 3, 300),
             ev(event_kind::RECORDER_LOST, REC, 3, 300),
         ]
