@@ -105,7 +105,8 @@ pub struct ScenarioArgs {
     /// Replace the robots by N copies of the first, turned about the target (position and heading).
     #[arg(long)]
     pub agents: Option<usize>,
-    /// Add a fault: AT:ACTION:NODE[:SHARE:DURATION], e.g. 120:kill:agent:2 (repeatable).
+    /// Add a fault: AT:ACTION:NODE[:SHARE:DURATION], e.g. 120:kill:agent:2 or
+    /// 200:kill:recorder (repeatable; NODE: agent:I, estimator, recorder).
     #[arg(long = "fault")]
     pub faults: Vec<String>,
     /// Override the simulated duration, s.
