@@ -1,7 +1,8 @@
 //! The recorder process: writes every telemetry row, track and event it receives, reports its
 //! progress so the world never outruns it (no sample is overwritten), and writes `summary.json`
 //! when the world stops, or when the world vanishes (then with the rows it has). The files'
-//! columns and their writer are [`crate::telemetry`]'s.
+//! columns and their writer are [`crate::telemetry`]'s. A killed recorder cannot finish its
+//! files: the launcher completes what reached them ([`crate::salvage`]).
 
 use std::fs::File;
 use std::io::{BufWriter, Write as _};

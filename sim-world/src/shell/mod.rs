@@ -1,5 +1,6 @@
 //! The world process: owns the lockstep clock, publishes observations, collects answers,
-//! executes the fault plan, notices dead or hung agents, and integrates the truth.
+//! executes the fault plan, notices dead or hung agents, and integrates the truth. A dead
+//! recorder stops the run (`Exit::RecorderLost`): nothing after it would be recorded.
 //!
 //! Only this shell touches iceoryx2, signals and the wall clock. What it steps is a
 //! [`Physics`]: the truth ([`World`]) or the null step's [`NullWorld`], chosen once from
