@@ -18,17 +18,19 @@ both_latencies!(
     a_recorder_killed_in_realtime_stops_the_run,
 );
 
-/// The step at which the world says it stopped for the recorder's death.
+/// The step at which the world says it stopped for the recorder's death. Searched for in the
+/// whole of stderr, not at a line's start: the roles share the launcher's stderr, and another
+/// role's line can begin in the middle of the world's (the world writes its prefix apart).
 fn stop_step(stderr: &str) -> u64 {
-    let line = stderr
-        .lines()
-        .find(|l| l.starts_with("world: the recorder") && l.contains("stopping the run"))
-        .unwrap_or_else(|| panic!("the world says it stopped for the recorder:\n{stderr}"));
-    line.split("died at step ")
-        .nth(1)
-        .and_then(|r| r.split(';').next())
-        .and_then(|k| k.parse().ok())
-        .unwrap_or_else(|| panic!("a step in {line:?}"))
+    stderr
+        .split("the recorder (")
+        .skip(1)
+        .find_map(|rest| {
+            let (_, after) = rest.split_once(") died at step ")?;
+            let (k, tail) = after.split_once(';')?;
+            tail.starts_with(" stopping the run").then(|| k.parse().ok())?
+        })
+        .unwrap_or_else(|| panic!("the world says at which step it stopped for the recorder:\n{stderr}"))
 }
 
 /// Starts a swarm, kills its recorder with SIGKILL `after` the world appeared, and waits for
