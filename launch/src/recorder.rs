@@ -1,7 +1,8 @@
 //! The recorder process: writes every telemetry row, track and event it receives, reports its
 //! progress so the world never outruns it (no sample is overwritten), and writes `summary.json`
 //! when the world stops, or when the world vanishes (then with the rows it has). The files'
-//! columns and their writer are [`crate::telemetry`]'s.
+//! columns and their writer are [`crate::telemetry`]'s. A killed recorder cannot finish its
+//! files: the launcher completes what reached them ([`crate::salvage`]).
 
 use std::fs::File;
 use std::io::{BufWriter, Write as _};
@@ -23,8 +24,13 @@ use standoff_protocol::topic;
 use crate::report::{self, Accumulator};
 use crate::telemetry::RowFormatter;
 
-/// Buffer of every recorder file: the recorder writes a batch of rows at a time.
+/// Buffer of every recorder file: the recorder writes a batch of rows at a time. A killed
+/// recorder loses what its buffers hold; the launcher completes what reached the files
+/// ([`crate::salvage`]).
 const FILE_BUFFER: usize = 1 << 20;
+
+/// The columns of `events.csv`.
+pub const EVENTS_HEADER: [&str; 6] = ["t", "step", "kind", "node", "fault", "detail"];
 
 struct Files {
     /// Written line by line ([`RowFormatter`]), as `tracks`.
@@ -47,7 +53,7 @@ impl Files {
         let mut tracks = create("track.csv")?;
         tracks.write_all(fmt.track_header())?;
         let mut events = open("events.csv")?;
-        events.write_record(["t", "step", "kind", "node", "fault", "detail"])?;
+        events.write_record(EVENTS_HEADER)?;
         Ok(Self {
             telemetry,
             tracks,
@@ -149,6 +155,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i3
         }
         if let Some(step) = done_step {
             report_progress(&progress, &wake_flow, step);
+            sink.flush_batch()?;
         }
         while let Ok(Some(t)) = track.receive() {
             any = true;
@@ -173,6 +180,8 @@ pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i3
                 outcome = match t.reason {
                     stop_reason::FINISHED => "finished",
                     stop_reason::NO_AGENTS => "no_agents",
+                    // Only a second recorder, not the one the world waited for, can read it.
+                    stop_reason::RECORDER_LOST => crate::salvage::OUTCOME,
                     _ => "terminated",
                 };
                 // Everything sent before STOP is queued (the world sends STOP after the
@@ -195,7 +204,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i3
 }
 
 /// Where the recorder puts what it receives: the run's files, or nowhere (the null step).
-trait Sink {
+pub(crate) trait Sink {
     /// One step's telemetry slice.
     fn rows(&mut self, rows: &[TelemetryRow]) -> Result<()>;
     /// One estimator track.
@@ -204,6 +213,10 @@ trait Sink {
     fn event(&mut self, e: &WorldEvent) -> Result<()>;
     /// One tick of the world's clock.
     fn tick(&mut self, t: &Tick) -> Result<()>;
+    /// The end of a batch of rows: what the CSV files hold goes out to them (one write each
+    /// per batch, not per line), so a killed recorder loses no more than the batch it was
+    /// reading (and what `run.mcap` holds in its open chunk).
+    fn flush_batch(&mut self) -> Result<()>;
     /// The end of the run: flush, finalize, summarize.
     fn finish(self: Box<Self>, run: &RunId, outcome: &str, s: &Scenario) -> Result<()>;
 }
@@ -225,13 +238,16 @@ impl Sink for NullSink {
     fn tick(&mut self, _: &Tick) -> Result<()> {
         Ok(())
     }
+    fn flush_batch(&mut self) -> Result<()> {
+        Ok(())
+    }
     fn finish(self: Box<Self>, _: &RunId, _: &str, _: &Scenario) -> Result<()> {
         Ok(())
     }
 }
 
 /// The real sink: `telemetry.csv`, `track.csv`, `events.csv`, `run.mcap` and `summary.json`.
-struct Recording {
+pub(crate) struct Recording {
     out: PathBuf,
     files: Files,
     fmt: RowFormatter,
@@ -244,7 +260,7 @@ struct Recording {
 }
 
 impl Recording {
-    fn create(out: &Path, s: &Scenario) -> Result<Self> {
+    pub(crate) fn create(out: &Path, s: &Scenario) -> Result<Self> {
         let mut mcap = crate::mcap_log::McapLog::create(out)?;
         mcap.write("/scenario", 0.0, s)?;
         Ok(Self {
@@ -313,6 +329,9 @@ impl Sink for Recording {
             },
             e.detail.to_string(),
         ])?;
+        // Events are few and tell what happened: each reaches the file at once, so a killed
+        // recorder leaves every event it received (rows and tracks wait for a full buffer).
+        self.files.events.flush()?;
         self.mcap.write("/events", e.t, e)?;
         self.acc.add_event(*e);
         Ok(())
@@ -320,6 +339,10 @@ impl Sink for Recording {
 
     fn tick(&mut self, t: &Tick) -> Result<()> {
         self.mcap.write("/tick", t.t, t)
+    }
+
+    fn flush_batch(&mut self) -> Result<()> {
+        self.files.flush().context("writing the CSV files")
     }
 
     fn finish(mut self: Box<Self>, run: &RunId, outcome: &str, s: &Scenario) -> Result<()> {

@@ -11,7 +11,7 @@ use standoff_protocol::scenario::{FaultAction, Scenario};
 
 use std::path::Path;
 
-use crate::telemetry::{TrackColumn, row_dm, row_separation};
+use crate::telemetry::{row_dm, row_separation};
 
 /// Start of the settled window, s.
 pub const SETTLE_T: f64 = 100.0;
@@ -86,7 +86,9 @@ pub struct Summary {
     pub format: u32,
     /// Run id.
     pub run: String,
-    /// Why the run ended: `finished`, `terminated`, `no_agents`, `world_lost`.
+    /// Why the run ended: `finished`, `terminated`, `no_agents`, `world_lost`,
+    /// `recorder_lost` (the recorder died; the run stopped early and the launcher completed
+    /// its files: [`crate::salvage`]).
     pub outcome: String,
     /// r_d of the loiter pattern (M carries the scale; erratum 4).
     #[serde(deserialize_with = "de_f64")]
@@ -341,42 +343,29 @@ impl Accumulator {
     }
 }
 
-/// A readable name of an event kind.
-pub fn event_name(kind: u32) -> &'static str {
-    match kind {
-        event_kind::FAULT_EXECUTED => "fault_executed",
-        event_kind::AGENT_LOST => "agent_lost",
-        event_kind::AGENT_UNRESPONSIVE => "agent_unresponsive",
-        event_kind::AGENT_JOINED => "agent_joined",
-        event_kind::FAULT_FAILED => "fault_failed",
-        event_kind::ESTIMATOR_LOST => "estimator_lost",
-        event_kind::IMPOSTOR => "impostor",
-        _ => "unknown",
-    }
-}
-
-/// Every event kind, in the order of [`event_kind`].
-const EVENT_KINDS: [u32; 6] = [
-    event_kind::FAULT_EXECUTED,
-    event_kind::AGENT_LOST,
-    event_kind::AGENT_UNRESPONSIVE,
-    event_kind::AGENT_JOINED,
-    event_kind::FAULT_FAILED,
-    event_kind::ESTIMATOR_LOST,
+/// Every event kind with its name in `events.csv`, the summary and the table.
+const EVENT_NAMES: [(u32, &str); 8] = [
+    (event_kind::FAULT_EXECUTED, "fault_executed"),
+    (event_kind::AGENT_LOST, "agent_lost"),
+    (event_kind::AGENT_UNRESPONSIVE, "agent_unresponsive"),
+    (event_kind::AGENT_JOINED, "agent_joined"),
+    (event_kind::FAULT_FAILED, "fault_failed"),
+    (event_kind::ESTIMATOR_LOST, "estimator_lost"),
+    (event_kind::RECORDER_LOST, "recorder_lost"),
+    (event_kind::IMPOSTOR, "impostor"),
 ];
 
-/// The event kind [`event_name`] calls `name`, if any.
-pub fn event_kind_of(name: &str) -> Option<u32> {
-    EVENT_KINDS.into_iter().find(|&k| event_name(k) == name)
+/// A readable name of an event kind.
+pub fn event_name(kind: u32) -> &'static str {
+    EVENT_NAMES
+        .iter()
+        .find(|(k, _)| *k == kind)
+        .map_or("unknown", |(_, n)| n)
 }
 
-/// The node id [`node_name`] writes as `name`, if any.
-pub fn node_id_of(name: &str) -> Option<u32> {
-    match name {
-        "estimator" => Some(standoff_protocol::msg::ESTIMATOR_ID),
-        "recorder" => Some(standoff_protocol::msg::RECORDER_ID),
-        _ => name.strip_prefix("agent:")?.parse().ok(),
-    }
+/// The event kind called `name` ([`event_name`] read back), if it is one.
+pub fn event_kind_of(name: &str) -> Option<u32> {
+    EVENT_NAMES.iter().find(|(_, n)| *n == name).map(|(k, _)| *k)
 }
 
 /// A node id as text.
@@ -385,6 +374,15 @@ pub fn node_name(id: u32) -> String {
         standoff_protocol::msg::ESTIMATOR_ID => "estimator".into(),
         standoff_protocol::msg::RECORDER_ID => "recorder".into(),
         i => format!("agent:{i}"),
+    }
+}
+
+/// The node id a [`node_name`] names, if it names one.
+pub fn node_id_of(name: &str) -> Option<u32> {
+    match name {
+        "estimator" => Some(standoff_protocol::msg::ESTIMATOR_ID),
+        "recorder" => Some(standoff_protocol::msg::RECORDER_ID),
+        _ => name.strip_prefix("agent:")?.parse().ok(),
     }
 }
 
@@ -407,77 +405,21 @@ fn event_summary(e: &WorldEvent) -> EventSummary {
 /// # Errors
 /// A missing or malformed file, row or field, named with the file and line.
 pub fn summary_from_files(dir: &Path, run: &str, outcome: &str, s: &Scenario) -> anyhow::Result<Summary> {
-    use anyhow::{Context as _, anyhow};
-    let mut acc = Accumulator::new(s);
-    // The truth of every step, for scoring the tracks: (target x, target y, t).
-    let mut truth = std::collections::BTreeMap::new();
-    let mut rdr = crate::telemetry::Reader::open(&dir.join("telemetry.csv"))?;
-    let mut step_rows: Vec<TelemetryRow> = Vec::new();
-    for rec in rdr.records() {
-        let row = rec?.telemetry_row()?;
-        if step_rows.first().is_some_and(|r| r.step != row.step) {
-            acc.add_step(&step_rows);
-            step_rows.clear();
-        }
-        truth.entry(row.step).or_insert([row.target[0], row.target[1], row.t]);
-        step_rows.push(row);
+    let (summary, cut) = crate::salvage::summarize(
+        &dir.join("telemetry.csv"),
+        &dir.join("track.csv"),
+        &dir.join("events.csv"),
+        run,
+        outcome,
+        s,
+    )?;
+    match cut {
+        None => Ok(summary),
+        Some(byte) => anyhow::bail!(
+            "{}: its last step (from byte {byte}) lacks some agent's row",
+            dir.join("telemetry.csv").display()
+        ),
     }
-    acc.add_step(&step_rows);
-
-    let track_path = dir.join("track.csv");
-    let mut tracks =
-        csv::Reader::from_path(&track_path).with_context(|| format!("opening {}", track_path.display()))?;
-    let header = tracks.headers()?.clone();
-    let col = |c: TrackColumn| {
-        header
-            .iter()
-            .position(|h| h.trim() == c.name())
-            .ok_or_else(|| anyhow!("{}: no column {}", track_path.display(), c.name()))
-    };
-    let (step_i, x_i, y_i) = (
-        col(TrackColumn::Step)?,
-        col(TrackColumn::EstX)?,
-        col(TrackColumn::EstY)?,
-    );
-    for (i, rec) in tracks.records().enumerate() {
-        let place = || format!("{}: line {}", track_path.display(), i + 2);
-        let rec = rec.with_context(place)?;
-        let field = |j: usize| rec.get(j).map(str::trim).unwrap_or("");
-        let step: u64 = field(step_i).parse().with_context(place)?;
-        let est: [f64; 2] = [
-            field(x_i).parse().with_context(place)?,
-            field(y_i).parse().with_context(place)?,
-        ];
-        // The recorder writes a track only once its step's truth has arrived.
-        let tr = truth
-            .get(&step)
-            .ok_or_else(|| anyhow!("{}: a track of step {step}, which has no telemetry", place()))?;
-        acc.add_track(est, [tr[0], tr[1]], tr[2]);
-    }
-
-    let events_path = dir.join("events.csv");
-    let mut events =
-        csv::Reader::from_path(&events_path).with_context(|| format!("opening {}", events_path.display()))?;
-    for (i, rec) in events
-        .deserialize::<(f64, u64, String, String, String, u32)>()
-        .enumerate()
-    {
-        let place = || format!("{}: line {}", events_path.display(), i + 2);
-        let (t, step, kind, node, fault, detail) = rec.with_context(place)?;
-        acc.add_event(WorldEvent {
-            step,
-            t,
-            kind: event_kind_of(&kind).ok_or_else(|| anyhow!("{}: unknown event kind {kind:?}", place()))?,
-            node: node_id_of(&node).ok_or_else(|| anyhow!("{}: unknown node {node:?}", place()))?,
-            fault: if fault.is_empty() {
-                u32::MAX
-            } else {
-                fault.parse().with_context(place)?
-            },
-            detail,
-        });
-    }
-    Ok(acc.finish(run, outcome, s))
 }
 
 /// `v` with `prec` decimals and its unit, or "n/a" when there is no value (a run shorter than
@@ -543,7 +485,29 @@ pub fn table(s: &Summary, wall_s: f64) -> String {
 
 #[cfg(test)]
 mod table_tests {
-    use super::fixed;
+    use super::*;
+
+    /// `events.csv` names kinds and nodes; the names read back as what was written.
+    #[test]
+    fn event_and_node_names_read_back() {
+        for (k, n) in EVENT_NAMES {
+            assert_eq!(event_name(k), n);
+            assert_eq!(event_kind_of(n), Some(k));
+        }
+        assert_eq!(event_name(999), "unknown");
+        assert_eq!(event_kind_of("unknown"), None);
+        for id in [
+            0,
+            7,
+            63,
+            standoff_protocol::msg::ESTIMATOR_ID,
+            standoff_protocol::msg::RECORDER_ID,
+        ] {
+            assert_eq!(node_id_of(&node_name(id)), Some(id));
+        }
+        assert_eq!(node_id_of("agent:x"), None);
+        assert_eq!(node_id_of("world"), None);
+    }
 
     #[test]
     fn a_missing_figure_reads_n_a_and_a_present_one_keeps_its_digits() {
@@ -671,22 +635,5 @@ mod rederive_tests {
         let short = summary_from_files(dir.path(), "r", "finished", &s).unwrap();
         assert_eq!((short.steps, short.missing_steps), (149, 1));
         assert_ne!(json(&short), json(&recorded));
-    }
-
-    #[test]
-    fn names_read_back_to_their_kinds_and_nodes() {
-        for k in EVENT_KINDS {
-            assert_eq!(event_kind_of(event_name(k)), Some(k));
-        }
-        assert_eq!(event_kind_of("unknown"), None);
-        for n in [
-            0,
-            15,
-            standoff_protocol::msg::ESTIMATOR_ID,
-            standoff_protocol::msg::RECORDER_ID,
-        ] {
-            assert_eq!(node_id_of(&node_name(n)), Some(n));
-        }
-        assert_eq!(node_id_of("agent:x"), None);
     }
 }

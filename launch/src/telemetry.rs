@@ -471,27 +471,29 @@ impl Record<'_> {
         self.text(c).and_then(|s| s.parse().ok()).unwrap_or(f64::NAN)
     }
 
-    /// The [`TelemetryRow`] this line was written from, the inverse of [`RowFormatter::format`]
-    /// for every field the file carries (strict: every column of [`Column::ALL`] but the
-    /// derived `d_m` and `separation`). The numbers come back bit for bit (shortest
-    /// round-trip digits); the covariances come back symmetric from the upper triangles the
-    /// file holds, and of the flags only [`state_flags::DEGRADED`], the one flag it has.
+    /// The byte offset of the row's start in the file.
+    pub fn byte(&self) -> u64 {
+        self.fields.position().map_or(0, csv::Position::byte)
+    }
+
+    /// The wire row this line was written from ([`RowFormatter::format`] read back; strict:
+    /// every column must be there and parse). What the file does not hold comes back as its
+    /// mirror or nothing: the covariances' lower triangles from the upper ones, of the flags
+    /// only [`state_flags::DEGRADED`]. That is all a summary reads ([`crate::report`]), so a
+    /// summary rebuilt from the file ([`crate::salvage`]) is the recorder's.
     ///
     /// # Errors
     /// A missing column or a field that does not parse, named with file, line and column.
-    pub fn telemetry_row(&self) -> Result<TelemetryRow> {
-        use Column as C;
-        let v = |c: Column| self.real(c);
+    pub fn row(&self) -> Result<TelemetryRow> {
+        let r = |c: Column| self.real(c);
         let small = |c: Column| -> Result<u32> {
-            let n = self.count(c)?;
-            u32::try_from(n).with_context(|| format!("{}: {} = {n} is out of range", self.place(), c.name()))
+            u32::try_from(self.count(c)?).with_context(|| format!("{}: {} out of range", self.place(), c.name()))
         };
-        let sym = |c: [Column; 10]| -> Result<[[f64; 4]; 4]> {
-            let mut x = [0.0; 10];
-            for (x, c) in x.iter_mut().zip(c) {
-                *x = v(c)?;
-            }
-            let [xx, xy, yy, vxvx, vyvy, xvx, xvy, yvx, yvy, vxvy] = x;
+        // The upper triangle and diagonal of a symmetric 4x4 matrix, in the file's columns.
+        let sym = |cols: [Column; 10]| -> Result<[[f64; 4]; 4]> {
+            let [xx, xy, yy, vxvx, vyvy, xvx, xvy, yvx, yvy, vxvy] = cols.map(r);
+            let (xx, xy, yy, vxvx, vyvy) = (xx?, xy?, yy?, vxvx?, vyvy?);
+            let (xvx, xvy, yvx, yvy, vxvy) = (xvx?, xvy?, yvx?, yvy?, vxvy?);
             Ok([
                 [xx, xy, xvx, xvy],
                 [xy, yy, yvx, yvy],
@@ -499,15 +501,16 @@ impl Record<'_> {
                 [xvy, yvy, vxvy, vyvy],
             ])
         };
+        use Column as C;
         Ok(TelemetryRow {
             step: self.count(C::Step)?,
-            t: v(C::T)?,
+            t: r(C::T)?,
             agent: small(C::Agent)?,
             alive: small(C::Alive)?,
-            pose: [v(C::X)?, v(C::Y)?, v(C::Psi)?],
-            u: [v(C::U1)?, v(C::U2)?],
-            target: [v(C::TargetX)?, v(C::TargetY)?, v(C::TargetVx)?, v(C::TargetVy)?],
-            est: [v(C::EstX)?, v(C::EstY)?, v(C::EstVx)?, v(C::EstVy)?],
+            pose: [r(C::X)?, r(C::Y)?, r(C::Psi)?],
+            u: [r(C::U1)?, r(C::U2)?],
+            target: [r(C::TargetX)?, r(C::TargetY)?, r(C::TargetVx)?, r(C::TargetVy)?],
+            est: [r(C::EstX)?, r(C::EstY)?, r(C::EstVx)?, r(C::EstVy)?],
             cov: sym([
                 C::PXx,
                 C::PXy,
@@ -520,8 +523,8 @@ impl Record<'_> {
                 C::PYVy,
                 C::PVxVy,
             ])?,
-            m: [[v(C::M11)?, v(C::M12)?], [v(C::M21)?, v(C::M22)?]],
-            phase: v(C::Phase)?,
+            m: [[r(C::M11)?, r(C::M12)?], [r(C::M21)?, r(C::M22)?]],
+            phase: r(C::Phase)?,
             flags: if self.count(C::Degraded)? != 0 {
                 state_flags::DEGRADED
             } else {
@@ -531,7 +534,7 @@ impl Record<'_> {
             fused: small(C::Fused)?,
             _pad: 0,
             team_step: self.count(C::TeamStep)?,
-            team: [v(C::TeamX)?, v(C::TeamY)?, v(C::TeamVx)?, v(C::TeamVy)?],
+            team: [r(C::TeamX)?, r(C::TeamY)?, r(C::TeamVx)?, r(C::TeamVy)?],
             team_cov: sym([
                 C::TeamPXx,
                 C::TeamPXy,
@@ -584,6 +587,56 @@ mod tests {
             team: [f64::NAN; 4],
             team_cov: [[f64::NAN; 4]; 4],
         }
+    }
+
+    /// The reader gives back the row the formatter wrote, bit for bit, with symmetric
+    /// covariances (the wire's are) and the degraded flag; a line cut short is an error.
+    #[test]
+    fn a_line_reads_back_as_the_row_it_was_written_from() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("telemetry.csv");
+        let sym = |m: [[f64; 4]; 4]| {
+            let mut o = m;
+            for a in 0..4 {
+                for b in 0..a {
+                    o[a][b] = m[b][a];
+                }
+            }
+            o
+        };
+        let mut rows: Vec<TelemetryRow> = (0..4)
+            .map(|i| sample_row(i, 1.0 / 3.0 + f64::from(i), -2.5e-7))
+            .collect();
+        rows[1].team_step = 9;
+        rows[1].team = [1.5, f64::INFINITY, -0.0, 1e300];
+        rows[1].team_cov = [[0.1, 0.2, 0.3, 0.4], [0.0; 4], [0.0; 4], [0.0; 4]];
+        for r in &mut rows {
+            r.cov = sym(r.cov);
+            r.team_cov = sym(r.team_cov);
+        }
+        let mut fmt = RowFormatter::default();
+        let mut bytes = fmt.header().to_vec();
+        for r in &rows {
+            bytes.extend_from_slice(fmt.format(r));
+        }
+        std::fs::write(&p, &bytes).unwrap();
+        let mut rd = Reader::open(&p).unwrap();
+        let back: Vec<TelemetryRow> = rd.records().map(|rec| rec.unwrap().row().unwrap()).collect();
+        let bits = |r: &TelemetryRow| {
+            let mut v = Vec::new();
+            crate::mcap_log::telemetry_cdr(r, &mut v);
+            v
+        };
+        assert_eq!(back.len(), rows.len());
+        for (a, b) in rows.iter().zip(&back) {
+            assert_eq!(bits(a), bits(b), "agent {}", a.agent);
+        }
+        // A line cut in its middle is no row.
+        let cut = bytes.len() - 40;
+        std::fs::write(&p, &bytes[..cut]).unwrap();
+        let mut rd = Reader::open(&p).unwrap();
+        let last = rd.records().last().unwrap();
+        assert!(last.is_err() || last.unwrap().row().is_err());
     }
 
     /// A row's line as the recorder wrote it before the schema had one home: every field by
@@ -763,65 +816,6 @@ mod tests {
 
     /// A line read back as a row and written again gives the same bytes, and a row with a
     /// symmetric covariance and only the flag the file has comes back field for field.
-    #[test]
-    fn a_row_read_back_is_the_row_written() {
-        let dir = tempfile::tempdir().unwrap();
-        let mut fmt = RowFormatter::default();
-        let mut text = fmt.header().to_vec();
-        let rows: Vec<TelemetryRow> = (0..4)
-            .map(|i| {
-                let mut r = sample_row(i, 1.5 * f64::from(i) + VALUES[i as usize + 3], -7.25);
-                for a in 0..4 {
-                    for b in 0..a {
-                        r.cov[a][b] = r.cov[b][a];
-                    }
-                }
-                if i == 1 {
-                    r.team_step = 16;
-                    r.team = r.est;
-                    r.team_cov = r.cov;
-                }
-                r
-            })
-            .collect();
-        for r in &rows {
-            text.extend_from_slice(fmt.format(r));
-        }
-        let p = write(dir.path(), std::str::from_utf8(&text).unwrap());
-        let mut rd = Reader::open(&p).unwrap();
-        let back: Vec<TelemetryRow> = rd.records().map(|rec| rec.unwrap().telemetry_row().unwrap()).collect();
-        assert_eq!(back.len(), rows.len());
-        let mut again = fmt.header().to_vec();
-        for (b, r) in back.iter().zip(&rows) {
-            again.extend_from_slice(fmt.format(b));
-            assert_eq!(
-                (b.step, b.agent, b.alive, b.flags, b.rejected, b.fused),
-                (r.step, r.agent, r.alive, r.flags, r.rejected, r.fused)
-            );
-            assert_eq!(
-                (b.pose, b.u, b.target, b.est, b.cov, b.m),
-                (r.pose, r.u, r.target, r.est, r.cov, r.m)
-            );
-            assert_eq!(b.phase.to_bits(), r.phase.to_bits());
-            assert_eq!(b.team_step, r.team_step);
-        }
-        assert_eq!(again, text, "written again, the same bytes");
-        assert_eq!(back[1].team_cov, rows[1].team_cov);
-        let short = write(dir.path(), "t,step,agent\n0,0,0\n");
-        let err = format!(
-            "{:#}",
-            Reader::open(&short)
-                .unwrap()
-                .records()
-                .next()
-                .unwrap()
-                .unwrap()
-                .telemetry_row()
-                .unwrap_err()
-        );
-        assert!(err.contains("line 2: no column alive"), "{err}");
-    }
-
     #[test]
     fn tolerant_reads_are_nan_strict_reads_name_file_line_and_column() {
         let dir = tempfile::tempdir().unwrap();

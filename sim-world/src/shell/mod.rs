@@ -1,5 +1,6 @@
 //! The world process: owns the lockstep clock, publishes observations, collects answers,
-//! executes the fault plan, notices dead or hung agents, and integrates the truth.
+//! executes the fault plan, notices dead or hung agents, and integrates the truth. A dead
+//! recorder stops the run (`Exit::RecorderLost`): nothing after it would be recorded.
 //!
 //! Only this shell touches iceoryx2, signals and the wall clock. What it steps is a
 //! [`Physics`]: the truth ([`World`]) or the null step's [`NullWorld`], chosen once from
@@ -47,7 +48,7 @@ use standoff_protocol::service::{self, Ipc, Qos, RunId, ServiceError, Wake};
 use standoff_protocol::timing::{self, StepTiming};
 
 use crate::fault_plan::FaultPlan;
-use crate::membership::{Action, HelloCounts, Membership, Status};
+use crate::membership::{Action, HelloCounts, Membership, RecorderWatch, Status};
 use crate::owners::{Owners, Verdict};
 use crate::physics::{NullWorld, Physics};
 use crate::relay::{Kept, RelayBuffer};
@@ -125,7 +126,8 @@ pub fn step_name(k: StepKind) -> &'static str {
 }
 
 /// Runs the world of `scenario` under `run` to the end, with the step `expect.step` names.
-/// Returns how the run ended: [`Exit::Ok`], [`Exit::NoAgents`] or [`Exit::Interrupted`].
+/// Returns how the run ended: [`Exit::Ok`], [`Exit::NoAgents`], [`Exit::Interrupted`] or
+/// [`Exit::RecorderLost`] (the recorder it waits for died: the run stops at that step).
 ///
 /// # Errors
 /// [`WorldError`] for iceoryx2 failures and start-up timeouts.
@@ -154,6 +156,7 @@ fn run_with<P: Physics>(run: &RunId, scenario: &Scenario, expect: Expect) -> Res
         plan: FaultPlan::new(scenario),
         last: vec![None; n],
         recorder_step: None,
+        recorder_watch: RecorderWatch::new(RecorderWatch::EVERY),
         estimator_step: None,
         timing: expect.timing,
         deadline: Duration::from_millis(scenario.timing.deadline_ms),
@@ -192,6 +195,8 @@ struct Shell<P: Physics> {
     /// Per agent, its last `State` (its command, estimate and phase for the telemetry).
     last: Vec<Option<State>>,
     recorder_step: Option<u64>,
+    /// When to check the recorder for death next.
+    recorder_watch: RecorderWatch,
     estimator_step: Option<u64>,
     timing: Option<std::path::PathBuf>,
     deadline: Duration,
@@ -569,6 +574,11 @@ impl<P: Physics> Shell<P> {
             // Roles started by hand after us receive the scenario's history on this call.
             let _ = self.p.scenario.update_connections();
             self.execute_faults();
+            // A dead recorder (killed by plan or from outside) stops the run before this
+            // step goes out: nothing of it would be recorded.
+            if self.watch_recorder(t_start) {
+                return Exit::RecorderLost;
+            }
             self.admit_rejoiners();
             let mask = self.members.alive_mask();
             if mask == 0 {
@@ -596,6 +606,9 @@ impl<P: Physics> Shell<P> {
             self.publish_telemetry();
             if !self.flow_control() || service::termination_requested() {
                 return Exit::Interrupted;
+            }
+            if self.members.recorder_lost() {
+                return Exit::RecorderLost;
             }
             let last = k >= steps;
             if !last {
@@ -733,6 +746,7 @@ impl<P: Physics> Shell<P> {
         let reason = match code {
             Exit::Ok => stop_reason::FINISHED,
             Exit::NoAgents => stop_reason::NO_AGENTS,
+            Exit::RecorderLost => stop_reason::RECORDER_LOST,
             _ => stop_reason::TERMINATED,
         };
         self.tick(tick_kind::STOP, self.members.alive_mask(), 0, reason);
