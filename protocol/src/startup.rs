@@ -6,7 +6,10 @@
 //! history (a role started late still gets it); a hello says which step the sender runs
 //! ([`StepKind`]), so the world can refuse to mix a floor with a swarm.
 //!
-//! Deliberately not here: when to say hello again (each role's loop knows when it is not yet
+//! When to say it is [`HelloCadence`]: at once when a role starts asking to be taken in, then
+//! every [`HELLO_EVERY`] while it asks, however often ticks wake it meanwhile.
+//!
+//! Deliberately not here: whether a role asks (each role's loop knows when it is not yet
 //! taken in) and what to connect before it (the recorder connects its subscribers first).
 
 use std::time::{Duration, Instant};
@@ -57,6 +60,52 @@ pub fn fetch_scenario(
         if inbox.wait(Duration::from_millis(100)) == Wake::Terminate {
             return Ok(None);
         }
+    }
+}
+
+/// How often a role that is not taken in says hello again (a hello can be lost, and a world
+/// that starts later needs one).
+pub const HELLO_EVERY: Duration = Duration::from_millis(100);
+
+/// When a role that asks to be taken in says hello: at once when it starts asking, then every
+/// [`HELLO_EVERY`] until it is taken in, by the wall clock and not by silence. A lockstep world
+/// ticks on without an excluded agent and wakes it every step, so a hello said only after a
+/// silent wait never went out, and an agent that asked to rejoin stayed out to the end of the
+/// run. Pure: the shell passes the clock in.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct HelloCadence {
+    /// When the last hello of the current request went out; `None` when not asking.
+    last: Option<Instant>,
+}
+
+impl HelloCadence {
+    /// Not asking yet: the first [`HelloCadence::due`] that asks says hello at once.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Whether to say hello now, at `now`, for a role that `asking` (is not taken in). A role
+    /// taken in forgets its request, so that the next one is said at once.
+    pub fn due(&mut self, asking: bool, now: Instant) -> bool {
+        if !asking {
+            self.last = None;
+            return false;
+        }
+        let due = self
+            .last
+            .is_none_or(|t| now.saturating_duration_since(t) >= HELLO_EVERY);
+        if due {
+            self.last = Some(now);
+        }
+        due
+    }
+
+    /// How long a role that asks may wait before its next hello is due (zero if it is due;
+    /// [`HELLO_EVERY`] when not asking).
+    pub fn wait(&self, now: Instant) -> Duration {
+        self.last.map_or(HELLO_EVERY, |t| {
+            HELLO_EVERY.saturating_sub(now.saturating_duration_since(t))
+        })
     }
 }
 
@@ -125,6 +174,27 @@ impl Greeter {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A request is said at once, again every `HELLO_EVERY` however often the role wakes in
+    /// between, and forgotten once taken in (the next exclusion is said at once again).
+    #[test]
+    fn a_hello_goes_out_at_once_and_then_by_the_clock() {
+        let t0 = Instant::now();
+        let ms = |m: u64| t0 + Duration::from_millis(m);
+        let mut c = HelloCadence::new();
+        assert!(!c.due(false, t0), "taken in: no hello");
+        assert!(c.due(true, t0), "the first request at once");
+        // Woken every millisecond by ticks (a lockstep world going on without it).
+        let said: Vec<u64> = (1..=350).filter(|&m| c.due(true, ms(m))).collect();
+        assert_eq!(said, [100, 200, 300]);
+        assert_eq!(c.wait(ms(320)), Duration::from_millis(80));
+        assert_eq!(c.wait(ms(400)), Duration::ZERO);
+        assert!(!c.due(false, ms(360)), "taken in");
+        assert_eq!(c.wait(ms(360)), HELLO_EVERY);
+        assert!(c.due(true, ms(361)), "excluded again: said at once");
+        // A clock that steps back (another thread's Instant) never makes it spin.
+        assert!(!c.due(true, ms(300)));
+    }
     use crate::scenario::{embedded, load};
     use crate::service::create_node;
 

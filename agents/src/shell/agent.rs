@@ -72,7 +72,6 @@ pub(super) fn run<S: AgentStep>(mut c: Common, s: &Scenario, run: &RunId) -> Res
             [a.position[0], a.position[1], a.heading_deg.to_radians()]
         },
     };
-    c.greeter.say(None);
     loop {
         let hello = (!at.participating).then_some(at.last_step);
         let mut arrived = || receive_newest(&p.obs, &mut at.obs);
@@ -80,7 +79,16 @@ pub(super) fn run<S: AgentStep>(mut c: Common, s: &Scenario, run: &RunId) -> Res
             Ok(b) => b,
             Err(exit) => return Ok(exit),
         };
+        // A tick of an older step than the batch's newest is obsolete: the world went on
+        // without this agent (it was stopped, or lags in realtime) and takes no answer for it.
+        // Answering would fly from a stale pose and broadcast stale information; the agent
+        // takes the world's current step instead.
+        let newest = batch.iter().map(|t| t.step).max().unwrap_or(0);
         for t in &batch {
+            if t.step < newest && t.kind != tick_kind::STOP {
+                c.skip_step(t.step, |s| step.observe_peer(s));
+                continue;
+            }
             if let Some(exit) = on_tick(&mut c, &p, &mut step, &mut at, t) {
                 return Ok(exit);
             }
@@ -171,7 +179,7 @@ fn on_tick<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Progr
                 at.participating = false;
                 eprintln!("agent:{id}: excluded at step {k}; asking to rejoin");
             }
-            c.discard_info();
+            c.skip_step(k, |s| step.observe_peer(s));
         }
         _ => {}
     }

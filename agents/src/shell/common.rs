@@ -16,7 +16,7 @@ use standoff_protocol::exit::Exit;
 use standoff_protocol::msg::{self, Info, State, StepKind, Tick};
 use standoff_protocol::scenario::Scenario;
 use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, Wake, names};
-use standoff_protocol::startup::{Greeter, fetch_scenario};
+use standoff_protocol::startup::{Greeter, HelloCadence, fetch_scenario};
 use standoff_protocol::topic;
 
 use super::ShellError;
@@ -65,6 +65,8 @@ pub(super) struct Common {
     inbox: Inbox,
     /// The hello and the world's wake-up.
     pub greeter: Greeter,
+    /// When the next hello is due while the role asks to be taken in.
+    cadence: HelloCadence,
     tick: Subscriber<Ipc, Tick, ()>,
     /// The world's relay of every `Info` of a step (one slice per step).
     info: Subscriber<Ipc, [Info], ()>,
@@ -128,6 +130,7 @@ impl Common {
             n: s.agents.len() as u32,
             link: LinkModel::new(&s),
             greeter,
+            cadence: HelloCadence::new(),
             tick: topic::TICK.subscriber_buffered(&node, run, &qos, service::TICKS_PER_ROLE)?,
             info: topic::INFO_RELAY.subscriber(&node, run, &qos)?,
             state: topic::STATE_RELAY.subscriber(&node, run, &qos)?,
@@ -160,11 +163,17 @@ impl Common {
         }
     }
 
-    /// Throws away the relayed information of steps this node does not take part in (it is
-    /// excluded and asks to rejoin): nothing of it will be fused here.
-    pub fn discard_info(&mut self) {
+    /// Step `k`, which this node does not take part in (it is excluded and asks to rejoin, or
+    /// the world went on without it): the relayed information is thrown away (nothing of it
+    /// will be fused here), and the peers' states of the steps before k are read into `sink`
+    /// (with latency 1 they are the packets that carry the information). Read every step, the
+    /// relays hold no backlog when the node is taken in again, so its first step reads only
+    /// its peers' states of the step before (their tracks, which it takes), not hundreds of
+    /// stale ones; states of k or later wait for their step.
+    pub fn skip_step<F: FnMut(PeerState)>(&mut self, k: u64, sink: F) {
         while let Ok(Some(_)) = self.info.receive() {}
         self.pending_info.clear();
+        self.drain_states(k, false, sink);
     }
 
     /// Empties the contributions (a step with nothing to fuse).
@@ -349,8 +358,9 @@ impl Common {
     /// Waits for the next batch of ticks, or until `ready` (asked after every wake-up) says
     /// there is other work, and returns the batch (empty in the second case), to be handed
     /// back with [`Common::recycle`]. While `hello` is `Some(last step)` the role is not taken
-    /// in yet and says hello again every 100 ms. `Err` with the exit when the process should
-    /// exit: terminated, or the world is gone.
+    /// in and says hello as [`HelloCadence`] says: at once, then every 100 ms, whether or not
+    /// ticks keep waking it (a lockstep world ticks on without an excluded agent). `Err` with
+    /// the exit when the process should exit: terminated, or the world is gone.
     pub fn next_batch(
         &mut self,
         hello: Option<Option<u64>>,
@@ -358,7 +368,20 @@ impl Common {
     ) -> Result<Vec<Tick>, Exit> {
         let mut ticks = std::mem::take(&mut self.ticks);
         let t0 = Instant::now();
+        if hello.is_none() {
+            self.cadence.due(false, t0);
+        }
         loop {
+            let slice = match hello {
+                Some(last) => {
+                    let now = Instant::now();
+                    if self.cadence.due(true, now) {
+                        self.greeter.say(last);
+                    }
+                    self.cadence.wait(now)
+                }
+                None => self.idle,
+            };
             ticks.clear();
             while let Ok(Some(t)) = self.tick.receive() {
                 self.latest_tick = self.latest_tick.max(t.step);
@@ -367,18 +390,10 @@ impl Common {
             if ready() || !ticks.is_empty() {
                 return Ok(ticks);
             }
-            let slice = if hello.is_some() {
-                Duration::from_millis(100)
-            } else {
-                self.idle
-            };
             let exit = match self.inbox.wait(slice) {
                 Wake::Terminate => Some(Exit::Interrupted),
                 Wake::Notified => None,
                 Wake::Timeout | Wake::PeerDied => {
-                    if let Some(last) = hello {
-                        self.greeter.say(last);
-                    }
                     if service::termination_requested() {
                         Some(Exit::Interrupted)
                     } else if t0.elapsed() >= self.idle && !service::node_alive(&self.run, "world") {

@@ -21,7 +21,6 @@ pub(super) fn run<S: EstimatorStep>(mut c: Common, s: &Scenario, run: &RunId) ->
     let track_pub = topic::TRACK.publisher(&c.node, run, &qos)?;
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let wake_flow = Waker::new(&c.node, run, names::EV_FLOW, boot.slots, &boot)?;
-    c.greeter.say(None);
     let mut greeted = false;
     loop {
         let hello = (!greeted).then_some(None);
