@@ -154,8 +154,10 @@ impl TrackFilter {
 
     /// First half of step k: merge peer tracks when degraded, then predict to k.
     ///
-    /// A posterior older than k-1 (the node was stopped or excluded) is predicted across the gap
-    /// and the node is marked degraded, so it re-synchronises with its peers.
+    /// A posterior older than k-1 (the node was stopped or excluded while the world went on)
+    /// marks the node degraded, and it takes the best non-degraded peer track of k-1 as it is,
+    /// as a fresh node does, instead of its own stale one; only without such a track (a lone
+    /// node, or every peer degraded) is its own predicted across the gap.
     ///
     /// # Errors
     /// [`EstimationError`] from the prediction or the intersection (the node then has no prior
@@ -184,7 +186,15 @@ impl TrackFilter {
             }
         }
         let mut base = match (self.posterior, best) {
+            // A fresh node, or one whose own track is older than the peer's (it was stopped or
+            // excluded while the world went on): the peer's team track already holds every
+            // contribution this node made before it fell behind, so it is taken as it is. A
+            // stale track predicted across the gap would be worth nothing against it.
             (None, Some(p)) => {
+                report.adopted_from = Some(p.sender);
+                Some((p.step, p.track))
+            }
+            (Some((s, _)), Some(p)) if s < p.step => {
                 report.adopted_from = Some(p.sender);
                 Some((p.step, p.track))
             }
@@ -313,5 +323,94 @@ impl TrackFilter {
     /// The position covariance of the current posterior.
     pub fn position_cov(&self) -> Option<Matrix2<f64>> {
         self.posterior.map(|(_, g)| g.position_cov())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config;
+    use standoff_protocol::scenario::{embedded, load};
+    use standoff_world::world::World;
+
+    /// One centralized step k of `f` with every robot's measurement `raw`.
+    fn step(f: &mut TrackFilter, k: u64, raw: &[(Vector2<f64>, Measurement)]) {
+        f.begin_step(k, &[]).expect("predicts");
+        let parts: Vec<_> = raw.iter().filter_map(|(p, z)| f.contribution(*p, z).ok()).collect();
+        let raw = if f.wants_raw() { raw } else { &[] };
+        f.fuse(k, &parts, raw, false).expect("fuses");
+    }
+
+    /// Two nodes run the centralized filter on the same world; node 1 is stopped at step
+    /// `stop` while node 0 goes on to `back - 1`. Returns both.
+    fn stopped_and_back(stop: u64, back: u64) -> (TrackFilter, TrackFilter) {
+        let s = load(embedded("paper").expect("paper")).expect("valid");
+        let cfg = config::filter_config(&s).expect("filter");
+        let mut world = World::new(&s);
+        let (mut a, mut b) = (TrackFilter::new(cfg), TrackFilter::new(cfg));
+        for k in 0..back {
+            let z = world.observe();
+            let raw: Vec<_> = world.robots().iter().zip(&z).map(|(p, z)| (p.position(), *z)).collect();
+            step(&mut a, k, &raw);
+            if k < stop {
+                step(&mut b, k, &raw);
+            }
+            world.advance();
+        }
+        (a, b)
+    }
+
+    /// A node back from a long stop takes its healthy peer's current track as it is (the peer
+    /// holds every contribution the node made before it stopped), not its own track predicted
+    /// across 480 missed steps: its prediction for the step is the peer's, bit for bit.
+    /// (Before the fix the peer's track was ignored because it was not of the own track's
+    /// step, and the prior was the stale track dead-reckoned: position sigma of kilometres.)
+    #[test]
+    fn a_node_back_from_a_stop_takes_the_peers_current_track() {
+        let (stop, back) = (20, 500);
+        let (mut peer, mut node) = stopped_and_back(stop, back);
+        let (s, track) = *peer.posterior().expect("the peer has a track");
+        assert_eq!(s, back - 1);
+        assert_eq!(node.posterior().map(|p| p.0), Some(stop - 1));
+        assert!(
+            node.wants_peer_tracks(back),
+            "a node with a gap reads its peers' tracks"
+        );
+        let offer = PeerTrack {
+            sender: 0,
+            step: s,
+            track,
+            degraded: false,
+        };
+        let report = node.begin_step(back, &[offer]).expect("begins");
+        assert_eq!(report.adopted_from, Some(0));
+        peer.begin_step(back, &[]).expect("predicts");
+        assert_eq!(node.prior(), peer.prior(), "the peer's track, predicted one period");
+        assert!(
+            node.degraded(back),
+            "and it stays degraded a while, to merge with its peers"
+        );
+    }
+
+    /// Without a healthy peer's track (a lone node, or every peer degraded) the node has only
+    /// its own: it is predicted across the gap.
+    #[test]
+    fn without_a_peer_track_the_own_is_predicted_across_the_gap() {
+        let (stop, back) = (20, 60);
+        let (peer, mut node) = stopped_and_back(stop, back);
+        let (s, track) = *peer.posterior().expect("a track");
+        let degraded = PeerTrack {
+            sender: 0,
+            step: s,
+            track,
+            degraded: true,
+        };
+        let mut own = node.posterior().expect("own").1;
+        for _ in (stop - 1)..back {
+            own = estimation::predict(&own, &node.config().cv).expect("predicts");
+        }
+        let report = node.begin_step(back, &[degraded]).expect("begins");
+        assert_eq!(report, BeginReport::default());
+        assert_eq!(node.prior(), Some(&own));
     }
 }
