@@ -476,8 +476,9 @@ enum Stage {
 /// `answer` is read only after an awaited operation (see [`Action`]); the first call's is
 /// ignored. What each fault does:
 /// - `kill`: SIGKILL, wait for the death, the agent is lost (or the estimator not waited for).
-/// - `stop` / `continue` an agent: SIGSTOP (excluded) / SIGCONT, then wait for its hello
-///   (takes part again) or exclude it as unresponsive.
+/// - `stop` / `continue` an agent: SIGSTOP (excluded) / SIGCONT, then, unless it takes part
+///   (nothing was stopped), wait for its hello (takes part again) or exclude it as
+///   unresponsive.
 /// - `stop` / `continue` the estimator: the signal; a stopped one is not waited for, a
 ///   continued one catches up by itself.
 /// - `restart` an agent: only a lost one; ask the launcher, wait for the new process's hello.
@@ -591,6 +592,12 @@ impl FaultRun {
             (Stage::Signalled, F::Stop | F::Continue, NodeRef::Estimator) => self.advance_estimator_signal(m, ok),
             (Stage::Signalled, F::Stop, NodeRef::Agent(a)) => {
                 m.set_status(a, Status::Stopped);
+                self.emit(event_kind::FAULT_EXECUTED, a, 0);
+                self.stage = Stage::Done;
+            }
+            // An agent that takes part was not stopped: there is no hello to wait for (it would
+            // not say one, and the wait would end by excluding a working agent).
+            (Stage::Signalled, F::Continue, NodeRef::Agent(a)) if m.status(a as usize) == Status::Alive => {
                 self.emit(event_kind::FAULT_EXECUTED, a, 0);
                 self.stage = Stage::Done;
             }

@@ -413,3 +413,65 @@ fn a_silent_agent_in_realtime_is_excluded_after_the_deadline() {
     assert_eq!(m.status(1), Status::Alive);
     assert!(m.realtime_overdue(all, 3).is_empty());
 }
+
+/// A `continue` of an agent that takes part (nothing stopped it) signals it and is done: no
+/// hello is awaited, since a participating agent says none, and the wait used to end by
+/// excluding a working agent as unresponsive (a stall of `startup_ms` and a spurious
+/// exclusion). (Fails without the fix: the fault awaits a hello and the agent ends
+/// `Unresponsive`.)
+#[test]
+fn continuing_an_agent_that_takes_part_waits_for_nothing() {
+    let mut m = started();
+    let a = execute(
+        &mut m,
+        planned(0, 7, FaultAction::Continue, NodeRef::Agent(2)),
+        |_, a| !matches!(a, Action::AwaitHello { .. }),
+    );
+    assert_eq!(
+        a,
+        [
+            Action::Signal {
+                pid: 102,
+                signal: Sig::Continue
+            },
+            ev(event_kind::FAULT_EXECUTED, 2, 0, 0),
+        ]
+    );
+    assert_eq!(m.status(2), Status::Alive);
+    assert_eq!(m.alive_mask(), 0b1111);
+}
+
+/// Every path back for an agent that asks: stopped from outside and excluded at the deadline,
+/// it is back at the first step start after its hello; excluded, then continued by a planned
+/// fault, it is back at once with the fault's hello; the hellos it keeps saying until it sees
+/// itself in a tick change nothing once it takes part.
+#[test]
+fn an_agent_that_asks_to_rejoin_is_back_at_the_next_step() {
+    let mut m = started();
+    m.silent(1, 50, false, true);
+    assert_eq!(m.status(1), Status::Unresponsive);
+    // Its hello comes while the world runs a step: read at the next step's start.
+    m.hello(&hello(role::AGENT, 1, 101, StepKind::Full));
+    assert_eq!(m.admit_rejoiners(), [ev(event_kind::AGENT_JOINED, 1, u32::MAX, 0)]);
+    assert_eq!(m.alive_mask(), 0b1111);
+    // Its request repeated (every 100 ms until it sees its first tick): nothing more.
+    m.hello(&hello(role::AGENT, 1, 101, StepKind::Full));
+    assert!(m.admit_rejoiners().is_empty());
+    assert_eq!(m.status(1), Status::Alive);
+    // Excluded again, and this time a planned continue reaches it first.
+    m.silent(1, 900, false, true);
+    let a = execute(
+        &mut m,
+        planned(3, 950, FaultAction::Continue, NodeRef::Agent(1)),
+        |m, a| {
+            if let Action::AwaitHello { agent, .. } = a {
+                m.hello(&hello(role::AGENT, *agent, 101, StepKind::Full));
+            }
+            true
+        },
+    );
+    assert_eq!(a.last(), Some(&ev(event_kind::AGENT_JOINED, 1, 3, 0)));
+    assert_eq!(m.status(1), Status::Alive);
+    // The hello the fault consumed does not join it a second time.
+    assert!(m.admit_rejoiners().is_empty());
+}
