@@ -25,6 +25,8 @@ both_latencies!(
     duplicated_messages_are_counted_once,
     a_stopped_agent_that_is_never_continued_ends_stopped,
     a_stopped_agent_is_excluded_and_rejoins_when_continued,
+    a_continued_agent_takes_the_current_track_and_flies_back_to_its_pattern,
+    an_agent_stopped_from_outside_asks_and_gets_back_in,
     killing_the_world_ends_the_run_cleanly,
 );
 
@@ -570,6 +572,140 @@ fn a_stopped_agent_is_excluded_and_rejoins_when_continued() {
         .cloned()
         .collect();
     assert!(min_alive_separation(&settled) > 250.0);
+}
+
+/// The first event of `kind` for `node` in the summary, as (step, event).
+fn event_of(summary: &serde_json::Value, kind: &str, node: &str) -> Option<(u64, serde_json::Value)> {
+    summary["events"]
+        .as_array()?
+        .iter()
+        .find(|e| e["kind"] == kind && e["node"] == node)
+        .map(|e| (e["step"].as_u64().unwrap_or(u64::MAX), e.clone()))
+}
+
+/// Mean |d_m| (the distance to the own loiter pattern, 0 on it) of agent `a`'s live rows over
+/// `[t0, t1]`, and how many rows it averaged.
+fn mean_abs_dm(rows: &Rows, a: f64, t0: f64, t1: f64) -> (f64, usize) {
+    let v: Vec<f64> = rows
+        .iter()
+        .filter(|r| r["agent"] == a && r["alive"] == 1.0 && r["t"] >= t0 && r["t"] <= t1)
+        .map(|r| r["d_m"].abs())
+        .collect();
+    (v.iter().sum::<f64>() / v.len().max(1) as f64, v.len())
+}
+
+/// A planned stop of 100 s, then continue: the agent is back at the continue's step, takes
+/// the world's current step and its peer's current team track (its team track at the first
+/// step back is agent 0's, bit for bit: before the fix it dead-reckoned its own track of
+/// step 99 across the gap and ignored the peers', whose step was not its own), and its robot,
+/// which held its last command meanwhile, is back on its pattern as closely as its peers.
+fn a_continued_agent_takes_the_current_track_and_flies_back_to_its_pattern() {
+    let tmp = tempdir();
+    let r = run_swarm(
+        tmp.path(),
+        "contrack",
+        &[
+            "--agents",
+            "4",
+            "--duration",
+            "600",
+            "--fault",
+            "100:stop:agent:1",
+            "--fault",
+            "200:continue:agent:1",
+            "--quiet",
+        ],
+    );
+    r.assert_ok();
+    let s = r.summary();
+    assert_eq!(fate(&s, 1), "rejoined", "{}", r.stderr);
+    let (joined, _) = event_of(&s, "agent_joined", "agent:1").expect("a join event");
+    assert_eq!(joined, 200, "back at the continue's step");
+    let rows = r.telemetry();
+    let row = |a: f64, t: f64| rows.iter().find(|x| x["agent"] == a && x["t"] == t).expect("row");
+    let (back, peer) = (row(1.0, 200.0), row(0.0, 200.0));
+    assert_eq!(back["alive"], 1.0);
+    for col in [
+        "team_step",
+        "team_x",
+        "team_y",
+        "team_vx",
+        "team_vy",
+        "team_p_xx",
+        "team_p_xy",
+        "team_p_yy",
+        "team_p_vxvx",
+        "team_p_vyvy",
+    ] {
+        assert_eq!(back[col], peer[col], "{col}: the rejoiner's team track is its peer's");
+    }
+    // On its pattern again (its peers' mean |d_m| is about 0.07 here; a robot still flying
+    // back from the 2 km its held command took it has |d_m| of several).
+    let (dm, n) = mean_abs_dm(&rows, 1.0, 450.0, 600.0);
+    let peers = [0.0, 2.0, 3.0].map(|a| mean_abs_dm(&rows, a, 450.0, 600.0).0);
+    let worst_peer = peers.iter().copied().fold(0.0, f64::max);
+    eprintln!("mean |d_m| over 450-600 s: agent 1 {dm:.3}, peers {peers:.3?}");
+    assert!(n > 140, "agent 1 took part to the end ({n} rows)");
+    assert!(
+        dm < 0.15 && dm < worst_peer + 0.05,
+        "agent 1 is not back on its pattern: mean |d_m| {dm:.3} vs its peers' {peers:.3?}"
+    );
+}
+
+/// An agent stopped from outside (SIGSTOP) for longer than its deadline in a long lockstep run
+/// is excluded while the world's clock goes on, and once continued it asks to rejoin at once
+/// and is back within a few steps of asking, early in the run: it says hello at once and
+/// again every 100 ms whether or not ticks wake it, and the world takes a hello in at its next
+/// step's start. (Before the fix it said hello only after a silent wait, which a lockstep
+/// world ticking on never gives: it stayed `excluded` to the end, or got in thousands of steps
+/// later when a slice happened to be silent.)
+fn an_agent_stopped_from_outside_asks_and_gets_back_in() {
+    let tmp = tempdir();
+    let Started { run, dir, child } = start_swarm(tmp.path(), "extstop", &["--agents", "4", "--duration", "20000"]);
+    let pid = wait_for_node(&run, "agent-1");
+    // Stop it once the run is stepping (its telemetry grows), not while the world waits for
+    // the roles' hellos.
+    let t0 = Instant::now();
+    while std::fs::metadata(dir.join("telemetry.csv")).map_or(0, |m| m.len()) < 64 * 1024 {
+        assert!(t0.elapsed() < Duration::from_secs(60), "run {run} does not step");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let agent = nix::unistd::Pid::from_raw(pid as i32);
+    nix::sys::signal::kill(agent, nix::sys::signal::Signal::SIGSTOP).unwrap();
+    // Past the deadline (2 s), so the world excludes it and goes on.
+    std::thread::sleep(Duration::from_millis(3000));
+    nix::sys::signal::kill(agent, nix::sys::signal::Signal::SIGCONT).unwrap();
+    let out = wait_with_watchdog(child, Duration::from_secs(240));
+    assert_no_leftovers(&run);
+    let r = RunResult::from_output(run, dir, &out);
+    r.assert_ok();
+    let s = r.summary();
+    let (excluded, _) = event_of(&s, "agent_unresponsive", "agent:1")
+        .unwrap_or_else(|| panic!("agent 1 was not excluded: {}\n{}", s["events"], r.stderr));
+    let (joined, _) =
+        event_of(&s, "agent_joined", "agent:1").unwrap_or_else(|| panic!("agent 1 never got back in\n{}", r.stderr));
+    // The step at which the agent saw that it was out and asked.
+    let asked: u64 = r
+        .stderr
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("agent:1: excluded at step ")?
+                .split(';')
+                .next()?
+                .parse()
+                .ok()
+        })
+        .unwrap_or_else(|| panic!("agent 1 did not ask to rejoin\n{}", r.stderr));
+    eprintln!("excluded at step {excluded}, asked at {asked}, back at {joined}");
+    assert!(excluded <= asked && asked < joined, "{excluded} {asked} {joined}");
+    // The hello goes out at once and the world reads hellos at every step's start; the slack
+    // is only how far the agent's reading of the ticks lags the world's clock.
+    assert!(joined - asked <= 200, "back {} steps after asking", joined - asked);
+    assert!(joined < 20_000, "asked at step {asked}, long before the end");
+    assert_eq!(fate(&s, 1), "rejoined", "{s}");
+    let rows = r.telemetry();
+    let last = rows.iter().rfind(|x| x["agent"] == 1.0).expect("agent 1's rows");
+    assert_eq!(last["alive"], 1.0, "agent 1 takes part to the end");
 }
 
 fn killing_the_world_ends_the_run_cleanly() {
