@@ -813,6 +813,33 @@ mod tests {
         assert!(parse_fault_spec("1:drop:agent:1:0.5:x").is_err());
     }
 
+    /// Regression (found by `protocol/tests/fuzz.rs`, `scenario_any_key_or_string`): an empty
+    /// key gave an issue with an empty path, a key with a dot one that named another path, and
+    /// a key or a choice with a newline an issue of two lines. Without the quoting the paths
+    /// are `""`, `sensor.a.b` and `a` + newline + `b`.
+    #[test]
+    fn an_unusual_key_is_quoted_in_its_path_and_every_issue_is_one_line() {
+        let text = "\"\" = 1\n\"a\\nb\" = 2\n[sensor]\n\"a.b\" = 3\nmodel = \"x\\ny\"\n";
+        let issues = parse(text).unwrap_err().issues;
+        let paths: Vec<&str> = issues.iter().map(|i| i.path.as_str()).collect();
+        assert_eq!(paths, ["sensor.model", "sensor.\"a.b\"", "\"\"", "\"a\\nb\""], "{issues:?}");
+        for i in &issues {
+            assert!(!i.to_string().contains('\n'), "{i}");
+        }
+    }
+
+    /// Regression (found by `protocol/tests/fuzz.rs`, `fault_spec_parts`): a drop with parts
+    /// after its SHARE:DURATION was accepted and the extra parts ignored. Without the check
+    /// both specs parse.
+    #[test]
+    fn a_drop_with_more_than_share_and_duration_is_refused() {
+        for spec in ["0:drop:estimator:0:0:0", "60:drop:agent:1:0.2:100:5"] {
+            let e = parse_fault_spec(spec).unwrap_err();
+            assert!(e.contains("at most SHARE:DURATION"), "{spec}: {e}");
+        }
+        assert!(parse_fault_spec("60:drop:agent:1:0.2:100").is_ok());
+    }
+
     #[test]
     fn a_share_or_duration_on_a_fault_that_is_not_a_drop_is_refused() {
         let text = "[[faults]]\nat = 10.0\naction = \"kill\"\nnode = \"agent:1\"\nshare = 0.5\n\n[[faults]]\nat = 20.0\naction = \"drop\"\nnode = \"agent:0\"\nshare = 0.5\nduration = 5.0\n";

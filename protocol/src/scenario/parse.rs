@@ -333,6 +333,12 @@ pub fn parse_fault_spec(spec: &str) -> Result<Fault, String> {
             parts[1], parts[1]
         ));
     }
+    if rest.len() > 2 {
+        return Err(format!(
+            "--fault {spec:?}: {} parts after NODE; a drop takes at most SHARE:DURATION",
+            rest.len()
+        ));
+    }
     let num = |i: usize, d: f64| -> Result<f64, String> {
         rest.get(i).map_or(Ok(d), |s| {
             s.parse()
@@ -354,9 +360,14 @@ struct Reader {
     issues: Vec<Issue>,
 }
 
+/// The TOML path of `key` in the table at `prefix`. A key that is not bare (empty, or with a
+/// character other than `A-Za-z0-9_-`) is quoted and escaped, so the path says which key it
+/// is (`sensor."a.b"` is not `sensor.a.b`) and an issue stays one line whatever the key holds.
 fn join(prefix: &str, key: &str) -> String {
+    let bare = !key.is_empty() && key.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+    let key = if bare { key.to_owned() } else { format!("{key:?}") };
     if prefix.is_empty() {
-        key.to_owned()
+        key
     } else {
         format!("{prefix}.{key}")
     }
@@ -474,7 +485,7 @@ impl Reader {
                 None => {
                     self.bad(
                         join(prefix, key),
-                        format!("unknown value \"{s}\", expected one of {}", names.join(", ")),
+                        format!("unknown value {s:?}, expected one of {}", names.join(", ")),
                     );
                     default
                 }
