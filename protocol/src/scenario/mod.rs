@@ -53,9 +53,24 @@ pub enum BlobError {
         /// Version this build writes.
         expected: u32,
     },
-    /// The blob is truncated or malformed.
+    /// The blob is larger than [`MAX_BLOB_BYTES`]; it was not decoded.
+    #[error("scenario blob of {len} bytes is larger than the limit of {MAX_BLOB_BYTES} bytes")]
+    TooLarge {
+        /// The blob's length, bytes.
+        len: usize,
+    },
+    /// The blob is truncated or malformed (or claims more than [`MAX_BLOB_BYTES`] of content).
     #[error("scenario blob is malformed: {0}")]
     Malformed(String),
+    /// The blob decodes to a scenario that fails validation (a blob may come from any process
+    /// of the run, so a role checks what it is given as `check` checks a file).
+    #[error("scenario blob holds an invalid scenario: {}", issues_line(.0))]
+    Invalid(ScenarioError),
+}
+
+/// Every issue on one line, `; `-separated.
+fn issues_line(e: &ScenarioError) -> String {
+    e.issues.iter().map(Issue::to_string).collect::<Vec<_>>().join("; ")
 }
 
 /// How the world's clock advances.
@@ -361,6 +376,13 @@ pub struct Scenario {
 /// Format version of the bincode scenario blob; readers refuse others.
 pub const BLOB_VERSION: u32 = 2;
 
+/// The largest scenario blob a role decodes, bytes, and the most the decoder may claim for the
+/// blob's strings: twice the largest scenario file the launcher reads (1 MiB), which a valid
+/// scenario's blob never exceeds (64 agents take 3.6 KB; every other value of a blob takes
+/// about as many bytes as its text). The limit is what keeps a forged length in a blob from
+/// making the decoder allocate it (bincode sizes a string by its claimed length).
+pub const MAX_BLOB_BYTES: usize = 2 << 20;
+
 impl Scenario {
     /// The last step K (`duration / ts`, rounded): a run steps k = 0..=K, so it has K + 1
     /// steps (step 0 is the start).
@@ -614,11 +636,16 @@ impl Scenario {
         out
     }
 
-    /// Reads a blob written by [`Scenario::to_blob`].
+    /// Reads a blob written by [`Scenario::to_blob`] and validates the scenario (stage 2).
+    /// Whatever the blob claims, decoding allocates at most about [`MAX_BLOB_BYTES`] at once.
     ///
     /// # Errors
-    /// [`BlobError`] for an unknown version or malformed content.
+    /// [`BlobError`] for a blob over the limit, an unknown version, malformed content or an
+    /// invalid scenario (with every issue's TOML path).
     pub fn from_blob(bytes: &[u8]) -> Result<Self, BlobError> {
+        if bytes.len() > MAX_BLOB_BYTES {
+            return Err(BlobError::TooLarge { len: bytes.len() });
+        }
         if bytes.len() < 4 {
             return Err(BlobError::Malformed("shorter than its version header".into()));
         }
@@ -629,8 +656,10 @@ impl Scenario {
                 expected: BLOB_VERSION,
             });
         }
-        let (s, _) = bincode::serde::decode_from_slice(&bytes[4..], bincode::config::standard())
+        let config = bincode::config::standard().with_limit::<MAX_BLOB_BYTES>();
+        let (s, _): (Scenario, usize) = bincode::serde::decode_from_slice(&bytes[4..], config)
             .map_err(|e| BlobError::Malformed(e.to_string()))?;
+        s.validate().map_err(BlobError::Invalid)?;
         Ok(s)
     }
 }
