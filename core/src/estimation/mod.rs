@@ -124,9 +124,12 @@ fn all_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
 }
 
 /// `(A + A^T) / 2`. Used after every product that is symmetric in exact arithmetic, so the
-/// rounding asymmetry cannot accumulate over a long run of predict/update cycles.
+/// rounding asymmetry cannot accumulate over a long run of predict/update cycles. Halved
+/// before the sum, so entries above `f64::MAX / 2` (a forged message's) do not overflow to
+/// infinity; halving is exact (subnormals aside), so for every other matrix the result is the
+/// same bits.
 fn symmetrize<const N: usize>(m: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
-    (m + m.transpose()) * 0.5
+    m * 0.5 + m.transpose() * 0.5
 }
 
 /// Checks finiteness and symmetry (relative to the largest entry) of a square matrix.
@@ -206,9 +209,11 @@ fn embed_vector(a: &Vector2<f64>) -> Vector4<f64> {
 /// Eigenvalues `(min, max)` of a symmetric 2x2 matrix, closed form. The smaller one has an
 /// absolute error of about `eps * max(|min|, |max|)`, which is all the PSD and rank tests need.
 fn eig2_sym(m: &Matrix2<f64>) -> (f64, f64) {
-    let mean = 0.5 * (m[(0, 0)] + m[(1, 1)]);
-    let half_diff = 0.5 * (m[(0, 0)] - m[(1, 1)]);
-    let radius = half_diff.hypot(0.5 * (m[(0, 1)] + m[(1, 0)]));
+    // Halved before the sums, so entries up to `f64::MAX` do not overflow here (halving is
+    // exact: the same bits as halving the sums, subnormals aside).
+    let mean = 0.5 * m[(0, 0)] + 0.5 * m[(1, 1)];
+    let half_diff = 0.5 * m[(0, 0)] - 0.5 * m[(1, 1)];
+    let radius = half_diff.hypot(0.5 * m[(0, 1)] + 0.5 * m[(1, 0)]);
     (mean - radius, mean + radius)
 }
 

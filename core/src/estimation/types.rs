@@ -129,7 +129,8 @@ impl Contribution {
         let I = symmetrize(&I);
         if !clearly_positive_definite(&I) {
             let (lo, hi) = eig2_sym(&I);
-            if lo < -PSD_TOL * hi.abs() {
+            // Eigenvalues that overflow (entries near `f64::MAX`) refuse too.
+            if !(lo.is_finite() && hi.is_finite()) || lo < -PSD_TOL * hi.abs() {
                 return Err(EstimationError::NotPositiveSemidefinite {
                     what: "information matrix",
                     min_eigenvalue: lo,
@@ -197,6 +198,33 @@ impl Contribution {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Regression (found by `agents/tests/fuzz.rs`, `info_any_fields`): an information matrix
+    /// with an entry above `f64::MAX / 2` passed the checks and was stored symmetrised as
+    /// infinity (`(A + A^T) / 2` overflows), so a peer's message put an infinite contribution
+    /// into the fusion. Without halving before the sum the stored matrix is infinite.
+    #[test]
+    fn a_huge_but_finite_information_matrix_stays_finite() {
+        let I = Matrix2::new(f64::MAX, 0.0, 2.2e-308, 0.0);
+        let c = Contribution::new(Vector2::zeros(), I).unwrap();
+        assert!(c.I().iter().all(|v| v.is_finite()), "{:?}", c.I());
+        assert_eq!(c.I()[(0, 0)], f64::MAX);
+        let g = Gaussian::new(Vector4::zeros(), Matrix4::identity() * f64::MAX);
+        assert!(g.is_err() || g.unwrap().cov().iter().all(|v| v.is_finite()));
+    }
+
+    /// Regression (found by `agents/tests/fuzz.rs`, `info_any_fields`): an indefinite
+    /// information matrix whose eigenvalues overflowed passed the PSD check (`-inf < -inf` and
+    /// NaN comparisons are false), so a peer could send negative information. Without the
+    /// overflow-free eigenvalues and the refusal of non-finite ones this matrix is accepted.
+    #[test]
+    fn an_indefinite_information_matrix_whose_eigenvalues_overflow_is_refused() {
+        let I = Matrix2::new(0.0, -f64::MAX, -f64::MAX, -1.26e-74);
+        assert!(matches!(
+            Contribution::new(Vector2::zeros(), I),
+            Err(EstimationError::NotPositiveSemidefinite { .. })
+        ));
+    }
 
     /// The eigenvalue test alone, the definition the shortcut must agree with.
     fn psd_by_eigenvalues(I: &Matrix2<f64>) -> bool {
