@@ -34,6 +34,13 @@ use standoff_core::sensor::{Measurement, SensorModel, SensorNoise};
 /// Steps a node stays degraded after it missed information (or rejoined).
 pub const DEGRADED_STEPS: u64 = 10;
 
+/// The longest gap, steps, a track is predicted across; an older track is dropped and the
+/// node starts again as one without a track (a peer's track, the prior, the first fix). Such a
+/// track carries nothing (the CV model's position variance grows with the gap cubed: with
+/// q = 1 its standard deviation is 577 km after 10,000 s), and the prediction goes one
+/// period at a time, so without the bound a step of 2^64 from a forged tick would never end.
+pub const MAX_PREDICT_GAP: u64 = 10_000;
+
 /// How measurements become information.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Fusion {
@@ -134,14 +141,14 @@ impl TrackFilter {
 
     /// Marks the node degraded from `step` on (it missed a contribution or just rejoined).
     pub fn mark_degraded(&mut self, step: u64) {
-        self.degraded_until = self.degraded_until.max(step + DEGRADED_STEPS);
+        self.degraded_until = self.degraded_until.max(step.saturating_add(DEGRADED_STEPS));
     }
 
     /// Whether [`TrackFilter::begin_step`] for `step` will look at peer tracks (the track
     /// exchange is on and this node is, or is about to be marked, degraded); callers need to
     /// collect and check peer tracks only then.
     pub fn wants_peer_tracks(&self, step: u64) -> bool {
-        let gap = self.posterior.is_some_and(|(s, _)| s + 1 < step);
+        let gap = self.posterior.is_some_and(|(s, _)| s.saturating_add(1) < step);
         self.cfg.track_exchange && (gap || self.degraded(step))
     }
 
@@ -165,15 +172,21 @@ impl TrackFilter {
         self.prior = None;
         self.prior_at = None;
         if let Some((s, _)) = self.posterior
-            && s + 1 < step
+            && s.saturating_add(1) < step
         {
             self.mark_degraded(step);
+        }
+        if self
+            .posterior
+            .is_some_and(|(s, _)| step.saturating_sub(s) > MAX_PREDICT_GAP)
+        {
+            self.posterior = None;
         }
         let want_peers = self.cfg.track_exchange && self.degraded(step);
         // Peer tracks of step-1 only: the same epoch as our own posterior.
         let mut best: Option<&PeerTrack> = None;
         if want_peers {
-            for p in peers.iter().filter(|p| !p.degraded && p.step + 1 == step) {
+            for p in peers.iter().filter(|p| !p.degraded && p.step.checked_add(1) == Some(step)) {
                 let better = match best {
                     None => true,
                     Some(b) => p.track.cov().trace() < b.track.cov().trace(),
@@ -313,5 +326,46 @@ impl TrackFilter {
     /// The position covariance of the current posterior.
     pub fn position_cov(&self) -> Option<Matrix2<f64>> {
         self.posterior.map(|(_, g)| g.position_cov())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use standoff_core::estimation::Gaussian;
+    use standoff_core::nalgebra::{Matrix4, Vector4};
+    use standoff_protocol::scenario::{embedded, load};
+
+    fn filter_with_track_at(step: u64) -> TrackFilter {
+        let s = load(embedded("paper").unwrap()).unwrap();
+        let mut f = TrackFilter::new(crate::config::filter_config(&s).unwrap());
+        let g = Gaussian::new(Vector4::zeros(), Matrix4::identity() * 100.0).unwrap();
+        f.posterior = Some((step, g));
+        f
+    }
+
+    /// Regression (found by `agents/tests/fuzz.rs`, `agent_step_any_inputs`): a step far
+    /// beyond the track (a forged tick or observation of step 2^64 - 1) was predicted to one
+    /// period at a time, so the agent and the estimator never came back from it. Now a track
+    /// older than `MAX_PREDICT_GAP` steps is dropped. Without the bound the first assertion
+    /// fails (the track predicted across the gap is the prior) and the `u64::MAX` step hangs.
+    #[test]
+    fn a_step_beyond_the_longest_gap_drops_the_track_instead_of_predicting_to_it() {
+        let mut f = filter_with_track_at(5);
+        f.begin_step(5 + MAX_PREDICT_GAP + 1, &[]).unwrap();
+        assert_eq!((f.posterior(), f.prior()), (None, f.config().prior.as_ref()));
+        let mut f = filter_with_track_at(5);
+        f.begin_step(u64::MAX, &[]).unwrap();
+        assert!(f.posterior().is_none() && f.degraded(u64::MAX - 1));
+        // Within the bound the track is predicted across the gap, as before.
+        let mut f = filter_with_track_at(5);
+        f.begin_step(5 + MAX_PREDICT_GAP, &[]).unwrap();
+        assert!(f.posterior().is_some() && f.prior().is_some());
+        // A track of the last step there is: no step arithmetic wraps (with overflow checks,
+        // `cargo test` without `--release`, each of these panicked).
+        let mut f = filter_with_track_at(u64::MAX);
+        assert!(!f.wants_peer_tracks(u64::MAX));
+        f.mark_degraded(u64::MAX);
+        f.begin_step(u64::MAX, &[]).unwrap();
     }
 }
