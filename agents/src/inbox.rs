@@ -1,7 +1,7 @@
 //! Acceptance of peer messages: what a receiver refuses before anything reaches the filter.
 //!
 //! A peer message is rejected (counted by reason, logged by the shell, never fused) when it is
-//! non-finite, carries a non-symmetric or non-positive-semidefinite information matrix or
+//! non-finite (the reason names the field), carries a non-symmetric or non-positive-semidefinite information matrix or
 //! covariance, belongs to another step than the one being fused, is a duplicate of a sender
 //! already accepted for that step, or names a sender that is not an agent of the scenario.
 //! Receivers sort accepted contributions by sender id, so the fused sum never depends on
@@ -14,11 +14,32 @@ use standoff_bridge::wire;
 use standoff_core::estimation::Gaussian;
 use standoff_protocol::msg::{self, Info, State};
 
+/// The field of a peer message a check refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Field {
+    /// `Info::i`, the information vector.
+    I,
+    /// `Info::info`, the information matrix.
+    Info,
+    /// `Info::origin`, the robot's position when it measured.
+    Origin,
+    /// `Info::z`, the raw measurement (a component flagged present).
+    Z,
+    /// `State::phase`.
+    Phase,
+    /// `State::next` (flagged present).
+    Next,
+    /// `State::team_mean` (flagged present).
+    TeamMean,
+    /// `State::team_cov` (flagged present).
+    TeamCov,
+}
+
 /// Why a peer message was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Reject {
-    /// NaN or infinity somewhere in the payload.
-    NonFinite,
+    /// NaN or infinity in the field named.
+    NonFinite(Field),
     /// Information matrix or covariance not symmetric / not PSD.
     NotPsd,
     /// For an older step than the one being processed.
@@ -32,9 +53,9 @@ pub enum Reject {
 }
 
 impl Reject {
-    /// Every reason, in counter order.
+    /// A reason of every counter, in counter order (the non-finite one for any field).
     pub const ALL: [Reject; 6] = [
-        Reject::NonFinite,
+        Reject::NonFinite(Field::I),
         Reject::NotPsd,
         Reject::Stale,
         Reject::Future,
@@ -42,10 +63,29 @@ impl Reject {
         Reject::UnknownSender,
     ];
 
-    /// A short name for logs.
+    /// The counter of this reason ([`RejectCounts`]): one for every non-finite field.
+    pub fn index(self) -> usize {
+        match self {
+            Reject::NonFinite(_) => 0,
+            Reject::NotPsd => 1,
+            Reject::Stale => 2,
+            Reject::Future => 3,
+            Reject::Duplicate => 4,
+            Reject::UnknownSender => 5,
+        }
+    }
+
+    /// A short name for logs, with the field of a non-finite value.
     pub fn name(self) -> &'static str {
         match self {
-            Reject::NonFinite => "non-finite",
+            Reject::NonFinite(Field::I) => "non-finite i",
+            Reject::NonFinite(Field::Info) => "non-finite info",
+            Reject::NonFinite(Field::Origin) => "non-finite origin",
+            Reject::NonFinite(Field::Z) => "non-finite z",
+            Reject::NonFinite(Field::Phase) => "non-finite phase",
+            Reject::NonFinite(Field::Next) => "non-finite next",
+            Reject::NonFinite(Field::TeamMean) => "non-finite team_mean",
+            Reject::NonFinite(Field::TeamCov) => "non-finite team_cov",
             Reject::NotPsd => "not symmetric PSD",
             Reject::Stale => "stale step",
             Reject::Future => "future step",
@@ -62,7 +102,7 @@ pub struct RejectCounts([u32; 6]);
 impl RejectCounts {
     /// Counts one rejection.
     pub fn add(&mut self, r: Reject) {
-        self.0[r as usize] += 1;
+        self.0[r.index()] += 1;
     }
     /// Total rejections.
     pub fn total(&self) -> u32 {
@@ -70,7 +110,7 @@ impl RejectCounts {
     }
     /// Count for one reason.
     pub fn get(&self, r: Reject) -> u32 {
-        self.0[r as usize]
+        self.0[r.index()]
     }
 }
 
@@ -90,16 +130,19 @@ pub fn accept_info(m: &Info, step: u64, n_agents: u32, seen: &mut u64) -> Result
         *seen |= bit;
         return Ok(None);
     }
-    if !m.i.iter().chain(m.info.iter().flatten()).all(|v| v.is_finite()) {
-        return Err(Reject::NonFinite);
+    if !m.i.iter().all(|v| v.is_finite()) {
+        return Err(Reject::NonFinite(Field::I));
+    }
+    if !m.info.iter().flatten().all(|v| v.is_finite()) {
+        return Err(Reject::NonFinite(Field::Info));
     }
     let contribution = wire::contribution_from_wire(m).map_err(|_| Reject::NotPsd)?;
     let (origin, z) = wire::raw_from_wire(m);
-    let raw_ok = origin.iter().all(|v| v.is_finite())
-        && z.range.is_none_or(f64::is_finite)
-        && z.bearing.is_none_or(f64::is_finite);
-    if !raw_ok {
-        return Err(Reject::NonFinite);
+    if !origin.iter().all(|v| v.is_finite()) {
+        return Err(Reject::NonFinite(Field::Origin));
+    }
+    if !(z.range.is_none_or(f64::is_finite) && z.bearing.is_none_or(f64::is_finite)) {
+        return Err(Reject::NonFinite(Field::Z));
     }
     *seen |= bit;
     Ok(Some(Accepted {
@@ -179,11 +222,11 @@ pub fn accept_state(m: &State, latest_step: u64, n_agents: u32, with_track: bool
         return Err(Reject::Future);
     }
     if !m.phase.is_finite() {
-        return Err(Reject::NonFinite);
+        return Err(Reject::NonFinite(Field::Phase));
     }
     let next = if m.flags & msg::state_flags::HAS_NEXT != 0 {
         if !m.next.iter().all(|v| v.is_finite()) {
-            return Err(Reject::NonFinite);
+            return Err(Reject::NonFinite(Field::Next));
         }
         Some(m.next)
     } else {
@@ -193,13 +236,11 @@ pub fn accept_state(m: &State, latest_step: u64, n_agents: u32, with_track: bool
         if m.team_step > m.step {
             return Err(Reject::Future);
         }
-        if !m
-            .team_mean
-            .iter()
-            .chain(m.team_cov.iter().flatten())
-            .all(|v| v.is_finite())
-        {
-            return Err(Reject::NonFinite);
+        if !m.team_mean.iter().all(|v| v.is_finite()) {
+            return Err(Reject::NonFinite(Field::TeamMean));
+        }
+        if !m.team_cov.iter().flatten().all(|v| v.is_finite()) {
+            return Err(Reject::NonFinite(Field::TeamCov));
         }
         Some(PeerTrackWire {
             step: m.team_step,
@@ -339,7 +380,7 @@ mod tests {
         let mut s = 0;
         assert_eq!(
             accept_info(&info(1, 5, [f64::NAN, 2.0], good), 5, 2, &mut s),
-            Err(Reject::NonFinite)
+            Err(Reject::NonFinite(Field::I))
         );
         assert_eq!(
             accept_info(&info(1, 5, [1.0, 2.0], [[1.0, 0.5], [0.0, 1.0]]), 5, 2, &mut s),
@@ -367,7 +408,12 @@ mod tests {
         );
         let mut bad_raw = info(1, 5, [1.0, 2.0], good);
         bad_raw.z = [f64::INFINITY, 1.0];
-        assert_eq!(accept_info(&bad_raw, 5, 2, &mut s), Err(Reject::NonFinite));
+        assert_eq!(accept_info(&bad_raw, 5, 2, &mut s), Err(Reject::NonFinite(Field::Z)));
         assert_eq!(s, 0, "nothing bad was marked as seen");
+        // The log line names the field that was not finite.
+        assert_eq!(Reject::NonFinite(Field::Z).name(), "non-finite z");
+        let mut bad_origin = info(1, 5, [1.0, 2.0], good);
+        bad_origin.origin = [0.0, f64::NAN];
+        assert_eq!(accept_info(&bad_origin, 5, 2, &mut s), Err(Reject::NonFinite(Field::Origin)));
     }
 }
