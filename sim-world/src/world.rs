@@ -18,7 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 // The scenario's sensor means to the world what it means to the agents: one mapping.
 use standoff_bridge::scenario::{negative_range, sensor_model, sensor_noise};
-use standoff_core::kinematics::{self, Pose};
+use standoff_core::kinematics::{self, Limits, Pose};
 use standoff_core::nalgebra::{Vector2, Vector4};
 use standoff_core::sensor::{self, Measurement, NegativeRange, SensorModel, SensorNoise};
 use standoff_protocol::scenario::Scenario;
@@ -54,6 +54,8 @@ pub struct World {
     target: Vector4<f64>,
     robots: Vec<Pose>,
     commands: Vec<(f64, f64)>,
+    /// Each robot's vehicle limits (eq 2): a command beyond them is saturated.
+    limits: Vec<Limits>,
     rng_target: ChaCha8Rng,
     rng_sensor: Vec<ChaCha8Rng>,
     /// The target at step + 1, once something looked ahead ([`World::observe_ahead`]).
@@ -80,6 +82,7 @@ impl World {
             })
             .collect();
         let commands = s.agents.iter().map(|a| (a.v0, 0.0)).collect();
+        let limits = s.agents.iter().map(standoff_bridge::scenario::limits).collect();
         Self {
             ts: s.ts,
             substeps: s.substeps,
@@ -106,6 +109,7 @@ impl World {
             observed: false,
             robots,
             commands,
+            limits,
         }
     }
 
@@ -203,17 +207,20 @@ impl World {
     }
 
     /// Holds a command for robot `i` over the next period (robots whose agent is silent keep
-    /// their last command, as an autopilot would). Ignored for a robot observed ahead this step
-    /// ([`World::observe_ahead`]): it was integrated with the command it held then.
+    /// their last command, as an autopilot would), saturated at the vehicle's limits as the
+    /// vehicle would (eq 2; an agent's commands are within them already, so this changes only
+    /// a broken or forged one). A non-finite command is ignored. Ignored too for a robot
+    /// observed ahead this step ([`World::observe_ahead`]): it was integrated with the command
+    /// it held then.
     pub fn set_command(&mut self, i: usize, u1: f64, u2: f64) {
         if self.ahead.get(i).is_some_and(Option::is_some) {
             return;
         }
-        if let Some(c) = self.commands.get_mut(i)
+        if let (Some(c), Some(l)) = (self.commands.get_mut(i), self.limits.get(i))
             && u1.is_finite()
             && u2.is_finite()
         {
-            *c = (u1, u2);
+            *c = l.clamp(u1, u2);
         }
     }
 
