@@ -240,6 +240,8 @@ struct Recording {
     ts: f64,
     /// Truth per step, for scoring the estimator's track (which may arrive before its row).
     truth: Vec<[f64; 3]>,
+    /// The scenario's last step.
+    last_step: u64,
     pending_tracks: Vec<Track>,
 }
 
@@ -255,6 +257,7 @@ impl Recording {
             acc: Accumulator::new(s),
             ts: s.ts,
             truth: Vec::new(),
+            last_step: s.steps(),
             pending_tracks: Vec::new(),
         })
     }
@@ -284,11 +287,16 @@ impl Sink for Recording {
             self.mcap.write_telemetry(r)?;
         }
         if let Some(r) = rows.first() {
-            let k = r.step as usize;
-            if self.truth.len() <= k {
-                self.truth.resize(k + 1, [f64::NAN; 3]);
+            // Truth is kept by step for the tracks that come later; a row of a step beyond the
+            // scenario's last cannot be genuine (a forged one) and gets no storage up to its
+            // step (it is written as received).
+            if r.step <= self.last_step {
+                let k = r.step as usize;
+                if self.truth.len() <= k {
+                    self.truth.resize(k + 1, [f64::NAN; 3]);
+                }
+                self.truth[k] = [r.target[0], r.target[1], r.t];
             }
-            self.truth[k] = [r.target[0], r.target[1], r.t];
             self.acc.add_step(rows);
         }
         self.settle_tracks()
@@ -369,4 +377,53 @@ pub fn read_summary(dir: &Path) -> Result<report::Summary> {
 /// The scenario the recorder was given, for callers that have only a run directory.
 pub fn scenario_of(dir: &Path) -> Result<Scenario> {
     Ok(read_summary(dir)?.scenario)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use standoff_protocol::scenario::{embedded, load};
+
+    fn row(step: u64) -> TelemetryRow {
+        TelemetryRow {
+            step,
+            t: step as f64,
+            agent: 0,
+            alive: 1,
+            pose: [800.0, 800.0, 0.0],
+            u: [20.0, 0.0],
+            target: [0.0; 4],
+            est: [0.0; 4],
+            cov: [[0.0; 4]; 4],
+            m: [[0.0; 2]; 2],
+            phase: 0.0,
+            flags: 0,
+            rejected: 0,
+            fused: 0,
+            _pad: 0,
+            team_step: 0,
+            team: [0.0; 4],
+            team_cov: [[0.0; 4]; 4],
+        }
+    }
+
+    /// Regression (found by `launch/tests/fuzz.rs`): the recorder kept the truth of every
+    /// row's step in a list indexed by the step, grown to it, so a forged row of step 2^64 - 1
+    /// panicked it (the index wraps) and one of step 2^40 asked for 26 TB. A step beyond the
+    /// scenario's last now gets no storage; the row is still written. Without the bound this
+    /// test panics with an index out of bounds.
+    #[test]
+    fn a_row_of_a_step_beyond_the_run_does_not_grow_the_truth_to_it() {
+        let s = load(embedded("paper").unwrap()).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let mut r = Recording::create(dir.path(), &s).unwrap();
+        r.rows(&[row(0)]).unwrap();
+        r.rows(&[row(u64::MAX)]).unwrap();
+        r.rows(&[row(1 << 40)]).unwrap();
+        r.rows(&[row(s.steps())]).unwrap();
+        assert_eq!(r.truth.len() as u64, s.steps() + 1);
+        Box::new(r).finish(&RunId::new("fuzz").unwrap(), "finished", &s).unwrap();
+        let text = std::fs::read_to_string(dir.path().join("telemetry.csv")).unwrap();
+        assert_eq!(text.lines().count(), 5, "every row is written, the forged ones too");
+    }
 }

@@ -183,10 +183,9 @@ impl Accumulator {
     /// Adds the rows of one step (one row per agent).
     pub fn add_step(&mut self, rows: &[TelemetryRow]) {
         let Some(first) = rows.first() else { return };
-        if let Some(l) = self.last_step
-            && first.step > l + 1
-        {
-            self.missing += first.step - l - 1;
+        // Checked: a forged row of step 2^64 - 1 must not wrap the count (or panic).
+        if let Some(gap) = self.last_step.and_then(|l| first.step.checked_sub(l)?.checked_sub(1)) {
+            self.missing = self.missing.saturating_add(gap);
         }
         self.last_step = Some(first.step);
         self.steps += 1;

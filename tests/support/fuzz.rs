@@ -3,23 +3,31 @@
 //! case count and the values that break numeric code. `docs/reliability.md`, "Fuzzing".
 //!
 //! Each target runs its own default number of cases, chosen so that the whole fuzz suite takes
-//! well under a minute on two cores in release; `PROPTEST_CASES=N` runs N cases of every
-//! target instead (the long run). Failures are not persisted to files: proptest prints the
-//! shrunk input, which goes into a regression test beside the fix.
+//! well under a minute on two cores in release. `STANDOFF_FUZZ_SCALE=K` runs K times every
+//! target's default (the long run: K = 6 is about 1.2 million cases in all), and proptest's own
+//! `PROPTEST_CASES=N` runs N cases of every target (slow targets, the ones that parse a megabyte
+//! per case, then take as many as the fast ones). Failures are not persisted to files: proptest
+//! prints the shrunk input, which goes into a regression test beside the fix.
 
 #![allow(dead_code)] // each including test binary uses what it needs
 
 use proptest::prelude::*;
 use proptest::test_runner::Config;
 
-/// The configuration of a target that runs `default_cases` unless `PROPTEST_CASES` is set.
+/// The configuration of a target that runs `default_cases` (times `STANDOFF_FUZZ_SCALE`), or
+/// `PROPTEST_CASES` when that is set.
 pub fn config(default_cases: u32) -> Config {
     let mut c = Config {
         failure_persistence: None,
         ..Config::default()
     };
     if std::env::var_os("PROPTEST_CASES").is_none() {
-        c.cases = default_cases;
+        let scale = std::env::var("STANDOFF_FUZZ_SCALE").map_or(1, |v| {
+            v.trim()
+                .parse::<u32>()
+                .unwrap_or_else(|_| panic!("STANDOFF_FUZZ_SCALE={v:?}: not a whole number"))
+        });
+        c.cases = default_cases.saturating_mul(scale);
     }
     c
 }
