@@ -186,7 +186,10 @@ impl TrackFilter {
         // Peer tracks of step-1 only: the same epoch as our own posterior.
         let mut best: Option<&PeerTrack> = None;
         if want_peers {
-            for p in peers.iter().filter(|p| !p.degraded && p.step.checked_add(1) == Some(step)) {
+            for p in peers
+                .iter()
+                .filter(|p| !p.degraded && p.step.checked_add(1) == Some(step))
+            {
                 let better = match best {
                     None => true,
                     Some(b) => p.track.cov().trace() < b.track.cov().trace(),

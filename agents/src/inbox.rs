@@ -414,6 +414,9 @@ mod tests {
         assert_eq!(Reject::NonFinite(Field::Z).name(), "non-finite z");
         let mut bad_origin = info(1, 5, [1.0, 2.0], good);
         bad_origin.origin = [0.0, f64::NAN];
-        assert_eq!(accept_info(&bad_origin, 5, 2, &mut s), Err(Reject::NonFinite(Field::Origin)));
+        assert_eq!(
+            accept_info(&bad_origin, 5, 2, &mut s),
+            Err(Reject::NonFinite(Field::Origin))
+        );
     }
 }

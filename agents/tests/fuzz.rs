@@ -79,20 +79,36 @@ fn cov4() -> impl Strategy<Value = [[f64; 4]; 4]> {
 
 fn any_state() -> impl Strategy<Value = State> {
     (
-        (wild_u64(), wild_u32(), prop_oneof![0..32u32, any::<u32>()], wild_f64(), f2()),
+        (
+            wild_u64(),
+            wild_u32(),
+            prop_oneof![0..32u32, any::<u32>()],
+            wild_f64(),
+            f2(),
+        ),
         (wild_f64(), wild_f64(), wild_u64(), any_info()),
         (
             [f2(), f2()],
-            prop_oneof![f4(), (-1e4..1e4f64, -1e4..1e4f64, -30.0..30.0f64, -30.0..30.0f64).prop_map(|(a, b, c, d)| [a, b, c, d])],
+            prop_oneof![
+                f4(),
+                (-1e4..1e4f64, -1e4..1e4f64, -30.0..30.0f64, -30.0..30.0f64).prop_map(|(a, b, c, d)| [a, b, c, d])
+            ],
             cov4(),
-            prop_oneof![f4(), (-1e4..1e4f64, -1e4..1e4f64, -30.0..30.0f64, -30.0..30.0f64).prop_map(|(a, b, c, d)| [a, b, c, d])],
+            prop_oneof![
+                f4(),
+                (-1e4..1e4f64, -1e4..1e4f64, -30.0..30.0f64, -30.0..30.0f64).prop_map(|(a, b, c, d)| [a, b, c, d])
+            ],
             cov4(),
             any::<u32>(),
             any::<u32>(),
         ),
     )
         .prop_map(
-            |((step, sender, flags, phase, next), (u1, u2, team_step, info), (m, mean, cov, team_mean, team_cov, rejected, fused))| State {
+            |(
+                (step, sender, flags, phase, next),
+                (u1, u2, team_step, info),
+                (m, mean, cov, team_mean, team_cov, rejected, fused),
+            )| State {
                 step,
                 sender,
                 flags,
@@ -195,13 +211,23 @@ proptest! {
 #[derive(Debug, Clone)]
 enum Event {
     /// A peer's `State`, through the inbox.
-    Peer(State),
+    Peer(Box<State>),
     /// The MEASURE half on an observation (latency 0).
     Measure(Obs),
     /// The FUSE half (latency 0) of a tick, with the `Info`s that passed the inbox.
-    Fuse { step: u64, alive: u64, infos: Vec<Info>, missed: bool },
+    Fuse {
+        step: u64,
+        alive: u64,
+        infos: Vec<Info>,
+        missed: bool,
+    },
     /// The whole step on an observation (latency 1), with the previous step's `Info`s.
-    OneWake { obs: Obs, alive: u64, infos: Vec<Info>, missed: bool },
+    OneWake {
+        obs: Obs,
+        alive: u64,
+        infos: Vec<Info>,
+        missed: bool,
+    },
 }
 
 fn any_obs(id: u32) -> impl Strategy<Value = Obs> {
@@ -232,7 +258,7 @@ fn infos() -> impl Strategy<Value = Vec<Info>> {
 
 fn event(id: u32) -> impl Strategy<Value = Event> {
     prop_oneof![
-        2 => any_state().prop_map(Event::Peer),
+        2 => any_state().prop_map(|m| Event::Peer(Box::new(m))),
         2 => any_obs(id).prop_map(Event::Measure),
         2 => (prop_oneof![wild_u64(), 0..40u64], any::<u64>(), infos(), any::<bool>())
             .prop_map(|(step, alive, infos, missed)| Event::Fuse { step, alive, infos, missed }),
@@ -372,5 +398,8 @@ fn the_generators_reach_accepted_messages() {
             accepted_infos += 1;
         }
     }
-    assert!(accepted_states > 20 && accepted_infos > 20, "{accepted_states} states, {accepted_infos} infos");
+    assert!(
+        accepted_states > 20 && accepted_infos > 20,
+        "{accepted_states} states, {accepted_infos} infos"
+    );
 }

@@ -422,7 +422,9 @@ mod tests {
         r.rows(&[row(1 << 40)]).unwrap();
         r.rows(&[row(s.steps())]).unwrap();
         assert_eq!(r.truth.len() as u64, s.steps() + 1);
-        Box::new(r).finish(&RunId::new("fuzz").unwrap(), "finished", &s).unwrap();
+        Box::new(r)
+            .finish(&RunId::new("fuzz").unwrap(), "finished", &s)
+            .unwrap();
         let text = std::fs::read_to_string(dir.path().join("telemetry.csv")).unwrap();
         assert_eq!(text.lines().count(), 5, "every row is written, the forged ones too");
     }

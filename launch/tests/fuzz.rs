@@ -26,7 +26,11 @@ use fuzz::{config, wild_f64, wild_u32, wild_u64};
 fn fault_word() -> impl Strategy<Value = String> {
     prop_oneof![
         any::<String>(),
-        (0.0..400.0f64, prop::sample::select(vec!["kill", "restart", "stop", "continue", "drop", "x"]), 0..70u32)
+        (
+            0.0..400.0f64,
+            prop::sample::select(vec!["kill", "restart", "stop", "continue", "drop", "x"]),
+            0..70u32
+        )
             .prop_map(|(at, a, i)| format!("{at}:{a}:agent:{i}")),
         (wild_f64(), 0..3u32, wild_f64(), wild_f64()).prop_map(|(at, i, s, d)| format!("{at}:drop:agent:{i}:{s}:{d}")),
         Just("10:kill:estimator".to_owned()),
@@ -46,15 +50,17 @@ fn args() -> impl Strategy<Value = ScenarioArgs> {
         any::<bool>(),
         prop::option::of(prop_oneof![0..3u32, wild_u32()]),
     )
-        .prop_map(|(scenario, seed, agents, faults, duration, realtime, latency)| ScenarioArgs {
-            scenario,
-            seed,
-            agents,
-            faults,
-            duration,
-            realtime,
-            latency,
-        })
+        .prop_map(
+            |(scenario, seed, agents, faults, duration, realtime, latency)| ScenarioArgs {
+                scenario,
+                seed,
+                agents,
+                faults,
+                duration,
+                realtime,
+                latency,
+            },
+        )
 }
 
 proptest! {
@@ -121,13 +127,32 @@ fn f4() -> impl Strategy<Value = [f64; 4]> {
 
 fn any_row() -> impl Strategy<Value = TelemetryRow> {
     (
-        (prop_oneof![wild_u64(), 0..400u64], wild_f64(), wild_u32(), prop_oneof![0..2u32, any::<u32>()]),
-        ([wild_f64(), wild_f64(), wild_f64()], [wild_f64(), wild_f64()], f4(), f4()),
-        ([f4(), f4(), f4(), f4()], [[wild_f64(), wild_f64()], [wild_f64(), wild_f64()]], wild_f64()),
+        (
+            prop_oneof![wild_u64(), 0..400u64],
+            wild_f64(),
+            wild_u32(),
+            prop_oneof![0..2u32, any::<u32>()],
+        ),
+        (
+            [wild_f64(), wild_f64(), wild_f64()],
+            [wild_f64(), wild_f64()],
+            f4(),
+            f4(),
+        ),
+        (
+            [f4(), f4(), f4(), f4()],
+            [[wild_f64(), wild_f64()], [wild_f64(), wild_f64()]],
+            wild_f64(),
+        ),
         (any::<u32>(), any::<u32>(), any::<u32>(), wild_u64(), f4()),
     )
         .prop_map(
-            |((step, t, agent, alive), (pose, u, target, est), (cov, m, phase), (flags, rejected, fused, team_step, team))| {
+            |(
+                (step, t, agent, alive),
+                (pose, u, target, est),
+                (cov, m, phase),
+                (flags, rejected, fused, team_step, team),
+            )| {
                 TelemetryRow {
                     step,
                     t,

@@ -24,15 +24,30 @@ const KEYS: &[(&str, &[&str])] = &[
     ("", &["name", "seed", "duration", "ts", "substeps"]),
     ("target", &["position", "velocity", "q", "turn_rate_deg"]),
     ("wind", &["velocity"]),
-    ("sensor", &["model", "sigma_range", "sigma_bearing_deg", "negative_range"]),
+    (
+        "sensor",
+        &["model", "sigma_range", "sigma_bearing_deg", "negative_range"],
+    ),
     (
         "estimator",
-        &["q", "n_sigma", "fusion", "crlb_at", "init_sigma_v", "prior_sigma", "prior_position", "track_exchange"],
+        &[
+            "q",
+            "n_sigma",
+            "fusion",
+            "crlb_at",
+            "init_sigma_v",
+            "prior_sigma",
+            "prior_position",
+            "track_exchange",
+        ],
     ),
     ("guidance", &["standoff", "lambda", "k", "feedforward", "pattern"]),
     ("comms", &["latency"]),
     ("timing", &["mode", "realtime_factor", "deadline_ms", "startup_ms"]),
-    ("agents", &["position", "heading_deg", "v0", "v_min", "v_max", "omega_max"]),
+    (
+        "agents",
+        &["position", "heading_deg", "v0", "v_min", "v_max", "omega_max"],
+    ),
     ("faults", &["at", "action", "node", "share", "duration"]),
 ];
 
@@ -47,7 +62,11 @@ const PARSE_SLACK: usize = 1 << 20;
 fn check_parse_memory(m: Memory, len: usize) {
     let bound = PARSE_SLACK + PARSE_BYTES_PER_BYTE * len;
     assert!(m.peak <= bound, "parsing {len} bytes peaked at {} bytes", m.peak);
-    assert!(m.largest <= bound, "parsing {len} bytes asked for {} at once", m.largest);
+    assert!(
+        m.largest <= bound,
+        "parsing {len} bytes asked for {} at once",
+        m.largest
+    );
 }
 
 /// Loads `text` under the meter and checks the properties every outcome must have.
@@ -200,9 +219,8 @@ fn apply(text: &str, edits: &[Edit]) -> String {
 /// Words that make the parser's paths interesting.
 fn toml_soup() -> impl Strategy<Value = String> {
     let token = prop::sample::select(vec![
-        "[", "]", "[[", "]]", "{", "}", "=", ",", ".", "\"", "'", "\n", " ", "#", "agents", "faults", "target",
-        "name", "ts", "position", "1", "-1", "1.5e308", "nan", "inf", "true", "\"x\"", "\"\"\"", "\\u0000",
-        "\u{feff}", "\r\n",
+        "[", "]", "[[", "]]", "{", "}", "=", ",", ".", "\"", "'", "\n", " ", "#", "agents", "faults", "target", "name",
+        "ts", "position", "1", "-1", "1.5e308", "nan", "inf", "true", "\"x\"", "\"\"\"", "\\u0000", "\u{feff}", "\r\n",
     ]);
     prop::collection::vec(token, 0..120).prop_map(|v| v.concat())
 }
@@ -234,9 +252,8 @@ proptest! {
         let _ = check_load(&text);
     }
 
-    /// A value of any type at every key of the schema, one at a time: the issue, if any, is at
-    /// that key's path (the value's own table path for a wrong type), never elsewhere unless
-    /// stage 2 ties it to another key.
+    /// A value of any type at every key of the schema, one at a time: a stage-1 issue, if any,
+    /// is at that key's path or its table's.
     #[test]
     fn scenario_value_at_every_key(table in 0..KEYS.len(), key in any::<prop::sample::Index>(), value in toml_value()) {
         let (t, keys) = KEYS[table];
@@ -252,15 +269,18 @@ proptest! {
                 strip_table(embedded("paper").unwrap_or_default(), t)
             ),
         };
-        if let Err(e) = check_load(&text) {
+        let _ = check_load(&text);
+        // Stage 1 (types, enumerations, unknown keys) blames the key itself, or the table it
+        // sits in when the value leaves the table's entry incomplete (a fault without a node).
+        // Stage 2 may tie a well-typed value to other keys (a wind faster than the robots
+        // blames each robot's v_min), so only stage 1 is held to the path.
+        if let Err(e) = scenario::parse(&text) {
             let path = match t {
                 "" => k.to_owned(),
                 "agents" => format!("agents[2].{k}"),
                 "faults" => format!("faults[0].{k}"),
                 t => format!("{t}.{k}"),
             };
-            // Something names the key itself, or the table it sits in when the value makes the
-            // table's entry incomplete or inconsistent (a fault without a node, a robot too slow).
             let prefix = path.split('.').next().unwrap_or_default().to_owned();
             prop_assert!(
                 e.issues.iter().any(|i| i.path.starts_with(&prefix) || i.path == "<file>"),
@@ -465,7 +485,11 @@ proptest! {
 /// own size in strings and lists (plus the decoder's small preallocations).
 fn check_blob_memory(m: Memory, len: usize) {
     let bound = 2 * scenario::MAX_BLOB_BYTES + 64 * len;
-    assert!(m.largest <= bound, "a {len}-byte blob asked for {} bytes at once", m.largest);
+    assert!(
+        m.largest <= bound,
+        "a {len}-byte blob asked for {} bytes at once",
+        m.largest
+    );
     assert!(m.peak <= bound, "a {len}-byte blob peaked at {} bytes", m.peak);
 }
 

@@ -657,8 +657,8 @@ impl Scenario {
             });
         }
         let config = bincode::config::standard().with_limit::<MAX_BLOB_BYTES>();
-        let (s, _): (Scenario, usize) = bincode::serde::decode_from_slice(&bytes[4..], config)
-            .map_err(|e| BlobError::Malformed(e.to_string()))?;
+        let (s, _): (Scenario, usize) =
+            bincode::serde::decode_from_slice(&bytes[4..], config).map_err(|e| BlobError::Malformed(e.to_string()))?;
         s.validate().map_err(BlobError::Invalid)?;
         Ok(s)
     }
@@ -851,7 +851,11 @@ mod tests {
         let text = "\"\" = 1\n\"a\\nb\" = 2\n[sensor]\n\"a.b\" = 3\nmodel = \"x\\ny\"\n";
         let issues = parse(text).unwrap_err().issues;
         let paths: Vec<&str> = issues.iter().map(|i| i.path.as_str()).collect();
-        assert_eq!(paths, ["sensor.model", "sensor.\"a.b\"", "\"\"", "\"a\\nb\""], "{issues:?}");
+        assert_eq!(
+            paths,
+            ["sensor.model", "sensor.\"a.b\"", "\"\"", "\"a\\nb\""],
+            "{issues:?}"
+        );
         for i in &issues {
             assert!(!i.to_string().contains('\n'), "{i}");
         }
