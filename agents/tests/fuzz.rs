@@ -13,7 +13,7 @@ use proptest::strategy::ValueTree;
 use standoff_agents::agent::Agent;
 use standoff_agents::inbox::{Field, Reject, accept_info, accept_state};
 use standoff_agents::step::{AgentStep, Estimator, EstimatorStep, FuseInput, Step};
-use standoff_core::estimation::Contribution;
+use standoff_core::estimation::{Contribution, PSD_TOL};
 use standoff_core::nalgebra::Vector2;
 use standoff_core::sensor::Measurement;
 use standoff_protocol::msg::{Info, MAX_AGENTS, Obs, State, state_flags};
@@ -151,7 +151,12 @@ proptest! {
                     let iv = a.contribution.i();
                     let im = a.contribution.I();
                     prop_assert!(finite(iv.as_slice()) && finite(im.as_slice()) && finite(a.origin.as_slice()));
-                    prop_assert!(im[(0, 1)] == im[(1, 0)] && im[(0, 0)] >= 0.0 && im[(1, 1)] >= 0.0);
+                    // Symmetric, and positive semidefinite within the relative tolerance the
+                    // check allows (a rounding-sized negative diagonal beside a large one; the
+                    // largest eigenvalue is at most twice the largest entry).
+                    let scale = im.amax();
+                    prop_assert!(im[(0, 1)] == im[(1, 0)], "{:?}", im);
+                    prop_assert!(im[(0, 0)].min(im[(1, 1)]) >= -2.0 * PSD_TOL * scale, "{:?}", im);
                     prop_assert!(a.z.range.is_none_or(f64::is_finite) && a.z.bearing.is_none_or(f64::is_finite));
                 }
             }

@@ -463,13 +463,16 @@ impl Scenario {
         }
         let uses_range = self.sensor.model != SensorKind::Bearing;
         let uses_bearing = self.sensor.model != SensorKind::Range;
-        if uses_range && !(self.sensor.sigma_range.is_finite() && self.sensor.sigma_range > 0.0) {
+        // A sigma the model does not use may be anything positive or not, but not NaN or
+        // infinite: the scenario is written into scenario.json and summary.json, where JSON has
+        // no such number and the run's files would not read back.
+        if !(self.sensor.sigma_range.is_finite() && (!uses_range || self.sensor.sigma_range > 0.0)) {
             bad(
                 "sensor.sigma_range",
                 format!("must be > 0 m, got {}", self.sensor.sigma_range),
             );
         }
-        if uses_bearing && !(self.sensor.sigma_bearing_deg.is_finite() && self.sensor.sigma_bearing_deg > 0.0) {
+        if !(self.sensor.sigma_bearing_deg.is_finite() && (!uses_bearing || self.sensor.sigma_bearing_deg > 0.0)) {
             bad(
                 "sensor.sigma_bearing_deg",
                 format!("must be > 0 deg, got {}", self.sensor.sigma_bearing_deg),
@@ -495,6 +498,9 @@ impl Scenario {
                 "estimator.init_sigma_v",
                 format!("must be > 0 m/s, got {}", self.estimator.init_sigma_v),
             );
+        }
+        if !finite2(&self.estimator.prior_position) {
+            bad("estimator.prior_position", "must be finite".into());
         }
         if !(self.estimator.prior_sigma.is_finite() && self.estimator.prior_sigma > 0.0) {
             bad(
@@ -596,7 +602,12 @@ impl Scenario {
                     "the estimator can be killed, stopped and continued only".into(),
                 );
             }
-            if f.action == FaultAction::Drop {
+            if f.action != FaultAction::Drop {
+                // Unused, and neither TOML nor `--fault` can set them, but a blob can.
+                if !(f.share.is_finite() && f.duration.is_finite()) {
+                    bad(&p("share"), "must be finite".into());
+                }
+            } else {
                 if !(f.share.is_finite() && (0.0..=1.0).contains(&f.share)) {
                     bad(&p("share"), format!("must be in [0, 1], got {}", f.share));
                 }
@@ -859,6 +870,28 @@ mod tests {
         for i in &issues {
             assert!(!i.to_string().contains('\n'), "{i}");
         }
+    }
+
+    /// Regression (found by `protocol/tests/fuzz.rs`, `scenario_value_at_every_key`):
+    /// `estimator.prior_position = [nan, 0.0]` passed validation (a NaN prior for bearing- and
+    /// range-only starts), and so did a NaN sigma the sensor model does not use; either makes
+    /// scenario.json and summary.json unreadable (JSON has no NaN). Without the checks both
+    /// load.
+    #[test]
+    fn a_non_finite_prior_position_or_unused_sigma_is_refused() {
+        let paper = embedded("paper").unwrap();
+        let text = format!("{paper}\n").replace(
+            "track_exchange = true",
+            "track_exchange = true\nprior_position = [nan, 0.0]",
+        );
+        let paths: Vec<String> = load(&text).unwrap_err().issues.into_iter().map(|i| i.path).collect();
+        assert_eq!(paths, ["estimator.prior_position"]);
+        let text = paper
+            .replace("model = \"range_bearing\"", "model = \"bearing\"")
+            .replace("sigma_range = 200.0", "sigma_range = nan")
+            .replace("fusion = \"two_step\"", "fusion = \"ekf\"");
+        let paths: Vec<String> = load(&text).unwrap_err().issues.into_iter().map(|i| i.path).collect();
+        assert_eq!(paths, ["sensor.sigma_range"]);
     }
 
     /// Regression (found by `protocol/tests/fuzz.rs`, `fault_spec_parts`): a drop with parts
