@@ -52,9 +52,9 @@ const KEYS: &[(&str, &[&str])] = &[
 ];
 
 /// Parser memory per byte of text beyond which a parse counts as unbounded: the TOML parser
-/// holds a document of many small values (`[[[[...` is a nested array per byte), measured at
-/// about 100 bytes per byte of text at worst; anything proportional passes, a claimed length
-/// that is believed does not.
+/// holds a document of many small values; the worst measured is 84 bytes per byte
+/// (`x = [[],[],...]`, [`parse_memory_per_byte`]). Anything proportional passes, a claimed
+/// length that is believed does not.
 const PARSE_BYTES_PER_BYTE: usize = 400;
 /// Allocation any parse may make whatever its size (buffers, the embedded defaults).
 const PARSE_SLACK: usize = 1 << 20;
@@ -635,5 +635,37 @@ fn the_deepest_nesting_within_the_size_limit_is_an_error_not_a_crash() {
         let depth = (1 << 20) / (open.len() + close.len()) - 4;
         let text = format!("x = {}{}", open.repeat(depth), close.repeat(depth));
         assert!(check_load(&text).is_err());
+    }
+}
+
+/// The parser's peak memory per byte of text for the worst shapes found, printed:
+/// `cargo test --release -p standoff-protocol --test fuzz -- --ignored --nocapture parse_memory`.
+#[test]
+#[ignore]
+fn parse_memory_per_byte() {
+    let inputs: Vec<(&str, String)> = vec![
+        (
+            "deep arrays",
+            format!("x = {}{}", "[".repeat(400_000), "]".repeat(400_000)),
+        ),
+        (
+            "deep tables",
+            format!("x = {}1{}", "{a=".repeat(200_000), "}".repeat(200_000)),
+        ),
+        ("agents", "[[agents]]\n".repeat(90_000)),
+        ("faults", "[[faults]]\nat=1\nnode=\"agent:0\"\n".repeat(30_000)),
+        ("arrays", format!("x = [{}]", "[],".repeat(300_000))),
+        ("long name", format!("name = \"{}\"", "a".repeat(1 << 20))),
+        ("paper", embedded("paper").unwrap().to_owned()),
+    ];
+    for (what, t) in inputs {
+        let (_, m) = memory(|| load(&t));
+        println!(
+            "{what}: {} bytes, peak {} ({:.1}/byte), largest {}",
+            t.len(),
+            m.peak,
+            m.peak as f64 / t.len() as f64,
+            m.largest
+        );
     }
 }
