@@ -53,9 +53,24 @@ pub enum BlobError {
         /// Version this build writes.
         expected: u32,
     },
-    /// The blob is truncated or malformed.
+    /// The blob is larger than [`MAX_BLOB_BYTES`]; it was not decoded.
+    #[error("scenario blob of {len} bytes is larger than the limit of {MAX_BLOB_BYTES} bytes")]
+    TooLarge {
+        /// The blob's length, bytes.
+        len: usize,
+    },
+    /// The blob is truncated or malformed (or claims more than [`MAX_BLOB_BYTES`] of content).
     #[error("scenario blob is malformed: {0}")]
     Malformed(String),
+    /// The blob decodes to a scenario that fails validation (a blob may come from any process
+    /// of the run, so a role checks what it is given as `check` checks a file).
+    #[error("scenario blob holds an invalid scenario: {}", issues_line(.0))]
+    Invalid(ScenarioError),
+}
+
+/// Every issue on one line, `; `-separated.
+fn issues_line(e: &ScenarioError) -> String {
+    e.issues.iter().map(Issue::to_string).collect::<Vec<_>>().join("; ")
 }
 
 /// How the world's clock advances.
@@ -366,6 +381,13 @@ pub struct Scenario {
 /// Format version of the bincode scenario blob; readers refuse others.
 pub const BLOB_VERSION: u32 = 2;
 
+/// The largest scenario blob a role decodes, bytes, and the most the decoder may claim for the
+/// blob's strings: twice the largest scenario file the launcher reads (1 MiB), which a valid
+/// scenario's blob never exceeds (64 agents take 3.6 KB; every other value of a blob takes
+/// about as many bytes as its text). The limit is what keeps a forged length in a blob from
+/// making the decoder allocate it (bincode sizes a string by its claimed length).
+pub const MAX_BLOB_BYTES: usize = 2 << 20;
+
 impl Scenario {
     /// The last step K (`duration / ts`, rounded): a run steps k = 0..=K, so it has K + 1
     /// steps (step 0 is the start).
@@ -446,13 +468,16 @@ impl Scenario {
         }
         let uses_range = self.sensor.model != SensorKind::Bearing;
         let uses_bearing = self.sensor.model != SensorKind::Range;
-        if uses_range && !(self.sensor.sigma_range.is_finite() && self.sensor.sigma_range > 0.0) {
+        // A sigma the model does not use may be anything positive or not, but not NaN or
+        // infinite: the scenario is written into scenario.json and summary.json, where JSON has
+        // no such number and the run's files would not read back.
+        if !(self.sensor.sigma_range.is_finite() && (!uses_range || self.sensor.sigma_range > 0.0)) {
             bad(
                 "sensor.sigma_range",
                 format!("must be > 0 m, got {}", self.sensor.sigma_range),
             );
         }
-        if uses_bearing && !(self.sensor.sigma_bearing_deg.is_finite() && self.sensor.sigma_bearing_deg > 0.0) {
+        if !(self.sensor.sigma_bearing_deg.is_finite() && (!uses_bearing || self.sensor.sigma_bearing_deg > 0.0)) {
             bad(
                 "sensor.sigma_bearing_deg",
                 format!("must be > 0 deg, got {}", self.sensor.sigma_bearing_deg),
@@ -478,6 +503,9 @@ impl Scenario {
                 "estimator.init_sigma_v",
                 format!("must be > 0 m/s, got {}", self.estimator.init_sigma_v),
             );
+        }
+        if !finite2(&self.estimator.prior_position) {
+            bad("estimator.prior_position", "must be finite".into());
         }
         if !(self.estimator.prior_sigma.is_finite() && self.estimator.prior_sigma > 0.0) {
             bad(
@@ -588,7 +616,12 @@ impl Scenario {
                     "the recorder can be killed only (the run then stops, outcome recorder_lost)".into(),
                 );
             }
-            if f.action == FaultAction::Drop {
+            if f.action != FaultAction::Drop {
+                // Unused, and neither TOML nor `--fault` can set them, but a blob can.
+                if !(f.share.is_finite() && f.duration.is_finite()) {
+                    bad(&p("share"), "must be finite".into());
+                }
+            } else {
                 if !(f.share.is_finite() && (0.0..=1.0).contains(&f.share)) {
                     bad(&p("share"), format!("must be in [0, 1], got {}", f.share));
                 }
@@ -628,11 +661,16 @@ impl Scenario {
         out
     }
 
-    /// Reads a blob written by [`Scenario::to_blob`].
+    /// Reads a blob written by [`Scenario::to_blob`] and validates the scenario (stage 2).
+    /// Whatever the blob claims, decoding allocates at most about [`MAX_BLOB_BYTES`] at once.
     ///
     /// # Errors
-    /// [`BlobError`] for an unknown version or malformed content.
+    /// [`BlobError`] for a blob over the limit, an unknown version, malformed content or an
+    /// invalid scenario (with every issue's TOML path).
     pub fn from_blob(bytes: &[u8]) -> Result<Self, BlobError> {
+        if bytes.len() > MAX_BLOB_BYTES {
+            return Err(BlobError::TooLarge { len: bytes.len() });
+        }
         if bytes.len() < 4 {
             return Err(BlobError::Malformed("shorter than its version header".into()));
         }
@@ -643,8 +681,10 @@ impl Scenario {
                 expected: BLOB_VERSION,
             });
         }
-        let (s, _) = bincode::serde::decode_from_slice(&bytes[4..], bincode::config::standard())
-            .map_err(|e| BlobError::Malformed(e.to_string()))?;
+        let config = bincode::config::standard().with_limit::<MAX_BLOB_BYTES>();
+        let (s, _): (Scenario, usize) =
+            bincode::serde::decode_from_slice(&bytes[4..], config).map_err(|e| BlobError::Malformed(e.to_string()))?;
+        s.validate().map_err(BlobError::Invalid)?;
         Ok(s)
     }
 }
@@ -853,6 +893,59 @@ mod tests {
         assert!(s.validate().is_ok());
         let toml = "[[faults]]\nat = 10.0\naction = \"kill\"\nnode = \"recorder\"\n";
         assert_eq!(parse(toml).unwrap().faults[0].node, NodeRef::Recorder);
+    }
+
+    /// Regression (found by `protocol/tests/fuzz.rs`, `scenario_any_key_or_string`): an empty
+    /// key gave an issue with an empty path, a key with a dot one that named another path, and
+    /// a key or a choice with a newline an issue of two lines. Without the quoting the paths
+    /// are `""`, `sensor.a.b` and `a` + newline + `b`.
+    #[test]
+    fn an_unusual_key_is_quoted_in_its_path_and_every_issue_is_one_line() {
+        let text = "\"\" = 1\n\"a\\nb\" = 2\n[sensor]\n\"a.b\" = 3\nmodel = \"x\\ny\"\n";
+        let issues = parse(text).unwrap_err().issues;
+        let paths: Vec<&str> = issues.iter().map(|i| i.path.as_str()).collect();
+        assert_eq!(
+            paths,
+            ["sensor.model", "sensor.\"a.b\"", "\"\"", "\"a\\nb\""],
+            "{issues:?}"
+        );
+        for i in &issues {
+            assert!(!i.to_string().contains('\n'), "{i}");
+        }
+    }
+
+    /// Regression (found by `protocol/tests/fuzz.rs`, `scenario_value_at_every_key`):
+    /// `estimator.prior_position = [nan, 0.0]` passed validation (a NaN prior for bearing- and
+    /// range-only starts), and so did a NaN sigma the sensor model does not use; either makes
+    /// scenario.json and summary.json unreadable (JSON has no NaN). Without the checks both
+    /// load.
+    #[test]
+    fn a_non_finite_prior_position_or_unused_sigma_is_refused() {
+        let paper = embedded("paper").unwrap();
+        let text = format!("{paper}\n").replace(
+            "track_exchange = true",
+            "track_exchange = true\nprior_position = [nan, 0.0]",
+        );
+        let paths: Vec<String> = load(&text).unwrap_err().issues.into_iter().map(|i| i.path).collect();
+        assert_eq!(paths, ["estimator.prior_position"]);
+        let text = paper
+            .replace("model = \"range_bearing\"", "model = \"bearing\"")
+            .replace("sigma_range = 200.0", "sigma_range = nan")
+            .replace("fusion = \"two_step\"", "fusion = \"ekf\"");
+        let paths: Vec<String> = load(&text).unwrap_err().issues.into_iter().map(|i| i.path).collect();
+        assert_eq!(paths, ["sensor.sigma_range"]);
+    }
+
+    /// Regression (found by `protocol/tests/fuzz.rs`, `fault_spec_parts`): a drop with parts
+    /// after its SHARE:DURATION was accepted and the extra parts ignored. Without the check
+    /// both specs parse.
+    #[test]
+    fn a_drop_with_more_than_share_and_duration_is_refused() {
+        for spec in ["0:drop:estimator:0:0:0", "60:drop:agent:1:0.2:100:5"] {
+            let e = parse_fault_spec(spec).unwrap_err();
+            assert!(e.contains("at most SHARE:DURATION"), "{spec}: {e}");
+        }
+        assert!(parse_fault_spec("60:drop:agent:1:0.2:100").is_ok());
     }
 
     #[test]
