@@ -346,10 +346,10 @@ impl TrackFilter {
 mod tests {
     use super::*;
     use crate::config;
-    use standoff_protocol::scenario::{embedded, load};
-    use standoff_world::world::World;
     use standoff_core::estimation::Gaussian;
     use standoff_core::nalgebra::{Matrix4, Vector4};
+    use standoff_protocol::scenario::{embedded, load};
+    use standoff_world::world::World;
 
     /// One centralized step k of `f` with every robot's measurement `raw`.
     fn step(f: &mut TrackFilter, k: u64, raw: &[(Vector2<f64>, Measurement)]) {

@@ -212,7 +212,13 @@ fn an_unplanned_kill_minus_9_is_noticed_and_the_run_goes_on() {
         std::thread::sleep(Duration::from_millis(10));
     }
     let victim = victim.expect("agent-1 appeared");
-    std::thread::sleep(Duration::from_millis(400));
+    // Kill it only once the run is stepping (rows in the telemetry): before the world has
+    // taken agent 1 in, the kill is a failed start-up (exit 4), not a loss in flight.
+    let tele = dir.join("telemetry.csv");
+    while std::fs::read(&tele).map_or(0, |b| b.iter().filter(|&&c| c == b'\n').count()) < 20 {
+        assert!(t0.elapsed() < Duration::from_secs(60), "the run never started stepping");
+        std::thread::sleep(Duration::from_millis(10));
+    }
     nix::sys::signal::kill(
         nix::unistd::Pid::from_raw(victim as i32),
         nix::sys::signal::Signal::SIGKILL,
@@ -257,38 +263,37 @@ fn position_nees(runs: &[RunResult]) -> BTreeMap<i64, f64> {
 
 fn lossy_links_keep_every_agent_consistent() {
     let tmp = tempdir();
-    // Truth with the filter's own process noise, so NEES has its nominal mean of 2.
-    let text = String::from_utf8(standoff(&["scenario", "paper"], Duration::from_secs(10)).stdout)
-        .unwrap()
-        .replacen("q = 0.0 ", "q = 1.0 ", 1);
+    // Truth with process noise (q = 1, the filter's own), so that NEES measures consistency.
+    let paper = String::from_utf8(standoff(&["scenario", "paper"], Duration::from_secs(10)).stdout).unwrap();
+    let text = paper.replacen("q = 0.0 ", "q = 1.0 ", 1);
+    assert_ne!(text, paper, "the target's process noise was set");
     let path = tmp.path().join("q1.toml");
     std::fs::write(&path, text).unwrap();
     let p = path.display().to_string();
-    let mut runs = Vec::new();
-    for seed in 1..=5 {
-        let s = seed.to_string();
-        let r = run_swarm(
-            tmp.path(),
-            "drop",
-            &[
-                &p,
-                "--agents",
-                "4",
-                "--seed",
-                &s,
-                "--fault",
-                "100:drop:agent:1:0.2:100",
-                "--quiet",
-            ],
-        );
-        r.assert_ok();
-        runs.push(r);
-    }
-    let nees = position_nees(&runs);
-    eprintln!("average position NEES per agent with 20 % loss: {nees:?}");
-    for (a, n) in &nees {
-        // 2 dof; a filter that counted information twice would sit near 4.
-        assert!((1.4..=3.0).contains(n), "agent {a}: NEES {n:.2} outside its band");
+    // The same seeds with and without 20 % loss of agent 1's messages from t = 100 s.
+    let runs_of = |tag: &str, faults: &[&str]| -> Vec<RunResult> {
+        (1..=5)
+            .map(|seed: u32| {
+                let s = seed.to_string();
+                let args = [&[p.as_str(), "--agents", "4", "--seed", &s, "--quiet"][..], faults].concat();
+                let r = run_swarm(tmp.path(), tag, &args);
+                r.assert_ok();
+                r
+            })
+            .collect()
+    };
+    let clean = position_nees(&runs_of("nodrop", &[]));
+    let runs = runs_of("drop", &["--fault", "100:drop:agent:1:0.2:100"]);
+    let lossy = position_nees(&runs);
+    eprintln!("average position NEES per agent without loss {clean:?}, with 20 % loss {lossy:?}");
+    for (a, n) in &lossy {
+        // Losing information may only cost accuracy the filter knows of. A receiver that
+        // counted one of the four agents' information twice would claim about 5/4 of the
+        // information it has, and its NEES would rise by about a quarter; the same seeds
+        // without loss differ from these by 1-3 %.
+        let c = clean[a];
+        assert!(n.is_finite() && *n > 0.0, "agent {a}: NEES {n}");
+        assert!(*n <= 1.15 * c, "agent {a}: NEES {n:.2} with losses, {c:.2} without");
     }
     // The losses really happened: somebody was degraded.
     assert!(runs.iter().any(|r| {

@@ -229,6 +229,25 @@ fn json_output_is_the_summary_to_the_last_digit() {
     assert_eq!(printed, r.summary());
 }
 
+/// Every shared-memory file and socket of a live run is readable and writable by the run's
+/// user only (iceoryx2 creates them 0600), except iceoryx2's 16-byte management segment of the
+/// prefix, which iceoryx2 0.10 always creates world-accessible and which holds no run data.
+fn assert_owner_only(run: &str) {
+    use std::os::unix::fs::PermissionsExt;
+    let prefix = format!("so_{run}_");
+    let mut checked = 0;
+    for e in std::fs::read_dir("/dev/shm").unwrap().flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !name.starts_with(&prefix) || name.ends_with(".global_mgmt") {
+            continue;
+        }
+        let Ok(meta) = e.metadata() else { continue };
+        assert_eq!(meta.permissions().mode() & 0o077, 0, "{name} is open to others");
+        checked += 1;
+    }
+    assert!(checked > 0, "no entry of run {run} in /dev/shm");
+}
+
 /// One process per role and id of a run: a second agent with a taken id, a second world, a
 /// second launcher or recorder under the same run id is refused (exit 2, with the reason)
 /// and the run goes on undisturbed.
@@ -238,6 +257,7 @@ fn a_taken_role_or_id_is_refused_and_the_run_goes_on() {
     let Started { run, dir, child } = start_swarm(tmp.path(), "owner", &["--duration", "100000"]);
     wait_for_node(&run, "world");
     wait_for_node(&run, "agent-0");
+    assert_owner_only(&run);
     let other = tmp.path().join("other");
     let other_s = other.display().to_string();
     for (args, who) in [
@@ -355,4 +375,77 @@ fn an_output_directory_holds_one_run() {
     assert_eq!(figures(&dir), 0, "no stale figure beside the new telemetry");
     assert_eq!(summary(&dir)["run"], fourth.as_str());
     assert_no_leftovers(&fourth);
+}
+
+/// The summary every end-to-end bound reads agrees with a reading of `telemetry.csv` written
+/// here from the definitions in `docs/cli.md`, not with the recorder's code: per agent the
+/// closest approach to the true target over every row, the time inside r_off, the steps
+/// alive, the last finite position error and the RMS position and velocity errors of the
+/// alive rows from t = 100 s on; a killed agent and a restarted one included.
+#[test]
+fn the_summary_agrees_with_its_own_telemetry() {
+    let tmp = tempdir();
+    let r = run_swarm(
+        tmp.path(),
+        "sumcheck",
+        &[
+            "--agents",
+            "3",
+            "--duration",
+            "400",
+            "--fault",
+            "150:kill:agent:2",
+            "--quiet",
+        ],
+    );
+    r.assert_ok();
+    let s = r.summary();
+    let rows = r.telemetry();
+    let r_off = s["scenario"]["guidance"]["standoff"].as_f64().expect("r_off");
+    let ts = s["scenario"]["ts"].as_f64().unwrap();
+    for a in s["agents"].as_array().unwrap() {
+        let id = a["id"].as_f64().unwrap();
+        let mine: Vec<_> = rows.iter().filter(|r| r["agent"] == id).collect();
+        let sep = |r: &BTreeMap<String, f64>| (r["x"] - r["target_x"]).hypot(r["y"] - r["target_y"]);
+        let min_sep = mine.iter().map(|r| sep(r)).fold(f64::INFINITY, f64::min);
+        let inside = mine.iter().filter(|r| sep(r) < r_off).count() as f64 * ts;
+        let alive: Vec<_> = mine.iter().filter(|r| r["alive"] == 1.0).collect();
+        let err = |r: &BTreeMap<String, f64>| (r["est_x"] - r["target_x"]).hypot(r["est_y"] - r["target_y"]);
+        let verr = |r: &BTreeMap<String, f64>| (r["est_vx"] - r["target_vx"]).hypot(r["est_vy"] - r["target_vy"]);
+        let settled: Vec<_> = alive.iter().filter(|r| r["t"] >= 100.0).collect();
+        let rms = |f: &dyn Fn(&BTreeMap<String, f64>) -> f64| {
+            (settled.iter().map(|r| f(r).powi(2)).sum::<f64>() / settled.len() as f64).sqrt()
+        };
+        let last_err = alive.iter().rev().map(|r| err(r)).find(|e| e.is_finite()).unwrap();
+        let close = |what: &str, got: f64, want: f64| {
+            assert!(
+                (got - want).abs() <= 1e-9 * want.abs().max(1.0),
+                "agent {id}: {what} {got} in the summary, {want} from the telemetry"
+            );
+        };
+        close("min_separation", a["min_separation"].as_f64().unwrap(), min_sep);
+        close(
+            "time_inside_standoff",
+            a["time_inside_standoff"].as_f64().unwrap(),
+            inside,
+        );
+        close("steps_alive", a["steps_alive"].as_f64().unwrap(), alive.len() as f64);
+        close(
+            "final_position_error",
+            a["final_position_error"].as_f64().unwrap(),
+            last_err,
+        );
+        close(
+            "rms_position_error",
+            a["rms_position_error"].as_f64().unwrap(),
+            rms(&err),
+        );
+        close(
+            "rms_velocity_error",
+            a["rms_velocity_error"].as_f64().unwrap(),
+            rms(&verr),
+        );
+    }
+    assert_eq!(s["agents"][2]["fate"], "lost");
+    assert!(s["agents"][2]["steps_alive"].as_f64().unwrap() < 160.0);
 }
