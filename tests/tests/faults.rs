@@ -115,10 +115,15 @@ fn killing_one_of_four_agents_leaves_a_working_three_agent_swarm() {
         after <= (1.5 * three).max(three + 10.0),
         "survivors did not re-space: {after:.1} vs {three:.1} deg"
     );
-    let pre = rms_error(&rows, 100.0, 119.0);
-    let post = rms_error(&rows, 121.0, 300.0);
-    eprintln!("rms position error before {pre:.1} m, after {post:.1} m");
-    assert!(post < 2.0 * pre, "estimate degraded too much: {post:.1} vs {pre:.1} m");
+    // The survivors estimate as a three-agent swarm does (same seed): the dead agent's
+    // information is gone, nothing else.
+    let post = rms_error(&rows, 150.0, 300.0);
+    let base = rms_error(&base3.telemetry(), 150.0, 300.0);
+    eprintln!("rms position error after the kill {post:.1} m; 3-agent run {base:.1} m");
+    assert!(
+        post <= 1.2 * base,
+        "estimate degraded too much: {post:.1} vs {base:.1} m"
+    );
     let sep = min_alive_separation(&rows);
     assert!(sep > 250.0, "a robot came within {sep:.1} m of the target");
 }
@@ -159,12 +164,14 @@ fn a_restarted_agent_rejoins_and_the_formation_recovers() {
         "formation did not recover: {after:.1} vs {four:.1} deg"
     );
     // The rejoined agent took the track from its peers: its error is like theirs.
-    let e2 = rows
-        .iter()
-        .filter(|r| r["agent"] == 2.0 && r["t"] > 160.0 && r["alive"] == 1.0)
-        .map(|r| (r["est_x"] - r["target_x"]).hypot(r["est_y"] - r["target_y"]))
-        .fold(0.0_f64, f64::max);
-    assert!(e2 < 150.0, "rejoined agent's estimate is off by {e2:.1} m");
+    let of = |a: f64| -> Rows { rows.iter().filter(|r| r["agent"] == a).cloned().collect() };
+    let e2 = rms_error(&of(2.0), 160.0, 400.0);
+    let peers = rms_error(&of(0.0), 160.0, 400.0);
+    eprintln!("rms position error after the restart: agent 2 {e2:.1} m, agent 0 {peers:.1} m");
+    assert!(
+        e2 <= 1.1 * peers,
+        "rejoined agent's estimate: {e2:.1} m, its peer's {peers:.1} m"
+    );
     // Its robot held its last command while it was stopped (and may have drifted close to
     // the target); once back it flies out to its pattern, and the others never came close.
     let settled: Rows = rows
