@@ -229,7 +229,7 @@ pub fn barrier_agent(a: &BarrierAgentArgs) -> Result<i32> {
     if id as usize >= a.agents {
         bail!("--id {id}: the barrier has {} agents", a.agents);
     }
-    let node = service::create_node(&run, &format!("agent-{id}"))?;
+    let node = service::create_node(&run, &service::agent_node_name(id))?;
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let qos = Qos::for_swarm(a.agents);
     let inbox = Inbox::new(&node, &run, names::EV_SWARM, boot.slots, &boot)?;

@@ -12,13 +12,14 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::PayloadHeader;
 use standoff_protocol::exit::Exit;
 use standoff_protocol::msg::{
     self, Progress, StepKind, TelemetryRow, Tick, Track, WorldEvent, role, stop_reason, tick_kind,
 };
 use standoff_protocol::scenario::Scenario;
 use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, Wake, Waker, names};
-use standoff_protocol::startup::{Greeter, fetch_scenario};
+use standoff_protocol::startup::{Fetched, Greeter, fetch_scenario};
 use standoff_protocol::topic;
 
 use crate::report::{self, Accumulator};
@@ -84,7 +85,7 @@ pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i3
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
     let inbox = Inbox::new(&node, run, names::EV_RECORDER, boot.slots, &boot)?;
-    let Some(s) = fetch_scenario(&node, run, &inbox, wait)? else {
+    let Some(Fetched { scenario: s, world }) = fetch_scenario(&node, run, &inbox, wait)? else {
         standoff_protocol::elog!(
             "recorder: no world published a scenario for run {run} within {} ms",
             wait.as_millis()
@@ -122,6 +123,8 @@ pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i3
         greeter.say(None);
     };
     say_hello();
+    // Telemetry, events and ticks are the world's: anybody else's are not recorded.
+    let mut foreign = Foreign::default();
     loop {
         if stopped {
             wake_flow.wake();
@@ -149,6 +152,10 @@ pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i3
         let mut done_step = None;
         while let Ok(Some(sample)) = tele.receive() {
             any = true;
+            if sample.header().node_id().value() != world {
+                foreign.note("telemetry");
+                continue;
+            }
             let rows: &[TelemetryRow] = sample.payload();
             sink.rows(rows)?;
             done_step = rows.first().map(|r| r.step).or(done_step);
@@ -163,10 +170,18 @@ pub fn run(run: &RunId, out: &Path, wait: Duration, step: StepKind) -> Result<i3
         }
         while let Ok(Some(e)) = events.receive() {
             any = true;
+            if e.header().node_id().value() != world {
+                foreign.note("event");
+                continue;
+            }
             sink.event(&e)?;
         }
         while let Ok(Some(t)) = tick.receive() {
             any = true;
+            if t.header().node_id().value() != world {
+                foreign.note("tick");
+                continue;
+            }
             if !started {
                 // Idle CPU time only from the first tick on: under the default policy until
                 // then, so that a busy machine cannot starve our start-up past the world's
@@ -450,5 +465,19 @@ mod tests {
             .unwrap();
         let text = std::fs::read_to_string(dir.path().join("telemetry.csv")).unwrap();
         assert_eq!(text.lines().count(), 5, "every row is written, the forged ones too");
+    }
+}
+
+/// Samples on the world's services from another node, dropped unrecorded and logged (the first
+/// 10, then every 1000th).
+#[derive(Debug, Default)]
+struct Foreign(u64);
+
+impl Foreign {
+    fn note(&mut self, what: &str) {
+        self.0 += 1;
+        if self.0 <= 10 || self.0.is_multiple_of(1000) {
+            standoff_protocol::elog!("recorder: ignored a {what} that is not the world's ({} so far)", self.0);
+        }
     }
 }

@@ -33,17 +33,29 @@ pub enum StartupError {
     Scenario(#[from] BlobError),
 }
 
+/// The run's scenario and the node that published it.
+#[derive(Debug)]
+pub struct Fetched {
+    /// The scenario.
+    pub scenario: Scenario,
+    /// The world's iceoryx2 node id: the one node whose ticks, observations and relays a role
+    /// takes (`sample.header().node_id()`); anybody else's are not the world's.
+    pub world: u128,
+}
+
 /// Reads the run's scenario from the world (which publishes it with history 1), waiting on
 /// `inbox` up to `wait`. `None` when no world published one in time, or SIGINT/SIGTERM came.
+/// A scenario is taken only from the run's live node named `world` (the role node one process
+/// keeps, `service::create_role_node`); one from any other node is refused and logged.
 ///
 /// # Errors
-/// [`StartupError`] when iceoryx2 fails or the blob is malformed.
+/// [`StartupError`] when the scenario service cannot be opened or the world's blob is unreadable.
 pub fn fetch_scenario(
     node: &Node<Ipc>,
     run: &RunId,
     inbox: &Inbox,
     wait: Duration,
-) -> Result<Option<Scenario>, StartupError> {
+) -> Result<Option<Fetched>, StartupError> {
     // The swarm's size is in the scenario: open with the largest QoS, which the world's
     // service (created with the same function) grants.
     let boot = Qos::for_swarm(msg::MAX_AGENTS);
@@ -51,7 +63,20 @@ pub fn fetch_scenario(
     let t0 = Instant::now();
     loop {
         if let Ok(Some(s)) = sub.receive() {
-            return Ok(Some(Scenario::from_blob(s.payload())?));
+            let from = s.header().node_id().value();
+            let nodes = crate::service::alive_nodes(run)?;
+            match nodes.iter().find(|o| o.id == from) {
+                Some(o) if o.name == "world" => {
+                    return Ok(Some(Fetched {
+                        scenario: Scenario::from_blob(s.payload())?,
+                        world: from,
+                    }));
+                }
+                o => crate::elog!(
+                    "run {run}: ignoring a scenario from {}: not the world's",
+                    o.map_or_else(|| "a node that is gone".to_owned(), ToString::to_string)
+                ),
+            }
         }
         if t0.elapsed() > wait {
             return Ok(None);
@@ -198,6 +223,27 @@ mod tests {
     use crate::scenario::{embedded, load};
     use crate::service::create_node;
 
+    /// A scenario from a node that is not the run's world is refused: a role waits on for the
+    /// world's (here: none comes, so it gives up).
+    #[test]
+    fn a_scenario_from_another_node_than_the_world_is_refused() {
+        let run = RunId::new(&format!("t{}forged", std::process::id())).expect("run id");
+        let blob = load(embedded("paper").expect("paper")).expect("valid").to_blob();
+        let boot = Qos::for_swarm(msg::MAX_AGENTS);
+        let rogue = create_node(&run, "rogue").expect("node");
+        let publisher = topic::SCENARIO
+            .publisher(&rogue, &run, &boot, blob.len())
+            .expect("scenario publisher");
+        let node = create_node(&run, "agent-0").expect("node");
+        let inbox = Inbox::new(&node, &run, names::EV_SWARM, boot.slots, &boot).expect("inbox");
+        let sample = publisher.loan_slice_uninit(blob.len()).expect("loan");
+        sample.write_from_slice(&blob).send().expect("send");
+        let got = fetch_scenario(&node, &run, &inbox, Duration::from_millis(300)).expect("fetch");
+        assert!(got.is_none(), "a forged scenario was taken");
+        drop((publisher, inbox, node, rogue));
+        crate::service::remove_run_leftovers(&run).expect("cleanup");
+    }
+
     /// The scenario published with history reaches a role that starts later (the world's side
     /// connects it, as the world does while it waits for hellos), and its hello says who it is
     /// and what it runs.
@@ -216,13 +262,13 @@ mod tests {
                     .expect("scenario publisher");
                 let sample = publisher.loan_slice_uninit(blob.len()).expect("loan");
                 sample.write_from_slice(&blob).send().expect("send");
-                published.0.send(()).expect("main thread");
+                published.0.send(node.id().value()).expect("main thread");
                 while done.1.recv_timeout(Duration::from_millis(10)).is_err() {
                     let _ = iceoryx2::port::update_connections::UpdateConnections::update_connections(&publisher);
                 }
             })
         };
-        published.1.recv().expect("world thread");
+        let world_id = published.1.recv().expect("world thread");
         let qos = Qos::for_swarm(s.agents.len());
         let node = create_node(&run, "agent-1").expect("node");
         let hellos = topic::HELLO.subscriber(&node, &run, &qos).expect("hello subscriber");
@@ -230,7 +276,8 @@ mod tests {
         let got = fetch_scenario(&node, &run, &inbox, Duration::from_secs(10)).expect("fetch");
         done.0.send(()).expect("world thread");
         world.join().expect("world thread");
-        assert_eq!(got, Some(s));
+        let got = got.expect("fetched");
+        assert_eq!((got.scenario, got.world), (s, world_id));
         let g = Greeter::open(&node, &run, &qos, msg::role::AGENT, 1, StepKind::Null).expect("greeter");
         g.say(Some(41));
         let h = *hellos.receive().expect("receive").expect("a hello");

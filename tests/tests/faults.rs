@@ -8,6 +8,7 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use common::*;
+use iceoryx2::prelude::PayloadHeader;
 use standoff_bridge::wire;
 use standoff_protocol::msg::{Info, State, Tick};
 use standoff_protocol::service::{self, Qos, RunId};
@@ -350,13 +351,15 @@ fn rogue_state(step: u64, sender: u32, phase: f64, info: Info) -> State {
 }
 
 /// Runs a rogue publisher (node `rogue` of this test process) on the run's info and state
-/// services while `standoff run` runs. It listens on the swarm's wake-up as the agents do, so
+/// services while `standoff run` runs, and with `forge_world` on the world's own: a STOP tick
+/// and a forged state relay at every step. It listens on the swarm's wake-up as the agents do, so
 /// what it sends for a step is on the uplink as soon as the agents are woken, before any of
 /// them has computed its answer.
 fn with_rogue<F: Fn(&Tick) -> (Vec<Info>, Vec<State>)>(
     run: &str,
     n_agents: usize,
     child: std::process::Child,
+    forge_world: bool,
     make: F,
 ) -> std::process::Output {
     let id = RunId::new(run).unwrap();
@@ -368,16 +371,31 @@ fn with_rogue<F: Fn(&Tick) -> (Vec<Info>, Vec<State>)>(
     let info = topic::INFO.publisher(&node, &id, &qos).unwrap();
     let state = topic::STATE.publisher(&node, &id, &qos).unwrap();
     let ticks = topic::TICK.subscriber(&node, &id, &qos).unwrap();
+    // The world's own services, which only the world may write: a forged STOP tick and forged
+    // relays of every step (the agents, the estimator and the recorder must ignore them).
+    let fake_ticks = topic::TICK.publisher(&node, &id, &qos).unwrap();
+    let fake_relay = topic::STATE_RELAY.publisher(&node, &id, &qos, 8).unwrap();
     let mut child = child;
     let limit = Instant::now() + Duration::from_secs(120);
     loop {
         while let Ok(Some(t)) = ticks.receive() {
-            let (infos, states) = make(&t);
-            for m in infos {
-                let _ = info.send_copy(m);
+            if t.header().node_id().value() == node.id().value() {
+                continue;
             }
-            for m in states {
-                let _ = state.send_copy(m);
+            let (infos, states) = make(&t);
+            for m in &infos {
+                let _ = info.send_copy(*m);
+            }
+            for m in &states {
+                let _ = state.send_copy(*m);
+            }
+            if forge_world && t.step > 3 {
+                let mut stop = *t;
+                stop.kind = standoff_protocol::msg::tick_kind::STOP;
+                let _ = fake_ticks.send_copy(stop);
+                if let Ok(s) = fake_relay.loan_slice_uninit(states.len().min(8)) {
+                    let _ = s.write_from_slice(&states[..states.len().min(8)]).send();
+                }
             }
         }
         if let Ok(Some(_)) = child.try_wait() {
@@ -386,7 +404,7 @@ fn with_rogue<F: Fn(&Tick) -> (Vec<Info>, Vec<State>)>(
         assert!(Instant::now() < limit, "watchdog: run with rogue did not finish");
         let _ = inbox.wait(Duration::from_millis(20));
     }
-    drop((ticks, info, state, inbox, node));
+    drop((ticks, info, state, fake_ticks, fake_relay, inbox, node));
     let out = child.wait_with_output().unwrap();
     // Our node outlived the launcher's cleanup: the last one out cleans the run's prefix.
     service::remove_run_leftovers(&id).unwrap();
@@ -435,7 +453,7 @@ fn an_impostor_first_does_not_steer_the_robot() {
     reference.assert_ok();
     let Started { run, dir, child } = start_swarm(tmp.path(), "impostor", &args);
     let forged = std::sync::atomic::AtomicU64::new(0);
-    let out = with_rogue(&run, 2, child, |t| {
+    let out = with_rogue(&run, 2, child, false, |t| {
         use standoff_protocol::msg::tick_kind::{FUSE, STEP};
         // The tick after which agent 1 answers for step t.step: STEP (latency 1), FUSE (0).
         if !matches!(t.kind, FUSE | STEP) {
@@ -465,7 +483,7 @@ fn a_rogue_process_cannot_break_the_fusion() {
     reference.assert_ok();
     let Started { run, dir, child } = start_swarm(tmp.path(), "rogue", &["--seed", "2", "--duration", "1000"]);
     let good = [[1e-4, 0.0], [0.0, 1e-4]];
-    let out = with_rogue(&run, 2, child, |t| {
+    let out = with_rogue(&run, 2, child, true, |t| {
         // The tick that starts a step: MEASURE (latency 0) or STEP (latency 1).
         use standoff_protocol::msg::tick_kind::{MEASURE, STEP};
         if !matches!(t.kind, MEASURE | STEP) || t.step < 2 {
@@ -492,6 +510,14 @@ fn a_rogue_process_cannot_break_the_fusion() {
     assert_no_leftovers(&run);
     let r = RunResult::from_output(run, dir, &out);
     assert_rogue_changed_nothing(&reference, &r, &[0, 1]);
+    // The forged STOP ticks and relays were ignored as not the world's, by every role.
+    for who in ["agent:0", "agent:1", "estimator", "recorder"] {
+        assert!(
+            r.stderr.contains(&format!("{who}: ignored")),
+            "{who} did not notice the forged ticks:\n{}",
+            r.stderr
+        );
+    }
     // The world, not the agents, rejected it all: nothing forged reached an agent's validation.
     let rejected = agent_values(&r.summary(), "rejected");
     assert!(rejected.iter().all(|&n| n == 0.0), "{rejected:?}");

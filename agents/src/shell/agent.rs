@@ -2,6 +2,7 @@
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::PayloadHeader;
 use standoff_bridge::wire;
 use standoff_protocol::exit::Exit;
 use standoff_protocol::msg::{Info, Obs, State, Tick, tick_kind};
@@ -74,7 +75,8 @@ pub(super) fn run<S: AgentStep>(mut c: Common, s: &Scenario, run: &RunId) -> Res
     };
     loop {
         let hello = (!at.participating).then_some(at.last_step);
-        let mut arrived = || receive_newest(&p.obs, &mut at.obs);
+        let world = c.world;
+        let mut arrived = || receive_newest(&p.obs, world, &mut at.obs);
         let batch = match c.next_batch(hello, &mut arrived) {
             Ok(b) => b,
             Err(exit) => return Ok(exit),
@@ -135,7 +137,7 @@ fn on_tick<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Progr
             c.drain_states(k, with_tracks, |s| step.observe_peer(s));
             profile::add(Part::StateRelay, mark);
             // The world publishes a step's observation before its tick.
-            receive_newest(&p.obs, &mut at.obs);
+            receive_newest(&p.obs, c.world, &mut at.obs);
             // An observation of a later step (a lagging agent in realtime mode) is kept for its
             // own step.
             match at.obs.filter(|o| o.step == k) {
@@ -213,7 +215,7 @@ fn one_wake<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Prog
         false
     };
     let mark = profile::add(Part::InfoRelay, mark);
-    receive_newest(&p.obs, &mut at.obs);
+    receive_newest(&p.obs, c.world, &mut at.obs);
     let o = match at.obs.filter(|o| o.step == k) {
         Some(o) => {
             at.obs = None;
@@ -248,11 +250,12 @@ fn one_wake<S: AgentStep>(c: &mut Common, p: &Ports, step: &mut S, at: &mut Prog
 }
 
 /// Reads every queued observation into `newest`, keeping the one of the latest step (an older
-/// one is never measured). Returns whether one arrived.
-fn receive_newest(sub: &Subscriber<Ipc, Obs, ()>, newest: &mut Option<Obs>) -> bool {
+/// one is never measured). Returns whether one arrived. Only the world's observations count
+/// (`world`, its node): one another node wrote on this agent's channel is dropped unread.
+fn receive_newest(sub: &Subscriber<Ipc, Obs, ()>, world: u128, newest: &mut Option<Obs>) -> bool {
     let mut any = false;
     while let Ok(Some(o)) = sub.receive() {
-        if newest.is_none_or(|p| p.step <= o.step) {
+        if o.header().node_id().value() == world && newest.is_none_or(|p| p.step <= o.step) {
             *newest = Some(*o);
             any = true;
         }

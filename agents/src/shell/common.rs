@@ -16,7 +16,7 @@ use standoff_protocol::exit::Exit;
 use standoff_protocol::msg::{self, Info, State, StepKind, Tick};
 use standoff_protocol::scenario::Scenario;
 use standoff_protocol::service::{self, Inbox, Ipc, Qos, RunId, Wake, names};
-use standoff_protocol::startup::{Greeter, HelloCadence, fetch_scenario};
+use standoff_protocol::startup::{Fetched, Greeter, HelloCadence, fetch_scenario};
 use standoff_protocol::topic;
 
 use super::ShellError;
@@ -96,6 +96,11 @@ pub(super) struct Common {
     notes: u64,
     /// Newest step of any tick received: peer messages beyond it cannot be genuine.
     latest_tick: u64,
+    /// The world's node ([`Fetched::world`]): ticks, observations and relays from any other
+    /// node are not the world's, and are dropped unread.
+    pub world: u128,
+    /// Samples dropped for not being the world's.
+    foreign: u64,
 }
 
 impl Common {
@@ -117,7 +122,7 @@ impl Common {
             who.label(),
             wait.as_millis()
         );
-        let Some(s) = fetch_scenario(&node, run, &inbox, wait)? else {
+        let Some(Fetched { scenario: s, world }) = fetch_scenario(&node, run, &inbox, wait)? else {
             standoff_protocol::elog!(
                 "{}: no world published a scenario for run {run} within {} ms",
                 who.node,
@@ -156,6 +161,8 @@ impl Common {
             raw: Vec::with_capacity(cap),
             notes: 0,
             latest_tick: 0,
+            world,
+            foreign: 0,
         };
         println!(
             "{}: run {run}: scenario {} ({} agents); saying hello",
@@ -175,6 +182,17 @@ impl Common {
         }
     }
 
+    /// Counts and logs (rate-limited, [`Common::note`]) a sample on one of the world's services
+    /// that another node sent (it is dropped unread).
+    pub fn foreign_sample(&mut self, what: &str, n: u64) {
+        if n == 0 {
+            return;
+        }
+        self.foreign += n;
+        let label = self.label.clone();
+        self.note(format_args!("{label}: ignored {n} {what} not from the world"));
+    }
+
     /// Step `k`, which this node does not take part in (it is excluded and asks to rejoin, or
     /// the world went on without it): the relayed information is thrown away (nothing of it
     /// will be fused here), and the peers' states of the steps before k are read into `sink`
@@ -183,6 +201,7 @@ impl Common {
     /// its peers' states of the step before (their tracks, which it takes), not hundreds of
     /// stale ones; states of k or later wait for their step.
     pub fn skip_step<F: FnMut(PeerState)>(&mut self, k: u64, sink: F) {
+        // Thrown away unread, the world's as anybody's.
         while let Ok(Some(_)) = self.info.receive() {}
         self.pending_info.clear();
         self.drain_states(k, false, sink);
@@ -226,8 +245,9 @@ impl Common {
             rej: &mut self.rej,
         };
         let by_key = |m: &Info| (m.step, m.sender);
-        drain_relay(
+        let foreign = drain_relay(
             &self.info,
+            self.world,
             &mut self.info_scratch,
             by_key,
             |m| take.one(m),
@@ -236,7 +256,9 @@ impl Common {
             },
         );
         take.finish();
-        contributors & !take.seen != 0
+        let missed = contributors & !take.seen != 0;
+        self.foreign_sample("info relays", foreign);
+        missed
     }
 
     /// Latency 1: reads the state relay once. Every accepted peer state of a step up to `prev`
@@ -304,11 +326,20 @@ impl Common {
             }
         };
         let by_key = |m: &State| (m.step, m.sender);
-        drain_relay(&self.state, &mut self.state_scratch, by_key, &mut one, |scratch| {
-            scratch.append(earlier);
-        });
+        let foreign = drain_relay(
+            &self.state,
+            self.world,
+            &mut self.state_scratch,
+            by_key,
+            &mut one,
+            |scratch| {
+                scratch.append(earlier);
+            },
+        );
         take.finish();
-        contributors & !take.seen != 0
+        let missed = contributors & !take.seen != 0;
+        self.foreign_sample("state relays", foreign);
+        missed
     }
 
     /// What the FUSE half of the step gets for FUSE tick `t`, after
@@ -356,8 +387,9 @@ impl Common {
             }
         };
         let by_key = |m: &State| (m.step, m.sender);
-        drain_relay(
+        let foreign = drain_relay(
             &self.state,
+            self.world,
             &mut self.state_scratch,
             by_key,
             |m| one(m, pending),
@@ -365,6 +397,7 @@ impl Common {
                 scratch.append(earlier);
             },
         );
+        self.foreign_sample("state relays", foreign);
     }
 
     /// Waits for the next batch of ticks, or until `ready` (asked after every wake-up) says
@@ -396,6 +429,10 @@ impl Common {
             };
             ticks.clear();
             while let Ok(Some(t)) = self.tick.receive() {
+                if t.header().node_id().value() != self.world {
+                    self.foreign_sample("tick", 1);
+                    continue;
+                }
                 self.latest_tick = self.latest_tick.max(t.step);
                 ticks.push(*t);
             }

@@ -62,14 +62,24 @@ impl Rejections {
 /// stably first.
 pub(super) fn drain_relay<T: Copy + std::fmt::Debug + ZeroCopySend, K: Ord>(
     sub: &Subscriber<Ipc, [T], ()>,
+    world: u128,
     scratch: &mut Vec<T>,
     key: impl Fn(&T) -> K,
     mut one: impl FnMut(&T),
     with_earlier: impl FnOnce(&mut Vec<T>),
-) {
+) -> u64 {
     debug_assert!(scratch.is_empty());
-    let first = sub.receive().ok().flatten();
-    let second = first.as_ref().and_then(|_| sub.receive().ok().flatten());
+    // Only the world relays: a slice any other node wrote on the service is dropped unread.
+    let mut foreign = 0;
+    let mut next = || loop {
+        match sub.receive() {
+            Ok(Some(b)) if b.header().node_id().value() != world => foreign += 1,
+            Ok(b) => return b,
+            Err(_) => return None,
+        }
+    };
+    let first = next();
+    let second = first.as_ref().and_then(|_| next());
     with_earlier(scratch);
     let fast =
         second.is_none() && scratch.is_empty() && first.as_ref().is_none_or(|b| b.payload().is_sorted_by_key(&key));
@@ -77,13 +87,14 @@ pub(super) fn drain_relay<T: Copy + std::fmt::Debug + ZeroCopySend, K: Ord>(
         if let Some(b) = &first {
             b.payload().iter().for_each(&mut one);
         }
-        return;
+        drop(first);
+        return foreign;
     }
     for b in first.iter().chain(second.iter()) {
         scratch.extend_from_slice(b.payload());
     }
     drop((first, second));
-    while let Ok(Some(b)) = sub.receive() {
+    while let Some(b) = next() {
         scratch.extend_from_slice(b.payload());
     }
     if !scratch.is_sorted_by_key(&key) {
@@ -91,6 +102,7 @@ pub(super) fn drain_relay<T: Copy + std::fmt::Debug + ZeroCopySend, K: Ord>(
     }
     scratch.iter().for_each(&mut one);
     scratch.clear();
+    foreign
 }
 
 /// One FUSE step's look at the relayed `Info`s.
