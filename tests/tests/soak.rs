@@ -8,10 +8,12 @@ use std::time::Duration;
 
 mod common;
 
-/// The seed of the CI soak: its 50 faults (14 runs) include every kind, both latencies, two
-/// realtime runs and a lone agent's kill that ends its run with no agents (checked below, so
-/// a change of the planner cannot quietly shrink what CI covers).
-const SEED: &str = "2";
+/// The seed of the CI soak: its 50 faults (15 runs) include every kind, both latencies, two
+/// realtime runs, a lone agent's kill that ends its run with no agents, and a kill of the
+/// recorder (at step 60 of 16 agents, with a stopped agent and a continue planned after it)
+/// that ends its run with `recorder_lost` (checked below, so a change of the planner cannot
+/// quietly shrink what CI covers).
+const SEED: &str = "36";
 
 #[test]
 fn fifty_faults_break_no_invariant_and_leave_nothing() {
@@ -48,6 +50,7 @@ fn fifty_faults_break_no_invariant_and_leave_nothing() {
         "exit",
         "samples",
         "report",
+        "files",
         "fates",
         "leftovers",
         "panics",
@@ -56,7 +59,15 @@ fn fifty_faults_break_no_invariant_and_leave_nothing() {
         assert!(rows.iter().all(|r| r[inv] == "ok"), "{inv}: {rows:?}");
     }
     let specs: String = rows.iter().map(|r| r["specs"].clone()).collect::<Vec<_>>().join(" ");
-    for kind in [":kill:", ":stop:", ":continue:", ":restart:", ":drop:", ":estimator"] {
+    for kind in [
+        ":kill:agent",
+        ":stop:",
+        ":continue:",
+        ":restart:",
+        ":drop:",
+        ":estimator",
+        ":kill:recorder",
+    ] {
         assert!(specs.contains(kind), "the CI soak plans no {kind}: {specs}");
     }
     assert!(rows.iter().any(|r| r["mode"] == "realtime"), "no realtime run");
@@ -66,11 +77,28 @@ fn fifty_faults_break_no_invariant_and_leave_nothing() {
             .any(|r| r["outcome"] == "no_agents" && r["exit_code"] == "6"),
         "no run ends without agents: {rows:?}"
     );
+    // Every run with a recorder's kill ends for it, with its exit code.
+    let killed: Vec<_> = rows.iter().filter(|r| r["specs"].contains(":kill:recorder")).collect();
+    assert_eq!(killed.len(), 1, "one recorder kill: {rows:?}");
+    for r in &killed {
+        assert_eq!(
+            (r["outcome"].as_str(), r["exit_code"].as_str()),
+            ("recorder_lost", "9"),
+            "{r:?}"
+        );
+    }
+    assert_eq!(
+        rows.iter().filter(|r| r["outcome"] == "recorder_lost").count(),
+        killed.len()
+    );
 
     let md = std::fs::read_to_string(out.join("summary.md")).expect("summary.md");
     for line in [
-        // The drop planned after the lone agent's kill never runs: the run has ended.
-        "| faults planned / executed | 50 / 49 |",
+        // Those planned after the lone agent's kill (two) and after the recorder's kill (one)
+        // never run: their runs have ended. (How many of the rest are in the files depends
+        // on how far the killed recorder had written out.)
+        "| faults the plans run up to their ends | 47 |",
+        "| runs that lost their recorder (steps it took along) | 1 (",
         "| stuck runs | 0 |",
         "| lost samples | 0 |",
         "| leftover processes | 0 |",

@@ -4,16 +4,24 @@
 //! The invariants, in the order they are checked:
 //! - [`Invariant::Ends`]: the run ended within its wall-time limit (the watchdog did not kill
 //!   it), and its world ran every step of the scenario or stopped where the plan empties the
-//!   swarm.
+//!   swarm or kills the recorder.
 //! - [`Invariant::Exit`]: exit code and outcome are documented ones, agree with each other
 //!   and with the plan's prediction; no process died of a signal.
 //! - [`Invariant::Samples`]: the recorder lost no sample: `telemetry.csv` holds one row per
-//!   agent for every step the world published (its own count, `timing.json`), no step twice,
-//!   and `summary.json` counts the same steps with no missing one.
+//!   agent for every step the world published (its own count, `timing.json`), steps 0, 1, ...
+//!   each once, and `summary.json` counts the same steps with no missing one. A killed
+//!   recorder loses what it had not written out: its telemetry holds whole steps 0, 1, ... up
+//!   to at most the world's last (a row per agent each), and the summary counts them.
 //! - [`Invariant::Report`]: `summary.json` is what its files give when computed again with
 //!   the report's own code (`report::summary_from_files`), to the last digit.
+//! - [`Invariant::Files`]: `run.mcap` is a complete recording (`salvage::mcap_complete`), and
+//!   `standoff report DIR` and `standoff plot DIR` read the directory of a run that lost its
+//!   recorder.
 //! - [`Invariant::Fates`]: every agent's fate is the plan's, every planned fault up to the
-//!   end was executed and none failed.
+//!   end was executed and none failed. Of a run that lost its recorder, each fate is one of
+//!   the stages on the agent's planned way to its fate at the stop (the files lose what the
+//!   recorder had not written out), and its files hold no more executed faults than ran
+//!   before the recorder's kill.
 //! - [`Invariant::Leftovers`]: no process naming the run, no iceoryx2 node and no `/dev/shm`
 //!   entry of the run remain.
 //! - [`Invariant::Panics`]: no `panicked at` on the run's stderr.
@@ -26,7 +34,7 @@
 use standoff_core::estimation::{self, Gaussian};
 use standoff_launch::report::Summary;
 
-use super::plan::{Outcome, RunPlan};
+use super::plan::{Expected, Outcome, RunPlan};
 use crate::mc::RunData;
 
 /// Largest NEES (4 degrees of freedom) of a surviving agent's estimate at any step it took
@@ -40,7 +48,7 @@ pub const NEES_MAX: f64 = 1e3;
 pub const NEES_MEAN_MAX: f64 = 40.0;
 
 /// The exit codes `docs/cli.md` documents for `standoff run`.
-pub const RUN_EXIT_CODES: [i32; 6] = [0, 3, 4, 5, 6, 7];
+pub const RUN_EXIT_CODES: [i32; 7] = [0, 3, 4, 5, 6, 7, 9];
 
 /// An invariant of a soak run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -53,6 +61,8 @@ pub enum Invariant {
     Samples,
     /// The summary agrees with the telemetry.
     Report,
+    /// `run.mcap` complete; a partial run readable.
+    Files,
     /// Fates and faults as planned.
     Fates,
     /// Nothing of the run left.
@@ -65,11 +75,12 @@ pub enum Invariant {
 
 impl Invariant {
     /// Every invariant, in the order of `soak.csv`'s columns.
-    pub const ALL: [Invariant; 8] = [
+    pub const ALL: [Invariant; 9] = [
         Invariant::Ends,
         Invariant::Exit,
         Invariant::Samples,
         Invariant::Report,
+        Invariant::Files,
         Invariant::Fates,
         Invariant::Leftovers,
         Invariant::Panics,
@@ -83,6 +94,7 @@ impl Invariant {
             Invariant::Exit => "exit",
             Invariant::Samples => "samples",
             Invariant::Report => "report",
+            Invariant::Files => "files",
             Invariant::Fates => "fates",
             Invariant::Leftovers => "leftovers",
             Invariant::Panics => "panics",
@@ -117,6 +129,11 @@ pub struct Observation {
     pub world_steps: Option<u64>,
     /// `telemetry.csv`, or why it could not be read.
     pub telemetry: Option<Result<RunData, String>>,
+    /// Whether `run.mcap` is a complete recording (`None`: not read).
+    pub mcap_complete: Option<bool>,
+    /// The commands run on the directory after the run (`standoff report DIR`, `standoff
+    /// plot DIR`: for a run that lost its recorder), each with its result.
+    pub readers: Vec<(String, Result<(), String>)>,
     /// Processes naming the run after it ended.
     pub leftover_processes: Vec<u32>,
     /// iceoryx2 nodes of the run after it ended (alive, dead).
@@ -132,8 +149,12 @@ pub struct Observation {
 pub struct Verdict {
     /// Every broken invariant (empty: the run passes).
     pub failures: Vec<Failure>,
-    /// Telemetry rows the world published that `telemetry.csv` lacks.
+    /// Telemetry rows the world published that `telemetry.csv` lacks (a killed recorder's
+    /// aside).
     pub lost_samples: u64,
+    /// Steps the world published that a killed recorder took with it (not lost samples: it
+    /// could not write them out).
+    pub unrecorded_steps: u64,
     /// The largest NEES of a surviving agent (NaN when none was computed).
     pub max_nees: f64,
     /// Processes of the run left after it ended.
@@ -191,11 +212,7 @@ pub fn judge(plan: &RunPlan, o: &Observation) -> Verdict {
     let Some(summary) = summary else { return v };
 
     // The steps the world ran.
-    let scenario_steps = summary.scenario.steps() + 1;
-    let want_steps = match expected.outcome {
-        Outcome::Finished => scenario_steps,
-        Outcome::NoAgents { at } => at,
-    };
+    let want_steps = expected.outcome.stop().unwrap_or(summary.scenario.steps() + 1);
     match o.world_steps {
         Some(w) if w != want_steps => v.fail(
             Invariant::Ends,
@@ -207,7 +224,7 @@ pub fn judge(plan: &RunPlan, o: &Observation) -> Verdict {
 
     match &o.telemetry {
         Some(Ok(data)) => {
-            check_samples(&mut v, plan, o.world_steps, summary, data);
+            check_samples(&mut v, plan, &expected, o.world_steps, summary, data);
             check_estimates(&mut v, data);
         }
         Some(Err(e)) => v.fail(Invariant::Samples, format!("telemetry.csv unreadable: {e}")),
@@ -230,8 +247,37 @@ pub fn judge(plan: &RunPlan, o: &Observation) -> Verdict {
         Some(Err(e)) => v.fail(Invariant::Report, format!("the files do not give a summary: {e}")),
         None => v.fail(Invariant::Report, "summary not computed again".into()),
     }
+    check_files(&mut v, o, summary, &expected);
     check_fates(&mut v, summary, &expected);
     v
+}
+
+/// Whether a run's files are whole and readable: the recording complete; `report` and `plot`
+/// read a run that lost its recorder (and any other they were run on).
+fn check_files(v: &mut Verdict, o: &Observation, summary: &Summary, expected: &Expected) {
+    let mut problems = Vec::new();
+    match o.mcap_complete {
+        Some(true) => {}
+        Some(false) => problems.push("run.mcap is not a complete recording".to_owned()),
+        None => problems.push("run.mcap not read".to_owned()),
+    }
+    let partial = matches!(expected.outcome, Outcome::RecorderLost { .. })
+        || summary.outcome == standoff_launch::salvage::OUTCOME;
+    if partial {
+        for what in ["report", "plot"] {
+            if !o.readers.iter().any(|(c, _)| c == what) {
+                problems.push(format!("standoff {what} was not run on the directory"));
+            }
+        }
+    }
+    for (c, r) in &o.readers {
+        if let Err(e) = r {
+            problems.push(format!("standoff {c}: {e}"));
+        }
+    }
+    if !problems.is_empty() {
+        v.fail(Invariant::Files, problems.join("; "));
+    }
 }
 
 fn check_leftovers(v: &mut Verdict, o: &Observation) {
@@ -285,21 +331,38 @@ fn check_exit(v: &mut Verdict, o: &Observation, summary: Option<&Summary>, want:
     }
 }
 
-fn check_samples(v: &mut Verdict, plan: &RunPlan, world_steps: Option<u64>, summary: &Summary, data: &RunData) {
+fn check_samples(
+    v: &mut Verdict,
+    plan: &RunPlan,
+    expected: &Expected,
+    world_steps: Option<u64>,
+    summary: &Summary,
+    data: &RunData,
+) {
     let n = plan.agents as u64;
     let rows: u64 = data.steps.iter().map(|s| s.rows.len() as u64).sum();
+    let recorded = data.steps.len() as u64;
+    // A killed recorder loses what it had not written out; the rest must be whole.
+    let killed = matches!(expected.outcome, Outcome::RecorderLost { .. });
     let mut problems = Vec::new();
     if let Some(w) = world_steps {
-        v.lost_samples = (w * n).saturating_sub(rows);
-        if rows != w * n {
-            problems.push(format!("{rows} telemetry rows for {w} published steps of {n} agents"));
+        if killed {
+            v.unrecorded_steps = w.saturating_sub(recorded);
+        } else {
+            v.lost_samples = (w * n).saturating_sub(rows);
+            if rows != w * n {
+                problems.push(format!("{rows} telemetry rows for {w} published steps of {n} agents"));
+            }
         }
         if let Some(s) = data.steps.iter().find(|s| s.step >= w) {
             problems.push(format!("a row of step {} beyond the world's last", s.step));
         }
     }
+    if let Some((i, s)) = data.steps.iter().enumerate().find(|(i, s)| s.step != *i as u64) {
+        problems.push(format!("telemetry.csv has step {} where step {i} belongs", s.step));
+    }
     if let Some(s) = data.steps.iter().find(|s| s.rows.len() as u64 != n) {
-        problems.push(format!("step {} has {} rows", s.step, s.rows.len()));
+        problems.push(format!("step {} has {} rows of {n}", s.step, s.rows.len()));
     }
     if summary.steps != data.steps.len() as u64 {
         problems.push(format!(
@@ -308,7 +371,7 @@ fn check_samples(v: &mut Verdict, plan: &RunPlan, world_steps: Option<u64>, summ
             data.steps.len()
         ));
     }
-    if world_steps.is_some_and(|w| w != summary.steps) {
+    if !killed && world_steps.is_some_and(|w| w != summary.steps) {
         problems.push(format!("summary.json counts {} steps", summary.steps));
     }
     if summary.missing_steps != 0 {
@@ -363,17 +426,34 @@ fn check_estimates(v: &mut Verdict, data: &RunData) {
     }
 }
 
-fn check_fates(v: &mut Verdict, summary: &Summary, expected: &super::plan::Expected) {
+fn check_fates(v: &mut Verdict, summary: &Summary, expected: &Expected) {
     let mut problems = Vec::new();
+    let killed = matches!(expected.outcome, Outcome::RecorderLost { .. });
     for (i, want) in expected.fates.iter().enumerate() {
+        let stages = &expected.stages[i];
         match summary.agents.get(i) {
             Some(a) if a.fate == *want => {}
+            // The files of a killed recorder may end before the agent's last stage.
+            Some(a) if killed && stages.contains(&a.fate.as_str()) => {}
+            Some(a) if killed => problems.push(format!(
+                "agent:{i} is {}, the plan says {} by the stop",
+                a.fate,
+                stages.join(" then ")
+            )),
             Some(a) => problems.push(format!("agent:{i} is {}, the plan says {want}", a.fate)),
             None => problems.push(format!("agent:{i} is not in summary.json")),
         }
     }
     let executed = summary.events.iter().filter(|e| e.kind == "fault_executed").count();
-    if executed != expected.executed {
+    if killed {
+        // The recorder's own kill is executed after its death: never in its files.
+        if executed >= expected.executed {
+            problems.push(format!(
+                "{executed} faults executed in the files, the plan runs {} before the recorder's kill",
+                expected.executed - 1
+            ));
+        }
+    } else if executed != expected.executed {
         problems.push(format!(
             "{executed} faults executed, the plan has {} up to its end",
             expected.executed
@@ -497,6 +577,7 @@ mod tests {
             rederived: Some(Ok(sum)),
             world_steps: Some(steps),
             telemetry: Some(Ok(data(p, steps))),
+            mcap_complete: Some(true),
             ..Observation::default()
         }
     }
@@ -527,7 +608,7 @@ mod tests {
         let mut o = good(&p);
         o.exit = Some(7);
         assert_eq!(broken(&p, &o), [Invariant::Exit]);
-        o.exit = Some(9);
+        o.exit = Some(8);
         let v = judge(&p, &o);
         assert!(v.failures[0].detail.contains("not a documented code"), "{v:?}");
         o.exit = None;
@@ -562,6 +643,12 @@ mod tests {
         }
         // The summary no longer matches its files either.
         assert_eq!(broken(&p, &o), [Invariant::Report, Invariant::Fates]);
+
+        let mut o = good(&p);
+        o.mcap_complete = Some(false);
+        assert_eq!(broken(&p, &o), [Invariant::Files]);
+        o.mcap_complete = None;
+        assert_eq!(broken(&p, &o), [Invariant::Files]);
 
         let mut o = good(&p);
         o.leftover_shm = vec!["so_x_abc".into()];
@@ -625,5 +712,185 @@ mod tests {
         }
         o.telemetry = Some(Ok(data(&p, 4)));
         assert_eq!(judge(&p, &o).failures, []);
+    }
+
+    fn event(step: u64, kind: &str, node: &str, fault: u32) -> standoff_launch::report::EventSummary {
+        standoff_launch::report::EventSummary {
+            step,
+            t: step as f64,
+            kind: kind.into(),
+            node: node.into(),
+            fault: Some(fault),
+        }
+    }
+
+    fn fault(at: f64, action: FaultAction, node: NodeRef) -> Fault {
+        Fault {
+            at,
+            action,
+            node,
+            share: 0.2,
+            duration: 100.0,
+        }
+    }
+
+    /// A run whose recorder is killed at step 20 of 30, as the shell sees it when everything
+    /// went right: exit 9, the world stopped at 20, the files hold the 12 whole steps the
+    /// recorder wrote out (and the events it had read: agent 1's kill, not agent 2's stop),
+    /// `run.mcap` completed, `report` and `plot` read the directory.
+    fn recorder_killed() -> (RunPlan, Observation) {
+        let mut p = plan(
+            3,
+            vec![
+                fault(5.0, FaultAction::Kill, NodeRef::Agent(1)),
+                fault(15.0, FaultAction::Stop, NodeRef::Agent(2)),
+                fault(20.0, FaultAction::Kill, NodeRef::Recorder),
+                fault(25.0, FaultAction::Continue, NodeRef::Agent(2)),
+            ],
+        );
+        p.duration = 30;
+        let s = scenario(&p);
+        let mut acc = Accumulator::new(&s);
+        for _ in 0..12 {
+            acc.add_step(&[]);
+        }
+        let mut sum = acc.finish("r", "recorder_lost", &s);
+        sum.steps = 12;
+        sum.agents[1].fate = "lost".into();
+        sum.events = vec![
+            event(5, "fault_executed", "agent:1", 0),
+            event(5, "agent_lost", "agent:1", 0),
+        ];
+        let o = Observation {
+            exit: Some(9),
+            summary: Some(Ok(sum.clone())),
+            rederived: Some(Ok(sum)),
+            world_steps: Some(20),
+            telemetry: Some(Ok(data(&p, 12))),
+            mcap_complete: Some(true),
+            readers: vec![("report".into(), Ok(())), ("plot".into(), Ok(()))],
+            ..Observation::default()
+        };
+        (p, o)
+    }
+
+    fn with_summary(o: &mut Observation, f: impl Fn(&mut Summary)) {
+        for s in [&mut o.summary, &mut o.rederived].into_iter().flatten().flatten() {
+            f(s);
+        }
+    }
+
+    #[test]
+    fn a_recorder_killed_as_planned_passes_with_the_steps_it_wrote_out() {
+        let (p, o) = recorder_killed();
+        let v = judge(&p, &o);
+        assert_eq!(v.failures, []);
+        assert_eq!((v.lost_samples, v.unrecorded_steps), (0, 8));
+        // Every stage the files may stop at passes: agent 2's stop written out too.
+        let mut o2 = o.clone();
+        with_summary(&mut o2, |s| {
+            s.agents[2].fate = "stopped".into();
+            s.events.push(event(15, "fault_executed", "agent:2", 1));
+        });
+        assert_eq!(judge(&p, &o2).failures, []);
+        // The files of every step the world published (the recorder had written all out).
+        let mut o3 = o.clone();
+        o3.telemetry = Some(Ok(data(&p, 20)));
+        with_summary(&mut o3, |s| s.steps = 20);
+        assert_eq!(judge(&p, &o3).failures, []);
+    }
+
+    #[test]
+    fn each_broken_invariant_of_a_recorder_killed_run_is_named() {
+        let (p, good) = recorder_killed();
+        let failing = |o: &Observation| {
+            let v = judge(&p, o);
+            (
+                broken(&p, o),
+                v.failures
+                    .iter()
+                    .map(|f| f.detail.clone())
+                    .collect::<Vec<_>>()
+                    .join(" | "),
+            )
+        };
+
+        // The world did not stop at the kill: it ran to the scenario's end.
+        let mut o = good.clone();
+        o.world_steps = Some(31);
+        let (inv, why) = failing(&o);
+        assert_eq!(inv, [Invariant::Ends], "{why}");
+        assert!(why.contains("the world published 31 steps; the plan has 20"), "{why}");
+
+        // Exit 0 and outcome finished where the plan predicts recorder_lost and 9.
+        let mut o = good.clone();
+        o.exit = Some(0);
+        with_summary(&mut o, |s| s.outcome = "finished".into());
+        let (inv, why) = failing(&o);
+        assert_eq!(inv, [Invariant::Exit], "{why}");
+        assert!(why.contains("the plan predicts exit 9, outcome recorder_lost"), "{why}");
+
+        // A step cut in the middle (a row short), a step the world never published, a gap.
+        let mut o = good.clone();
+        if let Some(Ok(d)) = &mut o.telemetry {
+            d.steps.last_mut().unwrap().rows.pop();
+        }
+        let (inv, why) = failing(&o);
+        assert_eq!(inv, [Invariant::Samples], "{why}");
+        assert!(why.contains("step 11 has 2 rows of 3"), "{why}");
+        let mut o = good.clone();
+        o.telemetry = Some(Ok(data(&p, 21)));
+        with_summary(&mut o, |s| s.steps = 21);
+        let (inv, why) = failing(&o);
+        assert_eq!(inv, [Invariant::Samples], "{why}");
+        assert!(why.contains("a row of step 20 beyond the world's last"), "{why}");
+        let mut o = good.clone();
+        if let Some(Ok(d)) = &mut o.telemetry {
+            d.steps.remove(4);
+        }
+        let (inv, why) = failing(&o);
+        assert_eq!(inv, [Invariant::Samples], "{why}");
+        assert!(why.contains("has step 5 where step 4 belongs"), "{why}");
+
+        // The recording left incomplete; the figures not drawn; report or plot not run.
+        let mut o = good.clone();
+        o.mcap_complete = Some(false);
+        assert_eq!(failing(&o).0, [Invariant::Files]);
+        let mut o = good.clone();
+        o.readers[1].1 = Err("exit status: 1 (no telemetry rows)".into());
+        let (inv, why) = failing(&o);
+        assert_eq!(inv, [Invariant::Files], "{why}");
+        assert!(
+            why.contains("standoff plot: exit status: 1 (no telemetry rows)"),
+            "{why}"
+        );
+        let mut o = good.clone();
+        o.readers.clear();
+        let (inv, why) = failing(&o);
+        assert_eq!(inv, [Invariant::Files], "{why}");
+        assert!(why.contains("standoff report was not run"), "{why}");
+
+        // Agent 2's continue comes after the kill and never runs: rejoined is no stage of it.
+        let mut o = good.clone();
+        with_summary(&mut o, |s| s.agents[2].fate = "rejoined".into());
+        let (inv, why) = failing(&o);
+        assert_eq!(inv, [Invariant::Fates], "{why}");
+        assert!(
+            why.contains("agent:2 is rejoined, the plan says ok then stopped by the stop"),
+            "{why}"
+        );
+        // More executed faults in the files than ran before the kill.
+        let mut o = good.clone();
+        with_summary(&mut o, |s| {
+            s.agents[2].fate = "stopped".into();
+            s.events.push(event(15, "fault_executed", "agent:2", 1));
+            s.events.push(event(25, "fault_executed", "agent:2", 3));
+        });
+        let (inv, why) = failing(&o);
+        assert_eq!(inv, [Invariant::Fates], "{why}");
+        assert!(
+            why.contains("3 faults executed in the files, the plan runs 2 before"),
+            "{why}"
+        );
     }
 }

@@ -193,7 +193,73 @@ fn run_one(exe: &Path, p: &RunPlan, dir: &Path, interrupt: &Interrupt) -> Result
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
         .and_then(|j| j["steps"].as_u64());
     o.telemetry = Some(crate::mc::read_telemetry(&dir.join("telemetry.csv"), p.seed).map_err(|e| format!("{e:#}")));
+    o.mcap_complete = std::fs::read(dir.join("run.mcap"))
+        .ok()
+        .map(|b| standoff_launch::salvage::mcap_complete(&b));
+    // A partial run must read like any other: its report and its figures, as a user gets them.
+    let partial = matches!(p.expected().outcome, plan::Outcome::RecorderLost { .. })
+        || matches!(&o.summary, Some(Ok(s)) if s.outcome == standoff_launch::salvage::OUTCOME);
+    if partial && !o.stuck {
+        let outcome = match &o.summary {
+            Some(Ok(s)) => s.outcome.clone(),
+            _ => standoff_launch::salvage::OUTCOME.to_owned(),
+        };
+        for what in ["report", "plot"] {
+            let res = read_back(exe, what, dir, interrupt).and_then(|stdout| {
+                if what == "report" && !stdout.contains(&outcome) {
+                    Err(format!("its table does not say {outcome}"))
+                } else {
+                    Ok(())
+                }
+            });
+            o.readers.push((what.to_owned(), res));
+        }
+    }
     Ok((o, wall))
+}
+
+/// How long `standoff report DIR` or `standoff plot DIR` may take on a soak run's directory.
+const READ_BACK_LIMIT: Duration = Duration::from_secs(60);
+
+/// Runs `standoff <what> DIR` as a child; its stdout, or why it failed (exit code and the
+/// last line of its stderr, or the watchdog).
+fn read_back(exe: &Path, what: &str, dir: &Path, interrupt: &Interrupt) -> Result<String, String> {
+    let mut cmd = Command::new(exe);
+    standoff_launch::interrupt::die_with_me(&mut cmd);
+    cmd.arg(what)
+        .arg(dir)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let child = cmd.spawn().map_err(|e| format!("spawning: {e}"))?;
+    let pid = child.id();
+    interrupt.track(pid);
+    let (tx, rx) = mpsc::channel();
+    let waiter = std::thread::spawn(move || {
+        let _ = tx.send(child.wait_with_output());
+    });
+    let out = match rx.recv_timeout(READ_BACK_LIMIT) {
+        Ok(out) => out,
+        Err(_) => {
+            sigkill(pid);
+            let _ = rx.recv();
+            let _ = waiter.join();
+            interrupt.untrack(pid);
+            return Err(format!("no answer within {} s", READ_BACK_LIMIT.as_secs()));
+        }
+    };
+    let _ = waiter.join();
+    interrupt.untrack(pid);
+    let out = out.map_err(|e| format!("waiting: {e}"))?;
+    if out.status.success() {
+        return Ok(String::from_utf8_lossy(&out.stdout).into_owned());
+    }
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    Err(format!(
+        "{} ({})",
+        out.status,
+        stderr.lines().last().unwrap_or("no message")
+    ))
 }
 
 /// The planned faults a run's world executed, by kind in the order of [`ACTIONS`].

@@ -10,11 +10,13 @@
 //! drop of a share of an agent's messages for a while. An agent gets at most one kill or stop
 //! episode per run (drops anywhere), and with two agents or more one agent, the anchor, gets
 //! none, so a run empties its swarm only when it has a single agent and kills it (the soak
-//! plans that on purpose now and then, to see the `no_agents` end).
+//! plans that on purpose now and then, to see the `no_agents` end). A share of the runs
+//! ([`RECORDER_KILL_SHARE`]) also kills the recorder, once, at a random step: the world stops
+//! the run there (`recorder_lost`, exit 9) and the faults planned after it never run.
 //!
-//! What it does not plan: recorder faults (the fault grammar names only agents and the
-//! estimator), faults of the world or the launcher (either ends the run by design), and
-//! signals from outside the run.
+//! What it does not plan: other faults of the recorder (only `kill` is allowed for it: a
+//! stopped recorder would hold the run), faults of the world or the launcher (either ends the
+//! run by design), and signals from outside the run.
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -30,6 +32,8 @@ pub const LOCKSTEP_DURATION: (u32, u32) = (20, 80);
 pub const REALTIME_DURATION: (u32, u32) = (6, 12);
 /// Most planned faults in one run.
 pub const MAX_FAULTS_PER_RUN: usize = 6;
+/// Share of runs whose recorder is killed (one of the run's faults, at a random step).
+pub const RECORDER_KILL_SHARE: f64 = 0.07;
 
 /// How a run ends, as `summary.json`'s `outcome` and `standoff run`'s exit code say.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -41,6 +45,12 @@ pub enum Outcome {
         /// The step the world stopped at.
         at: u64,
     },
+    /// The recorder was killed at step `at`: `recorder_lost`, exit 9. The world stops there
+    /// (after every fault of that step) even when no agent is left.
+    RecorderLost {
+        /// The step the world stopped at.
+        at: u64,
+    },
 }
 
 impl Outcome {
@@ -49,6 +59,7 @@ impl Outcome {
         match self {
             Outcome::Finished => "finished",
             Outcome::NoAgents { .. } => "no_agents",
+            Outcome::RecorderLost { .. } => standoff_launch::salvage::OUTCOME,
         }
     }
 
@@ -57,6 +68,15 @@ impl Outcome {
         match self {
             Outcome::Finished => standoff_protocol::exit::Exit::Ok,
             Outcome::NoAgents { .. } => standoff_protocol::exit::Exit::NoAgents,
+            Outcome::RecorderLost { .. } => standoff_protocol::exit::Exit::RecorderLost,
+        }
+    }
+
+    /// The step the world stops at before the scenario's end, if it does.
+    pub fn stop(self) -> Option<u64> {
+        match self {
+            Outcome::Finished => None,
+            Outcome::NoAgents { at } | Outcome::RecorderLost { at } => Some(at),
         }
     }
 }
@@ -66,10 +86,18 @@ impl Outcome {
 pub struct Expected {
     /// How it ends.
     pub outcome: Outcome,
-    /// Every agent's fate in `summary.json` (`docs/cli.md`, *Fates*), by id.
+    /// Every agent's fate in `summary.json` (`docs/cli.md`, *Fates*), by id, at the end (at
+    /// the stop of a run that loses its recorder: its files may hold an earlier stage, see
+    /// [`Expected::stages`]).
     pub fates: Vec<&'static str>,
-    /// How many planned faults the world executes (those up to the last step it runs).
+    /// How many planned faults the world executes (those up to the last step it runs; a
+    /// recorder's kill included).
     pub executed: usize,
+    /// Every agent's fates on its way to its fate at the end, from `ok` (its planned faults
+    /// that run, in order: a kill `lost`, a restart `restarted`, a stop `stopped`, a continue
+    /// `continued` then, with its hello, `rejoined`). A killed recorder's files stop at one of
+    /// them: what it had not written out yet is lost with it.
+    pub stages: Vec<Vec<&'static str>>,
 }
 
 /// One soak run.
@@ -141,20 +169,33 @@ impl RunPlan {
         v
     }
 
-    /// How many planned faults have `action`.
+    /// How many planned faults have `action` (the recorder's kill aside: [`Self::recorder_kill`]).
     pub fn count(&self, action: FaultAction) -> usize {
-        self.faults.iter().filter(|f| f.action == action).count()
-    }
-
-    /// The planned stops that no continue follows.
-    pub fn unresolved_stops(&self) -> usize {
         self.faults
             .iter()
+            .filter(|f| f.action == action && f.node != NodeRef::Recorder)
+            .count()
+    }
+
+    /// The planned kill of the recorder, if the run has one.
+    pub fn recorder_kill(&self) -> Option<&Fault> {
+        self.faults.iter().find(|f| f.node == NodeRef::Recorder)
+    }
+
+    /// The planned stops that the world executes and no executed continue follows (their
+    /// agents stay stopped to the end, which the launcher's shutdown waits out).
+    pub fn unresolved_stops(&self) -> usize {
+        let end = self.expected().outcome.stop().unwrap_or(u64::MAX);
+        let runs = |f: &&Fault| step_of(f) <= end;
+        self.faults
+            .iter()
+            .filter(runs)
             .filter(|f| f.action == FaultAction::Stop)
             .filter(|s| {
                 !self
                     .faults
                     .iter()
+                    .filter(runs)
                     .any(|c| c.action == FaultAction::Continue && c.node == s.node && c.at > s.at)
             })
             .count()
@@ -162,8 +203,9 @@ impl RunPlan {
 
     /// The outcome, fates and executed faults the plan predicts. The world executes the
     /// faults of a step in list order at its start (`round(at / ts)`, `ts` = 1 s), a restart
-    /// or a continue with the agent's hello, and stops with `no_agents` when no agent is in
-    /// after them.
+    /// or a continue with the agent's hello; then it stops with `recorder_lost` when the
+    /// recorder was killed among them (the step's other faults ran all the same), else with
+    /// `no_agents` when no agent is in.
     pub fn expected(&self) -> Expected {
         #[derive(Clone, Copy, PartialEq)]
         enum In {
@@ -173,41 +215,58 @@ impl RunPlan {
         }
         let mut state = vec![In::Yes; self.agents];
         let mut fates = vec!["ok"; self.agents];
+        let mut stages = vec![vec!["ok"]; self.agents];
         let mut executed = 0;
+        let mut recorder_killed = false;
         let mut order: Vec<&Fault> = self.faults.iter().collect();
         order.sort_by(|a, b| a.at.total_cmp(&b.at));
         let mut i = 0;
+        let mut outcome = Outcome::Finished;
         while i < order.len() {
-            let step = order[i].at.round() as u64;
-            while i < order.len() && order[i].at.round() as u64 == step {
+            let step = step_of(order[i]);
+            while i < order.len() && step_of(order[i]) == step {
                 let f = order[i];
                 executed += 1;
-                if let NodeRef::Agent(a) = f.node {
-                    let a = a as usize;
-                    match f.action {
-                        FaultAction::Kill => (state[a], fates[a]) = (In::Killed, "lost"),
-                        FaultAction::Stop => (state[a], fates[a]) = (In::Stopped, "stopped"),
-                        FaultAction::Restart => (state[a], fates[a]) = (In::Yes, "restarted"),
-                        FaultAction::Continue => (state[a], fates[a]) = (In::Yes, "rejoined"),
-                        FaultAction::Drop => {}
+                match f.node {
+                    NodeRef::Agent(a) => {
+                        let a = a as usize;
+                        let (s, seen): (In, &[&'static str]) = match f.action {
+                            FaultAction::Kill => (In::Killed, &["lost"]),
+                            FaultAction::Stop => (In::Stopped, &["stopped"]),
+                            FaultAction::Restart => (In::Yes, &["restarted"]),
+                            FaultAction::Continue => (In::Yes, &["continued", "rejoined"]),
+                            FaultAction::Drop => (state[a], &[]),
+                        };
+                        state[a] = s;
+                        stages[a].extend_from_slice(seen);
+                        fates[a] = stages[a].last().copied().unwrap_or("ok");
                     }
+                    NodeRef::Recorder => recorder_killed |= f.action == FaultAction::Kill,
+                    NodeRef::Estimator => {}
                 }
                 i += 1;
             }
+            if recorder_killed {
+                outcome = Outcome::RecorderLost { at: step };
+                break;
+            }
             if state.iter().all(|s| *s != In::Yes) {
-                return Expected {
-                    outcome: Outcome::NoAgents { at: step },
-                    fates,
-                    executed,
-                };
+                outcome = Outcome::NoAgents { at: step };
+                break;
             }
         }
         Expected {
-            outcome: Outcome::Finished,
+            outcome,
             fates,
             executed,
+            stages,
         }
     }
+}
+
+/// The step a fault runs at (`ts` = 1 s).
+fn step_of(f: &Fault) -> u64 {
+    f.at.round() as u64
 }
 
 /// The runs of a soak of `faults` planned faults with seed `seed`: runs are drawn until their
@@ -242,6 +301,17 @@ fn plan_run(rng: &mut ChaCha8Rng, index: usize, budget: usize) -> RunPlan {
     let last = u64::from(duration) - 1;
     let mut faults = Vec::with_capacity(budget);
     let at = |rng: &mut ChaCha8Rng, from: u64, to: u64| rng.random_range(from..=to.max(from)) as f64;
+    // The recorder's kill, if this run has one, takes one of its faults; those drawn below
+    // that come after it never run (the world stops at its step).
+    if rng.random_bool(RECORDER_KILL_SHARE) {
+        faults.push(Fault {
+            at: at(rng, 1, last),
+            action: FaultAction::Kill,
+            node: NodeRef::Recorder,
+            share: 0.2,
+            duration: 100.0,
+        });
+    }
     while faults.len() < budget {
         let room = budget - faults.len();
         let drop_on = |rng: &mut ChaCha8Rng| Fault {
@@ -354,7 +424,21 @@ mod tests {
         assert!(runs.iter().any(|r| r.realtime) && runs.iter().any(|r| !r.realtime));
         assert!(runs.iter().any(|r| r.latency == 0) && runs.iter().any(|r| r.latency == 1));
         let mut empties = 0;
+        let kills = runs.iter().filter(|r| r.recorder_kill().is_some()).count();
+        assert!(
+            (runs.len() * 4 / 100..=runs.len() * 11 / 100).contains(&kills),
+            "{kills} recorder kills in {} runs",
+            runs.len()
+        );
         for r in &runs {
+            assert!(
+                r.faults.iter().filter(|f| f.node == NodeRef::Recorder).count() <= 1,
+                "{r:?}"
+            );
+            if let Some(k) = r.recorder_kill() {
+                assert_eq!(k.action, FaultAction::Kill, "{r:?}");
+                assert!(k.at >= 1.0, "{r:?}");
+            }
             for f in &r.faults {
                 if f.node == NodeRef::Estimator {
                     assert!(matches!(
@@ -378,12 +462,21 @@ mod tests {
                     _ => {}
                 }
             }
-            if let Outcome::NoAgents { .. } = r.expected().outcome {
-                assert_eq!(r.agents, 1, "{r:?}");
-                empties += 1;
+            match r.expected().outcome {
+                Outcome::NoAgents { .. } => {
+                    assert_eq!(r.agents, 1, "{r:?}");
+                    empties += 1;
+                }
+                Outcome::RecorderLost { at } => assert_eq!(Some(at as f64), r.recorder_kill().map(|f| f.at)),
+                Outcome::Finished => assert!(r.recorder_kill().is_none(), "{r:?}"),
             }
         }
         assert!(empties > 0, "the no_agents end is planned too");
+        assert!(
+            runs.iter()
+                .any(|r| r.recorder_kill().is_some_and(|k| r.faults.iter().any(|f| f.at > k.at))),
+            "some faults are planned after a recorder's kill"
+        );
     }
 
     fn fault(at: f64, action: FaultAction, node: NodeRef) -> Fault {
@@ -427,6 +520,67 @@ mod tests {
         assert_eq!((e.outcome.name(), e.outcome.exit().code()), ("no_agents", 6));
         assert_eq!(e.executed, 5);
         assert_eq!(e.fates, ["lost", "stopped", "stopped", "lost"]);
+    }
+
+    /// A recorder killed at step 20: the world stops there after every fault of that step
+    /// (the estimator's kill listed after it runs too), the later ones never run, and the
+    /// fates are those at step 20; the files may stop at an earlier stage of each.
+    #[test]
+    fn a_recorder_kill_stops_the_run_at_its_step() {
+        let mut r = RunPlan {
+            index: 0,
+            seed: 1,
+            agents: 4,
+            latency: 0,
+            realtime: false,
+            duration: 60,
+            faults: vec![
+                fault(5.0, FaultAction::Kill, NodeRef::Agent(0)),
+                fault(9.0, FaultAction::Restart, NodeRef::Agent(0)),
+                fault(6.0, FaultAction::Stop, NodeRef::Agent(1)),
+                fault(12.0, FaultAction::Continue, NodeRef::Agent(1)),
+                fault(20.0, FaultAction::Kill, NodeRef::Recorder),
+                fault(20.0, FaultAction::Kill, NodeRef::Estimator),
+                fault(20.0, FaultAction::Stop, NodeRef::Agent(2)),
+                fault(30.0, FaultAction::Continue, NodeRef::Agent(2)),
+                fault(25.0, FaultAction::Kill, NodeRef::Agent(3)),
+            ],
+        };
+        let spec = fault_spec(&r.faults[4]);
+        assert_eq!(spec, "20:kill:recorder");
+        assert_eq!(parse_fault_spec(&spec).as_ref(), Ok(&r.faults[4]));
+        let e = r.expected();
+        assert_eq!(e.outcome, Outcome::RecorderLost { at: 20 });
+        assert_eq!((e.outcome.name(), e.outcome.exit().code()), ("recorder_lost", 9));
+        assert_eq!(e.outcome.stop(), Some(20));
+        assert_eq!(e.executed, 7);
+        assert_eq!(e.fates, ["restarted", "rejoined", "stopped", "ok"]);
+        assert_eq!(
+            e.stages,
+            [
+                &["ok", "lost", "restarted"][..],
+                &["ok", "stopped", "continued", "rejoined"],
+                &["ok", "stopped"],
+                &["ok"]
+            ]
+        );
+        // Agent 2's continue never runs: its stop holds to the end.
+        assert_eq!(r.unresolved_stops(), 1);
+        assert_eq!(r.count(FaultAction::Kill), 3);
+        // Without agents at its step, the run still ends for the recorder.
+        r.agents = 1;
+        r.faults = vec![
+            fault(7.0, FaultAction::Kill, NodeRef::Recorder),
+            fault(7.0, FaultAction::Kill, NodeRef::Agent(0)),
+            fault(9.0, FaultAction::Drop, NodeRef::Agent(0)),
+        ];
+        let e = r.expected();
+        assert_eq!((e.outcome, e.executed), (Outcome::RecorderLost { at: 7 }, 2));
+        assert_eq!(e.fates, ["lost"]);
+        // A swarm emptied before the recorder's kill ends with no agents; the kill never runs.
+        r.faults[1].at = 3.0;
+        let e = r.expected();
+        assert_eq!((e.outcome, e.executed), (Outcome::NoAgents { at: 3 }, 1));
     }
 
     #[test]

@@ -18,7 +18,8 @@ pub struct RunResult {
     pub exit: Option<i32>,
     /// Wall time, s.
     pub wall_s: f64,
-    /// Executed faults by kind, in the order of [`ACTIONS`] (from `summary.json`'s events).
+    /// Executed faults by kind, in the order of [`ACTIONS`] (from `summary.json`'s events; a
+    /// killed recorder's own kill is never among them).
     pub executed: [usize; ACTIONS.len()],
     /// The verdict.
     pub verdict: Verdict,
@@ -42,7 +43,7 @@ pub fn csv_header() -> Vec<String> {
     .map(str::to_owned)
     .to_vec();
     h.extend(Invariant::ALL.iter().map(|i| i.name().to_owned()));
-    h.extend(["lost_samples", "max_nees", "failures"].map(str::to_owned));
+    h.extend(["lost_samples", "unrecorded_steps", "max_nees", "failures"].map(str::to_owned));
     h
 }
 
@@ -69,6 +70,7 @@ pub fn csv_record(r: &RunResult) -> Vec<String> {
             .map(|i| if r.verdict.holds(*i) { "ok" } else { "FAIL" }.to_owned()),
     );
     v.push(r.verdict.lost_samples.to_string());
+    v.push(r.verdict.unrecorded_steps.to_string());
     v.push(if r.verdict.max_nees.is_finite() {
         format!("{:.2}", r.verdict.max_nees)
     } else {
@@ -82,6 +84,13 @@ pub fn csv_record(r: &RunResult) -> Vec<String> {
         .collect();
     v.push(details.join(" | "));
     v
+}
+
+impl RunResult {
+    /// Whether the run ended for its recorder's death (in a soak: its planned kill ran).
+    pub fn recorder_lost(&self) -> bool {
+        self.outcome == standoff_launch::salvage::OUTCOME
+    }
 }
 
 fn mode(p: &RunPlan) -> &'static str {
@@ -126,7 +135,11 @@ pub fn markdown(info: &SoakInfo, results: &[RunResult]) -> String {
         let _ = writeln!(out);
     }
     let planned: usize = results.iter().map(|r| r.plan.faults.len()).sum();
-    let executed: usize = results.iter().map(|r| r.executed.iter().sum::<usize>()).sum();
+    let predicted: usize = results.iter().map(|r| r.plan.expected().executed).sum();
+    // A recorder's kill is in no file: the run's outcome says it ran.
+    let recorder_kills = count(&|r| r.plan.recorder_kill().is_some());
+    let recorders_lost = count(&|r| r.recorder_lost());
+    let executed: usize = results.iter().map(|r| r.executed.iter().sum::<usize>()).sum::<usize>() + recorders_lost;
     let lockstep = count(&|r| !r.plan.realtime);
     let lat0 = count(&|r| r.plan.latency == 0);
     let _ = writeln!(out, "| | |");
@@ -138,6 +151,12 @@ pub fn markdown(info: &SoakInfo, results: &[RunResult]) -> String {
         runs - lat0
     );
     let _ = writeln!(out, "| faults planned / executed | {planned} / {executed} |");
+    let _ = writeln!(out, "| faults the plans run up to their ends | {predicted} |");
+    let _ = writeln!(
+        out,
+        "| runs that lost their recorder (steps it took along) | {recorders_lost} ({}) |",
+        results.iter().map(|r| r.verdict.unrecorded_steps).sum::<u64>()
+    );
     let _ = writeln!(out, "| stuck runs | {} |", count(&|r| r.outcome == "stuck"));
     let _ = writeln!(
         out,
@@ -173,6 +192,7 @@ pub fn markdown(info: &SoakInfo, results: &[RunResult]) -> String {
         let e: usize = results.iter().map(|r| r.executed[j]).sum();
         let _ = writeln!(out, "| {} | {p} | {e} |", action_name(*a));
     }
+    let _ = writeln!(out, "| kill of the recorder | {recorder_kills} | {recorders_lost} |");
     let _ = writeln!(out);
 
     let _ = writeln!(out, "| invariant | runs failing |");
@@ -253,6 +273,12 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("| faults planned / executed | 12 / 12 |"), "{md}");
+        let predicted: usize = results.iter().map(|r| r.plan.expected().executed).sum();
+        assert!(
+            md.contains(&format!("| faults the plans run up to their ends | {predicted} |")),
+            "{md}"
+        );
+        assert!(md.contains("| kill of the recorder | "), "{md}");
         assert!(md.contains("| invariant failures (runs) | 2 (1) |"), "{md}");
         assert!(md.contains("| leftover /dev/shm entries | 1 |"), "{md}");
         assert!(md.contains("| leftover processes | 0 |"), "{md}");
