@@ -136,7 +136,8 @@ pub struct RunArgs {
     /// Do not print progress or the table.
     #[arg(long)]
     pub quiet: bool,
-    /// Print the summary as JSON on standard output.
+    /// Print the summary as JSON on standard output, instead of the table (which goes to
+    /// standard output too; progress and logs go to standard error).
     #[arg(long)]
     pub json: bool,
     /// Do not draw the figures.
