@@ -749,7 +749,9 @@ fn a_continued_agent_takes_the_current_track_and_flies_back_to_its_pattern() {
 /// later when a slice happened to be silent.)
 fn an_agent_stopped_from_outside_asks_and_gets_back_in() {
     let tmp = tempdir();
-    let Started { run, dir, child } = start_swarm(tmp.path(), "extstop", &["--agents", "4", "--duration", "20000"]);
+    // Long enough that no machine finishes it while the agent is stopped (a quiet one ran the
+    // 20,000 steps of an earlier version in the 3 s); the test ends it with Ctrl-C instead.
+    let Started { run, dir, child } = start_swarm(tmp.path(), "extstop", &["--agents", "4", "--duration", "5000000"]);
     let pid = wait_for_node(&run, "agent-1");
     // Stop it once the run is stepping (its telemetry grows), not while the world waits for
     // the roles' hellos.
@@ -763,10 +765,13 @@ fn an_agent_stopped_from_outside_asks_and_gets_back_in() {
     // Past the deadline (2 s), so the world excludes it and goes on.
     std::thread::sleep(Duration::from_millis(3000));
     nix::sys::signal::kill(agent, nix::sys::signal::Signal::SIGCONT).unwrap();
-    let out = wait_with_watchdog(child, Duration::from_secs(240));
+    // Time to ask and be taken back in (a few steps, however fast the world), then Ctrl-C.
+    std::thread::sleep(Duration::from_millis(3000));
+    interrupt(&child);
+    let out = wait_with_watchdog(child, Duration::from_secs(120));
     assert_no_leftovers(&run);
     let r = RunResult::from_output(run, dir, &out);
-    r.assert_ok();
+    assert_eq!(r.status.code(), Some(5), "interrupted as planned:\n{}", r.stderr);
     let s = r.summary();
     let (excluded, _) = event_of(&s, "agent_unresponsive", "agent:1")
         .unwrap_or_else(|| panic!("agent 1 was not excluded: {}\n{}", s["events"], r.stderr));
@@ -789,7 +794,6 @@ fn an_agent_stopped_from_outside_asks_and_gets_back_in() {
     // The hello goes out at once and the world reads hellos at every step's start; the slack
     // is only how far the agent's reading of the ticks lags the world's clock.
     assert!(joined - asked <= 200, "back {} steps after asking", joined - asked);
-    assert!(joined < 20_000, "asked at step {asked}, long before the end");
     assert_eq!(fate(&s, 1), "rejoined", "{s}");
     let rows = r.telemetry();
     let last = rows.iter().rfind(|x| x["agent"] == 1.0).expect("agent 1's rows");
