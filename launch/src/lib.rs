@@ -8,6 +8,7 @@ pub mod decimal;
 pub mod interrupt;
 pub mod mcap_log;
 pub mod plot;
+pub mod procs;
 pub mod recorder;
 pub mod report;
 pub mod roles;

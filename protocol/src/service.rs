@@ -721,31 +721,35 @@ pub fn cleanup_dead_nodes(run: &RunId) -> Result<usize, ServiceError> {
 }
 
 /// Removes what a finished run leaves in shared memory, with iceoryx2's own calls: the dead
-/// nodes' resources, then, once no node of the run exists, alive or dead, the management
-/// segment iceoryx2 keeps per prefix (its node counter, a 16-byte
-/// `so_<run>_…_node.<version>.global_mgmt` that nothing else removes). Returns whether the
-/// prefix is clean; `false` while some node of the run still exists (it removes the segment
-/// when it is the last to go, or whoever cleans after it).
+/// nodes' resources, then, once no node of the run is alive, the management segment iceoryx2
+/// keeps per prefix (its node counter, a 16-byte `so_<run>_…_node.<version>.global_mgmt`
+/// that nothing else removes). Returns whether no node of the run remains: `false` while one
+/// is alive (it removes the segment when it is the last to go, or whoever cleans after it),
+/// and also for a dead node iceoryx2 cannot clean. That is a process killed while it created a
+/// port: its port tag stays in iceoryx2's "being created" state, which iceoryx2 0.10's cleanup
+/// skips, so the node's directory under `/tmp/iceoryx2/nodes` stays (a few empty bytes, no
+/// shared memory); it uses nothing of the prefix, so the segment goes all the same.
 ///
 /// # Errors
 /// [`ServiceError::Node`] when the node list cannot be read or the segment not removed.
 pub fn remove_run_leftovers(run: &RunId) -> Result<bool, ServiceError> {
     cleanup_dead_nodes(run)?;
-    if count_nodes(run)? != (0, 0) {
+    let (alive, dead) = count_nodes(run)?;
+    if alive > 0 {
         return Ok(false);
     }
     let config = run.config()?;
     // SAFETY: iceoryx2 asks that no other process uses the domain (the run's prefix) while the
-    // segment goes. None has a node in it, alive or dead. A process that creates its first node
-    // at this very moment opens or creates the segment anew: its node counter restarts, and
-    // node ids stay unique because they include the pid of a live process.
+    // segment goes. None has a live node in it (a dead one's process is gone). A process that
+    // creates its first node at this very moment opens or creates the segment anew: its node
+    // counter restarts, and node ids stay unique because they include the pid of a live process.
     #[allow(unsafe_code)]
     let removed = unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Ipc>(&config) };
     removed.map_err(|e| ServiceError::Node {
         name: "<global management segment>".into(),
         reason: format!("{e:?}"),
     })?;
-    Ok(true)
+    Ok(dead == 0)
 }
 
 /// The names of the run's objects in `/dev/shm` (`so_<run>_…`), for a check that nothing of a

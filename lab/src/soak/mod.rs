@@ -34,6 +34,7 @@ use standoff_protocol::service::{self, RunId};
 use judge::{Observation, judge};
 use plan::{ACTIONS, RunPlan};
 use report::{RunResult, SoakInfo};
+use standoff_launch::procs::{descendants, processes_of};
 
 /// `standoff soak`.
 #[derive(Debug, clap::Args)]
@@ -62,44 +63,6 @@ pub struct SoakArgs {
 pub fn wall_limit(p: &RunPlan) -> Duration {
     let realtime = if p.realtime { u64::from(p.duration) } else { 0 };
     Duration::from_secs(60 + realtime + 8 * p.unresolved_stops() as u64)
-}
-
-/// Every descendant of `pid`, from `/proc`.
-fn descendants(pid: u32) -> Vec<u32> {
-    let mut out = Vec::new();
-    let mut todo = vec![pid];
-    while let Some(p) = todo.pop() {
-        let Ok(tasks) = std::fs::read_dir(format!("/proc/{p}/task")) else {
-            continue;
-        };
-        for t in tasks.flatten() {
-            let Ok(text) = std::fs::read_to_string(t.path().join("children")) else {
-                continue;
-            };
-            for c in text.split_whitespace().filter_map(|c| c.parse::<u32>().ok()) {
-                out.push(c);
-                todo.push(c);
-            }
-        }
-    }
-    out
-}
-
-/// Pids of the processes whose command line has `run` as an argument (zombies have none).
-fn processes_of(run: &str) -> Vec<u32> {
-    let Ok(rd) = std::fs::read_dir("/proc") else {
-        return Vec::new();
-    };
-    let mut out: Vec<u32> = rd
-        .flatten()
-        .filter_map(|e| {
-            let pid = e.file_name().to_string_lossy().parse::<u32>().ok()?;
-            let cmd = std::fs::read(e.path().join("cmdline")).ok()?;
-            cmd.split(|&b| b == 0).any(|a| a == run.as_bytes()).then_some(pid)
-        })
-        .collect();
-    out.sort_unstable();
-    out
 }
 
 fn sigkill(pid: u32) {

@@ -11,6 +11,7 @@ use std::collections::BTreeMap;
 
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
+pub use standoff_launch::procs::{descendants, processes_of};
 use standoff_protocol::service::{self, Ipc, RunId};
 
 /// The `standoff` binary: `$STANDOFF_BIN`, or the one cargo built beside this test.
@@ -39,27 +40,6 @@ pub fn run_id(tag: &str) -> String {
         tag,
         COUNTER.fetch_add(1, Ordering::SeqCst)
     )
-}
-
-/// Every descendant of `pid` (children before grandchildren), from `/proc`.
-pub fn descendants(pid: u32) -> Vec<u32> {
-    let mut out = Vec::new();
-    let mut todo = vec![pid];
-    while let Some(p) = todo.pop() {
-        let Ok(tasks) = std::fs::read_dir(format!("/proc/{p}/task")) else {
-            continue;
-        };
-        for t in tasks.flatten() {
-            let Ok(text) = std::fs::read_to_string(t.path().join("children")) else {
-                continue;
-            };
-            for c in text.split_whitespace().filter_map(|c| c.parse::<u32>().ok()) {
-                out.push(c);
-                todo.push(c);
-            }
-        }
-    }
-    out
 }
 
 /// Waits for a child with a watchdog: after `limit` kills it and every process below it (a
@@ -306,32 +286,6 @@ pub fn assert_no_leftovers(run: &str) {
     assert!(procs.is_empty(), "run {run} left processes behind: {procs:?}");
     let shm = service::shm_entries(&id);
     assert!(shm.is_empty(), "run {run} left /dev/shm entries behind: {shm:?}");
-}
-
-/// Pids of processes whose command line mentions `run` (excluding this test process).
-pub fn processes_of(run: &str) -> Vec<u32> {
-    let me = std::process::id();
-    let mut out = Vec::new();
-    let Ok(rd) = std::fs::read_dir("/proc") else {
-        return out;
-    };
-    for e in rd.flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        if pid == me {
-            continue;
-        }
-        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
-            continue;
-        };
-        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
-        // Zombies have an empty cmdline and are someone else's to reap.
-        if cmd.split(' ').any(|a| a == run) {
-            out.push(pid);
-        }
-    }
-    out
 }
 
 /// A temp dir for one test.
