@@ -48,7 +48,11 @@ mod tests {
     #[test]
     fn a_child_is_a_descendant_and_named_by_its_argument() {
         let tag = format!("procs-test-{}", std::process::id());
-        let mut child = std::process::Command::new("sleep").args(["5", &tag]).spawn().unwrap();
+        // A shell that stays (`; :`) with the tag as its `$0`, one argument of its command line.
+        let mut child = std::process::Command::new("sh")
+            .args(["-c", "sleep 5; :", &tag])
+            .spawn()
+            .unwrap();
         assert!(descendants(std::process::id()).contains(&child.id()));
         let found = processes_of(&tag);
         child.kill().unwrap();
