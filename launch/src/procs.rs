@@ -54,7 +54,13 @@ mod tests {
             .spawn()
             .unwrap();
         assert!(descendants(std::process::id()).contains(&child.id()));
-        let found = processes_of(&tag);
+        // The child may not have exec'd its command line yet when spawn returns: wait for it.
+        let t0 = std::time::Instant::now();
+        let mut found = processes_of(&tag);
+        while found.is_empty() && t0.elapsed() < std::time::Duration::from_secs(5) {
+            std::thread::sleep(std::time::Duration::from_millis(10));
+            found = processes_of(&tag);
+        }
         child.kill().unwrap();
         child.wait().unwrap();
         assert_eq!(found, [child.id()]);
